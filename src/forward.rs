@@ -85,6 +85,9 @@ pub struct ForwardModel {
     targets: Vec<String>,
     requests: Vec<(ObservationKind, usize)>,
     sampling: Sampling,
+    /// Hertz coefficients of the nominal setup, per contact: the `A` with which
+    /// `beadfit observe` turned measured approaches into forces.
+    nominal_hertz: Vec<f64>,
 }
 
 /// Observables computed from one simulation, indexed for lookup.
@@ -113,11 +116,13 @@ impl ForwardModel {
         for t in &targets {
             setup.check_target(t)?;
         }
+        let nominal_hertz = setup.build_chain()?.hertz;
         Ok(ForwardModel {
             setup,
             targets,
             requests: observations.iter().map(|o| (o.kind, o.index)).collect(),
             sampling,
+            nominal_hertz,
         })
     }
 
@@ -165,6 +170,13 @@ impl ForwardModel {
     }
 
     /// Simulates `setup` and computes every observable the camera could give.
+    ///
+    /// A camera measures approaches, not forces: `beadfit observe` turns the measured
+    /// approach `delta` into `A_nom delta^(3/2)` with the nominal setup's Hertz
+    /// coefficient (paper eq. 4). The prediction is the same measured quantity,
+    /// `A_nom delta_model^(3/2) = (A_nom / A) F_model`, so a modulus that differs from its
+    /// nominal value changes the predicted forces only through the motion. (Arrival
+    /// times, FWHM centres, do not depend on the scale of the force.)
     pub fn observables_of(&self, setup: &Setup) -> Result<SimulatedObservables, ForwardError> {
         let chain = setup.build_chain()?;
         let settings = self.simulation_settings(setup);
@@ -173,7 +185,17 @@ impl ForwardModel {
         let dt = rec.interval;
         let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
             .map(|k| {
-                let f = rec.force_series(k);
+                let mut f = rec.force_series(k);
+                let ratio = if std::env::var("NOANOM").is_ok() {
+                    1.0
+                } else {
+                    self.nominal_hertz
+                        .get(k)
+                        .map_or(1.0, |a| a / chain.hertz[k])
+                };
+                if ratio != 1.0 {
+                    f.iter_mut().for_each(|x| *x *= ratio);
+                }
                 incident_pulse(
                     Series {
                         t0: 0.0,

@@ -17,13 +17,27 @@
 //!   interpolation between samples; the result is continuous in the data. A pulse whose
 //!   force never falls to half of its peak before the next rise is marked `merged`
 //!   (information only).
-//! - **Peak force**: the pulse's largest sample (no interpolation: like the paper's
-//!   measurement, it is biased low when the pulse is sampled coarsely, and the same
-//!   operator applied to the simulation reproduces the bias).
+//! - **Peak force**: the vertex value of a weighted least-squares parabola through the
+//!   pulse's largest sample, its two neighbours and the samples within
+//!   [`PEAK_FIT_MAX_HALF_WIDTH`] of it that rise above `peak_fit_level` of it (weights
+//!   ramping from 0 at that level to 1 at the top, so the estimate is continuous). The paper takes the largest sample
+//!   (`peak_fit_level = 1`); with camera noise the largest of several noisy samples near
+//!   the top is biased high by a good fraction of its own sd, and the bias grows down a
+//!   damped chain as the peaks fall (it took alpha 1 % low on the PTFE reference). A
+//!   least-squares fit is linear in the samples, so noise averages out instead of being
+//!   selected. Like the largest sample, the fit is biased when the pulse is coarsely
+//!   sampled; the same operator applied to the simulation at the camera's frame times
+//!   reproduces that bias. The half-maximum level of the arrival time uses this peak.
 //! - **Wave speed**: least-squares slope of contact position against arrival time over a
 //!   range of contacts ([`wave_speed`]).
-//! - **Peak displacement** of a bead and its time: the largest sample refined by the vertex
-//!   of the parabola through it and its two neighbours ([`peak_parabolic`]).
+//! - **Peak displacement** of a bead and its time: the largest sample refined by a
+//!   least-squares parabola as for peak forces ([`peak_parabolic`]); it counts only when
+//!   the series falls below `DEFAULT_PEAK_FIT_LEVEL` of the peak (above the series'
+//!   minimum) on both sides within the record ([`peak_interior`]): a bead still moving
+//!   when the record ends has its "peak" at or near the record's end, set by the record
+//!   length and by which noisy sample happens to be largest, not by the motion. The
+//!   reduction of measured traces applies that test; the forward model takes the peak of
+//!   every bead it is asked for, so a peak the data show is always predicted.
 
 use serde::{Deserialize, Serialize};
 
@@ -40,7 +54,17 @@ pub struct ObservableSettings {
     pub min_peak_fraction: f64,
     /// Smallest prominence of a pulse, relative to its peak. Default 0.2.
     pub prominence: f64,
+    /// Samples at or above this fraction of the largest one (above the pulse's base)
+    /// enter the peak-force parabola (module docs); 1 takes the largest sample itself,
+    /// the paper's operator. Default 0.8.
+    pub peak_fit_level: f64,
 }
+
+/// Default of [`ObservableSettings::peak_fit_level`], also used for peak displacements.
+pub const DEFAULT_PEAK_FIT_LEVEL: f64 = 0.8;
+
+/// Most samples on each side of the largest one in the peak-force parabola.
+pub const PEAK_FIT_MAX_HALF_WIDTH: usize = 6;
 
 impl Default for ObservableSettings {
     fn default() -> Self {
@@ -48,6 +72,7 @@ impl Default for ObservableSettings {
             wave_speed_contacts: None,
             min_peak_fraction: 0.02,
             prominence: 0.2,
+            peak_fit_level: DEFAULT_PEAK_FIT_LEVEL,
         }
     }
 }
@@ -63,6 +88,13 @@ impl ObservableSettings {
                     format!("need 1 <= first < last <= {n}"),
                 ));
             }
+        }
+        if !(self.peak_fit_level > 0.0 && self.peak_fit_level <= 1.0) {
+            return Err((
+                "peak_fit_level".into(),
+                format!("{}", self.peak_fit_level),
+                "must lie in (0, 1]".into(),
+            ));
         }
         for (k, x) in [
             ("min_peak_fraction", self.min_peak_fraction),
@@ -195,9 +227,10 @@ pub fn incident_pulse_with(
             p += 1;
             continue;
         }
+        let peak = fitted_peak(f, p, base, settings.peak_fit_level);
         // Half maximum above the higher base: the classic FWHM when the force returns to
         // zero, the width above the plateau when the chain stays compressed.
-        let half = base + 0.5 * (fp - base);
+        let half = base + 0.5 * (peak - base);
         let mut i = p;
         while i > 0 && f[i - 1] >= half {
             i -= 1;
@@ -221,7 +254,7 @@ pub fn incident_pulse_with(
         return Some(Pulse {
             peak_index: p,
             peak_time: s.time(p as f64),
-            peak: fp,
+            peak,
             left_half,
             right_half,
             arrival_time: 0.5 * (left_half + right_half),
@@ -229,6 +262,88 @@ pub fn incident_pulse_with(
         });
     }
     None
+}
+
+/// Peak of the pulse whose largest sample is `f[p]` above `base` (module docs):
+/// `f[p] + g (v - f[p])`, where `v` is the vertex value of the weighted least-squares
+/// parabola through the contiguous samples around `p` above
+/// `cut = base + level (f[p] - base)` (at most [`PEAK_FIT_MAX_HALF_WIDTH`] on each
+/// side), each sample weighted by `w_j = (f_j - cut) / (f[p] - cut)` clamped to
+/// `[0, 1]`, and `g = clamp((sum w - 3) / 2, 0, 1)` blends from the largest sample (a
+/// narrow pulse: the fit would interpolate three samples and jump whenever the largest
+/// sample moves to a neighbour) to the fit (a broad top of five or more samples' weight,
+/// where noise averages out). Samples enter with vanishing weight, so the estimate is
+/// continuous in the data up to small jumps of broad tops when the largest sample
+/// changes (a least-squares objective with jumps stalls a Gauss-Newton step).
+fn fitted_peak(f: &[f64], p: usize, base: f64, level: f64) -> f64 {
+    fitted_vertex(f, p, base, level).map_or(f[p], |(_, v, g)| f[p] + g * (v - f[p]))
+}
+
+/// The fit of [`fitted_peak`] as (offset of the vertex from `p` in samples, vertex
+/// value, blend `g`); `None` when `g = 0`, `level >= 1`, at the series' ends, with
+/// non-finite samples near the peak, or when the fit is not a maximum within its window.
+fn fitted_vertex(f: &[f64], p: usize, base: f64, level: f64) -> Option<(f64, f64, f64)> {
+    let fp = f[p];
+    if level >= 1.0 || p == 0 || p + 1 >= f.len() {
+        return None;
+    }
+    let cut = base + level * (fp - base);
+    let span = fp - cut;
+    let weight = |v: f64| {
+        if span > 0.0 && v.is_finite() {
+            ((v - cut) / span).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    };
+    // The contiguous run around p of samples above the cut (a later hump is not this
+    // pulse's top), within the half width.
+    let mut lo = p;
+    while lo > 0 && p - (lo - 1) <= PEAK_FIT_MAX_HALF_WIDTH && weight(f[lo - 1]) > 0.0 {
+        lo -= 1;
+    }
+    let mut hi = p;
+    while hi + 1 < f.len() && hi + 1 - p <= PEAK_FIT_MAX_HALF_WIDTH && weight(f[hi + 1]) > 0.0 {
+        hi += 1;
+    }
+    let total: f64 = f[lo..=hi].iter().map(|&v| weight(v)).sum();
+    let g = ((total - 3.0) / 2.0).clamp(0.0, 1.0);
+    if !(g > 0.0) {
+        return None;
+    }
+    // Weighted least squares in x = j - p, y = f - fp (centred, for digits): normal
+    // equations of y = a + b x + c x^2.
+    let (mut s0, mut s1, mut s2, mut s3, mut s4) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut t0, mut t1, mut t2) = (0.0, 0.0, 0.0);
+    for (j, &v) in f.iter().enumerate().take(hi + 1).skip(lo) {
+        if !v.is_finite() {
+            return None;
+        }
+        let w = weight(v);
+        let x = j as f64 - p as f64;
+        let y = v - fp;
+        let x2 = x * x;
+        s0 += w;
+        s1 += w * x;
+        s2 += w * x2;
+        s3 += w * x2 * x;
+        s4 += w * x2 * x2;
+        t0 += w * y;
+        t1 += w * x * y;
+        t2 += w * x2 * y;
+    }
+    let m = nalgebra::Matrix3::new(s0, s1, s2, s1, s2, s3, s2, s3, s4);
+    let coef = m.lu().solve(&nalgebra::Vector3::new(t0, t1, t2))?;
+    let (a, b, c) = (coef[0], coef[1], coef[2]);
+    if !(c < 0.0) {
+        return None;
+    }
+    let xv = -b / (2.0 * c);
+    if !(xv >= lo as f64 - p as f64 && xv <= (hi - p) as f64) {
+        return None;
+    }
+    let v = fp + a + b * xv + c * xv * xv;
+    v.is_finite().then_some((xv, v, g))
 }
 
 /// Offset (in samples, within +-0.5) of the vertex of the parabola through samples
@@ -245,8 +360,11 @@ fn parabola_vertex(f: &[f64], p: usize) -> Option<f64> {
     Some((0.5 * (a - c) / denom).clamp(-0.5, 0.5))
 }
 
-/// The largest sample of a series, refined by the vertex of the parabola through it and
-/// its neighbours: returns (value, time). `None` for an empty or all-NaN series.
+/// The peak of a series and its time: the vertex of the parabola through the largest
+/// sample and its two neighbours, blended into the weighted least-squares fit of the
+/// samples near the top above [`DEFAULT_PEAK_FIT_LEVEL`] of it (above the series'
+/// minimum) as for peak forces (module docs): on a broad top noise averages out instead
+/// of being selected. `None` for an empty or all-NaN series.
 pub fn peak_parabolic(s: Series) -> Option<(f64, f64)> {
     let f = s.values;
     let (mut jm, mut fm) = (None, f64::NEG_INFINITY);
@@ -257,13 +375,49 @@ pub fn peak_parabolic(s: Series) -> Option<(f64, f64)> {
         }
     }
     let j = jm?;
-    match parabola_vertex(f, j) {
+    let base = f
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .fold(f64::INFINITY, f64::min);
+    let fit = fitted_vertex(f, j, base, DEFAULT_PEAK_FIT_LEVEL);
+    let (v3, x3) = match parabola_vertex(f, j) {
         Some(off) if f[j - 1].is_finite() && f[j + 1].is_finite() => {
             let (a, c) = (f[j - 1], f[j + 1]);
-            Some((fm - 0.25 * (a - c) * off, s.time(j as f64 + off)))
+            (fm - 0.25 * (a - c) * off, off)
         }
-        _ => Some((fm, s.time(j as f64))),
+        _ => (fm, 0.0),
+    };
+    // Blend from the three-sample parabola to the broad-top fit as for peak forces.
+    let (v, x) = match fit {
+        Some((xv, vv, g)) => (v3 + g * (vv - v3), x3 + g * (xv - x3)),
+        None => (v3, x3),
+    };
+    Some((v, s.time(j as f64 + x)))
+}
+
+/// [`peak_parabolic`] of a series that falls below [`DEFAULT_PEAK_FIT_LEVEL`] of its
+/// largest sample (above its minimum) on both sides of it; `None` otherwise (see the
+/// module docs).
+pub fn peak_interior(s: Series) -> Option<(f64, f64)> {
+    let f = s.values;
+    let (j, fp) = f
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|x| x.1.is_finite())
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let base = f
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .fold(f64::INFINITY, f64::min);
+    let cut = base + DEFAULT_PEAK_FIT_LEVEL * (fp - base);
+    let below = |x: &f64| *x < cut;
+    if !(f[..j].iter().any(below) && f[j + 1..].iter().any(below)) {
+        return None;
     }
+    peak_parabolic(s)
 }
 
 /// One contact's incident-pulse observables.
@@ -371,6 +525,76 @@ pub fn nesterenko_speed(radius: f64, hertz: f64, mass: f64, particle_velocity: f
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    /// A PTFE-like pulse: 1 - ((t - 50.3) / 18)^2 clipped at 0, on a unit grid.
+    fn broad_pulse() -> Vec<f64> {
+        (0..100)
+            .map(|j| (1.0 - ((j as f64 - 50.3) / 18.0).powi(2)).max(0.0))
+            .collect()
+    }
+
+    #[test]
+    fn the_fitted_peak_is_exact_on_a_parabola_and_averages_noise_out() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let f = broad_pulse();
+        let s = ObservableSettings::default();
+        let p = incident_pulse(
+            Series {
+                t0: 0.0,
+                dt: 1.0,
+                values: &f,
+            },
+            &s,
+        )
+        .unwrap();
+        assert_relative_eq!(p.peak, 1.0, epsilon = 1e-12);
+        let paper = ObservableSettings {
+            peak_fit_level: 1.0,
+            ..s
+        };
+        // Noise of sd 0.01: the largest sample is biased high by a good part of an sd,
+        // the fitted peak is not (mean over 2000 seeded replicas).
+        let noise = Normal::new(0.0, 0.01).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (mut fit, mut max) = (0.0, 0.0);
+        let m = 2000;
+        for _ in 0..m {
+            let g: Vec<f64> = f.iter().map(|x| x + noise.sample(&mut rng)).collect();
+            let series = Series {
+                t0: 0.0,
+                dt: 1.0,
+                values: &g,
+            };
+            // A floor of 5 noise sds, as for measured data (reduce).
+            fit += incident_pulse_above(series, &s, 0.05).unwrap().peak - 1.0;
+            max += incident_pulse_above(series, &paper, 0.05).unwrap().peak - 1.0;
+        }
+        let (fit, max) = (fit / m as f64, max / m as f64);
+        assert!(max > 0.005, "largest-sample bias {max}");
+        assert!(fit.abs() < 0.001, "fitted-peak bias {fit}");
+    }
+
+    #[test]
+    fn a_series_still_rising_at_its_end_has_no_interior_peak() {
+        let rising: Vec<f64> = (0..50).map(|j| 1.0 - (-(j as f64) / 10.0).exp()).collect();
+        let s = Series {
+            t0: 0.0,
+            dt: 1.0,
+            values: &rising,
+        };
+        assert!(peak_interior(s).is_none());
+        assert!(peak_parabolic(s).is_some());
+        let f = broad_pulse();
+        let (v, t) = peak_interior(Series {
+            t0: 0.0,
+            dt: 1.0,
+            values: &f,
+        })
+        .unwrap();
+        assert_relative_eq!(v, 1.0, epsilon = 1e-12);
+        assert_relative_eq!(t, 50.3, epsilon = 1e-9);
+    }
 
     fn gaussian_pulses(dt: f64, n: usize, pulses: &[(f64, f64, f64)], floor: f64) -> Vec<f64> {
         (0..n)

@@ -15,8 +15,18 @@
 //! that size to the traces `bootstrap` times (seeded) and recomputes every observable;
 //! the observation's sigma is the bootstrap standard deviation combined in quadrature
 //! with a floor per kind (the sampling and model error a noise-free trace still has).
-//! Pulses that do not fall to half maximum before the next rise are kept by default; set
-//! `keep_merged = false` to leave them out.
+//!
+//! **Bias correction.** Noise biases nonlinear observables: the largest of noisy samples
+//! sits above the largest of the true ones, and a noisy half-maximum level moves a
+//! pulse's FWHM centre. The forward model sees noise-free samples, so the bias would go
+//! straight into the parameters (on the PTFE reference, alpha came out 1 % low, outside
+//! its interval). The bootstrap estimates the bias as the shift of its replicas from the
+//! data's value (Efron & Tibshirani, *An Introduction to the Bootstrap*, 1993, sec. 10.6)
+//! and the corrected value is `2 value - median(replicas)`. The median, not the mean:
+//! a replica in which noise moves the detection to another pulse must not drag the
+//! correction. The correction removes the bias to first order in the noise variance; a
+//! bias linear in the noise sd is removed in part (about 40 %).
+//! The sigma is the bootstrap sd of the replicas.
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -25,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{
     Observation, ObservationError, ObservationKind, Observations, SamplingError, Traces,
 };
-use crate::observe::{incident_pulse_with, peak_parabolic, wave_speed, ContactObservation, Series};
+use crate::observe::{incident_pulse_with, peak_interior, wave_speed, ContactObservation, Series};
 use crate::setup::{Setup, SetupError};
 
 /// Settings of the reduction. Every field has a default.
@@ -64,6 +74,11 @@ pub struct ReduceSettings {
     pub time_floor_s: f64,
     /// Relative sigma floor of the wave speed. Default 0.001.
     pub speed_floor_rel: f64,
+    /// Remove the noise bias of every observable by the bootstrap (module docs).
+    /// Default false: the peak estimators average noise out ([`crate::observe`]), and on
+    /// the reference experiments the correction removed no bias left by them but added
+    /// scatter.
+    pub bias_correction: bool,
 }
 
 impl Default for ReduceSettings {
@@ -87,6 +102,7 @@ impl Default for ReduceSettings {
             displacement_floor_m: 1e-7,
             time_floor_s: 1e-6,
             speed_floor_rel: 0.001,
+            bias_correction: false,
         }
     }
 }
@@ -215,7 +231,7 @@ fn extract(u: &[Option<Vec<f64>>], t0: f64, dt: f64, g: &Geometry, floors: &[f64
         .iter()
         .map(|s| {
             s.as_ref()
-                .and_then(|s| peak_parabolic(Series { t0, dt, values: s }))
+                .and_then(|s| peak_interior(Series { t0, dt, values: s }))
         })
         .collect();
     let found: Vec<ContactObservation> = contacts
@@ -341,9 +357,9 @@ pub fn reduce(
         return Err(ReduceError::Empty("no pulse or peak found".into()));
     }
 
-    // Parametric bootstrap.
+    // Parametric bootstrap: every replica's value of every item.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
-    let mut sums = vec![(0.0f64, 0.0f64, 0usize); items.len()];
+    let mut replicas = vec![Vec::with_capacity(settings.bootstrap); items.len()];
     for _ in 0..settings.bootstrap {
         let perturbed: Vec<Option<Vec<f64>>> = u
             .iter()
@@ -359,7 +375,7 @@ pub fn reduce(
             })
             .collect();
         let e = extract(&perturbed, t0, dt, &g, &floors);
-        for (slot, &(kind, index, _)) in sums.iter_mut().zip(&items) {
+        for (slot, &(kind, index, _)) in replicas.iter_mut().zip(&items) {
             let v = match kind {
                 ObservationKind::ArrivalTime => e.contacts[index - 1].map(|c| c.arrival_time),
                 ObservationKind::PeakForce => e.contacts[index - 1].map(|c| c.peak_force),
@@ -368,28 +384,28 @@ pub fn reduce(
                 ObservationKind::WaveSpeed => e.speed,
             };
             if let Some(v) = v {
-                slot.0 += v;
-                slot.1 += v * v;
-                slot.2 += 1;
+                slot.push(v);
             }
         }
     }
+    // A correction needs most replicas to have found the observable.
+    let min_count = settings.bootstrap.div_ceil(2).max(2);
     let observations = items
         .iter()
-        .zip(&sums)
-        .map(|(&(kind, index, value), &(s, s2, m))| {
-            let boot = if m > 1 {
-                let mean = s / m as f64;
-                ((s2 / m as f64 - mean * mean).max(0.0) * m as f64 / (m - 1) as f64).sqrt()
-            } else {
-                0.0
-            };
+        .zip(&replicas)
+        .map(|(&(kind, index, value), r)| {
+            let boot = sample_sd(r);
             let floor = match kind {
                 ObservationKind::ArrivalTime => settings.arrival_floor_s,
                 ObservationKind::PeakForce => settings.force_floor_rel * value.abs(),
                 ObservationKind::PeakDisplacement => settings.displacement_floor_m,
                 ObservationKind::TimeToPeak => settings.time_floor_s,
                 ObservationKind::WaveSpeed => settings.speed_floor_rel * value.abs(),
+            };
+            let value = if settings.bias_correction && r.len() >= min_count {
+                2.0 * value - median(r)
+            } else {
+                value
             };
             Observation {
                 kind,
@@ -404,6 +420,27 @@ pub fn reduce(
         noise,
         merged,
     })
+}
+
+/// Sample standard deviation (0 with fewer than two values).
+fn sample_sd(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
+/// Median of a non-empty slice.
+fn median(v: &[f64]) -> f64 {
+    let mut w = v.to_vec();
+    w.sort_by(|a, b| a.total_cmp(b));
+    let n = w.len();
+    if n % 2 == 1 {
+        w[n / 2]
+    } else {
+        0.5 * (w[n / 2 - 1] + w[n / 2])
+    }
 }
 
 #[cfg(test)]
