@@ -9,6 +9,17 @@
 //! for data with outliers. A failed simulation is a rejected proposal
 //! ([`LogDensityError::Recoverable`]), counted and reported.
 //!
+//! **Noise scales.** When the sigmas of a kind of observation are not trusted (the
+//! bootstrap sees white noise only, not the systematic part of an edge extraction), a
+//! noise scale `s_k` per kind multiplies them and is sampled with its own prior:
+//! `[sample.noise_scale] peak_force_n = { distribution = "lognormal", median = 1.0,
+//! sigma = 0.5 }`. The likelihood of an observation of that kind becomes
+//! `N(f; o, (s_k sigma)^2)`, i.e. `-r^2 / (2 s_k^2) - ln s_k` with `r = (f - o) / sigma`
+//! (Gelman et al., *Bayesian Data Analysis*, 3rd ed., sec. 14.7, unknown variance
+//! scale); for Student-t the scale is `s_k sigma`. Each scale is a column
+//! `noise_scale.<kind>` after the study's parameters. The fit does not see them; the
+//! sampler starts them at the fit's `sqrt(chi^2_k / n_k)`.
+//!
 //! **Derived quantities** stored with every draw: the restitution coefficient e(alpha)
 //! of every calibrated alpha (`restitution.<target>`), then the posterior-predictive value
 //! of every observation (`predicted.<kind>.<index>`), which the report uses for its bands.
@@ -22,7 +33,7 @@ use std::time::Instant;
 
 use crate::calibrate::fit::run_fit;
 use crate::calibrate::study::Study;
-use crate::dataset::Observation;
+use crate::dataset::{Observation, ObservationKind};
 use crate::forward::ForwardModel;
 use crate::sample::diagnostics::{
     run_warnings, summarize, write_summary_file, DiagnosticThresholds, SummaryRow,
@@ -58,8 +69,22 @@ pub enum InitKind {
     Prior,
 }
 
+/// A noise scale of one kind of observation, sampled with its prior.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NoiseScale {
+    /// The kind whose sigmas it multiplies.
+    pub kind: ObservationKind,
+    /// Its prior (support within (0, inf)).
+    #[serde(serialize_with = "serialize_prior")]
+    pub prior: crate::prior::Prior,
+}
+
+fn serialize_prior<S: serde::Serializer>(p: &crate::prior::Prior, s: S) -> Result<S::Ok, S::Error> {
+    p.spec().serialize(s)
+}
+
 /// `[sample]` of a study: the run configuration plus likelihood and start.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct SampleSettings {
     /// Sampler run configuration (chains, walkers, warmup, steps, thin, seed, moves,
     /// checkpoint interval).
@@ -68,6 +93,8 @@ pub struct SampleSettings {
     pub likelihood: Likelihood,
     /// Start. Default `fit`.
     pub init: InitKind,
+    /// Noise scales per observation kind. Default none (the sigmas are trusted).
+    pub noise_scale: Vec<NoiseScale>,
 }
 
 /// A failed sampling run.
@@ -125,6 +152,35 @@ impl SampleSettings {
                 .map_err(|e: toml::de::Error| err(format!("init: {e}")))?,
             None => InitKind::default(),
         };
+        let mut noise_scale = Vec::new();
+        if let Some(v) = table.remove("noise_scale") {
+            let toml::Value::Table(t) = v else {
+                return Err(err(format!(
+                    "noise_scale = {v}: must be a table of observation kinds and priors"
+                )));
+            };
+            for (key, spec) in t {
+                let kind: ObservationKind = key.parse().map_err(|_| {
+                    err(format!(
+                        "noise_scale.{key}: unknown observation kind (one of {})",
+                        ObservationKind::ALL.map(|k| k.as_str()).join(", ")
+                    ))
+                })?;
+                let spec: crate::prior::PriorSpec = spec
+                    .try_into()
+                    .map_err(|e: toml::de::Error| err(format!("noise_scale.{key}: {e}")))?;
+                let prior = crate::prior::Prior::new(spec, None)
+                    .map_err(|e| err(format!("noise_scale.{key}: {e}")))?;
+                if prior.support().0 < 0.0 {
+                    return Err(err(format!(
+                        "noise_scale.{key}: the prior's support starts at {}; a noise scale \
+                         is positive (use lognormal or half_normal)",
+                        prior.support().0
+                    )));
+                }
+                noise_scale.push(NoiseScale { kind, prior });
+            }
+        }
         let run: RunConfig = toml::Value::Table(table)
             .try_into()
             .map_err(|e: toml::de::Error| err(e.to_string().trim_end().to_string()))?;
@@ -133,12 +189,13 @@ impl SampleSettings {
                 return Err(err(format!("likelihood.nu = {nu}: must be finite and > 0")));
             }
         }
-        run.validate(study.parameters.len())
+        run.validate(study.parameters.len() + noise_scale.len())
             .map_err(|e| err(e.to_string()))?;
         Ok(SampleSettings {
             run,
             likelihood,
             init,
+            noise_scale,
         })
     }
 }
@@ -153,6 +210,10 @@ pub struct Posterior {
     likelihood: Likelihood,
     law: crate::contact::ContactLaw,
     names: ColumnNames,
+    /// Study parameters (the first `n_model` coordinates go to the forward model).
+    n_model: usize,
+    /// Per observation: the index of its noise scale among the coordinates, if any.
+    scale_of: Vec<Option<usize>>,
 }
 
 impl Posterior {
@@ -194,7 +255,56 @@ impl Posterior {
                 clip_tensile: study.setup.spec().simulation.clip_tensile,
             },
             names: ColumnNames::new(study.targets(), derived),
+            n_model: study.parameters.len(),
+            scale_of: vec![None; study.observations.len()],
         })
+    }
+
+    /// Adds a noise-scale parameter per entry of `scales` (module docs), after the
+    /// study's parameters.
+    pub fn with_noise_scales(mut self, scales: &[NoiseScale]) -> Result<Self, PosteriorError> {
+        for s in scales {
+            let j = self.transforms.len();
+            self.transforms.push(Transform::for_prior(
+                &s.prior,
+                crate::transform::Scaling::Log,
+            )?);
+            self.priors.push(s.prior.clone());
+            self.names
+                .parameters
+                .push(format!("noise_scale.{}", s.kind.as_str()));
+            for (o, slot) in self.observations.iter().zip(self.scale_of.iter_mut()) {
+                if o.kind == s.kind {
+                    *slot = Some(j);
+                }
+            }
+        }
+        Ok(self)
+    }
+
+    /// Number of study parameters (the forward model's inputs); noise scales follow.
+    pub fn n_model(&self) -> usize {
+        self.n_model
+    }
+
+    /// `sqrt(chi^2 / n)` of the observations of `kind` at the model inputs `x` (the
+    /// maximum-likelihood noise scale); 1 when none or the simulation fails.
+    pub fn chi_scale(&self, x: &[f64], kind: ObservationKind) -> f64 {
+        let Ok(pred) = self.model.predict(&x[..self.n_model]) else {
+            return 1.0;
+        };
+        let (mut c2, mut n) = (0.0, 0usize);
+        for (o, &f) in self.observations.iter().zip(&pred) {
+            if o.kind == kind {
+                c2 += ((f - o.value) / o.sigma).powi(2);
+                n += 1;
+            }
+        }
+        if n == 0 || !(c2 > 0.0) {
+            1.0
+        } else {
+            (c2 / n as f64).sqrt()
+        }
     }
 
     /// Column names of the draws files.
@@ -251,14 +361,18 @@ impl LogDensity for Posterior {
         }
         let pred = self
             .model
-            .predict(&x)
+            .predict(&x[..self.n_model])
             .map_err(|e| LogDensityError::recoverable(e.to_string()))?;
-        for (o, &f) in self.observations.iter().zip(&pred) {
-            let r = (f - o.value) / o.sigma;
+        for ((o, &f), scale) in self.observations.iter().zip(&pred).zip(&self.scale_of) {
+            let s = scale.map_or(1.0, |j| x[j]);
+            let r = (f - o.value) / (o.sigma * s);
             lp += match self.likelihood {
                 Likelihood::Gaussian => -0.5 * r * r,
                 Likelihood::StudentT { nu } => -0.5 * (nu + 1.0) * (r * r / nu).ln_1p(),
             };
+            if scale.is_some() {
+                lp -= s.ln();
+            }
         }
         let mut blob: Vec<f64> = self
             .alphas
@@ -314,7 +428,8 @@ pub fn run_sample(
 ) -> Result<PosteriorReport, PosteriorError> {
     let t0 = Instant::now();
     let settings = SampleSettings::from_study(study)?;
-    let post = Posterior::new(study, settings.likelihood)?;
+    let post =
+        Posterior::new(study, settings.likelihood)?.with_noise_scales(&settings.noise_scale)?;
     std::fs::create_dir_all(dir).map_err(|source| crate::output::OutputError::Io {
         path: dir.to_path_buf(),
         source,
@@ -330,19 +445,26 @@ pub fn run_sample(
         let init = match settings.init {
             InitKind::Fit => {
                 let fit = run_fit(study)?;
-                let x: Vec<f64> = fit.parameters.iter().map(|p| p.estimate).collect();
-                let centre = post
-                    .internal(&x)
-                    .unwrap_or_else(|| post.internal(&study.starts()).unwrap_or_default());
-                let scale: Vec<f64> = fit
-                    .parameters
+                let mut x: Vec<f64> = fit.parameters.iter().map(|p| p.estimate).collect();
+                let mut sds: Vec<f64> = fit.parameters.iter().map(|p| p.sd).collect();
+                for s in &settings.noise_scale {
+                    let value = post.chi_scale(&x, s.kind);
+                    x.push(value);
+                    sds.push(0.1 * value);
+                }
+                let centre = post.internal(&x).unwrap_or_else(|| {
+                    let mut start = study.starts();
+                    start.extend(settings.noise_scale.iter().map(|s| s.prior.median()));
+                    post.internal(&start).unwrap_or_default()
+                });
+                let scale: Vec<f64> = sds
                     .iter()
                     .zip(post.transforms())
                     .zip(&centre)
-                    .map(|((p, t), &y)| {
+                    .map(|((&sd, t), &y)| {
                         let d = t.dx_dy(y).abs();
-                        let s = if p.sd > 0.0 && d > 0.0 {
-                            0.1 * p.sd / d
+                        let s = if sd > 0.0 && d > 0.0 {
+                            0.1 * sd / d
                         } else {
                             1e-3
                         };
@@ -355,8 +477,12 @@ pub fn run_sample(
                 }
             }
             InitKind::Prior => {
-                let priors: Vec<crate::prior::Prior> =
-                    study.parameters.iter().map(|p| p.prior.clone()).collect();
+                let priors: Vec<crate::prior::Prior> = study
+                    .parameters
+                    .iter()
+                    .map(|p| p.prior.clone())
+                    .chain(settings.noise_scale.iter().map(|s| s.prior.clone()))
+                    .collect();
                 let transforms = post.transforms().to_vec();
                 draw = move |rng: &mut crate::sample::SampleRng| {
                     priors
@@ -384,14 +510,19 @@ pub fn run_sample(
     let run = read_cmdstan_csv(&files)?;
     let thresholds = DiagnosticThresholds::default();
     let mut summary = summarize(&run.draws, &thresholds);
+    // Diagnostics warn about the sampled parameters and the restitution coefficients;
+    // a predicted observation that the data pin is not something to act on.
+    summary
+        .warnings
+        .retain(|w| w.quantity().is_none_or(|q| !q.starts_with("predicted.")));
     summary
         .warnings
         .extend(run_warnings(&report.chains, &thresholds));
     write_summary_file(&summary.rows, &dir.join("summary.csv"))?;
-    let np = study.parameters.len();
+    let parameter_names = post.names().parameters.clone();
+    let np = parameter_names.len();
     let names = run.draws.names().to_vec();
-    let cols: Vec<Vec<f64>> = study
-        .targets()
+    let cols: Vec<Vec<f64>> = parameter_names
         .iter()
         .map(|t| {
             let c = names.iter().position(|n| n == t).unwrap_or(0);
@@ -423,7 +554,7 @@ pub fn run_sample(
     let min_ess = summary
         .rows
         .iter()
-        .filter(|r| study.targets().contains(&r.name))
+        .filter(|r| parameter_names.contains(&r.name))
         .map(|r| r.ess_bulk)
         .fold(f64::INFINITY, f64::min);
     let out = PosteriorReport {

@@ -336,6 +336,17 @@ pub enum DiagnosticWarning {
 }
 
 impl DiagnosticWarning {
+    /// The quantity a per-quantity warning is about (`None` for per-ensemble ones).
+    pub fn quantity(&self) -> Option<&str> {
+        match self {
+            Self::HighRhat { quantity, .. }
+            | Self::LowEss { quantity, .. }
+            | Self::RunTooShort { quantity, .. }
+            | Self::Undefined { quantity, .. } => Some(quantity),
+            Self::AcceptanceOutOfRange { .. } | Self::FrequentFailures { .. } => None,
+        }
+    }
+
     /// What is wrong.
     pub fn message(&self) -> String {
         match self {
