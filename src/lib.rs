@@ -62,6 +62,7 @@ pub mod output;
 pub mod posterior;
 pub mod prior;
 pub mod reduce;
+pub mod report;
 pub mod restitution;
 pub mod sample;
 pub mod setup;

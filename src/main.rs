@@ -104,6 +104,41 @@ enum Command {
         #[arg(long)]
         resume: bool,
     },
+    /// Run a study end to end: fit + posterior + report into REPORTS/<name>/ (raw sampler
+    /// outputs in RUNS/<name>/), or the impurity-size sweep for a file with [sweep].
+    Study {
+        /// The study file (TOML).
+        study: PathBuf,
+        /// Folder of the reports.
+        #[arg(long, default_value = "reports")]
+        reports: PathBuf,
+        /// Folder of the raw outputs (draws, checkpoints, fit residuals).
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
+        /// Shortened sampler and sweep (for tests; the numbers are not for reading).
+        #[arg(long)]
+        quick: bool,
+    },
+    /// Re-render DIR/report.md and its figures from the saved results in DIR.
+    Report {
+        /// A report folder written by `beadfit study`.
+        dir: PathBuf,
+    },
+    /// Run every study in STUDIES (*.toml) and write REPORTS/index.md.
+    Reproduce {
+        /// Folder of the study files.
+        #[arg(long, default_value = "studies")]
+        studies: PathBuf,
+        /// Folder of the reports.
+        #[arg(long, default_value = "reports")]
+        reports: PathBuf,
+        /// Folder of the raw outputs.
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
+        /// Shortened sampler and sweep (for tests; the numbers are not for reading).
+        #[arg(long)]
+        quick: bool,
+    },
     /// Impurity-size sweep (paper Fig. 11): breather displacement, localized energy and
     /// lifetime for each impurity material and radius; writes DIR/sweep.csv, sweep.json
     /// and SVG figures.
@@ -338,6 +373,61 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
     Ok(())
 }
 
+fn study(study: PathBuf, reports: PathBuf, runs: PathBuf, quick: bool) -> Result<()> {
+    let options = beadfit::report::StudyOptions {
+        reports,
+        runs,
+        quick,
+    };
+    let start = std::time::Instant::now();
+    let mut last = 0u64;
+    let mut progress = |p: &beadfit::sample::Progress| {
+        if p.iteration * 10 / p.total_iterations.max(1) > last * 10 / p.total_iterations.max(1) {
+            eprintln!(
+                "sample: iteration {}/{} ({:.0} s)",
+                p.iteration,
+                p.total_iterations,
+                start.elapsed().as_secs_f64()
+            );
+        }
+        last = p.iteration;
+        std::ops::ControlFlow::Continue(())
+    };
+    let o = beadfit::report::run_study(&study, &options, &mut progress)
+        .with_context(|| format!("study {}", study.display()))?;
+    println!(
+        "wrote {}/report.md in {:.1} s: {}",
+        o.report_dir.display(),
+        o.wall_time_s,
+        o.headline
+    );
+    Ok(())
+}
+
+fn report(dir: PathBuf) -> Result<()> {
+    let headline =
+        beadfit::report::render_dir(&dir).with_context(|| format!("report {}", dir.display()))?;
+    println!("wrote {}/report.md: {headline}", dir.display());
+    Ok(())
+}
+
+fn reproduce(studies: PathBuf, reports: PathBuf, runs: PathBuf, quick: bool) -> Result<()> {
+    let options = beadfit::report::StudyOptions {
+        reports,
+        runs,
+        quick,
+    };
+    let s = beadfit::report::reproduce(&studies, &options, &mut |line| eprintln!("{line}"))
+        .with_context(|| format!("reproduce {}", studies.display()))?;
+    println!(
+        "wrote {} ({} studies) in {:.1} s",
+        s.index.display(),
+        s.studies.len(),
+        s.wall_time_s
+    );
+    Ok(())
+}
+
 fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
     use std::io::IsTerminal;
     let study = beadfit::calibrate::study::Study::from_path(&study)?;
@@ -524,6 +614,19 @@ fn main() -> ExitCode {
         Command::Bench { setups, runs, json } => bench(setups, runs, json),
         Command::Fit { study, out } => fit(study, out),
         Command::Sample { study, out, resume } => sample(study, out, resume),
+        Command::Study {
+            study: file,
+            reports,
+            runs,
+            quick,
+        } => study(file, reports, runs, quick),
+        Command::Report { dir } => report(dir),
+        Command::Reproduce {
+            studies,
+            reports,
+            runs,
+            quick,
+        } => reproduce(studies, reports, runs, quick),
         Command::Synth {
             setup,
             out,

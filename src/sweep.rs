@@ -468,7 +468,7 @@ fn lifetime_window(s: Series, fraction: f64) -> (Lifetime, usize) {
 }
 
 /// The summary of one sweep point: one row of `sweep.csv` and `sweep.json`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SweepRow {
     /// Impurity material.
     pub material: String,

@@ -239,6 +239,24 @@ pub struct StudySpec {
     /// MCMC settings, read by the sampler.
     #[serde(default)]
     pub sample: toml::Table,
+    /// What the report shows beside the posterior (`beadfit study`).
+    #[serde(default)]
+    pub report: ReportTable,
+}
+
+/// `[report]` of a study: inputs of the report that the calibration itself does not
+/// need. Paths are relative to the study file; every key is optional.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReportTable {
+    /// Measured displacement traces (traces.csv) for the waterfall figures.
+    pub traces: Option<PathBuf>,
+    /// Truth of a virtual experiment (truth.json of `beadfit synth`).
+    pub truth: Option<PathBuf>,
+    /// The paper's numbers (data/published/exp_mech_2014.csv).
+    pub published: Option<PathBuf>,
+    /// The paper's configuration name in that file (e.g. `ptfe_chain`).
+    pub configuration: Option<String>,
 }
 
 /// One checked parameter.

@@ -1,0 +1,134 @@
+//! Studies end to end (issue: the paper end to end): `beadfit reproduce --quick` through
+//! the real binary, and `beadfit report` re-rendering from saved results.
+
+use std::path::Path;
+use std::process::Command;
+
+fn beadfit() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_beadfit"))
+}
+
+/// Image links `![..](file)` of a report.
+fn linked_figures(md: &str) -> Vec<String> {
+    md.split("](")
+        .skip(1)
+        .filter_map(|s| s.split(')').next())
+        .filter(|s| s.ends_with(".svg"))
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn quick_reproduce_writes_every_report_with_its_figures_and_report_rerenders_them() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let tmp = tempfile::tempdir().unwrap();
+    let reports = tmp.path().join("reports");
+    let out = beadfit()
+        .current_dir(root)
+        .args(["reproduce", "--quick", "--reports"])
+        .arg(&reports)
+        .arg("--runs")
+        .arg(tmp.path().join("runs"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let index = std::fs::read_to_string(reports.join("index.md")).unwrap();
+    for name in [
+        "impurity_size_sweep",
+        "ptfe_chain",
+        "steel_chain",
+        "steel_ptfe_impurity",
+    ] {
+        assert!(
+            index.contains(&format!("[{name}]({name}/report.md)")),
+            "{index}"
+        );
+        let dir = reports.join(name);
+        let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+        assert!(md.contains("Quick run"), "{name}: quick runs say so");
+        let figs = linked_figures(&md);
+        assert!(figs.len() >= 3, "{name}: {figs:?}");
+        for f in &figs {
+            let svg = std::fs::read_to_string(dir.join(f)).unwrap();
+            assert!(
+                svg.starts_with("<svg") && svg.contains("</svg>"),
+                "{name}/{f}"
+            );
+        }
+    }
+    // The calibration reports carry the paper table and the truth column.
+    let ptfe = std::fs::read_to_string(reports.join("ptfe_chain/report.md")).unwrap();
+    assert!(
+        ptfe.contains("| youngs_modulus_fitted | ptfe | 8.5640e8 Pa"),
+        "{ptfe}"
+    );
+    assert!(ptfe.contains("| alpha | ptfe-ptfe | 0.3 "), "{ptfe}");
+    for f in [
+        "waterfall_displacement",
+        "waterfall_velocity",
+        "waterfall_force",
+        "arrival_time_s",
+        "peak_force_n",
+        "corner",
+        "traces",
+    ] {
+        assert!(ptfe.contains(&format!("figures/{f}.svg")), "{f}");
+    }
+    let imp = std::fs::read_to_string(reports.join("steel_ptfe_impurity/report.md")).unwrap();
+    assert!(imp.contains("figures/impurity_energy.svg"));
+    assert!(
+        imp.contains("| localized_energy | steel_ptfe_impurity |"),
+        "{imp}"
+    );
+
+    // `beadfit report` re-renders the same report from results.json alone.
+    let dir = reports.join("ptfe_chain");
+    let before = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    let corner_before = std::fs::read_to_string(dir.join("figures/corner.svg")).unwrap();
+    std::fs::remove_file(dir.join("report.md")).unwrap();
+    std::fs::remove_dir_all(dir.join("figures")).unwrap();
+    let out = beadfit()
+        .current_dir(root)
+        .arg("report")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("report.md")).unwrap(),
+        before
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("figures/corner.svg")).unwrap(),
+        corner_before
+    );
+}
+
+#[test]
+fn a_report_folder_without_results_is_refused_with_its_path() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = beadfit().arg("report").arg(tmp.path()).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("results.json"), "{err}");
+}
+
+#[test]
+fn the_template_study_parses() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let s = beadfit::calibrate::study::Study::from_path(
+        root.join("studies/templates/new_material.toml"),
+    )
+    .unwrap();
+    assert_eq!(s.parameters.len(), 3);
+    let settings = beadfit::posterior::SampleSettings::from_study(&s).unwrap();
+    assert_eq!(settings.noise_scale.len(), 2);
+}
