@@ -186,13 +186,10 @@ impl ForwardModel {
         let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
             .map(|k| {
                 let mut f = rec.force_series(k);
-                let ratio = if std::env::var("NOANOM").is_ok() {
-                    1.0
-                } else {
-                    self.nominal_hertz
-                        .get(k)
-                        .map_or(1.0, |a| a / chain.hertz[k])
-                };
+                let ratio = self
+                    .nominal_hertz
+                    .get(k)
+                    .map_or(1.0, |a| a / chain.hertz[k]);
                 if ratio != 1.0 {
                     f.iter_mut().for_each(|x| *x *= ratio);
                 }
