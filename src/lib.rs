@@ -64,6 +64,7 @@ pub mod prior;
 pub mod reduce;
 pub mod restitution;
 pub mod sample;
+pub mod sbc;
 pub mod setup;
 pub mod simulate;
 pub mod smooth;

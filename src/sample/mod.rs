@@ -20,6 +20,7 @@
 //! * **Storage** — [`MemoryStorage`] and [`CmdStanCsv`] (CmdStan-layout CSV, `*.partial`
 //!   until finalized, resumable); draws are step-major, then walker.
 //! * **Checkpoints** — [`Sampler::from_checkpoint`] continues a run bit for bit.
+//! * **Calibration check** — [`sbc`]: simulation-based calibration (Talts et al. 2018).
 //! * **Diagnostics** — [`diagnostics`]: emcee's integrated autocorrelation time,
 //!   rank-normalized split R-hat and bulk/tail ESS (Vehtari et al. 2021) with the independent
 //!   ensembles as chains, quantiles, HDI, warnings as data and `summary.csv`.
@@ -52,6 +53,7 @@ pub mod driver;
 pub mod ensemble;
 pub mod error;
 mod moves;
+pub mod sbc;
 pub mod storage;
 
 #[cfg(test)]

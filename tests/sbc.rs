@@ -1,0 +1,72 @@
+//! Simulation-based calibration (Talts et al. 2018, arXiv:1804.06788) of the posterior
+//! sampler on a cheap granular chain. Slow (minutes): run with
+//! `cargo test --release --test sbc -- --ignored --nocapture`.
+//! `SBC_REPLICATIONS` overrides the number of replications (default 100).
+
+mod common;
+use common::write_case;
+
+use beadfit::sample::sbc::{run_sbc, SbcSettings};
+use beadfit::sample::RunConfig;
+use beadfit::sbc::StudyModel;
+
+/// 10 chrome-steel beads (striker included) against the wall, 0.25 ms.
+fn ten_bead_setup() -> String {
+    common::reference_text("steel_chain")
+        .replace("beads = 47", "beads = 10")
+        .replace("duration = 2.0e-3", "duration = 2.5e-4")
+        .replace("[simulation]", "[simulation]\nrtol = 1e-8\natol = 1e-8")
+}
+
+/// Proper priors on E and alpha; the data inform both well inside them.
+const PARAMS: &str = r#"
+[[parameter]]
+target = "material.chrome_steel.youngs_modulus"
+bounds = [1.0e11, 4.0e11]
+prior = { distribution = "lognormal", median = 2.0e11, sigma = 0.1 }
+[[parameter]]
+target = "damping.chrome_steel.chrome_steel.alpha"
+bounds = [0.0, 0.05]
+prior = { distribution = "uniform" }
+"#;
+
+#[test]
+#[ignore = "slow: SBC with 100 replications of an ensemble run on a 10-bead chain"]
+fn sbc_of_e_and_alpha_on_a_ten_bead_chain_gives_uniform_ranks() {
+    let t0 = std::time::Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    // Arrival times (1 us) and peak forces (1 %) of every contact, wall included.
+    let contacts: Vec<usize> = (1..=10).collect();
+    let study = write_case(
+        dir.path(),
+        &ten_bead_setup(),
+        &contacts,
+        &[],
+        PARAMS,
+        "[sample]\ninit = \"fit\"",
+    );
+    let model = StudyModel::new(&study).unwrap();
+    let replications = std::env::var("SBC_REPLICATIONS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(100);
+    let settings = SbcSettings {
+        replications,
+        seed: 2018,
+        draws: 99,
+        bins: 10,
+        run: RunConfig {
+            chains: 4,
+            walkers: Some(8),
+            warmup: 100,
+            steps: 150,
+            ..RunConfig::default()
+        },
+    };
+    let res = run_sbc(&model, &settings).unwrap();
+    println!("{}", res.report());
+    println!("wall time: {:.0} s", t0.elapsed().as_secs_f64());
+    for (name, h) in res.names.iter().zip(&res.histograms) {
+        assert!(h.p_value > 0.01, "{name}: p = {}", h.p_value);
+    }
+}
