@@ -10,11 +10,11 @@ use beadfit::sample::sbc::{run_sbc, SbcSettings};
 use beadfit::sample::RunConfig;
 use beadfit::sbc::StudyModel;
 
-/// 10 chrome-steel beads (striker included) against the wall, 0.25 ms.
+/// 10 chrome-steel beads (striker included) against the wall, 0.4 ms (the incident pulse reaches the wall).
 fn ten_bead_setup() -> String {
     common::reference_text("steel_chain")
         .replace("beads = 47", "beads = 10")
-        .replace("duration = 2.0e-3", "duration = 2.5e-4")
+        .replace("duration = 2.0e-3", "duration = 4.0e-4")
         .replace("[simulation]", "[simulation]\nrtol = 1e-8\natol = 1e-8")
 }
 
