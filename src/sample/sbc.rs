@@ -48,6 +48,9 @@ use super::error::SampleError;
 use super::storage::{ColumnNames, MemoryStorage};
 use super::{SampleRng, Sampler};
 
+/// A draw of a starting point from an ensemble's RNG (see [`Start::Draw`]).
+pub type StartDraw = Box<dyn Fn(&mut SampleRng) -> Vec<f64> + Send + Sync>;
+
 /// How the ensembles of one replication start (in the density's unconstrained space).
 pub enum Start {
     /// A Gaussian ball `center + scale ⊙ N(0, I)` (e.g. around a least-squares fit).
@@ -58,7 +61,7 @@ pub enum Start {
         scale: Vec<f64>,
     },
     /// A caller's draw (e.g. from the prior), called with each ensemble's RNG.
-    Draw(Box<dyn Fn(&mut SampleRng) -> Vec<f64> + Send + Sync>),
+    Draw(StartDraw),
 }
 
 /// One SBC replication: the parameter values drawn from the prior and the posterior of the
