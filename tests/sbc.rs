@@ -1,7 +1,9 @@
 //! Simulation-based calibration (Talts et al. 2018, arXiv:1804.06788) of the posterior
 //! sampler on a cheap granular chain. Slow (minutes): run with
 //! `cargo test --release --test sbc -- --ignored --nocapture`.
-//! `SBC_REPLICATIONS` overrides the number of replications (default 100).
+//! `SBC_REPLICATIONS` overrides the number of replications (default 100); with `SBC_OUT`
+//! set, the full result (every replication's truth, ranks, tau, acceptance) is written there
+//! as JSON.
 
 mod common;
 use common::write_case;
@@ -66,6 +68,9 @@ fn sbc_of_e_and_alpha_on_a_ten_bead_chain_gives_uniform_ranks() {
     let res = run_sbc(&model, &settings).unwrap();
     println!("{}", res.report());
     println!("wall time: {:.0} s", t0.elapsed().as_secs_f64());
+    if let Ok(path) = std::env::var("SBC_OUT") {
+        std::fs::write(&path, serde_json::to_string_pretty(&res).unwrap()).unwrap();
+    }
     for (name, h) in res.names.iter().zip(&res.histograms) {
         assert!(h.p_value > 0.01, "{name}: p = {}", h.p_value);
     }

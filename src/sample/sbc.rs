@@ -12,7 +12,8 @@
 //!
 //! **Thinning** (Talts et al. 2018, Sec. 5.1). Theorem 1 needs *independent* posterior draws;
 //! autocorrelated draws give spiky histograms that fail the test even for a correct sampler.
-//! Like their Algorithm 2, [`run_sbc`] runs each replication's ensembles, estimates the
+//! In the spirit of their Algorithm 2 (thin to about independent draws before ranking),
+//! [`run_sbc`] runs each replication's ensembles, estimates the
 //! integrated autocorrelation time `tau` of every parameter (emcee's estimator,
 //! [`integrated_time`]) and keeps only stored steps spaced `ceil(tau)` apart, counted back
 //! from the last. At one step the walkers of an ensemble at stationarity are independent
