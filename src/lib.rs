@@ -65,6 +65,7 @@ pub mod reduce;
 pub mod report;
 pub mod restitution;
 pub mod sample;
+pub mod sbc;
 pub mod setup;
 pub mod simulate;
 pub mod smooth;
