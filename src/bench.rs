@@ -1,18 +1,45 @@
 //! Benchmarks of the forward model (`beadfit bench`): time per run at a stated accuracy.
 //!
-//! Each case simulates a reference setup to a fixed end time and extracts the incident
+//! Each case simulates a setup to a fixed end time, sampled like the camera samples it
+//! (the forward model's sampling, [`crate::forward::Sampling`]), and extracts the incident
 //! pulses' arrival times and peak forces; the accuracy is measured against a converged
-//! reference (DOP853 at rtol = atol = 1e-13) and printed beside the time. Times are
-//! medians over repeated runs (the machines are shared and noisy).
+//! reference (DOP853 at rtol = atol = 1e-13, sampled the same way) and printed beside the
+//! time. Times are medians over repeated runs (the machines are shared and noisy).
+//!
+//! The suite ([`suite`]):
+//! - `steel_reference`, `ptfe_reference`, `impurity_reference`: the reference setups of
+//!   `data/setups` with the forward model's default settings, to the end of the incident
+//!   wave (steel 1.2 ms, PTFE 9 ms as in the PTFE study, impurity 2 ms);
+//! - `steel_reference/<method>`: other integrator configurations on the steel case;
+//! - `steel_chain_<N>` for N = 47, 200, 1000, 10000: the steel setup with more beads over
+//!   the 47-bead crossing time (1.2 ms), the cost growth with N;
+//! - `ptfe_study/log_density`: log-density evaluations of the PTFE study's posterior
+//!   ([`crate::posterior::Posterior`]) at its starting point.
+//!
+//! Effective samples per second of the PTFE posterior are not measured here: they need a
+//! full sampler run (`Sampler` with `ensemble` moves, then `diagnostics` ESS over the
+//! draws divided by the wall time), which is a study, not a micro-benchmark.
 
 use serde::Serialize;
+use std::path::Path;
 use std::time::Instant;
 
 use crate::chain::Chain;
+use crate::forward::{forward_settings, Sampling};
 use crate::integrate::IntegratorKind;
 use crate::observe::{contact_observations, ContactObservation, ObservableSettings};
-use crate::setup::Setup;
+use crate::setup::{Setup, SetupError};
 use crate::simulate::{simulate_forces, SimulationError, SimulationSettings};
+
+/// End time of the steel cases: the incident wave reaches the wall of a 47-bead chain.
+pub const STEEL_DURATION: f64 = 1.2e-3;
+/// End time of the PTFE case: the PTFE study's duration (incident wave at the wall near
+/// 7.6 ms and past it).
+pub const PTFE_DURATION: f64 = 9.0e-3;
+/// End time of the impurity case (the setup's duration).
+pub const IMPURITY_DURATION: f64 = 2.0e-3;
+/// Chain lengths of the cost-growth cases.
+pub const SCALING_BEADS: [usize; 4] = [47, 200, 1000, 10_000];
 
 /// One benchmark result.
 #[derive(Debug, Clone, Serialize)]
@@ -27,12 +54,32 @@ pub struct BenchCase {
     pub median_s_per_run: f64,
     /// Runs timed.
     pub runs: usize,
-    /// Right-hand-side evaluations per run.
-    pub rhs_evaluations: u64,
-    /// Largest arrival-time error against the converged reference, s.
-    pub arrival_error_s: f64,
+    /// Right-hand-side evaluations per run (None for log-density cases).
+    pub rhs_evaluations: Option<u64>,
+    /// Largest arrival-time error against the converged reference, s (None where no
+    /// reference applies).
+    pub arrival_error_s: Option<f64>,
     /// Largest relative peak-force error against the converged reference.
-    pub peak_force_rel_error: f64,
+    pub peak_force_rel_error: Option<f64>,
+}
+
+/// A benchmark that could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// A setup could not be read or built.
+    #[error("{0}")]
+    Setup(#[from] SetupError),
+    /// A simulation failed.
+    #[error("{0}")]
+    Simulation(#[from] SimulationError),
+    /// The study could not be read or its posterior built.
+    #[error("study {path}: {message}")]
+    Study {
+        /// The study file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 /// Observables of one run.
@@ -68,32 +115,40 @@ pub fn observation_errors(
     (dt, df)
 }
 
-/// Times `settings` on `setup` (end time `duration`) against a converged reference.
+/// Median of a non-empty list of times.
+fn median(mut times: Vec<f64>) -> f64 {
+    times.sort_by(|a, b| a.total_cmp(b));
+    times[times.len() / 2]
+}
+
+/// The converged reference configuration: DOP853 at rtol = atol = 1e-13, sampled like
+/// `settings`.
+pub fn reference_settings(settings: &SimulationSettings) -> SimulationSettings {
+    SimulationSettings {
+        integrator: IntegratorKind::Dop853,
+        rtol: 1e-13,
+        atol: 1e-13,
+        max_step: None,
+        ..*settings
+    }
+}
+
+/// Times `method` (a name and settings; its duration is replaced by `duration`) on
+/// `setup` against the converged reference.
 pub fn bench_case(
     name: &str,
     setup: &Setup,
     duration: f64,
     method: (&str, SimulationSettings),
     runs: usize,
-) -> Result<BenchCase, SimulationError> {
-    let chain = setup.build_chain().map_err(|e| {
-        SimulationError::Integrate(crate::integrate::IntegrateError::InvalidRequest(
-            e.to_string(),
-        ))
-    })?;
+) -> Result<BenchCase, BenchError> {
+    let chain = setup.build_chain()?;
     let obs_settings = setup.spec().observables;
-    let reference = SimulationSettings {
-        duration,
-        integrator: IntegratorKind::Dop853,
-        rtol: 1e-13,
-        atol: 1e-13,
-        ..setup.spec().simulation
-    };
-    let (ref_obs, _) = run_observables(&chain, &reference, &obs_settings)?;
     let settings = SimulationSettings {
         duration,
         ..method.1
     };
+    let (ref_obs, _) = run_observables(&chain, &reference_settings(&settings), &obs_settings)?;
     let mut times = Vec::with_capacity(runs);
     let mut last = None;
     for _ in 0..runs.max(1) {
@@ -104,25 +159,48 @@ pub fn bench_case(
     }
     let (obs, evals) = last.unwrap_or_default();
     let (dt, df) = observation_errors(&obs, &ref_obs);
-    times.sort_by(|a, b| a.total_cmp(b));
     Ok(BenchCase {
         name: name.to_string(),
         beads: chain.len(),
-        method: method.0.to_string(),
-        median_s_per_run: times[times.len() / 2],
+        method: method_label(&settings),
         runs: times.len(),
-        rhs_evaluations: evals,
-        arrival_error_s: dt,
-        peak_force_rel_error: df,
+        median_s_per_run: median(times),
+        rhs_evaluations: Some(evals),
+        arrival_error_s: Some(dt),
+        peak_force_rel_error: Some(df),
     })
 }
 
-/// The integrator configurations compared by `beadfit bench`.
+/// A short description of an integrator configuration.
+pub fn method_label(s: &SimulationSettings) -> String {
+    let sampling = format!("out {:.3} us", s.output_interval * 1e6);
+    match s.integrator {
+        IntegratorKind::Verlet => format!("verlet h={:e} s, {sampling}", s.verlet_step),
+        k => format!(
+            "{} rtol={:e} atol={:e}, {sampling}",
+            match k {
+                IntegratorKind::Dop853 => "dop853",
+                IntegratorKind::Dopri5 => "dopri5",
+                IntegratorKind::Verlet => "verlet",
+            },
+            s.rtol,
+            s.atol
+        ),
+    }
+}
+
+/// The forward model's default configuration for `setup` (the one `steel_reference`
+/// times): the setup's settings sampled at the paper's frame rate.
+pub fn default_configuration(setup: &Setup) -> SimulationSettings {
+    forward_settings(&setup.spec().simulation, &Sampling::default())
+}
+
+/// Other configurations compared on the steel reference (name suffix, settings).
 pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
     let mut v = Vec::new();
     for tol in [1e-6, 1e-8, 1e-10] {
         v.push((
-            format!("dop853 tol={tol:e}"),
+            format!("dop853_{tol:e}"),
             SimulationSettings {
                 integrator: IntegratorKind::Dop853,
                 rtol: tol,
@@ -132,7 +210,7 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
         ));
     }
     v.push((
-        "dopri5 tol=1e-8".into(),
+        "dopri5_1e-8".into(),
         SimulationSettings {
             integrator: IntegratorKind::Dopri5,
             rtol: 1e-8,
@@ -140,9 +218,9 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
             ..*base
         },
     ));
-    for h in [1e-7, 2e-8] {
+    for (label, h) in [("0.1us", 1e-7), ("0.02us", 2e-8)] {
         v.push((
-            format!("verlet h={h:e}"),
+            format!("verlet_{label}"),
             SimulationSettings {
                 integrator: IntegratorKind::Verlet,
                 verlet_step: h,
@@ -150,5 +228,132 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
             },
         ));
     }
+    v.push((
+        "default_out_1us".into(),
+        SimulationSettings {
+            output_interval: 1e-6,
+            ..*base
+        },
+    ));
     v
+}
+
+/// Which parts of the suite to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SuiteSelection {
+    /// The alternative integrator configurations on the steel case.
+    pub methods: bool,
+    /// The cost-growth cases (up to 10,000 beads).
+    pub scaling: bool,
+    /// The PTFE study's log density.
+    pub log_density: bool,
+}
+
+impl Default for SuiteSelection {
+    fn default() -> Self {
+        SuiteSelection {
+            methods: true,
+            scaling: true,
+            log_density: true,
+        }
+    }
+}
+
+/// Runs the benchmark suite on the setups of `setups` (a folder holding
+/// `steel_chain.toml`, `ptfe_chain.toml` and `steel_ptfe_impurity.toml`) and the study
+/// file `study`; `report` sees each case as it finishes.
+pub fn suite(
+    setups: &Path,
+    study: &Path,
+    runs: usize,
+    select: SuiteSelection,
+    report: &mut dyn FnMut(&BenchCase),
+) -> Result<Vec<BenchCase>, BenchError> {
+    let mut cases = Vec::new();
+    let mut push = |c: BenchCase, cases: &mut Vec<BenchCase>| {
+        report(&c);
+        cases.push(c);
+    };
+    let steel = Setup::from_path(setups.join("steel_chain.toml"))?;
+    let base = default_configuration(&steel);
+    push(
+        bench_case("steel_reference", &steel, STEEL_DURATION, ("", base), runs)?,
+        &mut cases,
+    );
+    for (file, name, duration) in [
+        ("ptfe_chain.toml", "ptfe_reference", PTFE_DURATION),
+        (
+            "steel_ptfe_impurity.toml",
+            "impurity_reference",
+            IMPURITY_DURATION,
+        ),
+    ] {
+        let s = Setup::from_path(setups.join(file))?;
+        let c = bench_case(name, &s, duration, ("", default_configuration(&s)), runs)?;
+        push(c, &mut cases);
+    }
+    if select.methods {
+        for (suffix, settings) in methods(&base) {
+            let name = format!("steel_reference/{suffix}");
+            let c = bench_case(&name, &steel, STEEL_DURATION, (&suffix, settings), runs)?;
+            push(c, &mut cases);
+        }
+    }
+    if select.scaling {
+        for n in SCALING_BEADS {
+            let mut spec = steel.spec().clone();
+            spec.chain.beads = n;
+            let s = Setup::from_spec(spec, steel.path())?;
+            let c = bench_case(
+                &format!("steel_chain_{n}"),
+                &s,
+                STEEL_DURATION,
+                ("", default_configuration(&s)),
+                runs,
+            )?;
+            push(c, &mut cases);
+        }
+    }
+    if select.log_density {
+        push(log_density_case(study, runs)?, &mut cases);
+    }
+    Ok(cases)
+}
+
+/// Times log-density evaluations of a study's posterior at the study's starting point.
+pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, BenchError> {
+    use crate::sample::LogDensity;
+    let err = |message: String| BenchError::Study {
+        path: study_path.display().to_string(),
+        message,
+    };
+    let study =
+        crate::calibrate::study::Study::from_path(study_path).map_err(|e| err(e.to_string()))?;
+    let settings =
+        crate::posterior::SampleSettings::from_study(&study).map_err(|e| err(e.to_string()))?;
+    let post = crate::posterior::Posterior::new(&study, settings.likelihood)
+        .map_err(|e| err(e.to_string()))?;
+    let y = post
+        .internal(&study.starts())
+        .ok_or_else(|| err("the starting point is outside the prior's support".into()))?;
+    let mut times = Vec::with_capacity(runs);
+    for _ in 0..runs.max(1) {
+        let start = Instant::now();
+        let e = post.log_density(&y).map_err(|e| err(e.to_string()))?;
+        times.push(start.elapsed().as_secs_f64());
+        std::hint::black_box(e);
+    }
+    Ok(BenchCase {
+        name: format!(
+            "{}_study/log_density",
+            study.name().trim_end_matches("_chain")
+        ),
+        beads: study.setup.n_beads(),
+        method: "forward model defaults".into(),
+        runs: times.len(),
+        median_s_per_run: median(times),
+        rhs_evaluations: None,
+        arrival_error_s: None,
+        peak_force_rel_error: None,
+    })
 }

@@ -34,6 +34,16 @@ impl Default for Sampling {
     }
 }
 
+/// The simulation settings of a prediction: `setup`'s settings, sampled at the camera's
+/// frame interval (the simulated observables are computed from the motion sampled as the
+/// camera samples it).
+pub fn forward_settings(setup: &SimulationSettings, sampling: &Sampling) -> SimulationSettings {
+    SimulationSettings {
+        output_interval: 1.0 / sampling.frame_rate,
+        ..*setup
+    }
+}
+
 /// Why a prediction could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ForwardError {
@@ -158,10 +168,7 @@ impl ForwardModel {
     /// The simulation settings used for predictions: the setup's, sampled at the frame
     /// interval.
     pub fn simulation_settings(&self, setup: &Setup) -> SimulationSettings {
-        SimulationSettings {
-            output_interval: 1.0 / self.sampling.frame_rate,
-            ..setup.spec().simulation
-        }
+        forward_settings(&setup.spec().simulation, &self.sampling)
     }
 
     /// Simulates `setup` and computes every observable the camera could give.

@@ -125,9 +125,16 @@ enum Command {
         /// Folder of reference setups.
         #[arg(long, default_value = "data/setups")]
         setups: PathBuf,
+        /// Study whose posterior's log density is timed.
+        #[arg(long, default_value = "studies/ptfe_chain.toml")]
+        study: PathBuf,
         /// Timed runs per case (the median is reported).
         #[arg(long, default_value_t = 21)]
         runs: usize,
+        /// Only the reference setups and the log density (no method comparison, no
+        /// cost-growth cases).
+        #[arg(long)]
+        quick: bool,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -462,32 +469,45 @@ fn sweep(
     Ok(())
 }
 
-fn bench(setups: PathBuf, runs: usize, json: bool) -> Result<()> {
-    let setup = beadfit::setup::Setup::from_path(setups.join("steel_chain.toml"))?;
-    let base = setup.spec().simulation;
-    let mut cases = Vec::new();
-    for (name, settings) in beadfit::bench::methods(&base) {
-        let case =
-            beadfit::bench::bench_case("steel_reference", &setup, 1.2e-3, (&name, settings), runs)
-                .with_context(|| format!("benchmark {name}"))?;
+fn bench(setups: PathBuf, study: PathBuf, runs: usize, quick: bool, json: bool) -> Result<()> {
+    let select = beadfit::bench::SuiteSelection {
+        methods: !quick,
+        scaling: !quick,
+        log_density: true,
+    };
+    if !json {
+        println!(
+            "{:<34} {:>5}  {:>11}  {:>8}  {:>11}  {:>10}  method",
+            "case", "beads", "ms/run", "rhs", "arrival err", "peak err"
+        );
+    }
+    let opt =
+        |x: Option<f64>, scale: f64| x.map_or("-".to_string(), |v| format!("{:.2e}", v * scale));
+    let cases = beadfit::bench::suite(&setups, &study, runs, select, &mut |c| {
         if !json {
             println!(
-                "{:<16} {:>3} beads  {:<20} {:>9.3} ms/run  {:>7} rhs  arrival err {:>9.2e} s  peak err {:>9.2e}",
-                case.name,
-                case.beads,
-                case.method,
-                case.median_s_per_run * 1e3,
-                case.rhs_evaluations,
-                case.arrival_error_s,
-                case.peak_force_rel_error
+                "{:<34} {:>5}  {:>11.4}  {:>8}  {:>9} ns  {:>10}  {}",
+                c.name,
+                c.beads,
+                c.median_s_per_run * 1e3,
+                c.rhs_evaluations.map_or("-".to_string(), |e| e.to_string()),
+                opt(c.arrival_error_s, 1e9),
+                opt(c.peak_force_rel_error, 1.0),
+                c.method
             );
         }
-        cases.push(case);
-    }
+    })
+    .context("benchmark")?;
     if json {
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({ "cases": cases }))?
+        );
+    } else if let Some(ld) = cases.iter().find(|c| c.name.ends_with("/log_density")) {
+        println!(
+            "{}: {:.0} log-density evaluations/s (single thread)",
+            ld.name,
+            1.0 / ld.median_s_per_run
         );
     }
     Ok(())
@@ -521,7 +541,13 @@ fn main() -> ExitCode {
             points,
             settings,
         } => sweep(setup, out, points, settings),
-        Command::Bench { setups, runs, json } => bench(setups, runs, json),
+        Command::Bench {
+            setups,
+            study,
+            runs,
+            quick,
+            json,
+        } => bench(setups, study, runs, quick, json),
         Command::Fit { study, out } => fit(study, out),
         Command::Sample { study, out, resume } => sample(study, out, resume),
         Command::Synth {
