@@ -89,7 +89,8 @@ pub fn run_observables(
     obs: &ObservableSettings,
 ) -> Result<(Vec<ContactObservation>, u64), SimulationError> {
     let rec = simulate_forces(chain, settings)?;
-    let forces: Vec<Vec<f64>> = (0..rec.n).map(|k| rec.force_series(k)).collect();
+    // Contacts the motion never reached have constant series, hence no pulse.
+    let forces: Vec<Vec<f64>> = (0..rec.reached()).map(|k| rec.force_series(k)).collect();
     Ok((
         contact_observations(0.0, rec.interval, &forces, obs),
         rec.stats.rhs_evaluations,

@@ -184,7 +184,8 @@ impl Chain {
         }
     }
 
-    /// Elastic (Hertz) forces `A_k [delta_k]_+^(3/2)` (N): what a camera measures (eq. 4).
+    /// Elastic (Hertz) forces `A_k [delta_k]_+^(3/2)` (N): what a camera measures (eq. 4),
+    /// of the first `out.len()` contacts.
     pub fn elastic_forces(&self, u: &[f64], out: &mut [f64]) {
         for (k, f) in out.iter_mut().enumerate() {
             let d = self.overlap(u, k);

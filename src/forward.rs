@@ -178,8 +178,15 @@ impl ForwardModel {
         let rec = simulate_forces(&chain, &settings)?;
         let obs_settings = setup.spec().observables;
         let dt = rec.interval;
+        // Contacts and beads the motion never reached have constant series: no pulse, and
+        // a displacement peak of 0 at t = 0 (what `incident_pulse` and `peak_parabolic`
+        // return for a constant series), without extracting them.
+        let reached = rec.reached();
         let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
             .map(|k| {
+                if k >= reached {
+                    return None;
+                }
                 let f = rec.force_series(k);
                 incident_pulse(
                     Series {
@@ -199,6 +206,9 @@ impl ForwardModel {
             .collect();
         let peaks = (0..rec.n)
             .map(|i| {
+                if i >= reached {
+                    return Some((0.0, 0.0));
+                }
                 let u = rec.displacement_series(i);
                 peak_parabolic(Series {
                     t0: 0.0,

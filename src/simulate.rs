@@ -12,7 +12,8 @@ use crate::chain::Chain;
 use crate::integrate::rk::{Dop853, Dopri5, RkSettings};
 use crate::integrate::verlet::VelocityVerlet;
 use crate::integrate::{
-    IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Problem,
+    IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
+    Problem,
 };
 
 /// Largest number of stored values (samples x beads) a simulation may produce.
@@ -280,42 +281,112 @@ pub fn run_integrator<S: MechanicalSystem, O: crate::integrate::Observer>(
     }
 }
 
-/// Elastic (Hertz) contact forces sampled on the output grid, sample-major
-/// (`[j * n + k]`): the lean path used by calibration and benchmarks, which need only the
-/// observables.
+/// Elastic (Hertz) contact forces and displacements sampled on the output grid: the lean
+/// path used by calibration and benchmarks, which need only the observables.
+///
+/// Only the moving part of the chain is stored: row `j` holds contacts and beads
+/// `0..row_len(j)` (the integrator's active window); beyond it the chain is exactly in its
+/// initial state (displacement 0, the initial elastic force), so storage and recording
+/// cost grow with the part of the chain the wave has reached, not with N.
 #[derive(Debug, Clone)]
 pub struct ForceRecord {
     /// Number of contacts (= beads).
     pub n: usize,
     /// Sampling interval, s.
     pub interval: f64,
-    /// Elastic forces, sample-major, N.
-    pub elastic_force: Vec<f64>,
-    /// Displacements from the start position, sample-major, m.
-    pub displacement: Vec<f64>,
     /// Integrator counters.
     pub stats: IntegratorStats,
+    /// Elastic forces of the stored rows, concatenated, N.
+    elastic_force: Vec<f64>,
+    /// Displacements from the start position of the stored rows, concatenated, m.
+    displacement: Vec<f64>,
+    /// Start of each row in the concatenated arrays.
+    row_start: Vec<usize>,
+    /// Elastic force of each contact in the initial state, N.
+    rest_force: Vec<f64>,
 }
 
 impl ForceRecord {
+    /// Number of samples.
+    pub fn samples(&self) -> usize {
+        self.row_start.len()
+    }
+
+    /// Number of contacts and beads stored in row `j` (the others are at rest).
+    #[inline]
+    fn row_len(&self, j: usize) -> usize {
+        let end = self
+            .row_start
+            .get(j + 1)
+            .copied()
+            .unwrap_or(self.elastic_force.len());
+        end - self.row_start[j]
+    }
+
+    /// Contacts and beads that left their initial state at some sample: from this index
+    /// on, every series is constant.
+    pub fn reached(&self) -> usize {
+        (0..self.samples())
+            .map(|j| self.row_len(j))
+            .max()
+            .unwrap_or(0)
+    }
+
+    fn series(&self, data: &[f64], k: usize, rest: f64) -> Vec<f64> {
+        (0..self.samples())
+            .map(|j| {
+                if k < self.row_len(j) {
+                    data[self.row_start[j] + k]
+                } else {
+                    rest
+                }
+            })
+            .collect()
+    }
+
     /// The force series of contact k (0-based).
     pub fn force_series(&self, k: usize) -> Vec<f64> {
-        self.elastic_force
-            .iter()
-            .skip(k)
-            .step_by(self.n)
-            .copied()
-            .collect()
+        self.series(&self.elastic_force, k, self.rest_force[k])
     }
 
     /// The displacement series of bead i (0-based).
     pub fn displacement_series(&self, i: usize) -> Vec<f64> {
-        self.displacement
-            .iter()
-            .skip(i)
-            .step_by(self.n)
-            .copied()
-            .collect()
+        self.series(&self.displacement, i, 0.0)
+    }
+}
+
+/// The observer of [`simulate_forces`].
+struct ForceRecorder<'a> {
+    chain: &'a Chain,
+    u0: &'a [f64],
+    rec: ForceRecord,
+}
+
+impl Observer for ForceRecorder<'_> {
+    fn sample(&mut self, t: f64, u: &[f64], v: &[f64], d: f64) -> ControlFlow<()> {
+        self.sample_active(t, u, v, d, u.len())
+    }
+
+    fn sample_active(
+        &mut self,
+        _t: f64,
+        u: &[f64],
+        _v: &[f64],
+        _d: f64,
+        active: usize,
+    ) -> ControlFlow<()> {
+        let m = active.min(u.len());
+        let rec = &mut self.rec;
+        rec.row_start.push(rec.elastic_force.len());
+        let start = rec.elastic_force.len();
+        rec.elastic_force.resize(start + m, 0.0);
+        // Contacts 0..m: contact m - 1 joins the last active bead and a bead at rest (or
+        // the wall); contacts m.. join beads at rest.
+        self.chain
+            .elastic_forces(u, &mut rec.elastic_force[start..]);
+        rec.displacement
+            .extend(u[..m].iter().zip(&self.u0[..m]).map(|(a, b)| a - b));
+        ControlFlow::Continue(())
     }
 }
 
@@ -340,22 +411,23 @@ pub fn simulate_forces(
             limit: MAX_STORED_VALUES,
         });
     }
-    let mut rec = ForceRecord {
-        n,
-        interval: settings.output_interval,
-        elastic_force: Vec::with_capacity(values),
-        displacement: Vec::with_capacity(values),
-        stats: IntegratorStats::default(),
+    let mut rest_force = vec![0.0; n];
+    chain.elastic_forces(&u0, &mut rest_force);
+    let mut recorder = ForceRecorder {
+        chain,
+        u0: &u0,
+        rec: ForceRecord {
+            n,
+            interval: settings.output_interval,
+            stats: IntegratorStats::default(),
+            elastic_force: Vec::new(),
+            displacement: Vec::new(),
+            row_start: Vec::with_capacity(problem.n_samples()),
+            rest_force,
+        },
     };
-    let mut fbuf = vec![0.0; n];
-    let mut observer = |_t: f64, u: &[f64], _v: &[f64], _d: f64| {
-        chain.elastic_forces(u, &mut fbuf);
-        rec.elastic_force.extend_from_slice(&fbuf);
-        rec.displacement
-            .extend(u.iter().zip(&u0).map(|(a, b)| a - b));
-        ControlFlow::Continue(())
-    };
-    let (_, stats) = run_integrator(chain, settings, &problem, &mut observer)?;
+    let (_, stats) = run_integrator(chain, settings, &problem, &mut recorder)?;
+    let mut rec = recorder.rec;
     rec.stats = stats;
     Ok(rec)
 }

@@ -206,7 +206,7 @@ pub fn synthesize(nominal: &Setup, settings: &SynthSettings) -> Result<Dataset, 
         ..truth_setup.spec().simulation
     };
     let rec = simulate_forces(&chain, &sim)?;
-    let time: Vec<f64> = (0..rec.displacement.len() / n)
+    let time: Vec<f64> = (0..rec.samples())
         .map(|j| j as f64 * rec.interval)
         .collect();
     let extraction = ExtractionSettings {

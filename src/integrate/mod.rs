@@ -123,6 +123,19 @@ pub trait Observer {
     /// Called with time, displacements, velocities and the dissipated energy so far.
     /// Return `ControlFlow::Break(())` to stop the integration.
     fn sample(&mut self, t: f64, u: &[f64], v: &[f64], dissipated: f64) -> ControlFlow<()>;
+    /// [`Observer::sample`] with the integrator's active window: DOFs `active..` are
+    /// exactly at rest in their initial state (see [`MechanicalSystem::active_dof`]), so
+    /// an observer may skip them. Default: ignores `active`.
+    fn sample_active(
+        &mut self,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+        dissipated: f64,
+        _active: usize,
+    ) -> ControlFlow<()> {
+        self.sample(t, u, v, dissipated)
+    }
 }
 
 impl<F: FnMut(f64, &[f64], &[f64], f64) -> ControlFlow<()>> Observer for F {

@@ -101,7 +101,8 @@ trait Method {
     fn attempt<S: MechanicalSystem>(ws: &mut Workspace, sys: &S, t: f64, h: f64) -> f64;
     /// Builds the dense-output coefficients of the step just accepted (y -> y_new).
     fn dense_prepare<S: MechanicalSystem>(ws: &mut Workspace, sys: &S, t: f64, h: f64);
-    /// Evaluates the dense output at theta in [0, 1] into `out`.
+    /// Evaluates the dense output at theta in [0, 1] into the active components of `out`
+    /// (the others stay at their initial values).
     fn dense_eval(ws: &Workspace, theta: f64, out: &mut [f64]);
 }
 
@@ -171,19 +172,18 @@ impl Workspace {
     /// tmp = y + h * sum_j a[j] k[j]; then k[slot] = f(t + c h, tmp).
     #[inline]
     fn stage<S: MechanicalSystem>(&mut self, sys: &S, t: f64, h: f64, a: &[f64], slot: usize) {
-        let dim = self.dim;
+        let w = Weights::new(a, h);
         for r in self.active_ranges() {
-            self.tmp[r.clone()].copy_from_slice(&self.y[r.clone()]);
-            for (j, &aj) in a.iter().enumerate() {
-                if aj != 0.0 {
-                    let ha = h * aj;
-                    let kj = &self.k[j * dim + r.start..j * dim + r.end];
-                    for (x, kx) in self.tmp[r.clone()].iter_mut().zip(kj) {
-                        *x += ha * kx;
-                    }
-                }
-            }
+            lincomb(
+                &mut self.tmp,
+                Some(&self.y),
+                &self.k,
+                self.dim,
+                r,
+                w.as_slice(),
+            );
         }
+        let dim = self.dim;
         let (_, after) = self.k.split_at_mut(slot * dim);
         Self::rhs(sys, self.n, self.m, t, &self.tmp, &mut after[..dim]);
     }
@@ -191,49 +191,44 @@ impl Workspace {
     /// y_new = y + h * sum_j b[j] k[j].
     #[inline]
     fn combine_into_new(&mut self, h: f64, b: &[f64]) {
-        let dim = self.dim;
-        self.y_new.copy_from_slice(&self.y);
+        let w = Weights::new(b, h);
         for r in self.active_ranges() {
-            for (j, &bj) in b.iter().enumerate() {
-                if bj != 0.0 {
-                    let hb = h * bj;
-                    let kj = &self.k[j * dim + r.start..j * dim + r.end];
-                    for (x, kx) in self.y_new[r.clone()].iter_mut().zip(kj) {
-                        *x += hb * kx;
-                    }
-                }
-            }
+            lincomb(
+                &mut self.y_new,
+                Some(&self.y),
+                &self.k,
+                self.dim,
+                r,
+                w.as_slice(),
+            );
         }
     }
 
     /// Error estimates `err_a = sum_j ea[j] k[j]` and `err_b = sum_j eb[j] k[j]` scaled by the
     /// error weights: returns (max_i (err_a_i / sc_i)^2, max_i (err_b_i / sc_i)^2), the max
-    /// norm (see the module docs). `eb` may be empty. Accumulated stage by stage (contiguous,
-    /// vectorizable loops) into the preallocated buffers `ea_buf`, `eb_buf`.
+    /// norm (see the module docs). `eb` may be empty.
     #[inline]
     fn weighted_sq(&mut self, ea: &[f64], eb: &[f64]) -> (f64, f64) {
-        let dim = self.dim;
+        let (wa, wb) = (Weights::new(ea, 1.0), Weights::new(eb, 1.0));
         let (mut acc_a, mut acc_b) = (0.0f64, 0.0f64);
         for r in self.active_ranges() {
-            let (buf_a, buf_b) = (&mut self.err_a[r.clone()], &mut self.err_b[r.clone()]);
-            buf_a.fill(0.0);
-            buf_b.fill(0.0);
-            for (j, &e) in ea.iter().enumerate() {
-                if e != 0.0 {
-                    let kj = &self.k[j * dim + r.start..j * dim + r.end];
-                    for (x, k) in buf_a.iter_mut().zip(kj) {
-                        *x += e * k;
-                    }
-                }
-            }
-            for (j, &e) in eb.iter().enumerate() {
-                if e != 0.0 {
-                    let kj = &self.k[j * dim + r.start..j * dim + r.end];
-                    for (x, k) in buf_b.iter_mut().zip(kj) {
-                        *x += e * k;
-                    }
-                }
-            }
+            lincomb(
+                &mut self.err_a,
+                None,
+                &self.k,
+                self.dim,
+                r.clone(),
+                wa.as_slice(),
+            );
+            lincomb(
+                &mut self.err_b,
+                None,
+                &self.k,
+                self.dim,
+                r.clone(),
+                wb.as_slice(),
+            );
+            let (buf_a, buf_b) = (&self.err_a[r.clone()], &self.err_b[r.clone()]);
             let (y, yn, at) = (
                 &self.y[r.clone()],
                 &self.y_new[r.clone()],
@@ -247,6 +242,75 @@ impl Workspace {
             }
         }
         (acc_a, acc_b)
+    }
+}
+
+/// The nonzero weights `h * a[j]` of a linear combination of stages, as (slot, weight).
+struct Weights {
+    w: [(usize, f64); 16],
+    len: usize,
+}
+
+impl Weights {
+    #[inline]
+    fn new(a: &[f64], h: f64) -> Self {
+        let mut w = [(0, 0.0); 16];
+        let mut len = 0;
+        for (j, &aj) in a.iter().enumerate() {
+            if aj != 0.0 {
+                w[len] = (j, h * aj);
+                len += 1;
+            }
+        }
+        Weights { w, len }
+    }
+
+    #[inline]
+    fn as_slice(&self) -> &[(usize, f64)] {
+        &self.w[..self.len]
+    }
+}
+
+/// Lanes of [`lincomb`]'s blocks.
+const LANES: usize = 8;
+
+/// `out[i] = base[i] + sum_(j, c) c * k[j * dim + i]` over `range` (`base` zero if `None`),
+/// the terms added in the order of `w` (so the result is that of one `axpy` per stage).
+/// Works in blocks of [`LANES`] components held in registers: one pass over `out` instead
+/// of one per stage, and fixed-length inner loops the compiler vectorizes without bounds
+/// checks.
+#[inline]
+fn lincomb(
+    out: &mut [f64],
+    base: Option<&[f64]>,
+    k: &[f64],
+    dim: usize,
+    range: std::ops::Range<usize>,
+    w: &[(usize, f64)],
+) {
+    let mut i = range.start;
+    while i + LANES <= range.end {
+        let mut acc = [0.0; LANES];
+        if let Some(b) = base {
+            acc.copy_from_slice(&b[i..i + LANES]);
+        }
+        for &(j, c) in w {
+            let kj: &[f64; LANES] = k[j * dim + i..j * dim + i + LANES]
+                .try_into()
+                .expect("a block of LANES");
+            for l in 0..LANES {
+                acc[l] += c * kj[l];
+            }
+        }
+        out[i..i + LANES].copy_from_slice(&acc);
+        i += LANES;
+    }
+    for i in i..range.end {
+        let mut acc = base.map_or(0.0, |b| b[i]);
+        for &(j, c) in w {
+            acc += c * k[j * dim + i];
+        }
+        out[i] = acc;
     }
 }
 
@@ -267,13 +331,17 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
     ws.y[..n].copy_from_slice(p.u0);
     ws.y[n..2 * n].copy_from_slice(p.v0);
     ws.y[2 * n] = 0.0;
+    // Components outside the active window never change: y, y_new and out hold their
+    // initial values there, and only the window is copied or evaluated below.
+    ws.y_new.copy_from_slice(&ws.y);
     let mut stats = IntegratorStats::default();
     let n_samples = p.n_samples();
-    let mut out = vec![0.0; ws.dim];
+    let mut out = ws.y.clone();
 
     // Sample 0: the initial state.
     stats.samples = 1;
-    if let ControlFlow::Break(()) = obs.sample(0.0, p.u0, p.v0, 0.0) {
+    let active0 = sys.active_dof(p.u0, p.v0, 1);
+    if let ControlFlow::Break(()) = obs.sample_active(0.0, p.u0, p.v0, 0.0, active0) {
         stats.stopped_early = true;
         return Ok(stats);
     }
@@ -344,7 +412,7 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
                 stats.samples += 1;
                 next_sample += 1;
                 if let ControlFlow::Break(()) =
-                    obs.sample(ts, &out[..n], &out[n..2 * n], out[2 * n])
+                    obs.sample_active(ts, &out[..n], &out[n..2 * n], out[2 * n], ws.m)
                 {
                     stats.stopped_early = true;
                     return Ok(stats);
@@ -353,8 +421,12 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
             // Accept: y <- y_new, k0 <- k[FSAL].
             std::mem::swap(&mut ws.y, &mut ws.y_new);
             let dim = ws.dim;
-            ws.k.copy_within(M::FSAL * dim..(M::FSAL + 1) * dim, 0);
-            if ws.y.iter().any(|x| !x.is_finite()) {
+            let mut finite = true;
+            for r in ws.active_ranges() {
+                ws.k.copy_within(M::FSAL * dim + r.start..M::FSAL * dim + r.end, r.start);
+                finite &= ws.y[r].iter().all(|x| x.is_finite());
+            }
+            if !finite {
                 return Err(IntegrateError::NonFinite { time: t_new });
             }
             t = t_new;
@@ -467,7 +539,6 @@ impl Method for Dp5Method {
             ws.stage(sys, t + DP5_C[s] * h, h, &DP5_A[s][..s], s);
         }
         // The 7th stage point is y_new itself (FSAL): tmp holds its active part.
-        ws.y_new.copy_from_slice(&ws.y);
         for r in ws.active_ranges() {
             ws.y_new[r.clone()].copy_from_slice(&ws.tmp[r]);
         }
@@ -504,10 +575,13 @@ impl Method for Dp5Method {
         let dim = ws.dim;
         let th1 = 1.0 - theta;
         let r = &ws.dense;
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = ws.y[i]
-                + theta
-                    * (r[i] + th1 * (r[dim + i] + theta * (r[2 * dim + i] + th1 * r[3 * dim + i])));
+        for range in ws.active_ranges() {
+            for i in range {
+                out[i] = ws.y[i]
+                    + theta
+                        * (r[i]
+                            + th1 * (r[dim + i] + theta * (r[2 * dim + i] + th1 * r[3 * dim + i])));
+            }
         }
     }
 }
@@ -782,19 +856,9 @@ impl Method for D853Method {
                 ws.dense[2 * dim + i] = 2.0 * dy - h * (f_new + f_old);
             }
             for (row, drow) in D8_D.iter().enumerate() {
-                let out = &mut ws.dense[(3 + row) * dim + r.start..(3 + row) * dim + r.end];
-                out.fill(0.0);
-                for (s, &d) in drow.iter().enumerate() {
-                    if d != 0.0 {
-                        let hd = h * d;
-                        for (x, k) in out
-                            .iter_mut()
-                            .zip(&ws.k[s * dim + r.start..s * dim + r.end])
-                        {
-                            *x += hd * k;
-                        }
-                    }
-                }
+                let w = Weights::new(drow, h);
+                let out = &mut ws.dense[(3 + row) * dim..(4 + row) * dim];
+                lincomb(out, None, &ws.k, dim, r.clone(), w.as_slice());
             }
         }
     }
@@ -803,16 +867,18 @@ impl Method for D853Method {
         let dim = ws.dim;
         let th1 = 1.0 - theta;
         let r = &ws.dense;
-        for (i, o) in out.iter_mut().enumerate() {
-            // Horner-like nesting of `dop853.f`'s contd8.
-            let mut y = r[6 * dim + i];
-            y = (y * theta) + r[5 * dim + i];
-            y = (y * th1) + r[4 * dim + i];
-            y = (y * theta) + r[3 * dim + i];
-            y = (y * th1) + r[2 * dim + i];
-            y = (y * theta) + r[dim + i];
-            y = (y * th1) + r[i];
-            *o = ws.y[i] + y * theta;
+        for range in ws.active_ranges() {
+            for i in range {
+                // Horner-like nesting of `dop853.f`'s contd8.
+                let mut y = r[6 * dim + i];
+                y = (y * theta) + r[5 * dim + i];
+                y = (y * th1) + r[4 * dim + i];
+                y = (y * theta) + r[3 * dim + i];
+                y = (y * th1) + r[2 * dim + i];
+                y = (y * theta) + r[dim + i];
+                y = (y * th1) + r[i];
+                out[i] = ws.y[i] + y * theta;
+            }
         }
     }
 }

@@ -80,14 +80,15 @@ impl Integrator for VelocityVerlet {
         let (mut u, mut v) = (p.u0.to_vec(), p.v0.to_vec());
         let mut a = vec![0.0; n];
         let (mut u1, mut v1, mut a1, mut vp) = (u.clone(), v.clone(), vec![0.0; n], v.clone());
-        let (mut su, mut sv) = (vec![0.0; n], vec![0.0; n]);
+        // Outside the active window the sampled state stays the initial one.
+        let (mut su, mut sv) = (u.clone(), v.clone());
         let mut m = sys.active_dof(&u, &v, 1);
         let mut power = sys.accelerations_active(0.0, &u, &v, &mut a, m);
         stats.rhs_evaluations += 1;
         let mut dissipated = 0.0;
         let n_samples = p.n_samples();
         stats.samples = 1;
-        if let ControlFlow::Break(()) = obs.sample(0.0, &u, &v, 0.0) {
+        if let ControlFlow::Break(()) = obs.sample_active(0.0, &u, &v, 0.0, m) {
             stats.stopped_early = true;
             return Ok(stats);
         }
@@ -117,14 +118,14 @@ impl Integrator for VelocityVerlet {
                     break;
                 }
                 let theta = ((ts - t) / h).clamp(0.0, 1.0);
-                for i in 0..n {
+                for i in 0..m {
                     su[i] = hermite(theta, h, u[i], u1[i], v[i], v1[i]);
                     sv[i] = hermite(theta, h, v[i], v1[i], a[i], a1[i]);
                 }
                 let sd = dissipated + theta * (d1 - dissipated);
                 stats.samples += 1;
                 next += 1;
-                if let ControlFlow::Break(()) = obs.sample(ts, &su, &sv, sd) {
+                if let ControlFlow::Break(()) = obs.sample_active(ts, &su, &sv, sd, m) {
                     stats.stopped_early = true;
                     return Ok(stats);
                 }
@@ -138,7 +139,7 @@ impl Integrator for VelocityVerlet {
                 return Err(IntegrateError::NonFinite { time: t1 });
             }
         }
-        if u.iter().chain(&v).any(|x| !x.is_finite()) {
+        if u[..m].iter().chain(&v[..m]).any(|x| !x.is_finite()) {
             return Err(IntegrateError::NonFinite { time: p.t_end });
         }
         Ok(stats)
