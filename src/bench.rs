@@ -4,7 +4,9 @@
 //! (the forward model's sampling, [`crate::forward::Sampling`]), and extracts the incident
 //! pulses' arrival times and peak forces; the accuracy is measured against a converged
 //! reference (DOP853 at rtol = atol = 1e-13, sampled the same way) and printed beside the
-//! time. Times are medians over repeated runs (the machines are shared and noisy).
+//! time. Times are medians over repeated runs of the calling thread's CPU time (see
+//! [`CpuTimer`]): the machines are shared and noisy, and CPU time does not count the time
+//! the thread waits for a core.
 //!
 //! The suite ([`suite`]):
 //! - `steel_reference`, `ptfe_reference`, `impurity_reference`: the reference setups of
@@ -50,7 +52,7 @@ pub struct BenchCase {
     pub beads: usize,
     /// Integrator and its accuracy setting.
     pub method: String,
-    /// Median wall time per run, s.
+    /// Median CPU time of the thread per run, s (see [`CpuTimer`]).
     pub median_s_per_run: f64,
     /// Runs timed.
     pub runs: usize,
@@ -116,6 +118,49 @@ pub fn observation_errors(
     (dt, df)
 }
 
+/// The calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`; wall time where that clock
+/// is unavailable).
+#[derive(Debug, Clone, Copy)]
+pub struct CpuTimer {
+    start_cpu: Option<f64>,
+    start_wall: Instant,
+}
+
+impl CpuTimer {
+    fn thread_cpu_s() -> Option<f64> {
+        #[cfg(unix)]
+        {
+            let mut ts = libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            };
+            // SAFETY: clock_gettime writes one timespec through a valid pointer.
+            let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+            (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+        }
+        #[cfg(not(unix))]
+        {
+            None
+        }
+    }
+
+    /// Starts a timer.
+    pub fn start() -> Self {
+        CpuTimer {
+            start_cpu: Self::thread_cpu_s(),
+            start_wall: Instant::now(),
+        }
+    }
+
+    /// Seconds since [`CpuTimer::start`].
+    pub fn elapsed_s(&self) -> f64 {
+        match (self.start_cpu, Self::thread_cpu_s()) {
+            (Some(a), Some(b)) => b - a,
+            _ => self.start_wall.elapsed().as_secs_f64(),
+        }
+    }
+}
+
 /// Median of a non-empty list of times.
 fn median(mut times: Vec<f64>) -> f64 {
     times.sort_by(|a, b| a.total_cmp(b));
@@ -153,9 +198,9 @@ pub fn bench_case(
     let mut times = Vec::with_capacity(runs);
     let mut last = None;
     for _ in 0..runs.max(1) {
-        let start = Instant::now();
+        let start = CpuTimer::start();
         let r = run_observables(&chain, &settings, &obs_settings)?;
-        times.push(start.elapsed().as_secs_f64());
+        times.push(start.elapsed_s());
         last = Some(r);
     }
     let (obs, evals) = last.unwrap_or_default();
@@ -339,9 +384,9 @@ pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, Ben
         .ok_or_else(|| err("the starting point is outside the prior's support".into()))?;
     let mut times = Vec::with_capacity(runs);
     for _ in 0..runs.max(1) {
-        let start = Instant::now();
+        let start = CpuTimer::start();
         let e = post.log_density(&y).map_err(|e| err(e.to_string()))?;
-        times.push(start.elapsed().as_secs_f64());
+        times.push(start.elapsed_s());
         std::hint::black_box(e);
     }
     Ok(BenchCase {

@@ -262,26 +262,72 @@ impl MechanicalSystem for Chain {
     ) -> f64 {
         let n = self.len();
         let m = active.clamp(1, n);
-        let law = self.law;
-        let mut left = self.precompression;
-        let mut power = 0.0;
-        // Contacts 0..last join beads k and k+1 (bead m, if frozen, is at rest).
+        // Contacts 0..last join beads k and k+1 (bead m, if frozen, is at rest); with the
+        // whole chain active, contact n - 1 is the wall's (delta = u_N, rate = v_N).
         let last = if m < n { m } else { n - 1 };
-        let (hz, dp, im) = (&self.hertz[..n], &self.damping[..n], &self.inv_mass[..n]);
-        let (u, v, a) = (&u[..n], &v[..n], &mut a[..n]);
-        for k in 0..last {
-            let delta = u[k] - u[k + 1];
-            let rate = v[k] - v[k + 1];
-            let f = law.force(delta, rate, hz[k], dp[k]);
-            power += f.dissipated_power(rate);
-            a[k] = (left - f.total) * im[k];
-            left = f.total;
+        let contacts = if m == n { n } else { last };
+        let (hz, dp, im) = (
+            &self.hertz[..contacts],
+            &self.damping[..contacts],
+            &self.inv_mass[..contacts],
+        );
+        let (u, v, a) = (&u[..n], &v[..n], &mut a[..contacts]);
+        // Pass 1: the contact forces F_k into a[k], branch-free so the loop vectorizes
+        // (an open contact, delta <= 0, gives exactly 0, as `ContactLaw::force` does;
+        // the same operations in the same order, so the same values).
+        let clip = self.law.clip_tensile;
+        #[inline(always)]
+        fn force(delta: f64, rate: f64, hz: f64, dp: f64, clip: bool) -> (f64, f64) {
+            let d = if delta > 0.0 { delta } else { 0.0 };
+            let s = d.sqrt();
+            let elastic = hz * d * s;
+            let mut total = elastic + dp * s.sqrt() * rate;
+            if clip && total < 0.0 {
+                total = 0.0;
+            }
+            if delta > 0.0 {
+                (total, (total - elastic) * rate)
+            } else {
+                (0.0, 0.0)
+            }
         }
-        if m == n {
-            let f = law.force(u[n - 1], v[n - 1], hz[n - 1], dp[n - 1]);
-            power += f.dissipated_power(v[n - 1]);
-            a[n - 1] = (left - f.total) * im[n - 1];
+        let interior = contacts.min(n - 1);
+        let mut power = 0.0;
+        {
+            let (ul, ur) = (&u[..interior], &u[1..interior + 1]);
+            let (vl, vr) = (&v[..interior], &v[1..interior + 1]);
+            let (hz, dp, f) = (&hz[..interior], &dp[..interior], &mut a[..interior]);
+            // Blocks of 4 with one partial power sum per lane, so the block vectorizes
+            // (the dissipated power is summed in another order than contact by contact:
+            // only D(t) changes, at the rounding level).
+            const L: usize = 4;
+            let mut acc = [0.0; L];
+            let blocks = interior / L;
+            for b in 0..blocks {
+                for (l, acc) in acc.iter_mut().enumerate() {
+                    let k = b * L + l;
+                    let (total, p) = force(ul[k] - ur[k], vl[k] - vr[k], hz[k], dp[k], clip);
+                    *acc += p;
+                    f[k] = total;
+                }
+            }
+            for k in blocks * L..interior {
+                let (total, p) = force(ul[k] - ur[k], vl[k] - vr[k], hz[k], dp[k], clip);
+                power += p;
+                f[k] = total;
+            }
+            power += (acc[0] + acc[1]) + (acc[2] + acc[3]);
         }
+        if contacts == n {
+            let (total, p) = force(u[n - 1], v[n - 1], hz[n - 1], dp[n - 1], clip);
+            power += p;
+            a[n - 1] = total;
+        }
+        // Pass 2: m_i u_i'' = F_{i-1} - F_i, downward so that a[k - 1] still holds F_{k-1}.
+        for k in (1..contacts).rev() {
+            a[k] = (a[k - 1] - a[k]) * im[k];
+        }
+        a[0] = (self.precompression - a[0]) * im[0];
         power
     }
 

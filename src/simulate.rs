@@ -9,7 +9,7 @@ use std::ops::ControlFlow;
 use std::time::Instant;
 
 use crate::chain::Chain;
-use crate::integrate::rk::{Dop853, Dopri5, RkSettings};
+use crate::integrate::rk::{DenseOutput, Dop853, Dopri5, RkSettings};
 use crate::integrate::verlet::VelocityVerlet;
 use crate::integrate::{
     IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
@@ -43,6 +43,25 @@ pub struct SimulationSettings {
     pub verlet_step: f64,
     /// Clip the total contact force at zero (no tension). Default false (MODEL.md).
     pub clip_tensile: bool,
+    /// Tolerance (used as both rtol and atol) of the adaptive integrators in the forward
+    /// model's predictions (fits, posteriors, `beadfit bench`), in place of `rtol` and
+    /// `atol`, which stay the tolerances of `beadfit simulate` and `beadfit synth`.
+    /// Default 1e-6: tuned to what the observables need, not a blanket tolerance; on the
+    /// three reference setups sampled at the camera rate it keeps arrival times within
+    /// 3.5 ns and peak forces within 2e-5 of a converged solution (DOP853 at 1e-13),
+    /// against the required 10 ns and 1e-4 (3e-6 already gives 24 ns on PTFE;
+    /// `beadfit bench` prints the accuracy reached). Set it to `rtol` to predict with the
+    /// setup's own tolerance.
+    pub forward_tolerance: f64,
+    /// Dense output of the adaptive integrators (samples between steps):
+    /// `"method"` (default; DOP853's 7th-order extension) or `"hermite"` (no extra force
+    /// evaluations; see [`DenseOutput`]).
+    pub dense_output: DenseOutput,
+    /// Dense output in the forward model's predictions, in place of `dense_output`.
+    /// Default `"method"`. `"hermite"` saves about 15 % of the force evaluations at
+    /// `forward_tolerance = 1e-6` but misses the required accuracy on the PTFE and
+    /// impurity reference setups (arrival 18 ns, peak force 1.1e-4: `beadfit bench`).
+    pub forward_dense_output: DenseOutput,
 }
 
 impl Default for SimulationSettings {
@@ -57,6 +76,9 @@ impl Default for SimulationSettings {
             max_steps: 10_000_000,
             verlet_step: 1.0e-8,
             clip_tensile: false,
+            forward_tolerance: 1e-6,
+            dense_output: DenseOutput::Method,
+            forward_dense_output: DenseOutput::Method,
         }
     }
 }
@@ -70,6 +92,7 @@ impl SimulationSettings {
             initial_step: None,
             max_step: self.max_step,
             max_steps: self.max_steps,
+            dense_output: self.dense_output,
         }
     }
 
@@ -103,6 +126,7 @@ impl SimulationSettings {
             ));
         }
         pos("verlet_step", self.verlet_step)?;
+        pos("forward_tolerance", self.forward_tolerance)?;
         self.rk().validate()
     }
 }

@@ -4,7 +4,7 @@ use approx::assert_relative_eq;
 use beadfit::integrate::IntegratorKind;
 use beadfit::observe::{contact_observations, nesterenko_speed, wave_speed, ContactObservation};
 use beadfit::setup::Setup;
-use beadfit::simulate::{simulate, SimulationSettings, Trajectory};
+use beadfit::simulate::{simulate, simulate_forces, SimulationSettings, Trajectory};
 
 fn reference(name: &str) -> Setup {
     let path = format!("{}/data/setups/{name}.toml", env!("CARGO_MANIFEST_DIR"));
@@ -348,5 +348,41 @@ fn the_active_window_changes_nothing() {
                 / scale;
             assert!(worst < 1e-9, "{name} {integrator:?}: windowed and full runs differ by {worst:e} of the impact overlap");
         }
+    }
+}
+
+#[test]
+fn the_force_record_stores_only_the_moving_part_and_equals_the_full_trajectory() {
+    // A 200-bead steel chain over 0.6 ms: the wave reaches about 25 beads.
+    let steel = reference("steel_chain");
+    let mut spec = steel.spec().clone();
+    spec.chain.beads = 200;
+    spec.simulation.duration = 0.6e-3;
+    spec.simulation.output_interval = 9e-6;
+    let setup = Setup::from_spec(spec, steel.path()).unwrap();
+    let chain = setup.build_chain().unwrap();
+    let settings = setup.spec().simulation;
+    let tr = simulate(&chain, &settings).unwrap();
+    let rec = simulate_forces(&chain, &settings).unwrap();
+    assert_eq!(rec.samples(), tr.len());
+    assert!(
+        rec.reached() > 10 && rec.reached() < 60,
+        "{}",
+        rec.reached()
+    );
+    // The same integration and the same arithmetic: bit-identical series, including
+    // the contacts and beads past the stored window.
+    let bits = |x: Vec<f64>| x.into_iter().map(f64::to_bits).collect::<Vec<_>>();
+    for k in 0..chain.len() {
+        assert_eq!(
+            bits(rec.force_series(k)),
+            bits(tr.column(&tr.elastic_force, k)),
+            "contact {k}"
+        );
+        assert_eq!(
+            bits(rec.displacement_series(k)),
+            bits(tr.column(&tr.displacement, k)),
+            "bead {k}"
+        );
     }
 }

@@ -350,6 +350,31 @@ mod tests {
     }
 
     #[test]
+    fn hermite_dense_output_tracks_the_oscillator_without_extra_evaluations() {
+        let o = osc(0.0);
+        let t_end = 20.0 * o.scales().time;
+        let method = RkSettings {
+            rtol: 1e-11,
+            atol: 1e-11,
+            ..RkSettings::default()
+        };
+        let hermite = RkSettings {
+            dense_output: super::rk::DenseOutput::Hermite,
+            ..method
+        };
+        let (em, _, sm) = oscillator_errors(&Dop853::new(method), &o, t_end);
+        let (eh, enh, sh) = oscillator_errors(&Dop853::new(hermite), &o, t_end);
+        // Quintic in u (measured 7e-9 of the amplitude with DOP853's long steps here),
+        // only cubic in v, so the sampled energy is the coarser (measured 2.5e-5).
+        assert!(eh < 2e-8 && enh < 1e-4, "hermite {eh} {enh} (method {em})");
+        // Same steps; no extra stages for the output.
+        assert_eq!(sh.steps, sm.steps);
+        assert!(sh.rhs_evaluations < sm.rhs_evaluations);
+        let (e5, en5, _) = oscillator_errors(&Dopri5::new(hermite), &o, t_end);
+        assert!(e5 < 2e-8 && en5 < 1e-4, "dopri5 hermite {e5} {en5}");
+    }
+
+    #[test]
     fn verlet_is_second_order() {
         let o = osc(0.0);
         let t_end = 5.0 * o.scales().time;

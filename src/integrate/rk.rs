@@ -37,6 +37,26 @@ pub struct RkSettings {
     pub max_step: Option<f64>,
     /// Maximum number of steps (accepted + rejected). Default 10,000,000.
     pub max_steps: u64,
+    /// How output samples between steps are computed. Default: the method's own dense
+    /// output ([`DenseOutput::Method`]).
+    pub dense_output: DenseOutput,
+}
+
+/// Dense output of the adaptive integrators: how the state at an output time inside a
+/// step is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DenseOutput {
+    /// The method's continuous extension (DOP853: 7th order, 3 extra force evaluations
+    /// per step with output; Dopri5: Shampine's 4th order, free). Default.
+    #[default]
+    Method,
+    /// Hermite interpolation from the step's end points, no extra force evaluations:
+    /// quintic in the displacements (u, u' = v, u'' = a at both ends; error O(h^6)),
+    /// cubic in the velocities (v, a) and in the dissipated energy (D, P_diss)
+    /// (Hairer, Nørsett & Wanner, *Solving ODEs I*, II.6, "Hermite interpolation").
+    /// For the forward model, which reads only displacements at the camera rate.
+    Hermite,
 }
 
 impl Default for RkSettings {
@@ -47,6 +67,7 @@ impl Default for RkSettings {
             initial_step: None,
             max_step: None,
             max_steps: 10_000_000,
+            dense_output: DenseOutput::Method,
         }
     }
 }
@@ -305,6 +326,25 @@ fn lincomb(
         out[i..i + LANES].copy_from_slice(&acc);
         i += LANES;
     }
+    if i < range.end && range.end - range.start >= LANES {
+        // The last partial block: recompute a full block ending at `range.end` (the
+        // overlap gets the same values again; `out` and `base` are different buffers).
+        let i = range.end - LANES;
+        let mut acc = [0.0; LANES];
+        if let Some(b) = base {
+            acc.copy_from_slice(&b[i..i + LANES]);
+        }
+        for &(j, c) in w {
+            let kj: &[f64; LANES] = k[j * dim + i..j * dim + i + LANES]
+                .try_into()
+                .expect("a block of LANES");
+            for l in 0..LANES {
+                acc[l] += c * kj[l];
+            }
+        }
+        out[i..i + LANES].copy_from_slice(&acc);
+        return;
+    }
     for i in i..range.end {
         let mut acc = base.map_or(0.0, |b| b[i]);
         for &(j, c) in w {
@@ -312,6 +352,40 @@ fn lincomb(
         }
         out[i] = acc;
     }
+}
+
+/// [`DenseOutput::Hermite`] at `theta` of the step `y -> y_new` of length `h`, from the
+/// derivatives `k[0] = f(t, y)` and `k[fsal] = f(t + h, y_new)`, into the active
+/// components of `out`. Displacements: quintic Hermite from (u, v, a) at both ends;
+/// velocities and D: cubic Hermite from values and derivatives at both ends.
+fn hermite_eval(ws: &Workspace, fsal: usize, theta: f64, h: f64, out: &mut [f64]) {
+    let (n, dim, m) = (ws.n, ws.dim, ws.m);
+    let t = theta;
+    let (t2, t3) = (t * t, t * t * t);
+    let (t4, t5) = (t3 * t, t3 * t2);
+    // Quintic Hermite basis on [0, 1].
+    let q0 = 1.0 - 10.0 * t3 + 15.0 * t4 - 6.0 * t5;
+    let q1 = (t - 6.0 * t3 + 8.0 * t4 - 3.0 * t5) * h;
+    let q2 = 0.5 * (t2 - 3.0 * t3 + 3.0 * t4 - t5) * h * h;
+    let q3 = 10.0 * t3 - 15.0 * t4 + 6.0 * t5;
+    let q4 = (-4.0 * t3 + 7.0 * t4 - 3.0 * t5) * h;
+    let q5 = 0.5 * (t3 - 2.0 * t4 + t5) * h * h;
+    // Cubic Hermite basis.
+    let c0 = 2.0 * t3 - 3.0 * t2 + 1.0;
+    let c1 = (t3 - 2.0 * t2 + t) * h;
+    let c2 = -2.0 * t3 + 3.0 * t2;
+    let c3 = (t3 - t2) * h;
+    let (y, y1) = (&ws.y, &ws.y_new);
+    let (k0, k1) = (&ws.k[..dim], &ws.k[fsal * dim..(fsal + 1) * dim]);
+    for i in 0..m {
+        // u' = v is k[.][i], u'' = a is k[.][n + i].
+        out[i] = q0 * y[i] + q1 * k0[i] + q2 * k0[n + i] + q3 * y1[i] + q4 * k1[i] + q5 * k1[n + i];
+    }
+    for i in n..n + m {
+        out[i] = c0 * y[i] + c1 * k0[i] + c2 * y1[i] + c3 * k1[i];
+    }
+    let d = 2 * n;
+    out[d] = c0 * y[d] + c1 * k0[d] + c2 * y1[d] + c3 * k1[d];
 }
 
 /// Runs an embedded pair over a problem.
@@ -402,13 +476,17 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
                 if ts > t_new * (1.0 + 1e-14) {
                     break;
                 }
-                if !dense_ready {
-                    M::dense_prepare(&mut ws, sys, t, h);
-                    stats.rhs_evaluations += M::EVALS_DENSE;
-                    dense_ready = true;
-                }
                 let theta = ((ts - t) / h).clamp(0.0, 1.0);
-                M::dense_eval(&ws, theta, &mut out);
+                if settings.dense_output == DenseOutput::Hermite {
+                    hermite_eval(&ws, M::FSAL, theta, h, &mut out);
+                } else {
+                    if !dense_ready {
+                        M::dense_prepare(&mut ws, sys, t, h);
+                        stats.rhs_evaluations += M::EVALS_DENSE;
+                        dense_ready = true;
+                    }
+                    M::dense_eval(&ws, theta, &mut out);
+                }
                 stats.samples += 1;
                 next_sample += 1;
                 if let ControlFlow::Break(()) =
