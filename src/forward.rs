@@ -34,6 +34,20 @@ impl Default for Sampling {
     }
 }
 
+/// The simulation settings of a prediction: `setup`'s settings, sampled at the camera's
+/// frame interval (the simulated observables are computed from the motion sampled as the
+/// camera samples it), with the adaptive integrators at the setup's `forward_tolerance`
+/// and `forward_dense_output` (see [`SimulationSettings::forward_tolerance`]).
+pub fn forward_settings(setup: &SimulationSettings, sampling: &Sampling) -> SimulationSettings {
+    SimulationSettings {
+        output_interval: 1.0 / sampling.frame_rate,
+        rtol: setup.forward_tolerance,
+        atol: setup.forward_tolerance,
+        dense_output: setup.forward_dense_output,
+        ..*setup
+    }
+}
+
 /// Why a prediction could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ForwardError {
@@ -163,10 +177,7 @@ impl ForwardModel {
     /// The simulation settings used for predictions: the setup's, sampled at the frame
     /// interval.
     pub fn simulation_settings(&self, setup: &Setup) -> SimulationSettings {
-        SimulationSettings {
-            output_interval: 1.0 / self.sampling.frame_rate,
-            ..setup.spec().simulation
-        }
+        forward_settings(&setup.spec().simulation, &self.sampling)
     }
 
     /// Simulates `setup` and computes every observable the camera could give.
@@ -183,8 +194,15 @@ impl ForwardModel {
         let rec = simulate_forces(&chain, &settings)?;
         let obs_settings = setup.spec().observables;
         let dt = rec.interval;
+        // Contacts and beads the motion never reached have constant series: no pulse, and
+        // a displacement peak of 0 at t = 0 (what `incident_pulse` and `peak_parabolic`
+        // return for a constant series), without extracting them.
+        let reached = rec.reached();
         let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
             .map(|k| {
+                if k >= reached {
+                    return None;
+                }
                 let mut f = rec.force_series(k);
                 let ratio = self
                     .nominal_hertz
@@ -211,6 +229,9 @@ impl ForwardModel {
             .collect();
         let peaks = (0..rec.n)
             .map(|i| {
+                if i >= reached {
+                    return Some((0.0, 0.0));
+                }
                 let u = rec.displacement_series(i);
                 peak_parabolic(Series {
                     t0: 0.0,
