@@ -308,7 +308,7 @@ fn fitted_vertex(f: &[f64], p: usize, base: f64, level: f64) -> Option<(f64, f64
     }
     let total: f64 = f[lo..=hi].iter().map(|&v| weight(v)).sum();
     let g = ((total - 3.0) / 2.0).clamp(0.0, 1.0);
-    if !(g > 0.0) {
+    if g.is_nan() || g <= 0.0 {
         return None;
     }
     // Weighted least squares in x = j - p, y = f - fp (centred, for digits): normal
@@ -335,7 +335,7 @@ fn fitted_vertex(f: &[f64], p: usize, base: f64, level: f64) -> Option<(f64, f64
     let m = nalgebra::Matrix3::new(s0, s1, s2, s1, s2, s3, s2, s3, s4);
     let coef = m.lu().solve(&nalgebra::Vector3::new(t0, t1, t2))?;
     let (a, b, c) = (coef[0], coef[1], coef[2]);
-    if !(c < 0.0) {
+    if c.is_nan() || c >= 0.0 {
         return None;
     }
     let xv = -b / (2.0 * c);

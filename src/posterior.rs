@@ -300,7 +300,7 @@ impl Posterior {
                 n += 1;
             }
         }
-        if n == 0 || !(c2 > 0.0) {
+        if n == 0 || c2.is_nan() || c2 <= 0.0 {
             1.0
         } else {
             (c2 / n as f64).sqrt()

@@ -34,34 +34,34 @@ use std::path::PathBuf;
 pub enum ReportError {
     /// The study file.
     #[error(transparent)]
-    Study(#[from] crate::calibrate::study::StudyError),
+    Study(Box<crate::calibrate::study::StudyError>),
     /// The fit.
     #[error(transparent)]
-    Fit(#[from] crate::calibrate::fit::FitError),
+    Fit(Box<crate::calibrate::fit::FitError>),
     /// The sampler.
     #[error(transparent)]
-    Posterior(#[from] crate::posterior::PosteriorError),
+    Posterior(Box<crate::posterior::PosteriorError>),
     /// The sweep.
     #[error(transparent)]
-    Sweep(#[from] crate::sweep::SweepError),
+    Sweep(Box<crate::sweep::SweepError>),
     /// Reading the draws back.
     #[error(transparent)]
-    Storage(#[from] crate::sample::StorageError),
+    Storage(Box<crate::sample::StorageError>),
     /// A figure.
     #[error(transparent)]
-    Figure(#[from] crate::figure::FigureError),
+    Figure(Box<crate::figure::FigureError>),
     /// Writing outputs.
     #[error(transparent)]
-    Output(#[from] crate::output::OutputError),
+    Output(Box<crate::output::OutputError>),
     /// A setup.
     #[error(transparent)]
-    Setup(#[from] crate::setup::SetupError),
+    Setup(Box<crate::setup::SetupError>),
     /// A dataset (traces, observations).
     #[error(transparent)]
-    Dataset(#[from] crate::dataset::DatasetError),
+    Dataset(Box<crate::dataset::DatasetError>),
     /// A simulation for a figure.
     #[error(transparent)]
-    Simulation(#[from] crate::simulate::SimulationError),
+    Simulation(Box<crate::simulate::SimulationError>),
     /// A file that cannot be read.
     #[error("{path}: {message}")]
     Read {
@@ -70,4 +70,64 @@ pub enum ReportError {
         /// What is wrong.
         message: String,
     },
+}
+
+impl From<crate::calibrate::study::StudyError> for ReportError {
+    fn from(e: crate::calibrate::study::StudyError) -> Self {
+        ReportError::Study(Box::new(e))
+    }
+}
+
+impl From<crate::calibrate::fit::FitError> for ReportError {
+    fn from(e: crate::calibrate::fit::FitError) -> Self {
+        ReportError::Fit(Box::new(e))
+    }
+}
+
+impl From<crate::posterior::PosteriorError> for ReportError {
+    fn from(e: crate::posterior::PosteriorError) -> Self {
+        ReportError::Posterior(Box::new(e))
+    }
+}
+
+impl From<crate::sweep::SweepError> for ReportError {
+    fn from(e: crate::sweep::SweepError) -> Self {
+        ReportError::Sweep(Box::new(e))
+    }
+}
+
+impl From<crate::setup::SetupError> for ReportError {
+    fn from(e: crate::setup::SetupError) -> Self {
+        ReportError::Setup(Box::new(e))
+    }
+}
+
+impl From<crate::dataset::DatasetError> for ReportError {
+    fn from(e: crate::dataset::DatasetError) -> Self {
+        ReportError::Dataset(Box::new(e))
+    }
+}
+
+impl From<crate::simulate::SimulationError> for ReportError {
+    fn from(e: crate::simulate::SimulationError) -> Self {
+        ReportError::Simulation(Box::new(e))
+    }
+}
+
+impl From<crate::sample::StorageError> for ReportError {
+    fn from(e: crate::sample::StorageError) -> Self {
+        ReportError::Storage(Box::new(e))
+    }
+}
+
+impl From<crate::figure::FigureError> for ReportError {
+    fn from(e: crate::figure::FigureError) -> Self {
+        ReportError::Figure(Box::new(e))
+    }
+}
+
+impl From<crate::output::OutputError> for ReportError {
+    fn from(e: crate::output::OutputError) -> Self {
+        ReportError::Output(Box::new(e))
+    }
 }
