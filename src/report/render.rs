@@ -710,12 +710,19 @@ fn compare(r: &StudyResults, ctx: &Context) -> Vec<Compared> {
             }
             "flight_time_to_wall" => push(arrival(n), "observed arrival at the wall contact", None),
             "penetration_time" => {
+                // The paper's 0.44 ms after the 0.53 ms travel to bead 22: the time from
+                // the wave's arrival at the bead (contact b - 1) to the bead's peak.
                 let b = bead_in(c).unwrap_or(22);
+                let peak = ctx
+                    .measured_u(b)
+                    .and_then(|u| peak_of(&u))
+                    .map(|(j, _)| ctx.time()[j]);
                 push(
-                    ctx.measured_u(b)
-                        .and_then(|u| peak_of(&u))
-                        .map(|(j, _)| ctx.time()[j]),
-                    &format!("time of the measured peak of bead {b}"),
+                    peak.zip(arrival(b - 1)).map(|(p, a)| p - a),
+                    &format!(
+                        "time of the measured peak of bead {b} after the arrival at contact {}",
+                        b - 1
+                    ),
                     None,
                 )
             }
@@ -744,7 +751,10 @@ fn compare(r: &StudyResults, ctx: &Context) -> Vec<Compared> {
                         ctx.localized_energy(i)
                             .and_then(|e| peak_of(&e))
                             .map(|x| x.1),
-                        &format!("peak localized energy at bead {i} (model)"),
+                        &format!(
+                            "peak localized energy at bead {i} (model, at this strike's speed; \
+                             energy scales as its square)"
+                        ),
                         None,
                     )
                 }
