@@ -52,6 +52,26 @@ use crate::output::{fmt_f64, write_file_atomic, write_json_atomic, AtomicDir, Ou
 use crate::setup::{BeadOverride, Damping, Setup, SetupError};
 use crate::simulate::{run_integrator, SimulationError, SimulationSettings};
 
+/// Localized energy of one state (module docs): the kinetic energy of `beads` plus the
+/// Hertz energy of `contacts` (0-based indices).
+pub fn localized_energy_of(
+    chain: &crate::chain::Chain,
+    u: &[f64],
+    v: &[f64],
+    beads: &[usize],
+    contacts: &[usize],
+) -> f64 {
+    let kinetic: f64 = beads
+        .iter()
+        .map(|&j| 0.5 * chain.mass[j] * v[j] * v[j])
+        .sum();
+    let potential: f64 = contacts
+        .iter()
+        .map(|&k| hertz_potential(chain.overlap(u, k), chain.hertz[k]))
+        .sum();
+    kinetic + potential
+}
+
 /// Default impurity bead (1-based): the paper's n = 23.
 pub const DEFAULT_IMPURITY_INDEX: usize = 23;
 /// Default number of radii: R/40 to R in steps of R/40 (paper, Fig. 11).
@@ -754,15 +774,7 @@ fn run_point(
     let mut observer = |t: f64, u: &[f64], v: &[f64], dissipated: f64| {
         time.push(t);
         displacement.push(u[imp] - u0[imp]);
-        let kinetic: f64 = beads
-            .iter()
-            .map(|&j| 0.5 * chain.mass[j] * v[j] * v[j])
-            .sum();
-        let potential: f64 = contacts
-            .iter()
-            .map(|&k| hertz_potential(chain.overlap(u, k), chain.hertz[k]))
-            .sum();
-        localized_energy.push(kinetic + potential);
+        localized_energy.push(localized_energy_of(&chain, u, v, &beads, &contacts));
         let balance = chain.kinetic_energy(v) + chain.potential_energy(u) + dissipated
             - chain.external_work(u, &u0)
             - e0;

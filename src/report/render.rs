@@ -5,7 +5,6 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::chain::Chain;
-use crate::contact::hertz_potential;
 use crate::dataset::{read_observations, read_traces, Traces};
 use crate::figure::{
     self, Axis, Band, BandFigure, Curve, LineSeries, LineStyle, Observations as FigPoints, Rgb,
@@ -263,16 +262,18 @@ impl Context {
         if i < 3 || i + 1 > n {
             return None;
         }
+        let beads: Vec<usize> = (i - 2..=i).collect();
+        let contacts: Vec<usize> = (i - 3..=i).collect();
         Some(
             (0..m.len())
                 .map(|j| {
-                    let u = &m.displacement[j * n..(j + 1) * n];
-                    let v = &m.velocity[j * n..(j + 1) * n];
-                    let k: f64 = (i - 2..=i).map(|b| 0.5 * c.mass[b] * v[b] * v[b]).sum();
-                    let p: f64 = (i - 3..=i)
-                        .map(|k| hertz_potential(c.overlap(u, k), c.hertz[k]))
-                        .sum();
-                    k + p
+                    crate::sweep::localized_energy_of(
+                        c,
+                        &m.displacement[j * n..(j + 1) * n],
+                        &m.velocity[j * n..(j + 1) * n],
+                        &beads,
+                        &contacts,
+                    )
                 })
                 .collect(),
         )
