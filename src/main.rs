@@ -377,6 +377,9 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
         report.failed_evaluations,
         report.status
     );
+    if let Some(w) = report.goodness_of_fit_warning() {
+        eprintln!("warning: {w}");
+    }
     Ok(())
 }
 

@@ -13,8 +13,17 @@
 //! - **Arrival time**: centre of the pulse's full width at half maximum (the paper's
 //!   choice), measured above the base: the classic FWHM when the force returns to zero
 //!   between pulses, the width above the plateau when the chain stays compressed between
-//!   the incident pulse and the wall reflection (PTFE). The crossings are found by linear
-//!   interpolation between samples; the result is continuous in the data. A pulse whose
+//!   the incident pulse and the wall reflection (PTFE). Each crossing is first found by
+//!   linear interpolation between the two samples that bracket the half level, walking
+//!   out from the peak (the paper's operator), then refined by the weighted straight line
+//!   through the samples within `crossing_fit_half_width` of it, on its side of the peak
+//!   ([`refined_crossing`]).
+//!   Walking out from the peak stops at the *innermost* of the crossings that noise makes
+//!   on a shallow flank, so the bracketing crossing is biased towards the peak, most on
+//!   the long falling flank of a broad, damped pulse: on the PTFE reference it made the
+//!   arrivals early down the chain and took E 0.6 posterior sd high and alpha 0.75 low
+//!   (40 virtual experiments, studies/observables/README.md); the line averages the
+//!   flank's noise instead. The result is continuous in the data. A pulse whose
 //!   force never falls to half of its peak before the next rise is marked `merged`
 //!   (information only).
 //! - **Peak force**: the vertex value of a weighted least-squares parabola through the
@@ -58,10 +67,22 @@ pub struct ObservableSettings {
     /// enter the peak-force parabola (module docs); 1 takes the largest sample itself,
     /// the paper's operator. Default 0.8.
     pub peak_fit_level: f64,
+    /// Half-width, in samples, of the weighted straight line that refines each
+    /// half-maximum crossing of the arrival time (module docs); 0 keeps the linear
+    /// interpolation between the two samples that bracket the crossing, the paper's
+    /// operator. Default 3 ([`DEFAULT_CROSSING_FIT_HALF_WIDTH`]).
+    pub crossing_fit_half_width: f64,
 }
 
 /// Default of [`ObservableSettings::peak_fit_level`], also used for peak displacements.
 pub const DEFAULT_PEAK_FIT_LEVEL: f64 = 0.8;
+
+/// Default of [`ObservableSettings::crossing_fit_half_width`], in samples. Chosen by a
+/// calibration study of the observables (studies/observables/README.md): over 40
+/// independent PTFE virtual experiments the fitted E, alpha and striker speed are biased
+/// by +0.56, -0.75 and -0.57 posterior sd with the bracketing interpolation (0), and by
+/// -0.13, -0.04 and -0.01 (each +-0.10) with 3.
+pub const DEFAULT_CROSSING_FIT_HALF_WIDTH: f64 = 3.0;
 
 /// Most samples on each side of the largest one in the peak-force parabola.
 pub const PEAK_FIT_MAX_HALF_WIDTH: usize = 6;
@@ -73,6 +94,7 @@ impl Default for ObservableSettings {
             min_peak_fraction: 0.02,
             prominence: 0.2,
             peak_fit_level: DEFAULT_PEAK_FIT_LEVEL,
+            crossing_fit_half_width: DEFAULT_CROSSING_FIT_HALF_WIDTH,
         }
     }
 }
@@ -94,6 +116,14 @@ impl ObservableSettings {
                 "peak_fit_level".into(),
                 format!("{}", self.peak_fit_level),
                 "must lie in (0, 1]".into(),
+            ));
+        }
+        let h = self.crossing_fit_half_width;
+        if !(h.is_finite() && (h == 0.0 || (1.0..=20.0).contains(&h))) {
+            return Err((
+                "crossing_fit_half_width".into(),
+                format!("{h}"),
+                "must be 0 (no refinement) or lie in [1, 20] samples".into(),
             ));
         }
         for (k, x) in [
@@ -231,6 +261,11 @@ pub fn incident_pulse_with(
         // Half maximum above the higher base: the classic FWHM when the force returns to
         // zero, the width above the plateau when the chain stays compressed.
         let half = base + 0.5 * (peak - base);
+        let h = settings.crossing_fit_half_width;
+        // The peak's position, continuous in the data (where the largest sample moves to
+        // a neighbour, both three-sample parabolas put the vertex half-way between them):
+        // the crossing lines stay on their own flank.
+        let x_peak = p as f64 + parabola_vertex(f, p).unwrap_or(0.0);
         let mut i = p;
         while i > 0 && f[i - 1] >= half {
             i -= 1;
@@ -239,7 +274,8 @@ pub fn incident_pulse_with(
             s.time(0.0)
         } else {
             let (a, b) = (f[i - 1], f[i]);
-            s.time((i - 1) as f64 + (half - a) / (b - a))
+            let x = (i - 1) as f64 + (half - a) / (b - a);
+            s.time(refined_crossing(f, x, half, x_peak, h).unwrap_or(x))
         };
         let mut j = p;
         while j + 1 < n && f[j + 1] >= half {
@@ -249,7 +285,8 @@ pub fn incident_pulse_with(
             s.time((n - 1) as f64)
         } else {
             let (a, b) = (f[j], f[j + 1]);
-            s.time(j as f64 + (a - half) / (a - b))
+            let x = j as f64 + (a - half) / (a - b);
+            s.time(refined_crossing(f, x, half, x_peak, h).unwrap_or(x))
         };
         return Some(Pulse {
             peak_index: p,
@@ -264,17 +301,69 @@ pub fn incident_pulse_with(
     None
 }
 
+/// A half-maximum crossing refined by a straight line (module docs, "Arrival time").
+///
+/// `x` is the crossing (fractional sample index) found by linear interpolation between
+/// the two samples that bracket `level`, walking out from the peak at `x_peak`. The
+/// weighted least-squares line `y - level = a + b (j - x)` through the samples `j` with
+/// triangular weights `w_j = max(0, 1 - |j - x| / h_e)` meets the level at `x - a / b`;
+/// the half-width `h_e = min(h, |x_peak - x|)` keeps the line on the crossing's flank.
+/// Weights are continuous in `x` and `x_peak`, so the estimate is continuous in the data:
+/// when `h_e` shrinks to the bracketing pair the line through them is the bracketing
+/// interpolation itself. `None` (keep `x`) when `h = 0`, fewer than two samples carry
+/// weight, the line is flat or slopes the wrong way for the flank, or its crossing
+/// leaves the window.
+fn refined_crossing(f: &[f64], x: f64, level: f64, x_peak: f64, h: f64) -> Option<f64> {
+    let h = h.min((x_peak - x).abs());
+    if h.is_nan() || h <= 0.0 {
+        return None;
+    }
+    let rising = x < x_peak;
+    let j0 = (x - h).ceil().max(0.0) as usize;
+    let j1 = ((x + h).floor() as usize).min(f.len() - 1);
+    let (mut s0, mut s1, mut s2, mut t0, mut t1) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (j, &v) in f.iter().enumerate().take(j1 + 1).skip(j0) {
+        let d = j as f64 - x;
+        let w = 1.0 - d.abs() / h;
+        if w <= 0.0 {
+            continue;
+        }
+        if !v.is_finite() {
+            return None;
+        }
+        s0 += w;
+        s1 += w * d;
+        s2 += w * d * d;
+        t0 += w * (v - level);
+        t1 += w * d * (v - level);
+    }
+    let det = s0 * s2 - s1 * s1;
+    if det.is_nan() || det <= 1e-9 * s0 * s0 {
+        return None;
+    }
+    let b = (s0 * t1 - s1 * t0) / det;
+    let a = (t0 - b * s1) / s0;
+    if !((rising && b > 0.0) || (!rising && b < 0.0)) {
+        return None;
+    }
+    let d = -a / b;
+    (d.abs() <= h).then_some(x + d)
+}
+
 /// Peak of the pulse whose largest sample is `f[p]` above `base` (module docs):
 /// `f[p] + g (v - f[p])`, where `v` is the vertex value of the weighted least-squares
 /// parabola through the contiguous samples around `p` above
-/// `cut = base + level (f[p] - base)` (at most [`PEAK_FIT_MAX_HALF_WIDTH`] on each
+/// `cut = base + level (f[p] - base)` (about [`PEAK_FIT_MAX_HALF_WIDTH`] on each
 /// side), each sample weighted by `w_j = (f_j - cut) / (f[p] - cut)` clamped to
-/// `[0, 1]`, and `g = clamp((sum w - 3) / 2, 0, 1)` blends from the largest sample (a
+/// `[0, 1]` times a taper of the window's edge (one sample wide, centred
+/// `PEAK_FIT_MAX_HALF_WIDTH + 1/2` from the three-sample vertex), and `g = clamp((sum w - 3) / 2, 0, 1)` blends from the largest sample (a
 /// narrow pulse: the fit would interpolate three samples and jump whenever the largest
 /// sample moves to a neighbour) to the fit (a broad top of five or more samples' weight,
-/// where noise averages out). Samples enter with vanishing weight, so the estimate is
-/// continuous in the data up to small jumps of broad tops when the largest sample
-/// changes (a least-squares objective with jumps stalls a Gauss-Newton step).
+/// where noise averages out). Samples enter with vanishing weight, at the cut and at the
+/// window's edge, so the estimate is continuous in the data: a least-squares objective
+/// with jumps stalls a Gauss-Newton step, and a jump between the two points of a
+/// finite-difference Jacobian column shrinks the Laplace interval (before the taper,
+/// 2 of 20 noisy PTFE fits had alpha's sd 2-5 times too small).
 fn fitted_peak(f: &[f64], p: usize, base: f64, level: f64) -> f64 {
     fitted_vertex(f, p, base, level).map_or(f[p], |(_, v, g)| f[p] + g * (v - f[p]))
 }
@@ -289,24 +378,30 @@ fn fitted_vertex(f: &[f64], p: usize, base: f64, level: f64) -> Option<(f64, f64
     }
     let cut = base + level * (fp - base);
     let span = fp - cut;
-    let weight = |v: f64| {
+    // The window's edge tapers over one sample around PEAK_FIT_MAX_HALF_WIDTH from the
+    // three-sample vertex `xc` (continuous where the largest sample moves to a
+    // neighbour), so samples enter and leave the window with vanishing weight.
+    let xc = p as f64 + parabola_vertex(f, p).unwrap_or(0.0);
+    let reach = PEAK_FIT_MAX_HALF_WIDTH as f64 + 0.5;
+    let weight = |j: usize| {
+        let v = f[j];
         if span > 0.0 && v.is_finite() {
-            ((v - cut) / span).clamp(0.0, 1.0)
+            ((v - cut) / span).clamp(0.0, 1.0) * (reach - (j as f64 - xc).abs()).clamp(0.0, 1.0)
         } else {
             0.0
         }
     };
     // The contiguous run around p of samples above the cut (a later hump is not this
-    // pulse's top), within the half width.
+    // pulse's top), within the window.
     let mut lo = p;
-    while lo > 0 && p - (lo - 1) <= PEAK_FIT_MAX_HALF_WIDTH && weight(f[lo - 1]) > 0.0 {
+    while lo > 0 && weight(lo - 1) > 0.0 {
         lo -= 1;
     }
     let mut hi = p;
-    while hi + 1 < f.len() && hi + 1 - p <= PEAK_FIT_MAX_HALF_WIDTH && weight(f[hi + 1]) > 0.0 {
+    while hi + 1 < f.len() && weight(hi + 1) > 0.0 {
         hi += 1;
     }
-    let total: f64 = f[lo..=hi].iter().map(|&v| weight(v)).sum();
+    let total: f64 = (lo..=hi).map(weight).sum();
     let g = ((total - 3.0) / 2.0).clamp(0.0, 1.0);
     if g.is_nan() || g <= 0.0 {
         return None;
@@ -319,7 +414,7 @@ fn fitted_vertex(f: &[f64], p: usize, base: f64, level: f64) -> Option<(f64, f64
         if !v.is_finite() {
             return None;
         }
-        let w = weight(v);
+        let w = weight(j);
         let x = j as f64 - p as f64;
         let y = v - fp;
         let x2 = x * x;
@@ -573,6 +668,111 @@ mod tests {
         let (fit, max) = (fit / m as f64, max / m as f64);
         assert!(max > 0.005, "largest-sample bias {max}");
         assert!(fit.abs() < 0.001, "fitted-peak bias {fit}");
+    }
+
+    /// A damped pulse as PTFE's down the chain: `(x / 20)^2 exp(2 (1 - x / 20))` from
+    /// `x = j - 30.3 = 0`, peak 1 at `x = 20`; the rise to half takes about 14 samples,
+    /// the fall to half about 28.
+    fn skewed_pulse() -> Vec<f64> {
+        (0..400)
+            .map(|j| {
+                let x = (j as f64 - 30.3).max(0.0) / 20.0;
+                x * x * (2.0 * (1.0 - x)).exp()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_refined_crossing_is_exact_on_straight_flanks() {
+        // Trapezoid: rises linearly 10 -> 30, flat to 40, falls linearly 40 -> 80; half
+        // crossings at 20.25 + 0.3 and 60 + 0.3 (a sub-sample shift of 0.3).
+        let f: Vec<f64> = (0..100)
+            .map(|j| {
+                let x = j as f64 - 0.3;
+                if !(10.0..=80.0).contains(&x) {
+                    0.0
+                } else if x < 30.0 {
+                    (x - 10.0) / 20.0
+                } else if x <= 40.0 {
+                    1.0
+                } else {
+                    (80.0 - x) / 40.0
+                }
+            })
+            .collect();
+        for h in [0.0, 3.0, 6.0] {
+            let s = ObservableSettings {
+                crossing_fit_half_width: h,
+                peak_fit_level: 1.0,
+                ..ObservableSettings::default()
+            };
+            let series = Series {
+                t0: 0.0,
+                dt: 1.0,
+                values: &f,
+            };
+            let p = incident_pulse(series, &s).unwrap();
+            assert_relative_eq!(p.left_half, 20.3, epsilon = 1e-9);
+            assert_relative_eq!(p.right_half, 60.3, epsilon = 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_refined_crossing_removes_the_bias_of_the_innermost_crossing() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let f = skewed_pulse();
+        let noise = Normal::new(0.0, 0.02).unwrap();
+        let bias = |h: f64| {
+            let s = ObservableSettings {
+                crossing_fit_half_width: h,
+                ..ObservableSettings::default()
+            };
+            let at = |g: &[f64]| {
+                incident_pulse_above(
+                    Series {
+                        t0: 0.0,
+                        dt: 1.0,
+                        values: g,
+                    },
+                    &s,
+                    0.1,
+                )
+                .unwrap()
+                .arrival_time
+            };
+            let clean = at(&f);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            let m = 4000;
+            let mut sum = 0.0;
+            let mut sum2 = 0.0;
+            for _ in 0..m {
+                // A Hertz force of a noisy overlap: zero while the contact is open.
+                let g: Vec<f64> = f
+                    .iter()
+                    .map(|x| (x + noise.sample(&mut rng)).max(0.0))
+                    .collect();
+                let e = at(&g) - clean;
+                sum += e;
+                sum2 += e * e;
+            }
+            let mean = sum / m as f64;
+            (
+                mean,
+                (sum2 / m as f64 - mean * mean).sqrt() / (m as f64).sqrt(),
+            )
+        };
+        let (b0, se0) = bias(0.0);
+        let (b3, se3) = bias(DEFAULT_CROSSING_FIT_HALF_WIDTH);
+        // Noise of 2 % of the peak, 4000 seeded replicas: the bracketing crossing stops at
+        // the innermost noisy crossing of the long falling flank, so the arrival is early
+        // by many of its standard errors (measured -0.041 +- 0.005 samples) ...
+        assert!(b0 < -5.0 * se0, "bracketing bias {b0} +- {se0}");
+        // ... and the line through the flank removes most of it (-0.011 +- 0.003).
+        assert!(
+            b3.abs() < 0.5 * b0.abs(),
+            "refined bias {b3} +- {se3}, bracketing {b0} +- {se0}"
+        );
     }
 
     #[test]

@@ -132,6 +132,31 @@ pub struct FitReport {
     pub settings: FitSettings,
 }
 
+/// Reduced chi-square above which [`FitReport::goodness_of_fit_warning`] warns: the
+/// sigmas would have to be more than twice too small to explain it. On the PTFE
+/// reference a single start from the prior's centre stopped once in 40 virtual
+/// experiments at a local minimum (alpha 0.66, striker 1.81 m/s) with reduced
+/// chi-square 742; the global fits have 1 to 2.5.
+pub const SUSPICIOUS_REDUCED_CHI_SQUARE: f64 = 4.0;
+
+impl FitReport {
+    /// A plain warning when the fit describes the data far worse than their sigmas
+    /// allow (reduced chi-square above [`SUSPICIOUS_REDUCED_CHI_SQUARE`]), with what to
+    /// do; `None` otherwise.
+    pub fn goodness_of_fit_warning(&self) -> Option<String> {
+        let r = self.reduced_chi_square;
+        (r > SUSPICIOUS_REDUCED_CHI_SQUARE).then(|| {
+            format!(
+                "reduced chi-square {r:.1} (chi-square {:.1} for {} dof): the fit does not \
+                 describe the data. It may have stopped in a local minimum: fit from more \
+                 starts ([fit] starts = 8 or more, now {}); if the residuals look like noise, \
+                 the sigmas are too small (sample a [sample.noise_scale])",
+                self.chi_square, self.dof, self.settings.starts
+            )
+        })
+    }
+}
+
 /// Internal-space result of a fit.
 struct Solution {
     y: Vec<f64>,

@@ -97,7 +97,7 @@ pub struct StudyResults {
     pub summary: Vec<SummaryRow>,
     /// Posterior correlations of the sampled parameters.
     pub correlation: Vec<Vec<f64>>,
-    /// Diagnostic warnings.
+    /// Warnings: the fit's goodness of fit, then the sampler's diagnostics.
     pub warnings: Vec<String>,
     /// Log-density evaluations.
     pub evaluations: u64,
@@ -303,7 +303,11 @@ impl StudyResults {
             fit_wall_time_s: fit.wall_time_s,
             summary,
             correlation: post.correlation.clone(),
-            warnings: post.warnings.clone(),
+            warnings: fit
+                .goodness_of_fit_warning()
+                .into_iter()
+                .chain(post.warnings.iter().cloned())
+                .collect(),
             evaluations: post.evaluations,
             rejected_failures: post.rejected_failures,
             sample_wall_time_s: post.wall_time_s,
