@@ -222,12 +222,19 @@ pub fn method_label(s: &SimulationSettings) -> String {
     let sampling = format!("out {:.3} us", s.output_interval * 1e6);
     match s.integrator {
         IntegratorKind::Verlet => format!("verlet h={:e} s, {sampling}", s.verlet_step),
+        IntegratorKind::Rkn4 => format!(
+            "rkn4 h={:e} s, {sampling}",
+            crate::integrate::rkn::Rkn4::new(s.rkn_step)
+                .steps_per_interval(s.output_interval)
+                .1
+        ),
         k => format!(
             "{} rtol={:e} atol={:e}, {sampling}",
             match k {
                 IntegratorKind::Dop853 => "dop853",
                 IntegratorKind::Dopri5 => "dopri5",
                 IntegratorKind::Verlet => "verlet",
+                IntegratorKind::Rkn4 => "rkn4",
             },
             s.rtol,
             s.atol
@@ -274,6 +281,9 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
             },
         ));
     }
+    for k in [2u32, 3, 4, 6] {
+        v.push((format!("rkn4_{k}_per_frame"), rkn4_per_frame(base, k)));
+    }
     v.push((
         "default_out_1us".into(),
         SimulationSettings {
@@ -282,6 +292,16 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
         },
     ));
     v
+}
+
+/// `base` with the fixed-step RKN4 integrator at `k` steps per output interval.
+pub fn rkn4_per_frame(base: &SimulationSettings, k: u32) -> SimulationSettings {
+    SimulationSettings {
+        integrator: IntegratorKind::Rkn4,
+        // Just above interval / k, so the step is exactly interval / k.
+        rkn_step: base.output_interval / f64::from(k) * (1.0 + 1e-9),
+        ..*base
+    }
 }
 
 /// Which parts of the suite to run.
@@ -337,6 +357,20 @@ pub fn suite(
         let s = Setup::from_path(setups.join(file))?;
         let c = bench_case(name, &s, duration, ("", default_configuration(&s)), runs)?;
         push(c, &mut cases);
+        if select.methods {
+            for k in [3u32, 4] {
+                let suffix = format!("rkn4_{k}_per_frame");
+                let settings = rkn4_per_frame(&default_configuration(&s), k);
+                let c = bench_case(
+                    &format!("{name}/{suffix}"),
+                    &s,
+                    duration,
+                    (&suffix, settings),
+                    runs,
+                )?;
+                push(c, &mut cases);
+            }
+        }
     }
     if select.methods {
         for (suffix, settings) in methods(&base) {

@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use crate::chain::Chain;
 use crate::integrate::rk::{DenseOutput, Dop853, Dopri5, RkSettings};
+use crate::integrate::rkn::Rkn4;
 use crate::integrate::verlet::VelocityVerlet;
 use crate::integrate::{
     IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
@@ -27,7 +28,7 @@ pub struct SimulationSettings {
     pub duration: f64,
     /// Output sampling interval, s. Default 1.0e-6.
     pub output_interval: f64,
-    /// Integrator: `"dop853"` (default), `"dopri5"` or `"verlet"`.
+    /// Integrator: `"dop853"` (default), `"dopri5"`, `"verlet"` or `"rkn4"`.
     pub integrator: IntegratorKind,
     /// Relative tolerance of the adaptive integrators. Default 1e-10.
     pub rtol: f64,
@@ -41,6 +42,15 @@ pub struct SimulationSettings {
     /// Velocity-Verlet step, s. Default 1.0e-8 (arrival times within 10 ns and peak forces
     /// within 1e-4 of the adaptive solution on the steel reference chain).
     pub verlet_step: f64,
+    /// Largest step of the fixed-step Runge-Kutta-Nyström integrator (`"rkn4"`), s; the
+    /// step used is the largest that divides the output interval. Default 3.1e-6: 3 steps
+    /// per frame at the camera's 111,111 frames/s (the forward model), one step per
+    /// output at the default 1 us output interval. On the steel reference chain it keeps
+    /// arrival times within 10 ns and peak forces within 1e-4 of the converged solution
+    /// at 2.5x less CPU time than DOP853; on the PTFE and impurity reference setups it
+    /// does not (the Tsuji force `~ delta^(1/4) d(delta)/dt` is singular where a contact
+    /// closes or opens, which a fixed step does not resolve: `beadfit bench`).
+    pub rkn_step: f64,
     /// Clip the total contact force at zero (no tension). Default false (MODEL.md).
     pub clip_tensile: bool,
     /// Tolerance (used as both rtol and atol) of the adaptive integrators in the forward
@@ -75,6 +85,7 @@ impl Default for SimulationSettings {
             max_step: None,
             max_steps: 10_000_000,
             verlet_step: 1.0e-8,
+            rkn_step: 3.1e-6,
             clip_tensile: false,
             forward_tolerance: 1e-6,
             dense_output: DenseOutput::Method,
@@ -126,6 +137,7 @@ impl SimulationSettings {
             ));
         }
         pos("verlet_step", self.verlet_step)?;
+        pos("rkn_step", self.rkn_step)?;
         pos("forward_tolerance", self.forward_tolerance)?;
         self.rk().validate()
     }
@@ -299,6 +311,11 @@ pub fn run_integrator<S: MechanicalSystem, O: crate::integrate::Observer>(
         }
         IntegratorKind::Verlet => {
             let mut i = VelocityVerlet::new(settings.verlet_step);
+            i.max_steps = settings.max_steps.max(1) * 10;
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+        IntegratorKind::Rkn4 => {
+            let mut i = Rkn4::new(settings.rkn_step);
             i.max_steps = settings.max_steps.max(1) * 10;
             Ok((i.name(), i.integrate(system, problem, observer)?))
         }

@@ -93,6 +93,36 @@ fn verlet_and_dop853_agree_on_arrivals_and_peaks_and_verlet_is_converged() {
 }
 
 #[test]
+fn rkn4_at_its_default_step_meets_the_forward_accuracy_on_the_steel_reference() {
+    // The forward model's camera sampling (111,111 frames/s) to the end of the incident
+    // wave; the default `rkn_step` gives 3 steps per frame there. Against the converged
+    // reference of `beadfit bench`: arrivals within 10 ns, peak forces within 1e-4.
+    use beadfit::bench::{observation_errors, reference_settings, run_observables};
+    use beadfit::forward::{forward_settings, Sampling};
+    let setup = reference("steel_chain");
+    let chain = setup.build_chain().unwrap();
+    let obs = setup.spec().observables;
+    let base = SimulationSettings {
+        duration: 1.2e-3,
+        ..forward_settings(&setup.spec().simulation, &Sampling::default())
+    };
+    let rkn = SimulationSettings {
+        integrator: IntegratorKind::Rkn4,
+        ..base
+    };
+    let (reference, _) = run_observables(&chain, &reference_settings(&base), &obs).unwrap();
+    let (o, evals) = run_observables(&chain, &rkn, &obs).unwrap();
+    assert!(reference.len() >= 45, "{} pulses", reference.len());
+    assert_eq!(o.len(), reference.len());
+    let (dt, df) = observation_errors(&o, &reference);
+    println!("rkn4: arrival {dt:e} s, peak {df:e}, {evals} force evaluations");
+    assert!(dt < 10e-9, "arrival times differ by {dt:e} s");
+    assert!(df < 1e-4, "peak forces differ by {df:e}");
+    // 3 steps of 4 evaluations per frame over the 133 frames.
+    assert_eq!(evals, 133 * 3 * 4);
+}
+
+#[test]
 fn dopri5_agrees_with_dop853() {
     let setup = reference("steel_chain");
     let chain = setup.build_chain().unwrap();
@@ -207,6 +237,7 @@ output_interval = 1.0e-7
         IntegratorKind::Dop853,
         IntegratorKind::Dopri5,
         IntegratorKind::Verlet,
+        IntegratorKind::Rkn4,
     ] {
         let s = SimulationSettings {
             integrator,
@@ -322,7 +353,11 @@ fn the_active_window_changes_nothing() {
     for name in ["steel_chain", "steel_ptfe_impurity"] {
         let setup = reference(name);
         let chain = setup.build_chain().unwrap();
-        for integrator in [IntegratorKind::Dop853, IntegratorKind::Verlet] {
+        for integrator in [
+            IntegratorKind::Dop853,
+            IntegratorKind::Verlet,
+            IntegratorKind::Rkn4,
+        ] {
             let settings = SimulationSettings {
                 duration: 0.6e-3,
                 integrator,

@@ -1,13 +1,15 @@
 //! Time integrators for mechanical systems `M u'' = F(u, u')`.
 //!
-//! One trait, [`Integrator`], and three methods behind it:
+//! One trait, [`Integrator`], and four methods behind it:
 //! - [`rk::Dop853`]: Dormand-Prince 8(5,3) with 7th-order dense output (Hairer, Nørsett &
 //!   Wanner, *Solving ODEs I*, 2nd ed., section II.10; coefficients of `dop853.f`),
 //!   the default;
 //! - [`rk::Dopri5`]: Dormand-Prince 5(4) with Shampine's 4th-order dense output
 //!   (Dormand & Prince 1980; Hairer et al. II.5-II.6);
 //! - [`verlet::VelocityVerlet`]: fixed-step velocity Verlet (Swope et al. 1982), the
-//!   usual discrete-element scheme.
+//!   usual discrete-element scheme;
+//! - [`rkn::Rkn4`]: fixed-step fourth-order Runge-Kutta-Nyström for `u'' = a(t, u, u')`
+//!   (Abramowitz & Stegun 25.5.20), its step dividing the output interval.
 //!
 //! All report the state at a uniform grid of output times (`t = j * interval`, including
 //! `t = 0`) to an [`Observer`], which may stop the run early. The adaptive methods
@@ -18,6 +20,7 @@
 //! (see the tests in this module).
 
 pub mod rk;
+pub mod rkn;
 pub mod verlet;
 
 use serde::{Deserialize, Serialize};
@@ -217,6 +220,8 @@ pub enum IntegratorKind {
     Dopri5,
     /// Velocity Verlet, fixed step.
     Verlet,
+    /// Fourth-order Runge-Kutta-Nyström, fixed step dividing the output interval.
+    Rkn4,
 }
 
 #[cfg(test)]
@@ -301,6 +306,7 @@ pub(crate) mod harness {
 mod tests {
     use super::harness::*;
     use super::rk::{Dop853, Dopri5, RkSettings};
+    use super::rkn::Rkn4;
     use super::verlet::VelocityVerlet;
     use super::*;
 
@@ -326,9 +332,11 @@ mod tests {
         let (e2, en2, _) = oscillator_errors(&Dopri5::new(tight), &o, t_end);
         let (e3, en3, _) =
             oscillator_errors(&VelocityVerlet::new(o.scales().time * 1e-3), &o, t_end);
+        let (e4, en4, _) = oscillator_errors(&Rkn4::new(o.scales().time * 1e-2), &o, t_end);
         assert!(e1 < 1e-9 && en1 < 1e-9, "dop853 {e1} {en1}");
         assert!(e2 < 1e-8 && en2 < 1e-8, "dopri5 {e2} {en2}");
         assert!(e3 < 1e-4 && en3 < 1e-6, "verlet {e3} {en3}");
+        assert!(e4 < 1e-8 && en4 < 1e-8, "rkn4 {e4} {en4}");
     }
 
     #[test]
@@ -344,9 +352,11 @@ mod tests {
         let (e2, en2, _) = oscillator_errors(&Dopri5::new(s), &o, t_end);
         let (e3, en3, _) =
             oscillator_errors(&VelocityVerlet::new(o.scales().time * 1e-3), &o, t_end);
+        let (e4, en4, _) = oscillator_errors(&Rkn4::new(o.scales().time * 1e-2), &o, t_end);
         assert!(e1 < 1e-8 && en1 < 1e-8, "dop853 {e1} {en1}");
         assert!(e2 < 1e-7 && en2 < 1e-7, "dopri5 {e2} {en2}");
         assert!(e3 < 1e-4 && en3 < 1e-5, "verlet {e3} {en3}");
+        assert!(e4 < 1e-8 && en4 < 1e-8, "rkn4 {e4} {en4}");
     }
 
     #[test]
@@ -383,6 +393,42 @@ mod tests {
         let (e2, _, _) = oscillator_errors(&VelocityVerlet::new(h / 2.0), &o, t_end);
         let order = (e1 / e2).log2();
         assert!((order - 2.0).abs() < 0.15, "observed order {order}");
+    }
+
+    #[test]
+    fn rkn4_is_fourth_order_in_the_motion_and_the_dissipation() {
+        // Damped (5 % of critical), so the velocity-dependent force is exercised. The
+        // harness samples every t_end / 97; steps of 1/8 and 1/16 of that halve exactly.
+        let o = osc(2.0 * 0.05 * (4.0e6f64 * 0.028).sqrt());
+        let t_end = 10.0 * o.scales().time;
+        let interval = t_end / 97.0;
+        let (e1, en1, s1) = oscillator_errors(&Rkn4::new(interval / 8.0), &o, t_end);
+        let (e2, en2, s2) = oscillator_errors(&Rkn4::new(interval / 16.0), &o, t_end);
+        assert_eq!(s2.steps, 2 * s1.steps);
+        assert_eq!(s1.rhs_evaluations, 4 * s1.steps);
+        let order = (e1 / e2).log2();
+        assert!(
+            (order - 4.0).abs() < 0.2,
+            "observed order {order} ({e1} -> {e2})"
+        );
+        let order_d = (en1 / en2).log2();
+        assert!(
+            order_d > 3.8,
+            "observed order of the energy balance {order_d}"
+        );
+    }
+
+    #[test]
+    fn rkn4_steps_divide_the_output_interval() {
+        let r = Rkn4::new(1.5e-6);
+        let (k, h) = r.steps_per_interval(9.0e-6);
+        assert_eq!(k, 6);
+        assert!((h - 1.5e-6).abs() < 1e-18);
+        let (k, h) = r.steps_per_interval(1.0e-6);
+        assert_eq!(k, 1);
+        assert!((h - 1.0e-6).abs() < 1e-18);
+        let (k, _) = r.steps_per_interval(1.0 / 111_111.0);
+        assert_eq!(k, 7);
     }
 
     #[test]
