@@ -16,7 +16,11 @@
 //! - `steel_chain_<N>` for N = 47, 200, 1000, 10000: the steel setup with more beads over
 //!   the 47-bead crossing time (1.2 ms), the cost growth with N;
 //! - `ptfe_study/log_density`: log-density evaluations of the PTFE study's posterior
-//!   ([`crate::posterior::Posterior`]) at its starting point.
+//!   ([`crate::posterior::Posterior`]) at its starting point; with the method
+//!   comparison also `ptfe_study/log_density_full_run`, the same without the forward
+//!   model's early stop (`forward_early_stop = false`).
+//! - `<case>/rkn4_<k>_per_frame`: the fixed-step RKN4 integrator at k steps per camera
+//!   frame (steel, PTFE and impurity reference setups).
 //!
 //! Effective samples per second of the PTFE posterior are not measured here: they need a
 //! full sampler run (`Sampler` with `ensemble` moves, then `diagnostics` ESS over the
@@ -396,19 +400,37 @@ pub fn suite(
     }
     if select.log_density {
         push(log_density_case(study, runs)?, &mut cases);
+        if select.methods {
+            push(log_density_case_with(study, runs, false)?, &mut cases);
+        }
     }
     Ok(cases)
 }
 
 /// Times log-density evaluations of a study's posterior at the study's starting point.
 pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, BenchError> {
+    log_density_case_with(study_path, runs, true)
+}
+
+/// [`log_density_case`] with the forward model's early stop on or off (`"_full_run"`
+/// appended to the name when off, for the gain of the early stop).
+pub fn log_density_case_with(
+    study_path: &Path,
+    runs: usize,
+    early_stop: bool,
+) -> Result<BenchCase, BenchError> {
     use crate::sample::LogDensity;
     let err = |message: String| BenchError::Study {
         path: study_path.display().to_string(),
         message,
     };
-    let study =
+    let mut study =
         crate::calibrate::study::Study::from_path(study_path).map_err(|e| err(e.to_string()))?;
+    if !early_stop {
+        let mut spec = study.setup.spec().clone();
+        spec.simulation.forward_early_stop = false;
+        study.setup = Setup::from_spec(spec, study.setup.path())?;
+    }
     let settings =
         crate::posterior::SampleSettings::from_study(&study).map_err(|e| err(e.to_string()))?;
     let post = crate::posterior::Posterior::new(&study, settings.likelihood)
@@ -425,8 +447,9 @@ pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, Ben
     }
     Ok(BenchCase {
         name: format!(
-            "{}_study/log_density",
-            study.name().trim_end_matches("_chain")
+            "{}_study/log_density{}",
+            study.name().trim_end_matches("_chain"),
+            if early_stop { "" } else { "_full_run" }
         ),
         beads: study.setup.n_beads(),
         method: "forward model defaults".into(),

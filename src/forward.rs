@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::{ObservationKind, Observations};
 use crate::observe::{incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series};
 use crate::setup::{Setup, SetupError};
-use crate::simulate::{simulate_forces, SimulationError, SimulationSettings};
+use crate::simulate::{simulate_forces_for, PulseNeeds, SimulationError, SimulationSettings};
 
 /// The paper's frame rate, 111,111 frames/s.
 pub const PAPER_FRAME_RATE: f64 = 111_111.0;
@@ -189,9 +189,49 @@ impl ForwardModel {
     /// nominal value changes the predicted forces only through the motion. (Arrival
     /// times, FWHM centres, do not depend on the scale of the force.)
     pub fn observables_of(&self, setup: &Setup) -> Result<SimulatedObservables, ForwardError> {
+        self.observables_for(setup, false)
+    }
+
+    /// The incident pulses the requested observations need, or None if they need more
+    /// (peak displacements and their times are read from the whole run).
+    fn pulse_needs(&self, setup: &Setup) -> Option<PulseNeeds> {
+        let n = setup.n_beads();
+        let observables = setup.spec().observables;
+        let mut contacts = Vec::new();
+        for &(kind, index) in &self.requests {
+            match kind {
+                ObservationKind::ArrivalTime | ObservationKind::PeakForce => {
+                    contacts.push(index.checked_sub(1)?);
+                }
+                ObservationKind::WaveSpeed => {
+                    let [a, b] = observables.wave_speed_range(n);
+                    contacts.extend(a.saturating_sub(1)..b);
+                }
+                ObservationKind::PeakDisplacement | ObservationKind::TimeToPeak => return None,
+            }
+        }
+        Some(PulseNeeds {
+            contacts,
+            observables,
+        })
+    }
+
+    /// [`ForwardModel::observables_of`]; with `early_stop`, the simulation stops once the
+    /// requested observations are final (the setup's `forward_early_stop`), and only those
+    /// are the full run's (the others may be truncated).
+    fn observables_for(
+        &self,
+        setup: &Setup,
+        early_stop: bool,
+    ) -> Result<SimulatedObservables, ForwardError> {
         let chain = setup.build_chain()?;
         let settings = self.simulation_settings(setup);
-        let rec = simulate_forces(&chain, &settings)?;
+        let needs = if early_stop && settings.forward_early_stop {
+            self.pulse_needs(setup)
+        } else {
+            None
+        };
+        let rec = simulate_forces_for(&chain, &settings, needs.as_ref())?;
         let obs_settings = setup.spec().observables;
         let dt = rec.interval;
         // Contacts and beads the motion never reached have constant series: no pulse, and
@@ -257,7 +297,7 @@ impl ForwardModel {
     /// Predicted values of the requested observations at parameter values `values`.
     pub fn predict(&self, values: &[f64]) -> Result<Vec<f64>, ForwardError> {
         let setup = self.setup_at(values)?;
-        let sim = self.observables_of(&setup)?;
+        let sim = self.observables_for(&setup, true)?;
         self.requests
             .iter()
             .map(|&(kind, index)| pick(&sim, kind, index))

@@ -264,6 +264,55 @@ pub fn incident_pulse_with(
     None
 }
 
+/// Whether the incident pulse of a series of contact forces is final: [`incident_pulse`]
+/// finds one, and finds the same one (same peak, arrival, flag) in every continuation of
+/// the series by values in `[0, future_max]`. Used to stop a simulation early once every
+/// pulse it must deliver is complete (see [`crate::simulate::simulate_forces_for`]).
+///
+/// Sufficient conditions checked here, with `p` the pulse's peak sample:
+/// - every sample is finite and `>= 0`;
+/// - after `p` the series falls below half the peak (so below the half maximum, which
+///   is at least that) at some sample `h`, and at or after `h` some sample `j` **settles**
+///   the pulse: it is exactly 0 (the contact opened: no later value can be lower), or it
+///   exceeds every sample before it (every earlier peak's prominence scan stops there);
+/// - `f[p] >= min_peak_fraction * future_max`, so the threshold
+///   `min_peak_fraction * max`, which can only grow with more samples, stays below `f[p]`.
+///
+/// Then nothing the pulse rule reads can change: the rule takes the first qualifying
+/// peak; earlier peaks that failed the threshold still fail it; every peak's base is the
+/// lowest value after it before the series rises above it, reached by `j` or equal to
+/// the final 0; the half-maximum crossings and the peak fit stop at the first sample
+/// below the half maximum or the fit's cut, by `h` at the latest.
+///
+/// A contact that stays compressed after its pulse and is never passed by a larger one
+/// is never final: its pulse's base (the lowest force after it, MODEL.md "arrival time"
+/// as implemented here: the width above the plateau) depends on the whole record.
+pub fn incident_pulse_is_final(s: Series, settings: &ObservableSettings, future_max: f64) -> bool {
+    let f = s.values;
+    if !f.iter().all(|x| x.is_finite() && *x >= 0.0) {
+        return false;
+    }
+    let Some(pulse) = incident_pulse(s, settings) else {
+        return false;
+    };
+    let p = pulse.peak_index;
+    if !(future_max.is_finite() && f[p] >= settings.min_peak_fraction * future_max) {
+        return false;
+    }
+    let Some(h) = (p + 1..f.len()).find(|&j| f[j] < 0.5 * pulse.peak) else {
+        return false;
+    };
+    let mut running = f[..h].iter().copied().fold(0.0, f64::max);
+    for &x in &f[h..] {
+        // Exactly zero: an open Hertz contact, not a small force.
+        if x == 0.0 || x > running {
+            return true;
+        }
+        running = running.max(x);
+    }
+    false
+}
+
 /// Peak of the pulse whose largest sample is `f[p]` above `base` (module docs):
 /// `f[p] + g (v - f[p])`, where `v` is the vertex value of the weighted least-squares
 /// parabola through the contiguous samples around `p` above
@@ -633,6 +682,95 @@ mod tests {
             assert!(!p.merged);
             assert!(p.peak <= 10.0 && p.peak > 9.5);
         }
+    }
+
+    #[test]
+    fn a_final_pulse_is_the_same_in_every_continuation_of_the_series() {
+        use rand::{Rng, SeedableRng};
+        let settings = ObservableSettings::default();
+        // A small bump (below the threshold), the incident pulse, the contact opens.
+        let mut head = broad_pulse()[..75].to_vec();
+        head[10] = 0.01;
+        head.extend([0.0; 3]);
+        fn series(v: &[f64]) -> Series<'_> {
+            Series {
+                t0: 0.0,
+                dt: 1.0,
+                values: v,
+            }
+        }
+        let future_max = 40.0; // 1 / 40 > min_peak_fraction = 0.02
+        assert!(incident_pulse_is_final(
+            series(&head),
+            &settings,
+            future_max
+        ));
+        let expected = incident_pulse(series(&head), &settings).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for case in 0..200 {
+            let mut f = head.clone();
+            let len = rng.random_range(1..200);
+            // Reflections up to future_max, zeros, noise-free plateaus and shoulders.
+            let (centre, width) = (
+                rng.random_range(0.0..len as f64),
+                rng.random_range(1.0..30.0),
+            );
+            let height = rng.random_range(0.0..=future_max);
+            let floor = if case % 3 == 0 {
+                rng.random_range(0.0..1.0)
+            } else {
+                0.0
+            };
+            f.extend((0..len).map(|j| {
+                let x = (j as f64 - centre) / width;
+                (height * (-x * x).exp()).max(floor).min(future_max)
+            }));
+            assert_eq!(
+                incident_pulse(series(&f), &settings),
+                Some(expected),
+                "continuation {case}"
+            );
+        }
+        // Not final: a continuation could raise the threshold above the peak, the
+        // contact has not opened, or the pulse has not come back down.
+        assert!(!incident_pulse_is_final(series(&head), &settings, 60.0));
+        assert!(!incident_pulse_is_final(
+            series(&head[..66]),
+            &settings,
+            future_max
+        ));
+        assert!(!incident_pulse_is_final(
+            series(&head[..55]),
+            &settings,
+            future_max
+        ));
+        // Settled by a larger pulse instead of an opening: the chain stays compressed.
+        let mut rising: Vec<f64> = head[..66].iter().map(|x| x.max(0.3)).collect();
+        assert!(!incident_pulse_is_final(
+            series(&rising),
+            &settings,
+            future_max
+        ));
+        rising.extend([0.3, 0.8, 1.5, 2.0]);
+        assert!(incident_pulse_is_final(
+            series(&rising),
+            &settings,
+            future_max
+        ));
+        let expected_rising = incident_pulse(series(&rising), &settings).unwrap();
+        for case in 0..100 {
+            let mut f = rising.clone();
+            f.extend((0..case).map(|j| (0.1 * j as f64).sin().abs() * future_max));
+            assert_eq!(
+                incident_pulse(series(&f), &settings),
+                Some(expected_rising),
+                "continuation {case} of the rising series"
+            );
+        }
+        // And the threshold case is real: a reflection 60 times the pulse hides it.
+        let mut f = head.clone();
+        f.extend([30.0, 60.0, 30.0, 0.0]);
+        assert_ne!(incident_pulse(series(&f), &settings), Some(expected));
     }
 
     #[test]

@@ -16,6 +16,7 @@ use crate::integrate::{
     IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
     Problem,
 };
+use crate::observe::{incident_pulse_is_final, ObservableSettings, Series};
 
 /// Largest number of stored values (samples x beads) a simulation may produce.
 pub const MAX_STORED_VALUES: usize = 200_000_000;
@@ -72,6 +73,12 @@ pub struct SimulationSettings {
     /// `forward_tolerance = 1e-6` but misses the required accuracy on the PTFE and
     /// impurity reference setups (arrival 18 ns, peak force 1.1e-4: `beadfit bench`).
     pub forward_dense_output: DenseOutput,
+    /// Stop the forward model's simulations as soon as every requested observable is
+    /// final (each requested incident pulse has peaked and its contact has opened, see
+    /// [`crate::observe::incident_pulse_is_final`]); the predictions are identical to
+    /// those of the full run. Only predictions of arrival times, peak forces and wave
+    /// speeds stop early. Default true.
+    pub forward_early_stop: bool,
 }
 
 impl Default for SimulationSettings {
@@ -90,6 +97,7 @@ impl Default for SimulationSettings {
             forward_tolerance: 1e-6,
             dense_output: DenseOutput::Method,
             forward_dense_output: DenseOutput::Method,
+            forward_early_stop: true,
         }
     }
 }
@@ -396,11 +404,136 @@ impl ForceRecord {
     }
 }
 
+/// The incident pulses a run must deliver; once they are all final the run may stop
+/// (see [`simulate_forces_for`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PulseNeeds {
+    /// Contacts (0-based) whose incident pulses are needed.
+    pub contacts: Vec<usize>,
+    /// The pulse rule.
+    pub observables: ObservableSettings,
+}
+
+/// Stops a [`ForceRecorder`] once every needed pulse is final.
+struct EarlyStop {
+    /// Needed contacts whose pulse is not yet final.
+    pending: Vec<Pending>,
+    observables: ObservableSettings,
+}
+
+/// Margin on the mechanical energy bound E0, relative to E0: the integrators' energy
+/// error is far smaller (MODEL.md, "Energy bookkeeping"). With `2/5 A delta^(5/2) <= E`,
+/// a contact's elastic force never exceeds `A^(2/5) (5 E / 2)^(3/5)`.
+const ENERGY_BOUND_MARGIN: f64 = 0.05;
+
+impl EarlyStop {
+    /// None when the chain is precompressed (the external work has no a-priori bound, and
+    /// the contacts do not open).
+    fn new(chain: &Chain, needs: &PulseNeeds) -> Option<Self> {
+        if chain.precompression != 0.0 {
+            return None;
+        }
+        let mut pending: Vec<usize> = needs
+            .contacts
+            .iter()
+            .copied()
+            .filter(|&k| k < chain.len())
+            .collect();
+        pending.sort_unstable();
+        pending.dedup();
+        if pending.is_empty() {
+            return None;
+        }
+        // Mechanical energy never exceeds E0 without external work (D >= 0, MODEL.md).
+        let energy = (1.0 + ENERGY_BOUND_MARGIN) * chain.initial_energy();
+        let frac = needs.observables.min_peak_fraction;
+        Some(EarlyStop {
+            pending: pending
+                .into_iter()
+                .map(|contact| {
+                    let bound = chain.hertz[contact].powf(0.4) * (2.5 * energy).powf(0.6);
+                    Pending {
+                        contact,
+                        bound,
+                        arm: frac * bound,
+                        done: false,
+                        max: 0.0,
+                        fell: false,
+                    }
+                })
+                .collect(),
+            observables: needs.observables,
+        })
+    }
+
+    /// After the newest row of `rec`: whether every needed pulse is final. A pulse is
+    /// checked only when a sample may settle it (see [`incident_pulse_is_final`]): the
+    /// force just fell to exactly 0, or it exceeds the contact's largest force so far
+    /// after having fallen below half of it; so the series is read about once per pulse.
+    fn done(&mut self, rec: &ForceRecord) -> bool {
+        let j = rec.samples() - 1;
+        // The newest row and the one before (rows hold the active window only).
+        let cur = &rec.elastic_force[rec.row_start[j]..];
+        let before: &[f64] = if j > 0 {
+            &rec.elastic_force[rec.row_start[j - 1]..rec.row_start[j]]
+        } else {
+            &[]
+        };
+        let rest = &rec.rest_force;
+        let mut finished = false;
+        for c in &mut self.pending {
+            let k = c.contact;
+            let x = cur.get(k).copied().unwrap_or(rest[k]);
+            // Only a peak of at least min_peak_fraction of the bound can be final, so
+            // smaller forces (the precursor ahead of the wave, which flickers between 0
+            // and tiny values) never trigger a check.
+            if c.max < c.arm {
+                c.max = c.max.max(x);
+                continue;
+            }
+            let prev = before.get(k).copied().unwrap_or(rest[k]);
+            let settles = (x == 0.0 && prev > 0.0) || (c.fell && x > c.max);
+            c.max = c.max.max(x);
+            c.fell |= x < 0.5 * c.max;
+            if settles {
+                let f = rec.force_series(k);
+                let series = Series {
+                    t0: 0.0,
+                    dt: rec.interval,
+                    values: &f,
+                };
+                c.done = incident_pulse_is_final(series, &self.observables, c.bound);
+                finished |= c.done;
+            }
+        }
+        if finished {
+            self.pending.retain(|c| !c.done);
+        }
+        self.pending.is_empty()
+    }
+}
+
+/// A needed contact whose pulse is not yet final.
+struct Pending {
+    contact: usize,
+    /// Bound on its elastic force over the whole run, N.
+    bound: f64,
+    /// `min_peak_fraction * bound`: smaller peaks are never final.
+    arm: f64,
+    /// Its pulse is final.
+    done: bool,
+    /// Largest force so far.
+    max: f64,
+    /// The force has fallen below half of `max` since `max` could be a final peak.
+    fell: bool,
+}
+
 /// The observer of [`simulate_forces`].
 struct ForceRecorder<'a> {
     chain: &'a Chain,
     u0: &'a [f64],
     rec: ForceRecord,
+    stop: Option<EarlyStop>,
 }
 
 impl Observer for ForceRecorder<'_> {
@@ -427,7 +560,12 @@ impl Observer for ForceRecorder<'_> {
             .elastic_forces(u, &mut rec.elastic_force[start..]);
         rec.displacement
             .extend(u[..m].iter().zip(&self.u0[..m]).map(|(a, b)| a - b));
-        ControlFlow::Continue(())
+        let done = self.stop.as_mut().is_some_and(|stop| stop.done(rec));
+        if done {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
     }
 }
 
@@ -435,6 +573,20 @@ impl Observer for ForceRecorder<'_> {
 pub fn simulate_forces(
     chain: &Chain,
     settings: &SimulationSettings,
+) -> Result<ForceRecord, SimulationError> {
+    simulate_forces_for(chain, settings, None)
+}
+
+/// [`simulate_forces`], stopped as soon as every incident pulse in `needs` is final
+/// ([`crate::observe::incident_pulse_is_final`], with the future forces bounded by the
+/// initial energy E0 plus [`ENERGY_BOUND_MARGIN`]): the record
+/// then ends early, and those pulses are exactly the full run's. No early stop for a
+/// precompressed chain or with `needs` = None. Other series of a stopped record are
+/// truncated.
+pub fn simulate_forces_for(
+    chain: &Chain,
+    settings: &SimulationSettings,
+    needs: Option<&PulseNeeds>,
 ) -> Result<ForceRecord, SimulationError> {
     let n = chain.len();
     let u0 = chain.initial_displacement();
@@ -466,6 +618,7 @@ pub fn simulate_forces(
             row_start: Vec::with_capacity(problem.n_samples()),
             rest_force,
         },
+        stop: needs.and_then(|n| EarlyStop::new(chain, n)),
     };
     let (_, stats) = run_integrator(chain, settings, &problem, &mut recorder)?;
     let mut rec = recorder.rec;

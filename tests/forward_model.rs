@@ -421,3 +421,69 @@ fn the_force_record_stores_only_the_moving_part_and_equals_the_full_trajectory()
         );
     }
 }
+
+#[test]
+fn early_stop_ends_the_run_once_the_needed_pulses_are_final_with_the_same_pulses() {
+    // Steel over the setup's 2 ms at the camera rate. The first six contacts open after
+    // their pulse (by 0.23 ms): a run that needs only them stops there. Contacts further
+    // down stay slightly compressed behind the wave, so their pulses' bases (the lowest
+    // force after the pulse) depend on the whole record: needing them all, no stop.
+    use beadfit::forward::{forward_settings, Sampling};
+    use beadfit::simulate::{simulate_forces_for, PulseNeeds};
+    let setup = reference("steel_chain");
+    let chain = setup.build_chain().unwrap();
+    let obs = setup.spec().observables;
+    let settings = forward_settings(&setup.spec().simulation, &Sampling::default());
+    let pulses = |rec: &beadfit::simulate::ForceRecord, contacts: usize| {
+        let forces: Vec<Vec<f64>> = (0..contacts).map(|k| rec.force_series(k)).collect();
+        contact_observations(0.0, rec.interval, &forces, &obs)
+    };
+    let needs = |contacts: std::ops::Range<usize>| PulseNeeds {
+        contacts: contacts.collect(),
+        observables: obs,
+    };
+    let full = simulate_forces(&chain, &settings).unwrap();
+    let early = simulate_forces_for(&chain, &settings, Some(&needs(0..6))).unwrap();
+    assert!(!full.stats.stopped_early);
+    assert!(early.stats.stopped_early);
+    assert!(
+        early.samples() * 5 < full.samples(),
+        "stopped at sample {} of {}",
+        early.samples(),
+        full.samples()
+    );
+    let (a, b) = (pulses(&early, 6), pulses(&full, 6));
+    assert_eq!(b.len(), 6);
+    // Identical, not merely close: the stop rule guarantees the same samples decide.
+    assert_eq!(a, b);
+    let all = simulate_forces_for(&chain, &settings, Some(&needs(0..chain.len()))).unwrap();
+    assert!(!all.stats.stopped_early);
+    assert_eq!(pulses(&all, chain.len()), pulses(&full, chain.len()));
+}
+
+#[test]
+fn early_stop_predictions_equal_the_full_runs_on_the_studies() {
+    use beadfit::calibrate::study::Study;
+    use beadfit::forward::ForwardModel;
+    for name in ["ptfe_chain", "steel_chain", "steel_ptfe_impurity"] {
+        let path = format!("{}/studies/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let study = Study::from_path(path).unwrap();
+        let early = study.forward_model().unwrap();
+        let mut spec = study.setup.spec().clone();
+        spec.simulation.forward_early_stop = false;
+        let full = ForwardModel::new(
+            Setup::from_spec(spec, study.setup.path()).unwrap(),
+            study.targets(),
+            &study.observations,
+            study.spec.sampling,
+        )
+        .unwrap();
+        let mut x = study.starts();
+        for _ in 0..2 {
+            let (a, b) = (early.predict(&x).unwrap(), full.predict(&x).unwrap());
+            assert_eq!(a, b, "{name} at {x:?}");
+            // Another point: 10 % off in every parameter.
+            x.iter_mut().for_each(|v| *v *= 1.1);
+        }
+    }
+}
