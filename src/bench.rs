@@ -17,8 +17,9 @@
 //!   the 47-bead crossing time (1.2 ms), the cost growth with N;
 //! - `ptfe_study/log_density`: log-density evaluations of the PTFE study's posterior
 //!   ([`crate::posterior::Posterior`]) at its starting point; with the method
-//!   comparison also `ptfe_study/log_density_full_run`, the same without the forward
-//!   model's early stop (`forward_early_stop = false`).
+//!   comparison also `ptfe_study/log_density_early_stop` and `.../log_density_full_run`,
+//!   the same with the forward model's early stop forced on and off
+//!   (`forward_early_stop`).
 //! - `<case>/rkn4_<k>_per_frame`: the fixed-step RKN4 integrator at k steps per camera
 //!   frame (steel, PTFE and impurity reference setups).
 //!
@@ -401,7 +402,9 @@ pub fn suite(
     if select.log_density {
         push(log_density_case(study, runs)?, &mut cases);
         if select.methods {
-            push(log_density_case_with(study, runs, false)?, &mut cases);
+            for flag in [true, false] {
+                push(log_density_case_with(study, runs, Some(flag))?, &mut cases);
+            }
         }
     }
     Ok(cases)
@@ -409,15 +412,16 @@ pub fn suite(
 
 /// Times log-density evaluations of a study's posterior at the study's starting point.
 pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, BenchError> {
-    log_density_case_with(study_path, runs, true)
+    log_density_case_with(study_path, runs, None)
 }
 
-/// [`log_density_case`] with the forward model's early stop on or off (`"_full_run"`
-/// appended to the name when off, for the gain of the early stop).
+/// [`log_density_case`] with the forward model's early stop forced on or off
+/// (`Some(flag)`; `"_early_stop"` or `"_full_run"` appended to the name) instead of the
+/// study setup's `forward_early_stop`.
 pub fn log_density_case_with(
     study_path: &Path,
     runs: usize,
-    early_stop: bool,
+    early_stop: Option<bool>,
 ) -> Result<BenchCase, BenchError> {
     use crate::sample::LogDensity;
     let err = |message: String| BenchError::Study {
@@ -426,9 +430,9 @@ pub fn log_density_case_with(
     };
     let mut study =
         crate::calibrate::study::Study::from_path(study_path).map_err(|e| err(e.to_string()))?;
-    if !early_stop {
+    if let Some(flag) = early_stop {
         let mut spec = study.setup.spec().clone();
-        spec.simulation.forward_early_stop = false;
+        spec.simulation.forward_early_stop = flag;
         study.setup = Setup::from_spec(spec, study.setup.path())?;
     }
     let settings =
@@ -449,7 +453,11 @@ pub fn log_density_case_with(
         name: format!(
             "{}_study/log_density{}",
             study.name().trim_end_matches("_chain"),
-            if early_stop { "" } else { "_full_run" }
+            match early_stop {
+                None => "",
+                Some(true) => "_early_stop",
+                Some(false) => "_full_run",
+            }
         ),
         beads: study.setup.n_beads(),
         method: "forward model defaults".into(),

@@ -74,10 +74,16 @@ pub struct SimulationSettings {
     /// impurity reference setups (arrival 18 ns, peak force 1.1e-4: `beadfit bench`).
     pub forward_dense_output: DenseOutput,
     /// Stop the forward model's simulations as soon as every requested observable is
-    /// final (each requested incident pulse has peaked and its contact has opened, see
+    /// final (each requested incident pulse has fallen below half its peak and been
+    /// settled by an opening of its contact or a larger pulse, see
     /// [`crate::observe::incident_pulse_is_final`]); the predictions are identical to
     /// those of the full run. Only predictions of arrival times, peak forces and wave
-    /// speeds stop early. Default true.
+    /// speeds stop early. Default false: on the reference chains the contacts behind
+    /// the wave stay slightly compressed and the reflection is weaker than the incident
+    /// pulse, so a pulse's base (the lowest force after it) depends on the whole record,
+    /// no run stops early, and watching costs about 5 % (PTFE study's log density,
+    /// `beadfit bench`). Worth it for requested contacts that open after their pulse
+    /// (near the striker) in a run much longer than the pulses.
     pub forward_early_stop: bool,
 }
 
@@ -97,7 +103,7 @@ impl Default for SimulationSettings {
             forward_tolerance: 1e-6,
             dense_output: DenseOutput::Method,
             forward_dense_output: DenseOutput::Method,
-            forward_early_stop: true,
+            forward_early_stop: false,
         }
     }
 }

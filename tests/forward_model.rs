@@ -468,16 +468,18 @@ fn early_stop_predictions_equal_the_full_runs_on_the_studies() {
     for name in ["ptfe_chain", "steel_chain", "steel_ptfe_impurity"] {
         let path = format!("{}/studies/{name}.toml", env!("CARGO_MANIFEST_DIR"));
         let study = Study::from_path(path).unwrap();
-        let early = study.forward_model().unwrap();
-        let mut spec = study.setup.spec().clone();
-        spec.simulation.forward_early_stop = false;
-        let full = ForwardModel::new(
-            Setup::from_spec(spec, study.setup.path()).unwrap(),
-            study.targets(),
-            &study.observations,
-            study.spec.sampling,
-        )
-        .unwrap();
+        let model = |early_stop: bool| {
+            let mut spec = study.setup.spec().clone();
+            spec.simulation.forward_early_stop = early_stop;
+            ForwardModel::new(
+                Setup::from_spec(spec, study.setup.path()).unwrap(),
+                study.targets(),
+                &study.observations,
+                study.spec.sampling,
+            )
+            .unwrap()
+        };
+        let (early, full) = (model(true), model(false));
         let mut x = study.starts();
         for _ in 0..2 {
             let (a, b) = (early.predict(&x).unwrap(), full.predict(&x).unwrap());
