@@ -16,7 +16,12 @@
 //! - `steel_chain_<N>` for N = 47, 200, 1000, 10000: the steel setup with more beads over
 //!   the 47-bead crossing time (1.2 ms), the cost growth with N;
 //! - `ptfe_study/log_density`: log-density evaluations of the PTFE study's posterior
-//!   ([`crate::posterior::Posterior`]) at its starting point.
+//!   ([`crate::posterior::Posterior`]) at its starting point; with the method
+//!   comparison also `ptfe_study/log_density_early_stop` and `.../log_density_full_run`,
+//!   the same with the forward model's early stop forced on and off
+//!   (`forward_early_stop`).
+//! - `<case>/rkn4_<k>_per_frame`: the fixed-step RKN4 integrator at k steps per camera
+//!   frame (steel, PTFE and impurity reference setups).
 //!
 //! Effective samples per second of the PTFE posterior are not measured here: they need a
 //! full sampler run (`Sampler` with `ensemble` moves, then `diagnostics` ESS over the
@@ -222,12 +227,19 @@ pub fn method_label(s: &SimulationSettings) -> String {
     let sampling = format!("out {:.3} us", s.output_interval * 1e6);
     match s.integrator {
         IntegratorKind::Verlet => format!("verlet h={:e} s, {sampling}", s.verlet_step),
+        IntegratorKind::Rkn4 => format!(
+            "rkn4 h={:e} s, {sampling}",
+            crate::integrate::rkn::Rkn4::new(s.rkn_step)
+                .steps_per_interval(s.output_interval)
+                .1
+        ),
         k => format!(
             "{} rtol={:e} atol={:e}, {sampling}",
             match k {
                 IntegratorKind::Dop853 => "dop853",
                 IntegratorKind::Dopri5 => "dopri5",
                 IntegratorKind::Verlet => "verlet",
+                IntegratorKind::Rkn4 => "rkn4",
             },
             s.rtol,
             s.atol
@@ -274,6 +286,9 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
             },
         ));
     }
+    for k in [2u32, 3, 4, 6] {
+        v.push((format!("rkn4_{k}_per_frame"), rkn4_per_frame(base, k)));
+    }
     v.push((
         "default_out_1us".into(),
         SimulationSettings {
@@ -282,6 +297,16 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
         },
     ));
     v
+}
+
+/// `base` with the fixed-step RKN4 integrator at `k` steps per output interval.
+pub fn rkn4_per_frame(base: &SimulationSettings, k: u32) -> SimulationSettings {
+    SimulationSettings {
+        integrator: IntegratorKind::Rkn4,
+        // Just above interval / k, so the step is exactly interval / k.
+        rkn_step: base.output_interval / f64::from(k) * (1.0 + 1e-9),
+        ..*base
+    }
 }
 
 /// Which parts of the suite to run.
@@ -337,6 +362,20 @@ pub fn suite(
         let s = Setup::from_path(setups.join(file))?;
         let c = bench_case(name, &s, duration, ("", default_configuration(&s)), runs)?;
         push(c, &mut cases);
+        if select.methods {
+            for k in [3u32, 4] {
+                let suffix = format!("rkn4_{k}_per_frame");
+                let settings = rkn4_per_frame(&default_configuration(&s), k);
+                let c = bench_case(
+                    &format!("{name}/{suffix}"),
+                    &s,
+                    duration,
+                    (&suffix, settings),
+                    runs,
+                )?;
+                push(c, &mut cases);
+            }
+        }
     }
     if select.methods {
         for (suffix, settings) in methods(&base) {
@@ -362,19 +401,40 @@ pub fn suite(
     }
     if select.log_density {
         push(log_density_case(study, runs)?, &mut cases);
+        if select.methods {
+            for flag in [true, false] {
+                push(log_density_case_with(study, runs, Some(flag))?, &mut cases);
+            }
+        }
     }
     Ok(cases)
 }
 
 /// Times log-density evaluations of a study's posterior at the study's starting point.
 pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, BenchError> {
+    log_density_case_with(study_path, runs, None)
+}
+
+/// [`log_density_case`] with the forward model's early stop forced on or off
+/// (`Some(flag)`; `"_early_stop"` or `"_full_run"` appended to the name) instead of the
+/// study setup's `forward_early_stop`.
+pub fn log_density_case_with(
+    study_path: &Path,
+    runs: usize,
+    early_stop: Option<bool>,
+) -> Result<BenchCase, BenchError> {
     use crate::sample::LogDensity;
     let err = |message: String| BenchError::Study {
         path: study_path.display().to_string(),
         message,
     };
-    let study =
+    let mut study =
         crate::calibrate::study::Study::from_path(study_path).map_err(|e| err(e.to_string()))?;
+    if let Some(flag) = early_stop {
+        let mut spec = study.setup.spec().clone();
+        spec.simulation.forward_early_stop = flag;
+        study.setup = Setup::from_spec(spec, study.setup.path())?;
+    }
     let settings =
         crate::posterior::SampleSettings::from_study(&study).map_err(|e| err(e.to_string()))?;
     let post = crate::posterior::Posterior::new(&study, settings.likelihood)
@@ -391,8 +451,13 @@ pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, Ben
     }
     Ok(BenchCase {
         name: format!(
-            "{}_study/log_density",
-            study.name().trim_end_matches("_chain")
+            "{}_study/log_density{}",
+            study.name().trim_end_matches("_chain"),
+            match early_stop {
+                None => "",
+                Some(true) => "_early_stop",
+                Some(false) => "_full_run",
+            }
         ),
         beads: study.setup.n_beads(),
         method: "forward model defaults".into(),

@@ -93,6 +93,36 @@ fn verlet_and_dop853_agree_on_arrivals_and_peaks_and_verlet_is_converged() {
 }
 
 #[test]
+fn rkn4_at_its_default_step_meets_the_forward_accuracy_on_the_steel_reference() {
+    // The forward model's camera sampling (111,111 frames/s) to the end of the incident
+    // wave; the default `rkn_step` gives 3 steps per frame there. Against the converged
+    // reference of `beadfit bench`: arrivals within 10 ns, peak forces within 1e-4.
+    use beadfit::bench::{observation_errors, reference_settings, run_observables};
+    use beadfit::forward::{forward_settings, Sampling};
+    let setup = reference("steel_chain");
+    let chain = setup.build_chain().unwrap();
+    let obs = setup.spec().observables;
+    let base = SimulationSettings {
+        duration: 1.2e-3,
+        ..forward_settings(&setup.spec().simulation, &Sampling::default())
+    };
+    let rkn = SimulationSettings {
+        integrator: IntegratorKind::Rkn4,
+        ..base
+    };
+    let (reference, _) = run_observables(&chain, &reference_settings(&base), &obs).unwrap();
+    let (o, evals) = run_observables(&chain, &rkn, &obs).unwrap();
+    assert!(reference.len() >= 45, "{} pulses", reference.len());
+    assert_eq!(o.len(), reference.len());
+    let (dt, df) = observation_errors(&o, &reference);
+    println!("rkn4: arrival {dt:e} s, peak {df:e}, {evals} force evaluations");
+    assert!(dt < 10e-9, "arrival times differ by {dt:e} s");
+    assert!(df < 1e-4, "peak forces differ by {df:e}");
+    // 3 steps of 4 evaluations per frame over the 133 frames.
+    assert_eq!(evals, 133 * 3 * 4);
+}
+
+#[test]
 fn dopri5_agrees_with_dop853() {
     let setup = reference("steel_chain");
     let chain = setup.build_chain().unwrap();
@@ -207,6 +237,7 @@ output_interval = 1.0e-7
         IntegratorKind::Dop853,
         IntegratorKind::Dopri5,
         IntegratorKind::Verlet,
+        IntegratorKind::Rkn4,
     ] {
         let s = SimulationSettings {
             integrator,
@@ -322,7 +353,11 @@ fn the_active_window_changes_nothing() {
     for name in ["steel_chain", "steel_ptfe_impurity"] {
         let setup = reference(name);
         let chain = setup.build_chain().unwrap();
-        for integrator in [IntegratorKind::Dop853, IntegratorKind::Verlet] {
+        for integrator in [
+            IntegratorKind::Dop853,
+            IntegratorKind::Verlet,
+            IntegratorKind::Rkn4,
+        ] {
             let settings = SimulationSettings {
                 duration: 0.6e-3,
                 integrator,
@@ -384,5 +419,73 @@ fn the_force_record_stores_only_the_moving_part_and_equals_the_full_trajectory()
             bits(tr.column(&tr.displacement, k)),
             "bead {k}"
         );
+    }
+}
+
+#[test]
+fn early_stop_ends_the_run_once_the_needed_pulses_are_final_with_the_same_pulses() {
+    // Steel over the setup's 2 ms at the camera rate. The first six contacts open after
+    // their pulse (by 0.23 ms): a run that needs only them stops there. Contacts further
+    // down stay slightly compressed behind the wave, so their pulses' bases (the lowest
+    // force after the pulse) depend on the whole record: needing them all, no stop.
+    use beadfit::forward::{forward_settings, Sampling};
+    use beadfit::simulate::{simulate_forces_for, PulseNeeds};
+    let setup = reference("steel_chain");
+    let chain = setup.build_chain().unwrap();
+    let obs = setup.spec().observables;
+    let settings = forward_settings(&setup.spec().simulation, &Sampling::default());
+    let pulses = |rec: &beadfit::simulate::ForceRecord, contacts: usize| {
+        let forces: Vec<Vec<f64>> = (0..contacts).map(|k| rec.force_series(k)).collect();
+        contact_observations(0.0, rec.interval, &forces, &obs)
+    };
+    let needs = |contacts: std::ops::Range<usize>| PulseNeeds {
+        contacts: contacts.collect(),
+        observables: obs,
+    };
+    let full = simulate_forces(&chain, &settings).unwrap();
+    let early = simulate_forces_for(&chain, &settings, Some(&needs(0..6))).unwrap();
+    assert!(!full.stats.stopped_early);
+    assert!(early.stats.stopped_early);
+    assert!(
+        early.samples() * 5 < full.samples(),
+        "stopped at sample {} of {}",
+        early.samples(),
+        full.samples()
+    );
+    let (a, b) = (pulses(&early, 6), pulses(&full, 6));
+    assert_eq!(b.len(), 6);
+    // Identical, not merely close: the stop rule guarantees the same samples decide.
+    assert_eq!(a, b);
+    let all = simulate_forces_for(&chain, &settings, Some(&needs(0..chain.len()))).unwrap();
+    assert!(!all.stats.stopped_early);
+    assert_eq!(pulses(&all, chain.len()), pulses(&full, chain.len()));
+}
+
+#[test]
+fn early_stop_predictions_equal_the_full_runs_on_the_studies() {
+    use beadfit::calibrate::study::Study;
+    use beadfit::forward::ForwardModel;
+    for name in ["ptfe_chain", "steel_chain", "steel_ptfe_impurity"] {
+        let path = format!("{}/studies/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let study = Study::from_path(path).unwrap();
+        let model = |early_stop: bool| {
+            let mut spec = study.setup.spec().clone();
+            spec.simulation.forward_early_stop = early_stop;
+            ForwardModel::new(
+                Setup::from_spec(spec, study.setup.path()).unwrap(),
+                study.targets(),
+                &study.observations,
+                study.spec.sampling,
+            )
+            .unwrap()
+        };
+        let (early, full) = (model(true), model(false));
+        let mut x = study.starts();
+        for _ in 0..2 {
+            let (a, b) = (early.predict(&x).unwrap(), full.predict(&x).unwrap());
+            assert_eq!(a, b, "{name} at {x:?}");
+            // Another point: 10 % off in every parameter.
+            x.iter_mut().for_each(|v| *v *= 1.1);
+        }
     }
 }
