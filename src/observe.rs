@@ -80,8 +80,9 @@ pub const DEFAULT_PEAK_FIT_LEVEL: f64 = 0.8;
 /// Default of [`ObservableSettings::crossing_fit_half_width`], in samples. Chosen by a
 /// calibration study of the observables (studies/observables/README.md): over 40
 /// independent PTFE virtual experiments the fitted E, alpha and striker speed are biased
-/// by +0.56, -0.75 and -0.57 posterior sd with the bracketing interpolation (0), and by
-/// -0.13, -0.04 and -0.01 (each +-0.10) with 3.
+/// by +0.54, -0.76 and -0.56 posterior sd with the bracketing interpolation (0), and by
+/// -0.15, -0.06 and -0.01 (each +-0.10) with 3; on steel it changes nothing (E and alpha
+/// stay about 0.5 sd low, a bias whose cause is elsewhere: see that README).
 pub const DEFAULT_CROSSING_FIT_HALF_WIDTH: f64 = 3.0;
 
 /// Most samples on each side of the largest one in the peak-force parabola.
