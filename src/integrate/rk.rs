@@ -311,38 +311,14 @@ fn lincomb(
 ) {
     let mut i = range.start;
     while i + LANES <= range.end {
-        let mut acc = [0.0; LANES];
-        if let Some(b) = base {
-            acc.copy_from_slice(&b[i..i + LANES]);
-        }
-        for &(j, c) in w {
-            let kj: &[f64; LANES] = k[j * dim + i..j * dim + i + LANES]
-                .try_into()
-                .expect("a block of LANES");
-            for l in 0..LANES {
-                acc[l] += c * kj[l];
-            }
-        }
-        out[i..i + LANES].copy_from_slice(&acc);
+        lincomb_block(out, base, k, dim, i, w);
         i += LANES;
     }
     if i < range.end && range.end - range.start >= LANES {
         // The last partial block: recompute a full block ending at `range.end` (the
         // overlap gets the same values again; `out` and `base` are different buffers).
         let i = range.end - LANES;
-        let mut acc = [0.0; LANES];
-        if let Some(b) = base {
-            acc.copy_from_slice(&b[i..i + LANES]);
-        }
-        for &(j, c) in w {
-            let kj: &[f64; LANES] = k[j * dim + i..j * dim + i + LANES]
-                .try_into()
-                .expect("a block of LANES");
-            for l in 0..LANES {
-                acc[l] += c * kj[l];
-            }
-        }
-        out[i..i + LANES].copy_from_slice(&acc);
+        lincomb_block(out, base, k, dim, i, w);
         return;
     }
     for i in i..range.end {
@@ -352,6 +328,31 @@ fn lincomb(
         }
         out[i] = acc;
     }
+}
+
+/// One block of [`lincomb`]: components `i..i + LANES`.
+#[inline(always)]
+fn lincomb_block(
+    out: &mut [f64],
+    base: Option<&[f64]>,
+    k: &[f64],
+    dim: usize,
+    i: usize,
+    w: &[(usize, f64)],
+) {
+    let mut acc = [0.0; LANES];
+    if let Some(b) = base {
+        acc.copy_from_slice(&b[i..i + LANES]);
+    }
+    for &(j, c) in w {
+        let kj: &[f64; LANES] = k[j * dim + i..j * dim + i + LANES]
+            .try_into()
+            .expect("a block of LANES");
+        for l in 0..LANES {
+            acc[l] += c * kj[l];
+        }
+    }
+    out[i..i + LANES].copy_from_slice(&acc);
 }
 
 /// [`DenseOutput::Hermite`] at `theta` of the step `y -> y_new` of length `h`, from the
