@@ -24,9 +24,11 @@
 //! of every calibrated alpha (`restitution.<target>`), then the posterior-predictive value
 //! of every observation (`predicted.<kind>.<index>`), which the report uses for its bands.
 //!
-//! **Start.** From the least-squares fit's optimum with a small ball (0.1 of the fit's
-//! standard deviations in `y`), or from prior draws (`init = "prior"`).
+//! **Start.** From draws of the Laplace approximation at the least-squares optimum (the
+//! fit's covariance, widened by the noise scales; see [`laplace_start`]), or from prior
+//! draws (`init = "prior"`).
 
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -62,7 +64,7 @@ pub enum Likelihood {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum InitKind {
-    /// A small ball around the least-squares optimum (default).
+    /// Draws of the Laplace approximation at the least-squares optimum (default).
     #[default]
     Fit,
     /// Draws from the priors.
@@ -307,6 +309,11 @@ impl Posterior {
         }
     }
 
+    /// Number of observations of `kind`.
+    pub fn count(&self, kind: ObservationKind) -> usize {
+        self.observations.iter().filter(|o| o.kind == kind).count()
+    }
+
     /// Column names of the draws files.
     pub fn names(&self) -> &ColumnNames {
         &self.names
@@ -411,12 +418,119 @@ pub struct PosteriorReport {
     pub rejected_failures: u64,
     /// Where they were (user space), capped.
     pub failure_locations: Vec<Vec<f64>>,
-    /// Wall time, s.
+    /// Wall time, s (the fit that starts the walkers included).
     pub wall_time_s: f64,
+    /// Wall time of that fit, s (0 for `init = "prior"` and for a resumed run).
+    pub fit_time_s: f64,
     /// Smallest bulk ESS over the parameters per second of wall time.
     pub min_ess_bulk_per_s: f64,
     /// The draws files.
     pub draws_files: Vec<PathBuf>,
+}
+
+/// Start of the ensembles for `init = "fit"`: the Laplace approximation of the posterior at
+/// the least-squares optimum, in the unconstrained space `y`; returns its mean and the
+/// lower Cholesky factor of its covariance. Every walker is one draw `mean + L z`.
+///
+/// - Model parameters: `N(y_hat, D C D)` with `C` the fit's correlation matrix and `D` the
+///   fit's standard deviations mapped to `y` by the delta method (`sd_y = sd_x / |dx/dy|`),
+///   each multiplied by the largest noise-scale start (the fit trusts the sigmas, the
+///   sampled scales widen the posterior by about that factor).
+/// - Noise scales: centred on the fit's maximum-likelihood scale `s_k = sqrt(chi^2_k / n_k)`
+///   with sd `s_k / sqrt(2 n_k)` (`chi^2_k ~ s_k^2 chi^2(n_k)` has variance `2 n_k s_k^4`, so
+///   `s_k^2` has sd `s_k^2 sqrt(2 / n_k)`), independent of the parameters.
+///
+/// Draws from it are close to posterior draws, so a short warmup suffices, and they are
+/// dispersed over the posterior's width, which split R-hat needs. A standard deviation that
+/// is not finite and positive (a parameter at a bound) becomes `1e-3`, and all are clamped to
+/// `[1e-8, 1]` in `y`; a correlation matrix that is not positive definite is replaced by the
+/// identity. Walkers drawn outside the support are re-drawn by the sampler.
+///
+/// `noise_scale` must be the scales `post` samples (none for a posterior without them).
+pub(crate) fn laplace_start(
+    fit: &crate::calibrate::fit::FitReport,
+    post: &Posterior,
+    study: &Study,
+    noise_scale: &[NoiseScale],
+) -> (Vec<f64>, nalgebra::DMatrix<f64>) {
+    let mut x: Vec<f64> = fit.parameters.iter().map(|p| p.estimate).collect();
+    let n_model = x.len();
+    let widen = noise_scale
+        .iter()
+        .map(|s| post.chi_scale(&x, s.kind))
+        .fold(1.0_f64, f64::max);
+    let mut sds: Vec<f64> = fit.parameters.iter().map(|p| widen * p.sd).collect();
+    for s in noise_scale {
+        let value = post.chi_scale(&x, s.kind);
+        let n = post.count(s.kind).max(1) as f64;
+        x.push(value);
+        sds.push(value / (2.0 * n).sqrt());
+    }
+    let mean = post.internal(&x).unwrap_or_else(|| {
+        let mut start = study.starts();
+        start.extend(noise_scale.iter().map(|s| s.prior.median()));
+        post.internal(&start).unwrap_or_default()
+    });
+    let dim = mean.len();
+    let sd_y: Vec<f64> = sds
+        .iter()
+        .zip(post.transforms())
+        .zip(&mean)
+        .map(|((&sd, t), &y)| {
+            let d = t.dx_dy(y).abs();
+            let s = if sd.is_finite() && sd > 0.0 && d > 0.0 {
+                sd / d
+            } else {
+                1e-3
+            };
+            s.clamp(1e-8, 1.0)
+        })
+        .collect();
+    let correlation = nalgebra::DMatrix::from_fn(dim, dim, |i, j| {
+        if i == j {
+            1.0
+        } else if i < n_model && j < n_model {
+            fit.correlation
+                .get(i)
+                .and_then(|r| r.get(j))
+                .copied()
+                .filter(|c| c.is_finite())
+                .unwrap_or(0.0)
+        } else {
+            0.0
+        }
+    });
+    (mean, gaussian_factor(&sd_y, correlation))
+}
+
+/// Lower-triangular `L` with `L L^T = D C D` (`D = diag(sd)`, `C` a correlation matrix):
+/// `D` times the Cholesky factor of `C`, or `D` alone when `C` is not positive definite.
+pub(crate) fn gaussian_factor(
+    sd: &[f64],
+    correlation: nalgebra::DMatrix<f64>,
+) -> nalgebra::DMatrix<f64> {
+    let dim = sd.len();
+    let l = correlation
+        .cholesky()
+        .map(|c| c.l())
+        .unwrap_or_else(|| nalgebra::DMatrix::identity(dim, dim));
+    nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(sd)) * l
+}
+
+/// A draw `mean + L z`, `z ~ N(0, I)` (the walkers' start for `init = "fit"`); `factor` is
+/// lower triangular.
+pub(crate) fn gaussian_draw(
+    mean: Vec<f64>,
+    factor: nalgebra::DMatrix<f64>,
+) -> impl Fn(&mut crate::sample::SampleRng) -> Vec<f64> + Send + Sync {
+    move |rng| {
+        let z: Vec<f64> = (0..mean.len())
+            .map(|_| rng.sample(rand_distr::StandardNormal))
+            .collect();
+        (0..mean.len())
+            .map(|i| mean[i] + (0..=i).map(|j| factor[(i, j)] * z[j]).sum::<f64>())
+            .collect()
+    }
 }
 
 /// Runs (or resumes) the sampler of a study into `dir`; `progress` sees every iteration.
@@ -436,45 +550,20 @@ pub fn run_sample(
     })?;
     let checkpoint_path = dir.join("checkpoint.json");
     let mut storage = CmdStanCsv::new(dir, "draws_chain", study.name(), post.names().clone())?;
+    let mut fit_time_s = 0.0;
     let report: RunReport = if resume {
         let cp = Checkpoint::load(&checkpoint_path)?;
         let mut s = Sampler::from_checkpoint(&post, cp)?.with_checkpoint_file(&checkpoint_path);
         s.run(&mut storage, progress)?
     } else {
-        let draw;
+        let (draw, draw_fit);
         let init = match settings.init {
             InitKind::Fit => {
                 let fit = run_fit(study)?;
-                let mut x: Vec<f64> = fit.parameters.iter().map(|p| p.estimate).collect();
-                let mut sds: Vec<f64> = fit.parameters.iter().map(|p| p.sd).collect();
-                for s in &settings.noise_scale {
-                    let value = post.chi_scale(&x, s.kind);
-                    x.push(value);
-                    sds.push(0.1 * value);
-                }
-                let centre = post.internal(&x).unwrap_or_else(|| {
-                    let mut start = study.starts();
-                    start.extend(settings.noise_scale.iter().map(|s| s.prior.median()));
-                    post.internal(&start).unwrap_or_default()
-                });
-                let scale: Vec<f64> = sds
-                    .iter()
-                    .zip(post.transforms())
-                    .zip(&centre)
-                    .map(|((&sd, t), &y)| {
-                        let d = t.dx_dy(y).abs();
-                        let s = if sd > 0.0 && d > 0.0 {
-                            0.1 * sd / d
-                        } else {
-                            1e-3
-                        };
-                        s.clamp(1e-8, 0.5)
-                    })
-                    .collect();
-                Initialization::Ball {
-                    center: centre,
-                    scale,
-                }
+                fit_time_s = t0.elapsed().as_secs_f64();
+                let (mean, factor) = laplace_start(&fit, &post, study, &settings.noise_scale);
+                draw_fit = gaussian_draw(mean, factor);
+                Initialization::Draw(&draw_fit)
             }
             InitKind::Prior => {
                 let priors: Vec<crate::prior::Prior> = study
@@ -573,6 +662,7 @@ pub fn run_sample(
         rejected_failures,
         failure_locations,
         wall_time_s: wall,
+        fit_time_s,
         min_ess_bulk_per_s: min_ess / wall,
         draws_files: files,
     };
@@ -593,4 +683,50 @@ fn corr(a: &[f64], b: &[f64]) -> f64 {
         sbb += (y - mb) * (y - mb);
     }
     sab / (saa * sbb).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn the_gaussian_factor_reproduces_the_covariance_d_c_d() {
+        let corr = nalgebra::DMatrix::from_row_slice(2, 2, &[1.0, 0.5, 0.5, 1.0]);
+        let l = gaussian_factor(&[2.0, 3.0], corr);
+        assert_eq!(l[(0, 1)], 0.0, "lower triangular");
+        let cov = &l * l.transpose();
+        // D C D = [[4, 0.5 * 2 * 3], [3, 9]].
+        for (got, want) in cov.iter().zip([4.0, 3.0, 3.0, 9.0]) {
+            assert!((got - want).abs() < 1e-12, "{cov}");
+        }
+        // Not positive definite (|rho| > 1): the correlations are dropped, the sds kept.
+        let bad = nalgebra::DMatrix::from_row_slice(2, 2, &[1.0, 1.5, 1.5, 1.0]);
+        let l = gaussian_factor(&[2.0, 3.0], bad);
+        assert_eq!(
+            l,
+            nalgebra::DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 3.0])
+        );
+    }
+
+    #[test]
+    fn gaussian_draws_have_the_requested_mean_and_covariance() {
+        let corr = nalgebra::DMatrix::from_row_slice(2, 2, &[1.0, -0.8, -0.8, 1.0]);
+        let draw = gaussian_draw(vec![1.0, -2.0], gaussian_factor(&[0.5, 2.0], corr));
+        let mut rng = crate::sample::SampleRng::seed_from_u64(7);
+        let n = 40_000;
+        let xs: Vec<Vec<f64>> = (0..n).map(|_| draw(&mut rng)).collect();
+        let mean = |i: usize| xs.iter().map(|x| x[i]).sum::<f64>() / n as f64;
+        let (m0, m1) = (mean(0), mean(1));
+        let cov = |i: usize, j: usize, mi: f64, mj: f64| {
+            xs.iter().map(|x| (x[i] - mi) * (x[j] - mj)).sum::<f64>() / (n - 1) as f64
+        };
+        // Standard errors: sd / sqrt(n) for the means (0.0025, 0.01), about
+        // sqrt((1 + rho^2) / n) sd_i sd_j for the covariances (<= 0.6 %).
+        assert!((m0 - 1.0).abs() < 4.0 * 0.5 / (n as f64).sqrt(), "{m0}");
+        assert!((m1 + 2.0).abs() < 4.0 * 2.0 / (n as f64).sqrt(), "{m1}");
+        assert!((cov(0, 0, m0, m0) - 0.25).abs() < 0.25 * 0.03);
+        assert!((cov(1, 1, m1, m1) - 4.0).abs() < 4.0 * 0.03);
+        assert!((cov(0, 1, m0, m1) + 0.8).abs() < 0.8 * 0.03);
+    }
 }

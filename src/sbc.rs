@@ -7,9 +7,9 @@
 //! of the study at `theta` (noise-free), and Gaussian noise with each observation's sigma
 //! (as in the study's observations file) is added. The posterior of those observations is
 //! the study's [`Posterior`] with the study's likelihood, and its ensembles start as the
-//! study's `[sample] init` says: from prior draws, or from a ball around the least-squares
-//! fit of the simulated data (one fit standard deviation wide; the fit sees only the data,
-//! never `theta`).
+//! study's `[sample] init` says: from prior draws, or from draws of the Laplace
+//! approximation at the least-squares fit of the simulated data, as a study starts (the fit
+//! sees only the data, never `theta`).
 //!
 //! *Unsimulable draws.* Where the forward model fails (a diverged simulation, or a pulse
 //! not found at an observed contact), the posterior rejects the point, so its support is
@@ -25,7 +25,9 @@ use crate::calibrate::fit::{run_fit, FitError};
 use crate::calibrate::study::Study;
 use crate::dataset::{Observation, Observations};
 use crate::forward::ForwardModel;
-use crate::posterior::{InitKind, Posterior, PosteriorError, SampleSettings};
+use crate::posterior::{
+    gaussian_draw, laplace_start, InitKind, Posterior, PosteriorError, SampleSettings,
+};
 use crate::prior::Prior;
 use crate::sample::sbc::{ModelError, Replication, SbcModel, Start};
 use crate::sample::SampleRng;
@@ -106,7 +108,7 @@ impl SbcModel for StudyModel {
             .map_err(|e| format!("simulated observations: {e}"))?;
         let density = Posterior::new(&study, self.settings.likelihood)?;
         let start = match self.settings.init {
-            InitKind::Fit => fit_ball(&study, &density).unwrap_or_else(|| self.prior_start()),
+            InitKind::Fit => fit_start(&study, &density).unwrap_or_else(|| self.prior_start()),
             InitKind::Prior => self.prior_start(),
         };
         Ok(Replication {
@@ -131,21 +133,11 @@ impl StudyModel {
     }
 }
 
-/// A ball one fit standard deviation wide around the least-squares fit of `study`'s data,
-/// in the posterior's unconstrained space (`None` if the fit fails or is degenerate).
-fn fit_ball(study: &Study, post: &Posterior) -> Option<Start> {
+/// Draws of the Laplace approximation at the least-squares fit of `study`'s data, in the
+/// posterior's unconstrained space, as the studies start ([`crate::posterior`]'s
+/// `laplace_start`; `None` if the fit fails). The fit sees only the data, never `theta`.
+fn fit_start(study: &Study, post: &Posterior) -> Option<Start> {
     let fit = run_fit(study).ok()?;
-    let x: Vec<f64> = fit.parameters.iter().map(|p| p.estimate).collect();
-    let center = post.internal(&x)?;
-    let scale = fit
-        .parameters
-        .iter()
-        .zip(post.transforms())
-        .zip(&center)
-        .map(|((p, t), &y)| {
-            let d = t.dx_dy(y).abs();
-            (p.sd > 0.0 && d > 0.0).then(|| (p.sd / d).clamp(1e-8, 0.5))
-        })
-        .collect::<Option<Vec<f64>>>()?;
-    Some(Start::Ball { center, scale })
+    let (mean, factor) = laplace_start(&fit, post, study, &[]);
+    Some(Start::Draw(Box::new(gaussian_draw(mean, factor))))
 }
