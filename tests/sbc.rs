@@ -9,7 +9,7 @@ mod common;
 use common::write_case;
 
 use beadfit::sample::sbc::{run_sbc, SbcSettings};
-use beadfit::sample::RunConfig;
+use beadfit::sample::{Move, RunConfig};
 use beadfit::sbc::StudyModel;
 
 /// 10 chrome-steel beads (striker included) against the wall, 0.4 ms (the incident pulse reaches the wall).
@@ -62,6 +62,11 @@ fn sbc_of_e_and_alpha_on_a_ten_bead_chain_gives_uniform_ranks() {
             walkers: Some(8),
             warmup: 100,
             steps: 150,
+            // The shipped studies' move mixture, so SBC checks the sampler they run.
+            moves: vec![
+                Move::differential_evolution().with_weight(0.8),
+                Move::stretch(2.0).with_weight(0.2),
+            ],
             ..RunConfig::default()
         },
     };

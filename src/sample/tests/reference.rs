@@ -161,6 +161,76 @@ fn move_mixture_should_recover_correlated_gaussian() {
     );
 }
 
+/// Zero-mean Gaussian in `dim` dimensions with unit variances and correlation `rho`
+/// between every pair (covariance `(1 - rho) I + rho 11^T`).
+struct EquicorrelatedGaussian {
+    dim: usize,
+    rho: f64,
+}
+
+impl LogDensity for EquicorrelatedGaussian {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+    fn log_density(&self, x: &[f64]) -> Result<Evaluation, LogDensityError> {
+        // Sherman-Morrison: C^-1 = (I - rho/(1 - rho + d rho) 11^T) / (1 - rho).
+        let (d, r) = (self.dim as f64, self.rho);
+        let sum: f64 = x.iter().sum();
+        let sq: f64 = x.iter().map(|v| v * v).sum();
+        Ok((-0.5 * (sq - r / (1.0 - r + d * r) * sum * sum) / (1.0 - r)).into())
+    }
+}
+
+/// Runs the 5-D equicorrelated Gaussian (the studies' dimension: three parameters and two
+/// noise scales) with `moves`; returns the largest integrated autocorrelation time over
+/// the coordinates, after checking every mean and variance against the truth.
+fn five_dimensional_gaussian_tau(moves: Vec<Move>, seed: u64) -> f64 {
+    let density = EquicorrelatedGaussian { dim: 5, rho: 0.8 };
+    let config = RunConfig {
+        chains: 4,
+        warmup: 300,
+        steps: 2000,
+        seed,
+        moves,
+        ..Default::default()
+    };
+    let init = Initialization::Ball {
+        center: vec![0.0; 5],
+        scale: vec![0.1; 5],
+    };
+    let (storage, _) = run_memory(&density, config, &init, names(5));
+    let draws = storage.draws().unwrap();
+    let mut tau = 0.0_f64;
+    for i in 0..5 {
+        let x = draws.series(i + 1);
+        let sq: Vec<f64> = x.values().iter().map(|v| v * v).collect();
+        assert_within("mean", &mc_estimate(x.values(), &x), 0.0, K);
+        assert_within("variance", &mc_estimate(&sq, &x), 1.0, K);
+        tau = tau.max(integrated_time(&x, DEFAULT_WINDOW_C));
+    }
+    tau
+}
+
+/// The studies' move mixture (80 % differential evolution, 20 % stretch) must be exact and
+/// mix much faster than the stretch move alone in five dimensions (measured: tau about 18
+/// against about 70 steps); the studies' run lengths rely on it.
+#[test]
+fn the_studies_move_mixture_mixes_faster_than_stretch_in_five_dimensions() {
+    let stretch = five_dimensional_gaussian_tau(vec![Move::stretch(2.0)], 11);
+    let mixture = five_dimensional_gaussian_tau(
+        vec![
+            Move::differential_evolution().with_weight(0.8),
+            Move::stretch(2.0).with_weight(0.2),
+        ],
+        12,
+    );
+    println!("tau: mixture {mixture:.1} vs stretch {stretch:.1} steps");
+    assert!(
+        mixture < 0.5 * stretch,
+        "tau: mixture {mixture:.1} vs stretch {stretch:.1} steps"
+    );
+}
+
 #[test]
 fn stretch_move_should_recover_banana_marginals() {
     let density = Banana { b: 0.03 };
