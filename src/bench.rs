@@ -23,9 +23,12 @@
 //! - `<case>/rkn4_<k>_per_frame`: the fixed-step RKN4 integrator at k steps per camera
 //!   frame (steel, PTFE and impurity reference setups).
 //!
-//! Effective samples per second of the PTFE posterior are not measured here: they need a
-//! full sampler run (`Sampler` with `ensemble` moves, then `diagnostics` ESS over the
-//! draws divided by the wall time), which is a study, not a micro-benchmark.
+//!
+//! Effective samples per second of the PTFE posterior ([`posterior_case`], `beadfit bench
+//! --posterior`): a full run of the study's sampler (its fit, walkers, moves and seed) with
+//! [`POSTERIOR_WARMUP`] and [`POSTERIOR_STEPS`] iterations, timed by the wall clock on every
+//! core rayon uses; the smallest bulk ESS of the study's parameters and noise scales over
+//! the wall time, fit included.
 
 use serde::Serialize;
 use std::path::Path;
@@ -466,5 +469,107 @@ pub fn log_density_case_with(
         rhs_evaluations: None,
         arrival_error_s: None,
         peak_force_rel_error: None,
+    })
+}
+
+/// Warmup iterations of the posterior benchmark: the walkers start from draws of the fit's
+/// Laplace approximation, so a few autocorrelation times suffice (tau ~ 15 on the PTFE
+/// study with its move mixture).
+pub const POSTERIOR_WARMUP: u64 = 50;
+/// Sampling iterations of the posterior benchmark: with the PTFE study's 4 ensembles of 16
+/// walkers and tau ~ 15, about 1000 bulk effective samples of every parameter.
+pub const POSTERIOR_STEPS: u64 = 450;
+
+/// One timed posterior run ([`posterior_case`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct PosteriorBench {
+    /// Case name, `<study>_study/posterior`.
+    pub name: String,
+    /// Threads of the rayon pool that ran the ensembles.
+    pub threads: usize,
+    /// Warmup iterations.
+    pub warmup: u64,
+    /// Stored sampling iterations.
+    pub steps: u64,
+    /// Log-density evaluations (forward simulations) of the sampler.
+    pub evaluations: u64,
+    /// Wall time of the least-squares fit that starts the walkers, s.
+    pub fit_s: f64,
+    /// Wall time of the whole run (fit, sampling, diagnostics), s.
+    pub wall_s: f64,
+    /// Evaluations per second of sampling wall time (fit excluded).
+    pub evaluations_per_s: f64,
+    /// Smallest bulk ESS over the sampled parameters.
+    pub min_ess_bulk: f64,
+    /// The parameter with the smallest bulk ESS.
+    pub min_ess_parameter: String,
+    /// `min_ess_bulk / wall_s`.
+    pub ess_bulk_per_s: f64,
+    /// Largest rank-normalized split R-hat over the sampled parameters.
+    pub max_rhat: f64,
+}
+
+/// Runs the sampler of the study at `study_path` as `beadfit sample` would, with `warmup`
+/// and `steps` iterations instead of the study's, into a temporary folder that is removed
+/// afterwards, and times it by the wall clock.
+pub fn posterior_case(
+    study_path: &Path,
+    warmup: u64,
+    steps: u64,
+) -> Result<PosteriorBench, BenchError> {
+    let err = |message: String| BenchError::Study {
+        path: study_path.display().to_string(),
+        message,
+    };
+    let mut study =
+        crate::calibrate::study::Study::from_path(study_path).map_err(|e| err(e.to_string()))?;
+    let to_int = |v: u64| toml::Value::Integer(i64::try_from(v).unwrap_or(i64::MAX));
+    study.spec.sample.insert("warmup".into(), to_int(warmup));
+    study.spec.sample.insert("steps".into(), to_int(steps));
+    study.spec.sample.insert("thin".into(), to_int(1));
+    let dir = std::env::temp_dir().join(format!(
+        "beadfit-bench-posterior-{}-{}",
+        std::process::id(),
+        study.name()
+    ));
+    let t0 = Instant::now();
+    let run = crate::posterior::run_sample(&study, &dir, false, &mut |_| {
+        std::ops::ControlFlow::Continue(())
+    });
+    let wall_s = t0.elapsed().as_secs_f64();
+    let removed = std::fs::remove_dir_all(&dir);
+    let report = run.map_err(|e| err(e.to_string()))?;
+    removed.map_err(|e| err(format!("removing {}: {e}", dir.display())))?;
+    let names: Vec<String> = report
+        .summary
+        .iter()
+        .filter(|r| {
+            study.parameters.iter().any(|p| p.target == r.name)
+                || r.name.starts_with("noise_scale.")
+        })
+        .map(|r| r.name.clone())
+        .collect();
+    let rows = || report.summary.iter().filter(|r| names.contains(&r.name));
+    let (min_ess_bulk, min_ess_parameter) = rows().map(|r| (r.ess_bulk, r.name.clone())).fold(
+        (f64::INFINITY, String::new()),
+        |a, b| if b.0 < a.0 { b } else { a },
+    );
+    let max_rhat = rows().map(|r| r.rhat).fold(f64::NEG_INFINITY, f64::max);
+    Ok(PosteriorBench {
+        name: format!(
+            "{}_study/posterior",
+            study.name().trim_end_matches("_chain")
+        ),
+        threads: rayon::current_num_threads(),
+        warmup,
+        steps,
+        evaluations: report.evaluations,
+        fit_s: report.fit_time_s,
+        wall_s,
+        evaluations_per_s: report.evaluations as f64 / (report.wall_time_s - report.fit_time_s),
+        min_ess_bulk,
+        min_ess_parameter,
+        ess_bulk_per_s: min_ess_bulk / wall_s,
+        max_rhat,
     })
 }

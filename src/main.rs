@@ -173,6 +173,10 @@ enum Command {
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
+        /// Also run the study's sampler (its fit, walkers and moves; 50 warmup and 450
+        /// stored iterations) and report effective samples per second of wall time.
+        #[arg(long)]
+        posterior: bool,
     },
     /// Convert between Tsuji's alpha and the coefficient of restitution e.
     Restitution {
@@ -562,7 +566,14 @@ fn sweep(
     Ok(())
 }
 
-fn bench(setups: PathBuf, study: PathBuf, runs: usize, quick: bool, json: bool) -> Result<()> {
+fn bench(
+    setups: PathBuf,
+    study: PathBuf,
+    runs: usize,
+    quick: bool,
+    json: bool,
+    posterior: bool,
+) -> Result<()> {
     let select = beadfit::bench::SuiteSelection {
         methods: !quick,
         scaling: !quick,
@@ -591,17 +602,50 @@ fn bench(setups: PathBuf, study: PathBuf, runs: usize, quick: bool, json: bool) 
         }
     })
     .context("benchmark")?;
+    if !json {
+        if let Some(ld) = cases.iter().find(|c| c.name.ends_with("/log_density")) {
+            println!(
+                "{}: {:.0} log-density evaluations/s (single thread)",
+                ld.name,
+                1.0 / ld.median_s_per_run
+            );
+        }
+    }
+    let post = if posterior {
+        let p = beadfit::bench::posterior_case(
+            &study,
+            beadfit::bench::POSTERIOR_WARMUP,
+            beadfit::bench::POSTERIOR_STEPS,
+        )
+        .with_context(|| format!("posterior benchmark of {}", study.display()))?;
+        if !json {
+            println!(
+                "{}: {} threads, {} + {} iterations, {} evaluations ({:.0}/s): fit {:.1} s, \
+                 total {:.1} s; min bulk ESS {:.0} ({}), {:.1} ESS/s, max R-hat {:.4}",
+                p.name,
+                p.threads,
+                p.warmup,
+                p.steps,
+                p.evaluations,
+                p.evaluations_per_s,
+                p.fit_s,
+                p.wall_s,
+                p.min_ess_bulk,
+                p.min_ess_parameter,
+                p.ess_bulk_per_s,
+                p.max_rhat
+            );
+        }
+        Some(p)
+    } else {
+        None
+    };
     if json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({ "cases": cases }))?
-        );
-    } else if let Some(ld) = cases.iter().find(|c| c.name.ends_with("/log_density")) {
-        println!(
-            "{}: {:.0} log-density evaluations/s (single thread)",
-            ld.name,
-            1.0 / ld.median_s_per_run
-        );
+        let mut out = serde_json::json!({ "cases": cases });
+        if let Some(p) = post {
+            out["posterior"] = serde_json::to_value(p)?;
+        }
+        println!("{}", serde_json::to_string_pretty(&out)?);
     }
     Ok(())
 }
@@ -640,7 +684,8 @@ fn main() -> ExitCode {
             runs,
             quick,
             json,
-        } => bench(setups, study, runs, quick, json),
+            posterior,
+        } => bench(setups, study, runs, quick, json, posterior),
         Command::Fit { study, out } => fit(study, out),
         Command::Sample { study, out, resume } => sample(study, out, resume),
         Command::Study {
