@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::calibrate::fit::{run_fit, write_fit_dir};
-use crate::calibrate::study::{ReportTable, Study};
+use crate::calibrate::study::{resolve, ReportTable, Study};
 use crate::output::write_file_atomic;
 use crate::posterior::run_sample;
 use crate::setup::Setup;
@@ -34,7 +34,7 @@ pub struct ReportSpec {
 impl ReportSpec {
     fn resolve(table: &ReportTable, study_file: &Path, setup: PathBuf, obs: PathBuf) -> Self {
         let base = study_file.parent().unwrap_or(Path::new(""));
-        let at = |p: &Option<PathBuf>| p.as_ref().map(|p| base.join(p));
+        let at = |p: &Option<PathBuf>| p.as_ref().map(|p| resolve(base, p));
         ReportSpec {
             setup,
             observations: obs,
@@ -163,8 +163,8 @@ fn run_calibration(
     let spec = ReportSpec::resolve(
         &study.spec.report,
         path,
-        base.join(&study.spec.setup),
-        base.join(&study.spec.observations),
+        resolve(base, &study.spec.setup),
+        resolve(base, &study.spec.observations),
     );
     let runs = options.runs.join(study.name());
     let fit = run_fit(&study)?;
@@ -206,7 +206,7 @@ fn sweep_of(path: &Path, quick: bool) -> Result<(SweepStudySpec, Setup), ReportE
         message: e.to_string().trim_end().to_string(),
     })?;
     let base = path.parent().unwrap_or(Path::new(""));
-    let setup = Setup::from_path(base.join(&spec.setup))?;
+    let setup = Setup::from_path(resolve(base, &spec.setup))?;
     if quick {
         spec.sweep.radius_fractions = vec![0.25, 0.5, 0.75, 1.0];
         spec.sweep.duration = spec.sweep.duration.min(1.5e-3);
