@@ -72,7 +72,9 @@ fn quick_reproduce_writes_every_report_with_its_figures_and_report_rerenders_the
         "waterfall_velocity",
         "waterfall_force",
         "arrival_time_s",
+        "arrival_time_s_residuals",
         "peak_force_n",
+        "peak_force_n_residuals",
         "corner",
         "traces",
     ] {

@@ -65,6 +65,14 @@ fn unit_of(name: &str) -> Unit {
 }
 
 fn short(name: &str) -> String {
+    // `noise_scale.arrival_time_s` -> `noise: arrival time` (short enough for an axis title).
+    if let Some(kind) = name.strip_prefix("noise_scale.") {
+        let words = ["_m_s", "_s", "_n", "_m"]
+            .iter()
+            .find_map(|u| kind.strip_suffix(u))
+            .unwrap_or(kind);
+        return format!("noise: {}", words.replace('_', " "));
+    }
     name.replace("material.", "")
         .replace("damping.", "")
         .replace("restitution.", "e ")
@@ -442,6 +450,58 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
                     ""
                 },
                 rows.len()
+            ),
+        });
+        // The same in units of sigma about the posterior-median model: on the straight
+        // arrival line (or the smooth force decay) a misfit of a few sigma is invisible.
+        let scaled =
+            |v: f64, p: &&crate::report::results::PredictiveRow| (v - p.model_median) / p.sigma;
+        let residuals = BandFigure {
+            observed: Some(FigPoints {
+                label: "(observed - model) / sigma, ± 1".into(),
+                x: x.clone(),
+                y: rows.iter().map(|p| scaled(p.value, p)).collect(),
+                sigma: Some(vec![1.0; rows.len()]),
+            }),
+            model: Some(Curve {
+                label: "posterior median model".into(),
+                x: x.clone(),
+                y: vec![0.0; rows.len()],
+            }),
+            band: Some(Band {
+                label: "90 % posterior predictive".into(),
+                x: x.clone(),
+                lower: rows.iter().map(|p| scaled(p.predictive_q5, p)).collect(),
+                upper: rows.iter().map(|p| scaled(p.predictive_q95, p)).collect(),
+            }),
+            truth: data.truth.as_ref().map(|t| Curve {
+                label: "noise-free truth".into(),
+                x: x.clone(),
+                y: rows.iter().zip(&t.y).map(|(p, &v)| scaled(v, p)).collect(),
+            }),
+        };
+        let file = format!("figures/{kind}_residuals.svg");
+        figure::points_with_band(
+            &dir.join(&file),
+            &format!("{label} residuals against contact number"),
+            &Axis::new("Contact k", Unit::None),
+            &Axis::new("(observed - model) / sigma", Unit::None),
+            &residuals,
+        )?;
+        let rms = (rows.iter().map(|p| scaled(p.value, p).powi(2)).sum::<f64>()
+            / rows.len() as f64)
+            .sqrt();
+        out.push(Fig {
+            file,
+            caption: format!(
+                "{label} residuals: the previous figure about the posterior-median model, \
+                 in units of each observation's sigma (rms {rms:.2}; 1 if the sigmas are \
+                 right, the sampled noise scale if they are not){}.",
+                if residuals.truth.is_some() {
+                    "; black dashed: the noise-free truth, i.e. the model's error"
+                } else {
+                    ""
+                }
             ),
         });
     }
@@ -1113,4 +1173,19 @@ pub fn render_sweep(dir: &Path, meta: &SweepMeta) -> Result<String, ReportError>
     );
     write_file_atomic(&dir.join("report.md"), md.as_bytes())?;
     Ok(headline.join("; "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::short;
+
+    #[test]
+    fn short_names_fit_an_axis_title() {
+        assert_eq!(short("material.ptfe.youngs_modulus"), "ptfe E");
+        assert_eq!(short("damping.ptfe.ptfe.alpha"), "ptfe.ptfe alpha");
+        assert_eq!(short("noise_scale.arrival_time_s"), "noise: arrival time");
+        assert_eq!(short("noise_scale.peak_force_n"), "noise: peak force");
+        assert_eq!(short("noise_scale.wave_speed_m_s"), "noise: wave speed");
+        assert_eq!(short("striker.velocity"), "striker.velocity");
+    }
 }
