@@ -7,7 +7,9 @@
 //! `k` joins beads `k` and `k + 1`, contact `N` joins bead `N` and the fixed wall.
 //! Overlap `delta_k = u_k - u_{k+1}`, `delta_N = u_N`.
 
-use crate::contact::{hertz_coefficient, hertz_coefficient_wall, hertz_potential, ContactLaw};
+use crate::contact::{
+    hertz_coefficient, hertz_coefficient_wall, hertz_potential, ContactLaw, NEGLIGIBLE_OVERLAP,
+};
 use crate::integrate::{MechanicalSystem, Scales};
 use crate::setup::{Setup, SetupError};
 
@@ -185,11 +187,12 @@ impl Chain {
     }
 
     /// Elastic (Hertz) forces `A_k [delta_k]_+^(3/2)` (N): what a camera measures (eq. 4),
-    /// of the first `out.len()` contacts.
+    /// of the first `out.len()` contacts (zero at or below [`NEGLIGIBLE_OVERLAP`], as in
+    /// the dynamics).
     pub fn elastic_forces(&self, u: &[f64], out: &mut [f64]) {
         for (k, f) in out.iter_mut().enumerate() {
             let d = self.overlap(u, k);
-            *f = if d > 0.0 {
+            *f = if d > NEGLIGIBLE_OVERLAP {
                 self.hertz[k] * d * d.sqrt()
             } else {
                 0.0
@@ -273,19 +276,21 @@ impl MechanicalSystem for Chain {
         );
         let (u, v, a) = (&u[..n], &v[..n], &mut a[..contacts]);
         // Pass 1: the contact forces F_k into a[k], branch-free so the loop vectorizes
-        // (an open contact, delta <= 0, gives exactly 0, as `ContactLaw::force` does;
-        // the same operations in the same order, so the same values).
+        // (an open contact, delta <= NEGLIGIBLE_OVERLAP, gives exactly 0, as
+        // `ContactLaw::force` does; the same operations in the same order, so the same
+        // values).
         let clip = self.law.clip_tensile;
         #[inline(always)]
         fn force(delta: f64, rate: f64, hz: f64, dp: f64, clip: bool) -> (f64, f64) {
-            let d = if delta > 0.0 { delta } else { 0.0 };
+            let closed = delta > NEGLIGIBLE_OVERLAP;
+            let d = if closed { delta } else { 0.0 };
             let s = d.sqrt();
             let elastic = hz * d * s;
             let mut total = elastic + dp * s.sqrt() * rate;
             if clip && total < 0.0 {
                 total = 0.0;
             }
-            if delta > 0.0 {
+            if closed {
                 (total, (total - elastic) * rate)
             } else {
                 (0.0, 0.0)

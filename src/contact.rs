@@ -7,7 +7,8 @@
 //! F = A delta^(3/2) + gamma rate,   gamma = alpha sqrt(m* A) delta^(1/4)      (eqs. 5, 7)
 //! ```
 //!
-//! and `F = 0` while `delta <= 0`. By default the sum is used as written (Tsuji's model:
+//! and `F = 0` while `delta <= 0` (numerically: while `delta <=` [`NEGLIGIBLE_OVERLAP`]).
+//! By default the sum is used as written (Tsuji's model:
 //! the damping part may make the total briefly tensile near separation); with
 //! [`ContactLaw::clip_tensile`] the total is clipped at zero.
 //!
@@ -15,6 +16,21 @@
 //! `delta^(1/4) = sqrt(sqrt(delta))`), never `powf`: this is the hot path.
 
 use serde::{Deserialize, Serialize};
+
+/// Overlaps at or below this (m) count as open contacts: 1e-100 m, 65 orders of magnitude
+/// below the Planck length, where the force `A delta^(3/2)` is about 1e-140 N.
+///
+/// Ours (MODEL.md says "while delta > 0"): ahead of a wave the Hertz chain's precursor
+/// decays doubly exponentially (each bead moves by about the 3/2 power of the one behind
+/// it), so without a floor the beads ahead of the front pass through the subnormal range,
+/// where x86 multiplications and square roots take microcode assists of ~100 cycles each
+/// (measured: the steel RKN4 run spent more than half its force evaluations' time there).
+/// With the floor the precursor stops near 1e-150 m and the beads beyond stay exactly at
+/// rest. Every value a force of 1e-140 N is added to is larger by far more than 1/ulp
+/// (1e16), so the motion of everything above the floor is unchanged to the last bit: the
+/// observables and the PTFE posterior's log density are bit-identical with and without it
+/// (checked when it was introduced); only the precursor's values below ~1e-100 m differ.
+pub const NEGLIGIBLE_OVERLAP: f64 = 1e-100;
 
 /// Hertz coefficient of two spheres (MODEL.md; paper eq. 6):
 /// `A = 4/3 E* sqrt(R*)`, `1/E* = (1-nu_a^2)/E_a + (1-nu_b^2)/E_b`, `R* = R_a R_b/(R_a+R_b)`.
@@ -71,7 +87,7 @@ impl ContactLaw {
     /// damping prefactor `c = alpha sqrt(m* A)` (MODEL.md; paper eqs. 5, 7).
     #[inline(always)]
     pub fn force(&self, delta: f64, rate: f64, a: f64, c: f64) -> ContactForce {
-        if delta <= 0.0 {
+        if delta <= NEGLIGIBLE_OVERLAP {
             return ContactForce {
                 total: 0.0,
                 elastic: 0.0,
@@ -87,10 +103,11 @@ impl ContactLaw {
     }
 }
 
-/// Elastic potential energy of a Hertz contact, `2/5 A delta^(5/2)` (MODEL.md).
+/// Elastic potential energy of a Hertz contact, `2/5 A delta^(5/2)` (MODEL.md); zero at
+/// or below [`NEGLIGIBLE_OVERLAP`], like the force.
 #[inline]
 pub fn hertz_potential(delta: f64, a: f64) -> f64 {
-    if delta <= 0.0 {
+    if delta <= NEGLIGIBLE_OVERLAP {
         0.0
     } else {
         0.4 * a * delta * delta * delta.sqrt()
