@@ -226,6 +226,124 @@ impl Chain {
     }
 }
 
+impl Chain {
+    /// [`Chain::accelerations_kernel`] compiled for AVX2 (see
+    /// [`MechanicalSystem::accelerations_active`] for the chain).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn accelerations_avx2(&self, u: &[f64], v: &[f64], a: &mut [f64], active: usize) -> f64 {
+        self.accelerations_kernel(u, v, a, active)
+    }
+
+    /// Eq. 5, `m_i u_i'' = F_{i-1} - F_i` with `F_{-1}` the precompression, for beads
+    /// `0..active` (bead `active`, if any, at rest); returns the dissipated power
+    /// `sum (F_k - F_k^el) d(delta_k)/dt`.
+    ///
+    /// The contacts are taken in chunks of [`FORCE_CHUNK`]: the chunk's contact forces and
+    /// powers into buffers on the stack (a loop without branches or carried values, which
+    /// vectorizes), then the accelerations of its beads from consecutive forces, then the
+    /// powers summed (the same operations, in the same order, as a force pass followed
+    /// by `a_k = (F_{k-1} - F_k) / m_k`).
+    #[inline(always)]
+    fn accelerations_kernel(&self, u: &[f64], v: &[f64], a: &mut [f64], active: usize) -> f64 {
+        let n = self.len();
+        let m = active.clamp(1, n);
+        // Contacts 0..last join beads k and k+1 (bead m, if frozen, is at rest); with the
+        // whole chain active, contact n - 1 is the wall's (delta = u_N, rate = v_N).
+        let last = if m < n { m } else { n - 1 };
+        let contacts = if m == n { n } else { last };
+        let interior = contacts.min(n - 1);
+        let clip = self.law.clip_tensile;
+        let (u, v, a) = (&u[..n], &v[..n], &mut a[..contacts]);
+        let (hz, dp, im) = (
+            &self.hertz[..contacts],
+            &self.damping[..contacts],
+            &self.inv_mass[..contacts],
+        );
+        // forces[0] is F_{k-1} of the chunk's first bead (the precompression before bead 0),
+        // forces[1 + j] the force of the chunk's contact j.
+        let mut forces = [0.0; FORCE_CHUNK + 1];
+        let mut powers = [0.0; FORCE_CHUNK];
+        forces[0] = self.precompression;
+        // One partial power sum per lane of 4 consecutive contacts, the rest (the last
+        // `interior % 4` contacts) summed in order (the dissipated power is summed in
+        // another order than contact by contact: only D(t) changes, at the rounding
+        // level). Chunks start at multiples of 4, so the lanes are the same in every chunk.
+        let mut acc = [0.0; 4];
+        let mut power = 0.0;
+        let mut start = 0;
+        while start < interior {
+            let len = (interior - start).min(FORCE_CHUNK);
+            let chunk = start..start + len;
+            {
+                let (ul, ur) = (&u[chunk.clone()], &u[start + 1..start + 1 + len]);
+                let (vl, vr) = (&v[chunk.clone()], &v[start + 1..start + 1 + len]);
+                let (hz, dp) = (&hz[chunk.clone()], &dp[chunk.clone()]);
+                let (f, p) = (&mut forces[1..=len], &mut powers[..len]);
+                for k in 0..len {
+                    let (total, power) =
+                        contact_force(ul[k] - ur[k], vl[k] - vr[k], hz[k], dp[k], clip);
+                    f[k] = total;
+                    p[k] = power;
+                }
+            }
+            {
+                let (a, im, f) = (&mut a[chunk.clone()], &im[chunk], &forces[..=len]);
+                for k in 0..len {
+                    a[k] = (f[k] - f[k + 1]) * im[k];
+                }
+            }
+            let full = len / 4 * 4;
+            for p in powers[..full].chunks_exact(4) {
+                for (acc, p) in acc.iter_mut().zip(p) {
+                    *acc += p;
+                }
+            }
+            for p in &powers[full..len] {
+                power += p;
+            }
+            forces[0] = forces[len];
+            start += len;
+        }
+        power += (acc[0] + acc[1]) + (acc[2] + acc[3]);
+        if contacts == n {
+            let (total, p) = contact_force(u[n - 1], v[n - 1], hz[n - 1], dp[n - 1], clip);
+            power += p;
+            a[n - 1] = (forces[0] - total) * im[n - 1];
+        }
+        power
+    }
+}
+
+/// Contacts per chunk of [`Chain::accelerations_kernel`] (a multiple of 4; the reference
+/// chains fit in one).
+const FORCE_CHUNK: usize = 64;
+
+/// Total force and dissipated power `(F - F^el) rate` of a contact with overlap `delta`
+/// and overlap rate `rate` ([`ContactLaw::force`]: the same operations in the same order,
+/// so the same values), without a branch: an open contact (`delta <=`
+/// [`NEGLIGIBLE_OVERLAP`]) is evaluated at `d = 0`, where `hz d sqrt(d) = +0` and
+/// `dp sqrt(sqrt(d)) rate = +-0` for the validated, finite `hz, dp >= 0`, so the total is
+/// exactly `+0` as [`ContactLaw::force`] returns, and the power `+-0` adds nothing to a
+/// sum. (A non-finite `rate` would give NaN instead of 0 there; the state is then already
+/// non-finite and the integrators stop on it.) Without the second test of `delta` the
+/// compiler has no reason to branch around the square roots, and the loop vectorizes.
+#[inline(always)]
+fn contact_force(delta: f64, rate: f64, hz: f64, dp: f64, clip: bool) -> (f64, f64) {
+    let d = if delta > NEGLIGIBLE_OVERLAP {
+        delta
+    } else {
+        0.0
+    };
+    let s = d.sqrt();
+    let elastic = hz * d * s;
+    let mut total = elastic + dp * s.sqrt() * rate;
+    if clip && total < 0.0 {
+        total = 0.0;
+    }
+    (total, (total - elastic) * rate)
+}
+
 impl MechanicalSystem for Chain {
     fn dof(&self) -> usize {
         self.len()
@@ -254,6 +372,11 @@ impl MechanicalSystem for Chain {
     }
 
     /// Eq. 5 for beads `0..active`; bead `active` (if any) is at rest in its initial state.
+    ///
+    /// On x86-64 CPUs with AVX2 (detected at run time) the same code runs compiled for
+    /// AVX2's 4-lane vectors ([`Chain::accelerations_avx2`]); without FMA, so every
+    /// operation is the same IEEE add, multiply or square root and the results are
+    /// bit-identical to the baseline (SSE2) build.
     #[inline]
     fn accelerations_active(
         &self,
@@ -263,77 +386,13 @@ impl MechanicalSystem for Chain {
         a: &mut [f64],
         active: usize,
     ) -> f64 {
-        let n = self.len();
-        let m = active.clamp(1, n);
-        // Contacts 0..last join beads k and k+1 (bead m, if frozen, is at rest); with the
-        // whole chain active, contact n - 1 is the wall's (delta = u_N, rate = v_N).
-        let last = if m < n { m } else { n - 1 };
-        let contacts = if m == n { n } else { last };
-        let (hz, dp, im) = (
-            &self.hertz[..contacts],
-            &self.damping[..contacts],
-            &self.inv_mass[..contacts],
-        );
-        let (u, v, a) = (&u[..n], &v[..n], &mut a[..contacts]);
-        // Pass 1: the contact forces F_k into a[k], branch-free so the loop vectorizes
-        // (an open contact, delta <= NEGLIGIBLE_OVERLAP, gives exactly 0, as
-        // `ContactLaw::force` does; the same operations in the same order, so the same
-        // values).
-        let clip = self.law.clip_tensile;
-        #[inline(always)]
-        fn force(delta: f64, rate: f64, hz: f64, dp: f64, clip: bool) -> (f64, f64) {
-            let closed = delta > NEGLIGIBLE_OVERLAP;
-            let d = if closed { delta } else { 0.0 };
-            let s = d.sqrt();
-            let elastic = hz * d * s;
-            let mut total = elastic + dp * s.sqrt() * rate;
-            if clip && total < 0.0 {
-                total = 0.0;
-            }
-            if closed {
-                (total, (total - elastic) * rate)
-            } else {
-                (0.0, 0.0)
-            }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
+            // function is that the CPU supports AVX2, checked on the line above.
+            return unsafe { self.accelerations_avx2(u, v, a, active) };
         }
-        let interior = contacts.min(n - 1);
-        let mut power = 0.0;
-        {
-            let (ul, ur) = (&u[..interior], &u[1..interior + 1]);
-            let (vl, vr) = (&v[..interior], &v[1..interior + 1]);
-            let (hz, dp, f) = (&hz[..interior], &dp[..interior], &mut a[..interior]);
-            // Blocks of 4 with one partial power sum per lane, so the block vectorizes
-            // (the dissipated power is summed in another order than contact by contact:
-            // only D(t) changes, at the rounding level).
-            const L: usize = 4;
-            let mut acc = [0.0; L];
-            let blocks = interior / L;
-            for b in 0..blocks {
-                for (l, acc) in acc.iter_mut().enumerate() {
-                    let k = b * L + l;
-                    let (total, p) = force(ul[k] - ur[k], vl[k] - vr[k], hz[k], dp[k], clip);
-                    *acc += p;
-                    f[k] = total;
-                }
-            }
-            for k in blocks * L..interior {
-                let (total, p) = force(ul[k] - ur[k], vl[k] - vr[k], hz[k], dp[k], clip);
-                power += p;
-                f[k] = total;
-            }
-            power += (acc[0] + acc[1]) + (acc[2] + acc[3]);
-        }
-        if contacts == n {
-            let (total, p) = force(u[n - 1], v[n - 1], hz[n - 1], dp[n - 1], clip);
-            power += p;
-            a[n - 1] = total;
-        }
-        // Pass 2: m_i u_i'' = F_{i-1} - F_i, downward so that a[k - 1] still holds F_{k-1}.
-        for k in (1..contacts).rev() {
-            a[k] = (a[k - 1] - a[k]) * im[k];
-        }
-        a[0] = (self.precompression - a[0]) * im[0];
-        power
+        self.accelerations_kernel(u, v, a, active)
     }
 
     fn scales(&self) -> Scales {
