@@ -104,23 +104,37 @@ impl Integrator for Rkn4 {
                 let t = t_prev + s as f64 * h;
                 m = sys.active_dof(&u, &v, m);
                 let p1 = sys.accelerations_active(t, &u, &v, &mut a1, m);
-                for i in 0..m {
-                    us[i] = u[i] + h2 * v[i] + hh8 * a1[i];
-                    vs[i] = v[i] + h2 * a1[i];
+                // The loops run over slices of the window's length `m`, so they have no
+                // bounds checks and vectorize.
+                {
+                    let (u, v, a1) = (&u[..m], &v[..m], &a1[..m]);
+                    let (us, vs) = (&mut us[..m], &mut vs[..m]);
+                    for i in 0..m {
+                        us[i] = u[i] + h2 * v[i] + hh8 * a1[i];
+                        vs[i] = v[i] + h2 * a1[i];
+                    }
                 }
                 let p2 = sys.accelerations_active(t + h2, &us, &vs, &mut a2, m);
-                for i in 0..m {
-                    vs[i] = v[i] + h2 * a2[i];
+                for (vs, (v, a2)) in vs[..m].iter_mut().zip(v[..m].iter().zip(&a2[..m])) {
+                    *vs = v + h2 * a2;
                 }
                 let p3 = sys.accelerations_active(t + h2, &us, &vs, &mut a3, m);
-                for i in 0..m {
-                    us[i] = u[i] + h * v[i] + hh2 * a3[i];
-                    vs[i] = v[i] + h * a3[i];
+                {
+                    let (u, v, a3) = (&u[..m], &v[..m], &a3[..m]);
+                    let (us, vs) = (&mut us[..m], &mut vs[..m]);
+                    for i in 0..m {
+                        us[i] = u[i] + h * v[i] + hh2 * a3[i];
+                        vs[i] = v[i] + h * a3[i];
+                    }
                 }
                 let p4 = sys.accelerations_active(t + h, &us, &vs, &mut a4, m);
-                for i in 0..m {
-                    u[i] += h * v[i] + hh6 * (a1[i] + a2[i] + a3[i]);
-                    v[i] += h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+                {
+                    let (a1, a2, a3, a4) = (&a1[..m], &a2[..m], &a3[..m], &a4[..m]);
+                    let (u, v) = (&mut u[..m], &mut v[..m]);
+                    for i in 0..m {
+                        u[i] += h * v[i] + hh6 * (a1[i] + a2[i] + a3[i]);
+                        v[i] += h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+                    }
                 }
                 dissipated += h6 * (p1 + 2.0 * (p2 + p3) + p4);
                 stats.rhs_evaluations += 4;
