@@ -300,8 +300,45 @@ const LANES: usize = 8;
 /// Works in blocks of [`LANES`] components held in registers: one pass over `out` instead
 /// of one per stage, and fixed-length inner loops the compiler vectorizes without bounds
 /// checks.
+///
+/// On x86-64 CPUs with AVX2 (detected at run time) the same code runs compiled for AVX2
+/// ([`lincomb_avx2`]): 4-lane vectors, no FMA, so every value is the same IEEE product
+/// and sum as in the baseline (SSE2) build.
 #[inline]
 fn lincomb(
+    out: &mut [f64],
+    base: Option<&[f64]>,
+    k: &[f64],
+    dim: usize,
+    range: std::ops::Range<usize>,
+    w: &[(usize, f64)],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
+        // function is that the CPU supports AVX2, checked on the line above.
+        return unsafe { lincomb_avx2(out, base, k, dim, range, w) };
+    }
+    lincomb_kernel(out, base, k, dim, range, w)
+}
+
+/// [`lincomb_kernel`] compiled for AVX2 (see [`lincomb`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn lincomb_avx2(
+    out: &mut [f64],
+    base: Option<&[f64]>,
+    k: &[f64],
+    dim: usize,
+    range: std::ops::Range<usize>,
+    w: &[(usize, f64)],
+) {
+    lincomb_kernel(out, base, k, dim, range, w)
+}
+
+/// The body of [`lincomb`].
+#[inline(always)]
+fn lincomb_kernel(
     out: &mut [f64],
     base: Option<&[f64]>,
     k: &[f64],
@@ -943,21 +980,47 @@ impl Method for D853Method {
     }
 
     fn dense_eval(ws: &Workspace, theta: f64, out: &mut [f64]) {
-        let dim = ws.dim;
-        let th1 = 1.0 - theta;
-        let r = &ws.dense;
-        for range in ws.active_ranges() {
-            for i in range {
-                // Horner-like nesting of `dop853.f`'s contd8.
-                let mut y = r[6 * dim + i];
-                y = (y * theta) + r[5 * dim + i];
-                y = (y * th1) + r[4 * dim + i];
-                y = (y * theta) + r[3 * dim + i];
-                y = (y * th1) + r[2 * dim + i];
-                y = (y * theta) + r[dim + i];
-                y = (y * th1) + r[i];
-                out[i] = ws.y[i] + y * theta;
-            }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
+            // function is that the CPU supports AVX2, checked on the line above.
+            return unsafe { d853_dense_eval_avx2(ws, theta, out) };
+        }
+        d853_dense_eval(ws, theta, out)
+    }
+}
+
+/// [`d853_dense_eval`] compiled for AVX2 (no FMA: the same values, see [`lincomb`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn d853_dense_eval_avx2(ws: &Workspace, theta: f64, out: &mut [f64]) {
+    d853_dense_eval(ws, theta, out)
+}
+
+/// DOP853's dense output at `theta` into the active components of `out` (`dop853.f`'s
+/// contd8).
+#[inline(always)]
+fn d853_dense_eval(ws: &Workspace, theta: f64, out: &mut [f64]) {
+    let dim = ws.dim;
+    let th1 = 1.0 - theta;
+    for range in ws.active_ranges() {
+        // The seven coefficient vectors over `range`, all sliced to the length of `out` so
+        // the loop below has no bounds checks and vectorizes.
+        let out = &mut out[range.clone()];
+        let len = out.len();
+        let c = |j: usize| &ws.dense[j * dim + range.start..j * dim + range.start + len];
+        let (r0, r1, r2, r3, r4, r5, r6) = (c(0), c(1), c(2), c(3), c(4), c(5), c(6));
+        let y0 = &ws.y[range.start..range.start + len];
+        for i in 0..len {
+            // Horner-like nesting of `dop853.f`'s contd8.
+            let mut y = r6[i];
+            y = (y * theta) + r5[i];
+            y = (y * th1) + r4[i];
+            y = (y * theta) + r3[i];
+            y = (y * th1) + r2[i];
+            y = (y * theta) + r1[i];
+            y = (y * th1) + r0[i];
+            out[i] = y0[i] + y * theta;
         }
     }
 }
