@@ -190,13 +190,28 @@ impl Chain {
     /// of the first `out.len()` contacts (zero at or below [`NEGLIGIBLE_OVERLAP`], as in
     /// the dynamics).
     pub fn elastic_forces(&self, u: &[f64], out: &mut [f64]) {
-        for (k, f) in out.iter_mut().enumerate() {
-            let d = self.overlap(u, k);
-            *f = if d > NEGLIGIBLE_OVERLAP {
-                self.hertz[k] * d * d.sqrt()
+        // Without a branch, so the loop vectorizes: an open contact is evaluated at
+        // d = 0, where `A d sqrt(d)` is exactly +0 for the validated, finite A >= 0.
+        #[inline(always)]
+        fn elastic(delta: f64, a: f64) -> f64 {
+            let d = if delta > NEGLIGIBLE_OVERLAP {
+                delta
             } else {
                 0.0
             };
+            a * d * d.sqrt()
+        }
+        let n = u.len();
+        let interior = out.len().min(n - 1);
+        {
+            let (ul, ur) = (&u[..interior], &u[1..interior + 1]);
+            let (hz, f) = (&self.hertz[..interior], &mut out[..interior]);
+            for k in 0..interior {
+                f[k] = elastic(ul[k] - ur[k], hz[k]);
+            }
+        }
+        if out.len() == n {
+            out[n - 1] = elastic(u[n - 1], self.hertz[n - 1]);
         }
     }
 
