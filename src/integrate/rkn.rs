@@ -60,7 +60,41 @@ impl Integrator for Rkn4 {
         "rkn4"
     }
 
+    /// On x86-64 CPUs with AVX2 (detected at run time) the whole integration runs compiled
+    /// for AVX2 ([`Rkn4::integrate_avx2`]): 4-lane vectors in the stage loops, no FMA, so
+    /// every value is the same IEEE sum and product as in the baseline (SSE2) build.
     fn integrate<S: MechanicalSystem, O: Observer>(
+        &self,
+        sys: &S,
+        p: &Problem,
+        obs: &mut O,
+    ) -> Result<IntegratorStats, IntegrateError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
+            // function is that the CPU supports AVX2, checked on the line above.
+            return unsafe { self.integrate_avx2(sys, p, obs) };
+        }
+        self.integrate_kernel(sys, p, obs)
+    }
+}
+
+impl Rkn4 {
+    /// [`Rkn4::integrate_kernel`] compiled for AVX2 (see [`Integrator::integrate`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn integrate_avx2<S: MechanicalSystem, O: Observer>(
+        &self,
+        sys: &S,
+        p: &Problem,
+        obs: &mut O,
+    ) -> Result<IntegratorStats, IntegrateError> {
+        self.integrate_kernel(sys, p, obs)
+    }
+
+    /// The integration (module docs).
+    #[inline(always)]
+    fn integrate_kernel<S: MechanicalSystem, O: Observer>(
         &self,
         sys: &S,
         p: &Problem,
@@ -140,7 +174,12 @@ impl Integrator for Rkn4 {
                 stats.rhs_evaluations += 4;
                 stats.steps += 1;
             }
-            if u[..m].iter().chain(&v[..m]).any(|x| !x.is_finite()) {
+            // A fold without early exit, so it vectorizes.
+            let finite = u[..m]
+                .iter()
+                .zip(&v[..m])
+                .fold(true, |ok, (x, y)| ok & x.is_finite() & y.is_finite());
+            if !finite {
                 return Err(IntegrateError::NonFinite {
                     time: p.sample_time(j),
                 });
