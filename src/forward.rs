@@ -104,6 +104,15 @@ pub struct ForwardModel {
     nominal_hertz: Vec<f64>,
 }
 
+/// Which observables a prediction reads (see [`ForwardModel::observables_for`]).
+#[derive(Debug, Clone)]
+struct Wanted {
+    /// Incident pulse of contact k (0-based).
+    contacts: Vec<bool>,
+    /// Displacement peak of bead i (0-based).
+    beads: Vec<bool>,
+}
+
 /// Observables computed from one simulation, indexed for lookup.
 #[derive(Debug, Clone, Default)]
 pub struct SimulatedObservables {
@@ -189,7 +198,35 @@ impl ForwardModel {
     /// nominal value changes the predicted forces only through the motion. (Arrival
     /// times, FWHM centres, do not depend on the scale of the force.)
     pub fn observables_of(&self, setup: &Setup) -> Result<SimulatedObservables, ForwardError> {
-        self.observables_for(setup, false)
+        self.observables_for(setup, false, None)
+    }
+
+    /// The contacts whose incident pulses and the beads whose displacement peaks the
+    /// requested observations read (0-based flags; the wave speed reads every contact
+    /// of its range).
+    fn wanted(&self, setup: &Setup) -> Wanted {
+        let n = setup.n_beads();
+        let mut w = Wanted {
+            contacts: vec![false; n],
+            beads: vec![false; n],
+        };
+        for &(kind, index) in &self.requests {
+            let flags = match kind {
+                ObservationKind::ArrivalTime | ObservationKind::PeakForce => &mut w.contacts,
+                ObservationKind::PeakDisplacement | ObservationKind::TimeToPeak => &mut w.beads,
+                ObservationKind::WaveSpeed => {
+                    let [a, b] = setup.spec().observables.wave_speed_range(n);
+                    for f in w.contacts.iter_mut().take(b).skip(a.saturating_sub(1)) {
+                        *f = true;
+                    }
+                    continue;
+                }
+            };
+            if let Some(f) = index.checked_sub(1).and_then(|i| flags.get_mut(i)) {
+                *f = true;
+            }
+        }
+        w
     }
 
     /// The incident pulses the requested observations need, or None if they need more
@@ -218,11 +255,14 @@ impl ForwardModel {
 
     /// [`ForwardModel::observables_of`]; with `early_stop`, the simulation stops once the
     /// requested observations are final (the setup's `forward_early_stop`), and only those
-    /// are the full run's (the others may be truncated).
+    /// are the full run's (the others may be truncated). With `wanted`, only the pulses
+    /// and peaks it flags are extracted (the others are `None`): a prediction reads no
+    /// others, and the extraction is a good part of a prediction's cost on a long record.
     fn observables_for(
         &self,
         setup: &Setup,
         early_stop: bool,
+        wanted: Option<&Wanted>,
     ) -> Result<SimulatedObservables, ForwardError> {
         let chain = setup.build_chain()?;
         let settings = self.simulation_settings(setup);
@@ -240,7 +280,7 @@ impl ForwardModel {
         let reached = rec.reached();
         let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
             .map(|k| {
-                if k >= reached {
+                if k >= reached || wanted.is_some_and(|w| !w.contacts[k]) {
                     return None;
                 }
                 let mut f = rec.force_series(k);
@@ -269,6 +309,9 @@ impl ForwardModel {
             .collect();
         let peaks = (0..rec.n)
             .map(|i| {
+                if wanted.is_some_and(|w| !w.beads[i]) {
+                    return None;
+                }
                 if i >= reached {
                     return Some((0.0, 0.0));
                 }
@@ -297,7 +340,8 @@ impl ForwardModel {
     /// Predicted values of the requested observations at parameter values `values`.
     pub fn predict(&self, values: &[f64]) -> Result<Vec<f64>, ForwardError> {
         let setup = self.setup_at(values)?;
-        let sim = self.observables_for(&setup, true)?;
+        let wanted = self.wanted(&setup);
+        let sim = self.observables_for(&setup, true, Some(&wanted))?;
         self.requests
             .iter()
             .map(|&(kind, index)| pick(&sim, kind, index))
