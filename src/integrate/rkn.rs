@@ -60,7 +60,41 @@ impl Integrator for Rkn4 {
         "rkn4"
     }
 
+    /// On x86-64 CPUs with AVX2 (detected at run time) the whole integration runs compiled
+    /// for AVX2 ([`Rkn4::integrate_avx2`]): 4-lane vectors in the stage loops, no FMA, so
+    /// every value is the same IEEE sum and product as in the baseline (SSE2) build.
     fn integrate<S: MechanicalSystem, O: Observer>(
+        &self,
+        sys: &S,
+        p: &Problem,
+        obs: &mut O,
+    ) -> Result<IntegratorStats, IntegrateError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
+            // function is that the CPU supports AVX2, checked on the line above.
+            return unsafe { self.integrate_avx2(sys, p, obs) };
+        }
+        self.integrate_kernel(sys, p, obs)
+    }
+}
+
+impl Rkn4 {
+    /// [`Rkn4::integrate_kernel`] compiled for AVX2 (see [`Integrator::integrate`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn integrate_avx2<S: MechanicalSystem, O: Observer>(
+        &self,
+        sys: &S,
+        p: &Problem,
+        obs: &mut O,
+    ) -> Result<IntegratorStats, IntegrateError> {
+        self.integrate_kernel(sys, p, obs)
+    }
+
+    /// The integration (module docs).
+    #[inline(always)]
+    fn integrate_kernel<S: MechanicalSystem, O: Observer>(
         &self,
         sys: &S,
         p: &Problem,
@@ -104,29 +138,48 @@ impl Integrator for Rkn4 {
                 let t = t_prev + s as f64 * h;
                 m = sys.active_dof(&u, &v, m);
                 let p1 = sys.accelerations_active(t, &u, &v, &mut a1, m);
-                for i in 0..m {
-                    us[i] = u[i] + h2 * v[i] + hh8 * a1[i];
-                    vs[i] = v[i] + h2 * a1[i];
+                // The loops run over slices of the window's length `m`, so they have no
+                // bounds checks and vectorize.
+                {
+                    let (u, v, a1) = (&u[..m], &v[..m], &a1[..m]);
+                    let (us, vs) = (&mut us[..m], &mut vs[..m]);
+                    for i in 0..m {
+                        us[i] = u[i] + h2 * v[i] + hh8 * a1[i];
+                        vs[i] = v[i] + h2 * a1[i];
+                    }
                 }
                 let p2 = sys.accelerations_active(t + h2, &us, &vs, &mut a2, m);
-                for i in 0..m {
-                    vs[i] = v[i] + h2 * a2[i];
+                for (vs, (v, a2)) in vs[..m].iter_mut().zip(v[..m].iter().zip(&a2[..m])) {
+                    *vs = v + h2 * a2;
                 }
                 let p3 = sys.accelerations_active(t + h2, &us, &vs, &mut a3, m);
-                for i in 0..m {
-                    us[i] = u[i] + h * v[i] + hh2 * a3[i];
-                    vs[i] = v[i] + h * a3[i];
+                {
+                    let (u, v, a3) = (&u[..m], &v[..m], &a3[..m]);
+                    let (us, vs) = (&mut us[..m], &mut vs[..m]);
+                    for i in 0..m {
+                        us[i] = u[i] + h * v[i] + hh2 * a3[i];
+                        vs[i] = v[i] + h * a3[i];
+                    }
                 }
                 let p4 = sys.accelerations_active(t + h, &us, &vs, &mut a4, m);
-                for i in 0..m {
-                    u[i] += h * v[i] + hh6 * (a1[i] + a2[i] + a3[i]);
-                    v[i] += h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+                {
+                    let (a1, a2, a3, a4) = (&a1[..m], &a2[..m], &a3[..m], &a4[..m]);
+                    let (u, v) = (&mut u[..m], &mut v[..m]);
+                    for i in 0..m {
+                        u[i] += h * v[i] + hh6 * (a1[i] + a2[i] + a3[i]);
+                        v[i] += h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+                    }
                 }
                 dissipated += h6 * (p1 + 2.0 * (p2 + p3) + p4);
                 stats.rhs_evaluations += 4;
                 stats.steps += 1;
             }
-            if u[..m].iter().chain(&v[..m]).any(|x| !x.is_finite()) {
+            // A fold without early exit, so it vectorizes.
+            let finite = u[..m]
+                .iter()
+                .zip(&v[..m])
+                .fold(true, |ok, (x, y)| ok & x.is_finite() & y.is_finite());
+            if !finite {
                 return Err(IntegrateError::NonFinite {
                     time: p.sample_time(j),
                 });
