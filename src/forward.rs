@@ -278,12 +278,14 @@ impl ForwardModel {
         // a displacement peak of 0 at t = 0 (what `incident_pulse` and `peak_parabolic`
         // return for a constant series), without extracting them.
         let reached = rec.reached();
+        let mut columns = rec.force_series_all(reached).into_iter();
         let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
             .map(|k| {
+                let column = columns.next();
                 if k >= reached || wanted.is_some_and(|w| !w.contacts[k]) {
                     return None;
                 }
-                let mut f = rec.force_series(k);
+                let mut f = column?;
                 let ratio = self
                     .nominal_hertz
                     .get(k)

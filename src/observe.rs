@@ -221,11 +221,7 @@ pub fn incident_pulse_with(
     if n < 3 {
         return None;
     }
-    let max = f
-        .iter()
-        .copied()
-        .filter(|x| x.is_finite())
-        .fold(f64::NEG_INFINITY, f64::max);
+    let max = finite_max(f);
     if max.is_nan() || max <= 0.0 {
         return None;
     }
@@ -239,19 +235,8 @@ pub fn incident_pulse_with(
         }
         // Bases: the lowest values on each side before the series rises above the peak
         // (or ends), as in a topographic prominence.
-        let mut j = p + 1;
-        let mut right_min = fp;
-        while j < n && f[j] <= fp {
-            right_min = right_min.min(f[j]);
-            j += 1;
-        }
-        let mut left_min = fp;
-        for &x in f[..p].iter().rev() {
-            if x > fp {
-                break;
-            }
-            left_min = left_min.min(x);
-        }
+        let right_min = right_run_min(f, p + 1, fp);
+        let left_min = left_run_min(f, p, fp);
         let base = left_min.max(right_min);
         if fp - base < (settings.prominence * fp).max(min_prominence(fp)) {
             // A shoulder or a noise bump, not a pulse.
@@ -300,6 +285,81 @@ pub fn incident_pulse_with(
         });
     }
     None
+}
+
+/// Accumulators of the scans below. Minimum and maximum are exact in any order, so the
+/// lanes change only the speed (the loops vectorize), not the result.
+const SCAN_LANES: usize = 8;
+
+/// The largest finite value of `f`; `-inf` when there is none (NaN and infinities are
+/// skipped).
+fn finite_max(f: &[f64]) -> f64 {
+    let pick = |a: f64, x: f64| if x.is_finite() && x > a { x } else { a };
+    let mut acc = [f64::NEG_INFINITY; SCAN_LANES];
+    let chunks = f.chunks_exact(SCAN_LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a = pick(*a, x);
+        }
+    }
+    rest.iter()
+        .fold(acc.into_iter().fold(f64::NEG_INFINITY, pick), |a, &x| {
+            pick(a, x)
+        })
+}
+
+/// The smallest of `level` and the samples from `start` on up to the first one that is
+/// not `<= level` (a NaN ends the run too): the right base of a peak of height `level`
+/// (not NaN).
+fn right_run_min(f: &[f64], start: usize, level: f64) -> f64 {
+    let pick = |a: f64, x: f64| if x < a { x } else { a };
+    let mut acc = [level; SCAN_LANES];
+    let mut j = start;
+    while let Some(c) = f.get(j..j + SCAN_LANES) {
+        if !c.iter().fold(true, |ok, &x| ok & (x <= level)) {
+            break;
+        }
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a = pick(*a, x);
+        }
+        j += SCAN_LANES;
+    }
+    let mut m = acc.into_iter().fold(level, pick);
+    while j < f.len() && f[j] <= level {
+        m = pick(m, f[j]);
+        j += 1;
+    }
+    m
+}
+
+/// The smallest of `level` and the samples before `end`, walking left until the first
+/// one above `level` (NaNs are skipped): the left base of a peak of height `level` (not
+/// NaN).
+fn left_run_min(f: &[f64], end: usize, level: f64) -> f64 {
+    let pick = |a: f64, x: f64| if x < a { x } else { a };
+    let mut acc = [level; SCAN_LANES];
+    let mut i = end;
+    while i >= SCAN_LANES {
+        let c = &f[i - SCAN_LANES..i];
+        if c.iter().fold(false, |above, &x| above | (x > level)) {
+            break;
+        }
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a = pick(*a, x);
+        }
+        i -= SCAN_LANES;
+    }
+    let mut m = acc.into_iter().fold(level, pick);
+    while i > 0 {
+        let x = f[i - 1];
+        if x > level {
+            break;
+        }
+        m = pick(m, x);
+        i -= 1;
+    }
+    m
 }
 
 /// A half-maximum crossing refined by a straight line (module docs, "Arrival time").
@@ -673,6 +733,58 @@ pub fn nesterenko_speed(radius: f64, hertz: f64, mass: f64, particle_velocity: f
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_lane_scans_equal_the_sample_by_sample_scans() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for case in 0..3000 {
+            let n = rng.random_range(0..40);
+            let f: Vec<f64> = (0..n)
+                .map(|_| match rng.random_range(0..20) {
+                    0 => f64::NAN,
+                    1 => f64::INFINITY,
+                    2 => 0.0,
+                    _ => rng.random_range(-1.0..3.0_f64).round() * 0.5,
+                })
+                .collect();
+            let naive_max = f
+                .iter()
+                .copied()
+                .filter(|x| x.is_finite())
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(super::finite_max(&f), naive_max, "case {case}: {f:?}");
+            // Levels are peak samples, never NaN.
+            for p in (0..n).filter(|&p| !f[p].is_nan()) {
+                let level = f[p];
+                let mut right = level;
+                let mut j = p + 1;
+                while j < n && f[j] <= level {
+                    right = right.min(f[j]);
+                    j += 1;
+                }
+                let mut left = level;
+                for &x in f[..p].iter().rev() {
+                    if x > level {
+                        break;
+                    }
+                    left = left.min(x);
+                }
+                let (r, l) = (
+                    super::right_run_min(&f, p + 1, level),
+                    super::left_run_min(&f, p, level),
+                );
+                assert!(
+                    r == right || r.is_nan() && right.is_nan(),
+                    "case {case} p {p}"
+                );
+                assert!(
+                    l == left || l.is_nan() && left.is_nan(),
+                    "case {case} p {p}"
+                );
+            }
+        }
+    }
+
     use super::*;
     use approx::assert_relative_eq;
 

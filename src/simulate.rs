@@ -404,6 +404,28 @@ impl ForceRecord {
         self.series(&self.elastic_force, k, self.rest_force[k])
     }
 
+    /// The force series of contacts `0..m` in one pass over the record: the same values as
+    /// [`ForceRecord::force_series`] of each contact, read row by row instead of one
+    /// strided column at a time (one pass over the record instead of `m`). One vector per
+    /// contact: small allocations that the allocator reuses, where one large block would
+    /// be mapped and unmapped by the kernel on every run.
+    pub fn force_series_all(&self, m: usize) -> Vec<Vec<f64>> {
+        let m = m.min(self.n);
+        let samples = self.samples();
+        let mut out: Vec<Vec<f64>> = (0..m).map(|_| Vec::with_capacity(samples)).collect();
+        for j in 0..samples {
+            let (start, len) = (self.row_start[j], self.row_len(j).min(m));
+            let row = &self.elastic_force[start..start + len];
+            for (column, &f) in out.iter_mut().zip(row) {
+                column.push(f);
+            }
+            for (column, &rest) in out[len..].iter_mut().zip(&self.rest_force[len..m]) {
+                column.push(rest);
+            }
+        }
+        out
+    }
+
     /// The displacement series of bead i (0-based).
     pub fn displacement_series(&self, i: usize) -> Vec<f64> {
         self.series(&self.displacement, i, 0.0)
