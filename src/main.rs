@@ -668,7 +668,29 @@ fn restitution(alpha: Option<f64>, e: Option<f64>, clip: bool, json: bool) -> Re
     Ok(())
 }
 
+/// Keeps freed memory in the process's heap instead of returning it to the kernel.
+///
+/// A fit or a posterior runs the forward model 10^4-10^5 times, each run allocating the
+/// same state and workspace vectors (2.4 MB for a 10,000-bead chain). glibc serves blocks
+/// above its mmap threshold (128 KiB at start) with fresh mappings and trims the heap top
+/// when they are freed, so every run paid page faults and zeroing again (12 % of a
+/// 10,000-bead run). A 32 MiB mmap threshold (glibc's maximum on 64-bit) and a 1 GiB trim
+/// threshold make the allocator reuse the blocks; memory use stays what the largest run
+/// needs. Results do not change.
+fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: mallopt only sets allocator parameters; it is called before any thread
+        // starts, and a refused value (return 0) leaves glibc's defaults in place.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        }
+    }
+}
+
 fn main() -> ExitCode {
+    tune_allocator();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Simulate { setup, out } => simulate(setup, out),
