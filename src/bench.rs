@@ -413,6 +413,20 @@ pub fn suite(
     Ok(cases)
 }
 
+/// A study that could not be benchmarked.
+fn study_error(study_path: &Path, message: String) -> BenchError {
+    BenchError::Study {
+        path: study_path.display().to_string(),
+        message,
+    }
+}
+
+/// Reads the study file of a benchmark.
+fn load_study(study_path: &Path) -> Result<crate::calibrate::study::Study, BenchError> {
+    crate::calibrate::study::Study::from_path(study_path)
+        .map_err(|e| study_error(study_path, e.to_string()))
+}
+
 /// Times log-density evaluations of a study's posterior at the study's starting point.
 pub fn log_density_case(study_path: &Path, runs: usize) -> Result<BenchCase, BenchError> {
     log_density_case_with(study_path, runs, None)
@@ -427,12 +441,8 @@ pub fn log_density_case_with(
     early_stop: Option<bool>,
 ) -> Result<BenchCase, BenchError> {
     use crate::sample::LogDensity;
-    let err = |message: String| BenchError::Study {
-        path: study_path.display().to_string(),
-        message,
-    };
-    let mut study =
-        crate::calibrate::study::Study::from_path(study_path).map_err(|e| err(e.to_string()))?;
+    let err = |message: String| study_error(study_path, message);
+    let mut study = load_study(study_path)?;
     if let Some(flag) = early_stop {
         let mut spec = study.setup.spec().clone();
         spec.simulation.forward_early_stop = flag;
@@ -517,12 +527,8 @@ pub fn posterior_case(
     warmup: u64,
     steps: u64,
 ) -> Result<PosteriorBench, BenchError> {
-    let err = |message: String| BenchError::Study {
-        path: study_path.display().to_string(),
-        message,
-    };
-    let mut study =
-        crate::calibrate::study::Study::from_path(study_path).map_err(|e| err(e.to_string()))?;
+    let err = |message: String| study_error(study_path, message);
+    let mut study = load_study(study_path)?;
     let to_int = |v: u64| toml::Value::Integer(i64::try_from(v).unwrap_or(i64::MAX));
     study.spec.sample.insert("warmup".into(), to_int(warmup));
     study.spec.sample.insert("steps".into(), to_int(steps));

@@ -140,27 +140,29 @@ impl Rkn4 {
                 let p1 = sys.accelerations_active(t, &u, &v, &mut a1, m);
                 // The loops run over slices of the window's length `m`, so they have no
                 // bounds checks and vectorize.
-                {
-                    let (u, v, a1) = (&u[..m], &v[..m], &a1[..m]);
-                    let (us, vs) = (&mut us[..m], &mut vs[..m]);
-                    for i in 0..m {
-                        us[i] = u[i] + h2 * v[i] + hh8 * a1[i];
-                        vs[i] = v[i] + h2 * a1[i];
-                    }
-                }
+                stage_state(
+                    &mut us[..m],
+                    &mut vs[..m],
+                    &u[..m],
+                    &v[..m],
+                    &a1[..m],
+                    h2,
+                    hh8,
+                );
                 let p2 = sys.accelerations_active(t + h2, &us, &vs, &mut a2, m);
                 for (vs, (v, a2)) in vs[..m].iter_mut().zip(v[..m].iter().zip(&a2[..m])) {
                     *vs = v + h2 * a2;
                 }
                 let p3 = sys.accelerations_active(t + h2, &us, &vs, &mut a3, m);
-                {
-                    let (u, v, a3) = (&u[..m], &v[..m], &a3[..m]);
-                    let (us, vs) = (&mut us[..m], &mut vs[..m]);
-                    for i in 0..m {
-                        us[i] = u[i] + h * v[i] + hh2 * a3[i];
-                        vs[i] = v[i] + h * a3[i];
-                    }
-                }
+                stage_state(
+                    &mut us[..m],
+                    &mut vs[..m],
+                    &u[..m],
+                    &v[..m],
+                    &a3[..m],
+                    h,
+                    hh2,
+                );
                 let p4 = sys.accelerations_active(t + h, &us, &vs, &mut a4, m);
                 {
                     let (a1, a2, a3, a4) = (&a1[..m], &a2[..m], &a3[..m], &a4[..m]);
@@ -192,5 +194,18 @@ impl Rkn4 {
             }
         }
         Ok(stats)
+    }
+}
+
+/// A stage's state `(u + c v + c2 a, v + c a)` (A&S 25.5.20: `c = h/2, c2 = h^2/8` for
+/// stages 2 and 3, `c = h, c2 = h^2/2` for stage 4), over slices of one length so the loop
+/// has no bounds checks and vectorizes.
+#[inline(always)]
+fn stage_state(us: &mut [f64], vs: &mut [f64], u: &[f64], v: &[f64], a: &[f64], c: f64, c2: f64) {
+    let m = us.len();
+    let (vs, u, v, a) = (&mut vs[..m], &u[..m], &v[..m], &a[..m]);
+    for i in 0..m {
+        us[i] = u[i] + c * v[i] + c2 * a[i];
+        vs[i] = v[i] + c * a[i];
     }
 }
