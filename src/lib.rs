@@ -10,15 +10,42 @@
 //! al., *Exp. Mech.* 54 (2014) 1043-1057, eqs. 4-8). SI units everywhere.
 //!
 //! ## Guide
-//! - [`setup`]: the setup file (TOML), validated once into a [`chain::Chain`];
-//! - [`contact`]: Hertz + Tsuji contact law (eqs. 5-7);
-//! - [`integrate`]: DOP853, Dopri5 and velocity Verlet behind one trait;
-//! - [`simulate`]: the forward model sampled on a uniform grid;
-//! - [`observe`]: arrival times, peak forces, wave speed, peaks (shared by simulated and
-//!   measured data);
-//! - [`restitution`]: e(alpha) and alpha(e);
-//! - [`sweep`]: the impurity-size sweep of transient breathers (the paper's Fig. 11);
-//! - [`output`]: CSV/JSON outputs, written atomically.
+//! beadfit is a workspace of layer crates; this root crate re-exports them (so every module
+//! keeps its `beadfit::...` path), and holds the benchmark and the binary. A crate's
+//! Cargo.toml names only the crates below it, so an upward import does not compile.
+//!
+//! Data flow from the bottom up:
+//! - `beadfit-core`, the data every layer shares:
+//!   - [`dataset`]: traces.csv and observations.csv, validated once;
+//!   - [`observe`]: the one observation operator (arrival times, peak forces, peaks, wave
+//!     speed), applied alike to simulated and measured series;
+//!   - [`output`]: atomic files and folders;
+//! - `beadfit-model`, the physics:
+//!   - [`setup`]: the setup file (TOML), validated once into a [`chain::Chain`];
+//!   - [`contact`]: Hertz + Tsuji contact law (eqs. 5-7);
+//!   - [`chain`]: the chain's equations of motion;
+//!   - [`integrate`]: DOP853, Dopri5, RKN4 and velocity Verlet behind one trait;
+//!   - [`simulate`]: the forward model sampled on a uniform grid;
+//!   - [`forward`]: predictions of a dataset's observations;
+//!   - [`restitution`]: e(alpha) and alpha(e);
+//!   - [`export`]: the output folder of `beadfit simulate`;
+//! - `beadfit-measure`, frames to observations ([`measure`] is the crate):
+//!   - [`measure::frames`], [`measure::edge`]: frames on disk to displacement traces;
+//!   - [`measure::camera`]: the virtual camera;
+//!   - [`smooth`]: Savitzky-Golay derivatives;
+//!   - [`reduce`]: traces to observations with sigmas;
+//!   - [`synth`]: virtual experiments;
+//! - `beadfit-infer`, parameters with uncertainty:
+//!   - [`prior`], [`transform`]: priors and parameter spaces;
+//!   - [`calibrate`]: study files and the bounded least-squares fit;
+//!   - [`sample`]: the ensemble MCMC sampler and its diagnostics;
+//!   - [`posterior`]: a study's posterior;
+//!   - [`sbc`]: simulation-based calibration;
+//! - `beadfit-report`, what a user reads:
+//!   - [`figure`]: SVG figures;
+//!   - [`report`]: study runs, reports and `reproduce`;
+//!   - [`sweep`]: the impurity-size sweep (the paper's Fig. 11);
+//! - this crate: [`bench`], the forward-model and posterior benchmarks.
 //!
 //! ```
 //! use beadfit::setup::Setup;
@@ -48,30 +75,11 @@
 //! assert!(traj.max_relative_balance_error() < 1e-8);
 //! ```
 
-pub mod bench;
-pub mod calibrate;
-pub mod chain;
-pub mod contact;
-pub mod dataset;
-pub mod figure;
-pub mod forward;
-pub mod integrate;
-pub mod measure;
-pub mod observe;
-pub mod output;
-pub mod posterior;
-pub mod prior;
-pub mod reduce;
-pub mod report;
-pub mod restitution;
-pub mod sample;
-pub mod sbc;
-pub mod setup;
-pub mod simulate;
-pub mod smooth;
-pub mod sweep;
-pub mod synth;
-pub mod transform;
+pub use beadfit_core::{dataset, observe, output, VERSION};
+pub use beadfit_infer::{calibrate, posterior, prior, sample, sbc, transform};
+pub use beadfit_measure as measure;
+pub use beadfit_measure::{reduce, smooth, synth};
+pub use beadfit_model::{chain, contact, export, forward, integrate, restitution, setup, simulate};
+pub use beadfit_report::{figure, report, sweep};
 
-/// The beadfit version (recorded in every output).
-pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+pub mod bench;

@@ -200,7 +200,7 @@ fn simulate(setup: PathBuf, out: PathBuf) -> Result<()> {
     let chain = setup.build_chain()?;
     let tr = beadfit::simulate::simulate(&chain, &setup.spec().simulation)
         .with_context(|| format!("simulating {}", setup.path().display()))?;
-    let summary = beadfit::output::write_simulation_dir(&out, &setup, &chain, &tr)
+    let summary = beadfit::export::write_simulation_dir(&out, &setup, &chain, &tr)
         .with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {}", out.display());
     if let Some(ws) = summary.wave_speed {

@@ -8,9 +8,9 @@
 mod common;
 use common::write_case;
 
-use beadfit::sample::sbc::{run_sbc, SbcSettings};
 use beadfit::sample::{Move, RunConfig};
 use beadfit::sbc::StudyModel;
+use beadfit::sbc::{run_sbc, SbcSettings};
 
 /// 10 chrome-steel beads (striker included) against the wall, 0.4 ms (the incident pulse reaches the wall).
 fn ten_bead_setup() -> String {

@@ -1,0 +1,539 @@
+//! Running a study's fit and reporting it (`beadfit fit STUDY.toml --out DIR`).
+//!
+//! The fit is a bounded Levenberg-Marquardt fit ([`crate::calibrate::solver`]) of the
+//! study's [`Objective`] in the internal space. Uncertainty is the Gauss-Newton
+//! covariance at the optimum, `(J^T J)^-1` in the internal space, mapped to the user's
+//! units by the delta method (`C_x = D C_y D`, `D = diag(dx/dy)`); 95 % intervals are
+//! `y +- 1.96 sd_y` mapped back (asymmetric for log-scaled moduli, clamped to the bounds).
+//! The covariance is not rescaled by the reduced chi-square: the observations' sigmas are
+//! taken as given, and the reduced chi-square is reported so a user can judge them.
+
+use rand::SeedableRng;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::calibrate::objective::{prior_residual, Objective};
+use crate::calibrate::solver::{
+    finite_difference_jacobian, fit_bounded, gauss_newton_covariance, multi_start,
+    nelder_mead_bounded, AtBound, Bounds, FitOutcome, Matrix, ResidualProblem, SolverError, Vector,
+};
+use crate::calibrate::study::{FitMode, FitSettings, Study, StudyError};
+use beadfit_core::dataset::ObservationKind;
+use beadfit_core::output::{write_file_atomic, write_json_atomic, AtomicDir, OutputError};
+
+/// Why a fit could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum FitError {
+    /// The study is refused.
+    #[error(transparent)]
+    Study(#[from] Box<StudyError>),
+    /// The solver failed (bad start, fatal evaluation, ...).
+    #[error("fit failed: {0}")]
+    Solver(#[from] SolverError),
+    /// The outputs could not be written.
+    #[error(transparent)]
+    Output(#[from] OutputError),
+}
+
+/// One parameter's estimate in fit.json.
+#[derive(Debug, Clone, Serialize)]
+pub struct ParameterEstimate {
+    /// Setup path, as in the study file.
+    pub target: String,
+    /// Estimate (user units).
+    pub estimate: f64,
+    /// Standard deviation (delta method; 0 when at a bound).
+    pub sd: f64,
+    /// 95 % interval.
+    pub ci95: [f64; 2],
+    /// Whether the estimate is at a bound.
+    pub at_bound: bool,
+    /// Which bound, if any: "lower" or "upper".
+    pub bound: Option<&'static str>,
+    /// The bounds.
+    pub bounds: [f64; 2],
+    /// The start of the fit.
+    pub start: f64,
+}
+
+/// The restitution coefficient equivalent to a fitted alpha.
+#[derive(Debug, Clone, Serialize)]
+pub struct RestitutionEstimate {
+    /// The alpha's target.
+    pub target: String,
+    /// e(alpha) at the estimate.
+    pub e: f64,
+    /// e at the ends of alpha's 95 % interval (e decreases with alpha).
+    pub ci95: [f64; 2],
+}
+
+/// One observation against the fit, in fit.json and fit.csv.
+#[derive(Debug, Clone, Serialize)]
+pub struct ResidualRow {
+    /// Kind (`arrival_time_s`, ...).
+    pub kind: &'static str,
+    /// Contact, bead or 0.
+    pub index: usize,
+    /// Observed value.
+    pub observed: f64,
+    /// Its sigma.
+    pub sigma: f64,
+    /// Fitted value.
+    pub fitted: f64,
+    /// (fitted - observed) / sigma.
+    pub residual: f64,
+}
+
+/// fit.json.
+#[derive(Debug, Clone, Serialize)]
+pub struct FitReport {
+    /// beadfit version.
+    pub beadfit_version: &'static str,
+    /// Study name.
+    pub study: String,
+    /// Study file.
+    pub study_file: PathBuf,
+    /// Joint or sequential.
+    pub mode: FitMode,
+    /// Solver status of the (last) fit.
+    pub status: String,
+    /// Whether it converged.
+    pub converged: bool,
+    /// Estimates.
+    pub parameters: Vec<ParameterEstimate>,
+    /// Whether any parameter is at a bound.
+    pub any_at_bound: bool,
+    /// Covariance (user units), parameter order.
+    pub covariance: Vec<Vec<f64>>,
+    /// Correlation matrix.
+    pub correlation: Vec<Vec<f64>>,
+    /// Restitution coefficients of fitted alphas.
+    pub restitution: Vec<RestitutionEstimate>,
+    /// Data chi-square sum ((fitted - observed)/sigma)^2.
+    pub chi_square: f64,
+    /// Prior part of the objective (0 without prior residuals).
+    pub prior_chi_square: f64,
+    /// Degrees of freedom: observations - free parameters.
+    pub dof: i64,
+    /// chi_square / dof.
+    pub reduced_chi_square: f64,
+    /// Residuals per observation.
+    pub residuals: Vec<ResidualRow>,
+    /// Forward simulations run.
+    pub forward_evaluations: u64,
+    /// Of which failed (rejected trial points).
+    pub failed_evaluations: u64,
+    /// Solver iterations (summed over stages/starts).
+    pub iterations: u64,
+    /// Wall time, s.
+    pub wall_time_s: f64,
+    /// Effective fit settings.
+    pub settings: FitSettings,
+}
+
+/// Reduced chi-square above which [`FitReport::goodness_of_fit_warning`] warns: the
+/// sigmas would have to be more than twice too small to explain it. On the PTFE
+/// reference a single start from the prior's centre stopped once in 40 virtual
+/// experiments at a local minimum (alpha 0.66, striker 1.81 m/s) with reduced
+/// chi-square 742; the global fits have 1 to 2.5.
+pub const SUSPICIOUS_REDUCED_CHI_SQUARE: f64 = 4.0;
+
+impl FitReport {
+    /// A plain warning when the fit describes the data far worse than their sigmas
+    /// allow (reduced chi-square above [`SUSPICIOUS_REDUCED_CHI_SQUARE`]), with what to
+    /// do; `None` otherwise.
+    pub fn goodness_of_fit_warning(&self) -> Option<String> {
+        let r = self.reduced_chi_square;
+        (r > SUSPICIOUS_REDUCED_CHI_SQUARE).then(|| {
+            format!(
+                "reduced chi-square {r:.1} (chi-square {:.1} for {} dof): the fit does not \
+                 describe the data. It may have stopped in a local minimum: fit from more \
+                 starts ([fit] starts = 8 or more, now {}); if the residuals look like noise, \
+                 the sigmas are too small (sample a [sample.noise_scale])",
+                self.chi_square, self.dof, self.settings.starts
+            )
+        })
+    }
+}
+
+/// Internal-space result of a fit.
+struct Solution {
+    y: Vec<f64>,
+    outcome: FitOutcome,
+    iterations: u64,
+}
+
+fn lm_with_fallback(
+    obj: &Objective,
+    y0: &[f64],
+    bounds: &Bounds,
+    fs: &FitSettings,
+) -> Result<Solution, SolverError> {
+    let mut iterations = 0;
+    let mut outcome = if fs.starts > 1 {
+        let mut starts = vec![y0.to_vec()];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(fs.seed);
+        let free: Vec<usize> = (0..obj.n_params()).collect();
+        for _ in 1..fs.starts {
+            let x: Vec<f64> = obj
+                .parameters()
+                .iter()
+                .map(|p| p.prior.sample(&mut rng))
+                .collect();
+            let y = obj.internal(&x);
+            starts.push(free.iter().map(|&j| y[j]).collect());
+        }
+        let ms = multi_start(obj, bounds, starts, &fs.solver)?;
+        iterations += ms
+            .outcomes
+            .iter()
+            .filter_map(|o| o.as_ref().ok())
+            .map(|o| o.iterations)
+            .sum::<u64>();
+        ms.best
+    } else {
+        let o = fit_bounded(obj, y0, bounds, &fs.solver)?;
+        iterations += o.iterations;
+        o
+    };
+    if !outcome.status.is_converged() && fs.fallback {
+        let nm = nelder_mead_bounded(obj, outcome.x.as_slice(), bounds, &fs.solver)?;
+        iterations += nm.iterations;
+        let start: Vec<f64> = bounds.clamp(&nm.x).iter().copied().collect();
+        if let Ok(o) = fit_bounded(obj, &start, bounds, &fs.solver) {
+            iterations += o.iterations;
+            if o.chi_square <= outcome.chi_square {
+                outcome = o;
+            }
+        }
+    }
+    Ok(Solution {
+        y: outcome.x.iter().copied().collect(),
+        outcome,
+        iterations,
+    })
+}
+
+/// Stage of a parameter in the sequential mode (0: moduli and nuisances, 1:
+/// same-material alphas and the wall's, 2: interface alphas).
+pub fn sequential_stage(target: &str) -> usize {
+    let parts: Vec<&str> = target.split('.').collect();
+    match parts.as_slice() {
+        ["damping", a, b, "alpha"] if a == b => 1,
+        ["damping", _, _, "alpha"] => 2,
+        ["wall", "alpha"] => 1,
+        _ => 0,
+    }
+}
+
+/// Observation kinds each sequential stage fits.
+pub fn stage_kinds(stage: usize) -> &'static [ObservationKind] {
+    match stage {
+        0 => &[ObservationKind::ArrivalTime, ObservationKind::WaveSpeed],
+        1 => &[ObservationKind::PeakForce],
+        _ => &[
+            ObservationKind::PeakDisplacement,
+            ObservationKind::TimeToPeak,
+        ],
+    }
+}
+
+/// Fits a study.
+pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
+    let t0 = Instant::now();
+    let fs = study.spec.fit.clone();
+    let mut obj = Objective::new(study).map_err(Box::new)?;
+    let n = study.parameters.len();
+    let y_start = obj.internal(&study.starts());
+    let mut iterations = 0;
+    let mut sequential_sweeps: Option<Result<usize, usize>> = None;
+
+    let (y_final, final_outcome) = match fs.mode {
+        FitMode::Joint => {
+            let bounds = obj.bounds()?;
+            let sol = lm_with_fallback(&obj, &y_start, &bounds, &fs)?;
+            iterations += sol.iterations;
+            (sol.y, Some(sol.outcome))
+        }
+        FitMode::Sequential => {
+            // Block coordinate descent over the stages, repeated until a whole sweep moves
+            // no parameter by more than `sequential_tolerance` of its stage standard
+            // deviation (or `max_sweeps` sweeps).
+            let mut y = y_start.clone();
+            let mut converged_sweeps = None;
+            for sweep in 0..fs.max_sweeps {
+                let mut moved = 0.0f64;
+                for stage in 0..3 {
+                    let free: Vec<usize> = (0..n)
+                        .filter(|&j| sequential_stage(&study.parameters[j].target) == stage)
+                        .collect();
+                    let kinds = stage_kinds(stage);
+                    let rows: Vec<usize> = obj
+                        .observations()
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, o)| kinds.contains(&o.kind))
+                        .map(|(i, _)| i)
+                        .collect();
+                    if free.is_empty() || rows.is_empty() {
+                        continue;
+                    }
+                    obj.restrict(free.clone(), rows, y.clone());
+                    let bounds = obj.bounds()?;
+                    let y0: Vec<f64> = free.iter().map(|&j| y[j]).collect();
+                    let sol = lm_with_fallback(&obj, &y0, &bounds, &fs)?;
+                    iterations += sol.iterations;
+                    let sd = sol.outcome.covariance.standard_errors();
+                    for (i, (&j, v)) in free.iter().zip(&sol.y).enumerate() {
+                        let scale = if sd[i] > 0.0 { sd[i] } else { 1e-12 };
+                        moved = moved.max((v - y[j]).abs() / scale);
+                        y[j] = *v;
+                    }
+                }
+                if moved <= fs.sequential_tolerance {
+                    converged_sweeps = Some(sweep + 1);
+                    break;
+                }
+            }
+            sequential_sweeps = Some(converged_sweeps.ok_or(fs.max_sweeps));
+            (y, None)
+        }
+    };
+
+    // Final Jacobian and covariance on the full problem at the final point.
+    obj.restrict(
+        (0..n).collect(),
+        (0..obj.observations().len()).collect(),
+        y_final.clone(),
+    );
+    let bounds = obj.bounds()?;
+    let yv = Vector::from_vec(y_final.clone());
+    let r0 = obj
+        .residuals(&yv)
+        .map_err(|e| SolverError::StartEvaluationFailed {
+            x: y_final.clone(),
+            reason: e.to_string(),
+        })?;
+    let (jac, at_bound, status, converged) = match &final_outcome {
+        Some(o) => (
+            o.jacobian.clone(),
+            o.at_bound.clone(),
+            format!("{:?}", o.status),
+            o.status.is_converged(),
+        ),
+        None => {
+            let je = finite_difference_jacobian(
+                &obj,
+                &yv,
+                &r0,
+                &bounds,
+                fs.solver.finite_difference,
+                fs.solver.effective_relative_step(),
+            );
+            let j = je.result.map_err(|e| SolverError::StartJacobianFailed {
+                x: y_final.clone(),
+                column: 0,
+                reason: e.to_string(),
+            })?;
+            let ab =
+                crate::calibrate::solver::classify_bounds(&yv, &bounds, fs.solver.bound_tolerance);
+            match sequential_sweeps {
+                Some(Ok(k)) => (
+                    j,
+                    ab,
+                    format!("Sequential: converged after {k} sweeps"),
+                    true,
+                ),
+                _ => (
+                    j,
+                    ab,
+                    format!("Sequential: not converged after {} sweeps", fs.max_sweeps),
+                    false,
+                ),
+            }
+        }
+    };
+    let cov = gauss_newton_covariance(&jac, &at_bound, fs.solver.covariance_rcond);
+    Ok(report(
+        study,
+        &obj,
+        &y_final,
+        &cov.matrix,
+        &at_bound,
+        status,
+        converged,
+        iterations,
+        t0,
+    ))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn report(
+    study: &Study,
+    obj: &Objective,
+    y: &[f64],
+    cov_y: &Matrix,
+    at_bound: &[AtBound],
+    status: String,
+    converged: bool,
+    iterations: u64,
+    t0: Instant,
+) -> FitReport {
+    let n = y.len();
+    let x = obj.external(y);
+    let dxdy: Vec<f64> = obj
+        .transforms()
+        .iter()
+        .zip(y)
+        .map(|(t, &v)| t.dx_dy(v))
+        .collect();
+    let cov: Vec<Vec<f64>> = (0..n)
+        .map(|i| (0..n).map(|j| dxdy[i] * cov_y[(i, j)] * dxdy[j]).collect())
+        .collect();
+    let sd: Vec<f64> = (0..n).map(|i| cov[i][i].max(0.0).sqrt()).collect();
+    let correlation = (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| {
+                    if sd[i] > 0.0 && sd[j] > 0.0 {
+                        cov[i][j] / (sd[i] * sd[j])
+                    } else if i == j {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let parameters: Vec<ParameterEstimate> = (0..n)
+        .map(|i| {
+            let p = &study.parameters[i];
+            let t = &obj.transforms()[i];
+            let sdy = cov_y[(i, i)].max(0.0).sqrt();
+            let [lo, hi] = p.bounds;
+            let ci = [
+                t.to_external(y[i] - 1.96 * sdy).clamp(lo, hi),
+                t.to_external(y[i] + 1.96 * sdy).clamp(lo, hi),
+            ];
+            let bound = match at_bound[i] {
+                AtBound::Free => None,
+                AtBound::Lower => Some("lower"),
+                AtBound::Upper => Some("upper"),
+            };
+            ParameterEstimate {
+                target: p.target.clone(),
+                estimate: x[i],
+                sd: sd[i],
+                ci95: ci,
+                at_bound: bound.is_some(),
+                bound,
+                bounds: p.bounds,
+                start: p.start,
+            }
+        })
+        .collect();
+    let law = beadfit_model::contact::ContactLaw {
+        clip_tensile: study.setup.spec().simulation.clip_tensile,
+    };
+    let restitution = parameters
+        .iter()
+        .filter(|p| p.target.ends_with(".alpha"))
+        .filter_map(|p| {
+            let e = beadfit_model::restitution::restitution(p.estimate, law).ok()?;
+            let e_hi = beadfit_model::restitution::restitution(p.ci95[0], law).ok()?;
+            let e_lo = beadfit_model::restitution::restitution(p.ci95[1], law).ok()?;
+            Some(RestitutionEstimate {
+                target: p.target.clone(),
+                e,
+                ci95: [e_lo, e_hi],
+            })
+        })
+        .collect();
+    let pred = obj
+        .predict(&x)
+        .unwrap_or_else(|_| vec![f64::NAN; obj.observations().len()]);
+    let residuals: Vec<ResidualRow> = obj
+        .observations()
+        .iter()
+        .zip(&pred)
+        .map(|(o, &f)| ResidualRow {
+            kind: o.kind.as_str(),
+            index: o.index,
+            observed: o.value,
+            sigma: o.sigma,
+            fitted: f,
+            residual: (f - o.value) / o.sigma,
+        })
+        .collect();
+    let chi_square: f64 = residuals.iter().map(|r| r.residual * r.residual).sum();
+    let prior_chi_square = if study.spec.fit.prior_residuals {
+        study
+            .parameters
+            .iter()
+            .zip(&x)
+            .filter_map(|(p, &v)| prior_residual(p.prior.spec(), v))
+            .map(|r| r * r)
+            .sum()
+    } else {
+        0.0
+    };
+    let free = at_bound.iter().filter(|a| **a == AtBound::Free).count() as i64;
+    let dof = residuals.len() as i64 - free;
+    let (evals, failed) = obj.evaluations();
+    FitReport {
+        beadfit_version: beadfit_core::VERSION,
+        study: study.name().to_string(),
+        study_file: study.path.clone(),
+        mode: study.spec.fit.mode,
+        status,
+        converged,
+        any_at_bound: parameters.iter().any(|p| p.at_bound),
+        parameters,
+        covariance: cov,
+        correlation,
+        restitution,
+        chi_square,
+        prior_chi_square,
+        dof,
+        reduced_chi_square: if dof > 0 {
+            chi_square / dof as f64
+        } else {
+            f64::NAN
+        },
+        residuals,
+        forward_evaluations: evals,
+        failed_evaluations: failed,
+        iterations,
+        wall_time_s: t0.elapsed().as_secs_f64(),
+        settings: study.spec.fit.clone(),
+    }
+}
+
+/// Writes DIR/fit.json and DIR/fit.csv (observed vs fitted), atomically.
+pub fn write_fit_dir(dir: &Path, report: &FitReport) -> Result<(), FitError> {
+    let out = AtomicDir::new(dir)?;
+    write_fit_files(&out, report)?;
+    out.commit()?;
+    Ok(())
+}
+
+/// Writes fit.json and fit.csv into a folder under construction.
+pub fn write_fit_files(out: &AtomicDir, report: &FitReport) -> Result<(), FitError> {
+    write_json_atomic(&out.path("fit.json"), report)?;
+    let mut csv = String::from("kind,index,observed,sigma,fitted,residual\n");
+    for r in &report.residuals {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{}\n",
+            r.kind,
+            r.index,
+            beadfit_core::output::fmt_f64(r.observed),
+            beadfit_core::output::fmt_f64(r.sigma),
+            beadfit_core::output::fmt_f64(r.fitted),
+            beadfit_core::output::fmt_f64(r.residual)
+        ));
+    }
+    write_file_atomic(&out.path("fit.csv"), csv.as_bytes())?;
+    Ok(())
+}

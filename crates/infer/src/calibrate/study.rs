@@ -1,0 +1,560 @@
+//! The study file (TOML): the one input a user writes to calibrate a material.
+//!
+//! ```toml
+//! name = "ptfe_chain"
+//! setup = "../data/reference/ptfe_chain/setup.toml"        # paths relative to this file
+//! observations = "../data/reference/ptfe_chain/observations.csv"
+//! [[parameter]]
+//! target = "material.ptfe.youngs_modulus"    # any numeric field of the setup, by path
+//! bounds = [1.0e8, 1.0e10]
+//! start = 1.0e9                               # optional; default: the prior's median
+//! prior = { distribution = "lognormal", median = 1.0e9, sigma = 1.0 }
+//! [[parameter]]
+//! target = "damping.ptfe.ptfe.alpha"
+//! bounds = [0.0, 1.0]
+//! prior = { distribution = "uniform" }
+//! [[parameter]]
+//! target = "striker.velocity"                 # nuisance: measured with scatter
+//! prior = { distribution = "normal", mean = 1.29, sd = 0.11 }
+//! [fit]    # solver settings, documented defaults
+//! [sample] # MCMC settings
+//! ```
+//!
+//! [`Study::from_path`] reads and checks everything once: paths, the setup, the
+//! observations, every target, bound, start and prior, and that the setup can produce
+//! every observation at the start point.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::calibrate::solver::SolverSettings;
+use crate::prior::{Prior, PriorError, PriorSpec};
+use crate::transform::Scaling;
+use beadfit_core::dataset::{read_observations, DatasetError, Observations};
+use beadfit_model::forward::{ForwardError, ForwardModel, Sampling};
+use beadfit_model::setup::{Setup, SetupError};
+
+/// A refused study.
+#[derive(Debug, thiserror::Error)]
+pub enum StudyError {
+    /// The study file could not be read.
+    #[error("{path}: cannot read study file: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, unknown or missing keys.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A key with a bad value.
+    #[error("{path}: key `{key}` = {value}: {reason}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Dotted key.
+        key: String,
+        /// The value.
+        value: String,
+        /// Why.
+        reason: String,
+    },
+    /// The setup file named by the study is refused.
+    #[error("setup of study {study}: {source}")]
+    Setup {
+        /// The study file.
+        study: PathBuf,
+        /// The cause.
+        source: SetupError,
+    },
+    /// The observations file is refused.
+    #[error("observations of study {study}: {source}")]
+    Observations {
+        /// The study file.
+        study: PathBuf,
+        /// The cause.
+        source: DatasetError,
+    },
+    /// A parameter's prior is refused.
+    #[error("{path}: key `parameter[{index}].prior` ({target}): {source}")]
+    Prior {
+        /// The study file.
+        path: PathBuf,
+        /// 1-based parameter number.
+        index: usize,
+        /// Its target.
+        target: String,
+        /// The cause.
+        source: PriorError,
+    },
+    /// The setup cannot produce an observation at the start point.
+    #[error("{path}: the setup cannot produce the observation {kind} at index {index} (data row {row} of the observations): {reason}")]
+    Unproducible {
+        /// The study file.
+        path: PathBuf,
+        /// Kind.
+        kind: String,
+        /// Index.
+        index: usize,
+        /// 1-based data row of observations.csv.
+        row: usize,
+        /// Why.
+        reason: String,
+    },
+    /// The forward model cannot be built or evaluated at the start.
+    #[error("{path}: {source}")]
+    Forward {
+        /// The study file.
+        path: PathBuf,
+        /// The cause.
+        source: ForwardError,
+    },
+}
+
+/// One calibrated parameter as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParameterSpec {
+    /// Dotted path of a numeric setup field (see [`Setup::get`]).
+    pub target: String,
+    /// Bounds `[lower, upper]`; default: the prior's support.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<[f64; 2]>,
+    /// Start of the fit; default: the prior's median.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<f64>,
+    /// Prior distribution.
+    pub prior: PriorSpec,
+    /// Internal scaling: `"log"` or `"linear"`; default log for moduli and densities and
+    /// for lognormal priors, linear otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<ScaleChoice>,
+}
+
+/// Internal scaling of a parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScaleChoice {
+    /// ln x.
+    Log,
+    /// (x - centre) / scale.
+    Linear,
+}
+
+/// How the fit runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitMode {
+    /// All parameters together against all observations (default).
+    #[default]
+    Joint,
+    /// The paper's order: moduli (with the striker speed and other nuisances) from
+    /// arrival times and wave speed, then same-material alphas (and the wall's) from peak
+    /// forces, then interface alphas from displacement peaks; each stage holds the other
+    /// parameters at their current values. The covariance is then computed from the
+    /// full Jacobian at the final point.
+    Sequential,
+}
+
+/// `[fit]` settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FitSettings {
+    /// `"joint"` (default) or `"sequential"`.
+    pub mode: FitMode,
+    /// Number of starts: 1 (default) fits from the given starts only; more adds starts
+    /// drawn from the priors (seeded by `seed`) and keeps the best fit.
+    pub starts: usize,
+    /// Seed of the start draws. Default 1.
+    pub seed: u64,
+    /// Run the derivative-free Nelder-Mead fallback (then one more LM fit) when the
+    /// Levenberg-Marquardt fit does not converge. Default true.
+    pub fallback: bool,
+    /// Sequential mode: most sweeps over the stages. Default 100.
+    pub max_sweeps: usize,
+    /// Sequential mode: stop when a sweep moves no parameter by more than this many of its
+    /// stage standard deviations. Default 0.01.
+    pub sequential_tolerance: f64,
+    /// Include informative priors as residuals (penalized least squares: a MAP estimate).
+    /// Default true; without them a nuisance such as the striker speed can be degenerate
+    /// with the modulus.
+    pub prior_residuals: bool,
+    /// Solver settings (`[fit.solver]`). beadfit's default differs from the solver's in
+    /// one field: the finite-difference step is `relative_step = 1e-4` (internal units)
+    /// instead of sqrt(eps), because a simulation's output carries noise at the level of
+    /// the integrator's tolerance (adaptive step sequences change discontinuously with
+    /// the parameters) and sampled observables are piecewise smooth; a step of sqrt(eps)
+    /// would differentiate that noise.
+    pub solver: SolverSettings,
+}
+
+/// The default solver settings of a study (see [`FitSettings::solver`]).
+pub fn default_study_solver() -> SolverSettings {
+    SolverSettings {
+        relative_step: Some(1e-4),
+        ..SolverSettings::default()
+    }
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        FitSettings {
+            mode: FitMode::Joint,
+            starts: 1,
+            seed: 1,
+            fallback: true,
+            max_sweeps: 100,
+            sequential_tolerance: 0.01,
+            prior_residuals: true,
+            solver: default_study_solver(),
+        }
+    }
+}
+
+/// A study file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudySpec {
+    /// Study name (the report folder's name).
+    pub name: String,
+    /// Setup file, relative to the study file.
+    pub setup: PathBuf,
+    /// Observations file, relative to the study file.
+    pub observations: PathBuf,
+    /// Calibrated parameters.
+    #[serde(rename = "parameter")]
+    pub parameters: Vec<ParameterSpec>,
+    /// How the measurement sampled the motion (default: the paper's camera).
+    #[serde(default)]
+    pub sampling: Sampling,
+    /// Fit settings.
+    #[serde(default)]
+    pub fit: FitSettings,
+    /// MCMC settings, read by the sampler.
+    #[serde(default)]
+    pub sample: toml::Table,
+    /// What the report shows beside the posterior (`beadfit study`).
+    #[serde(default)]
+    pub report: ReportTable,
+}
+
+/// `[report]` of a study: inputs of the report that the calibration itself does not
+/// need. Paths are relative to the study file; every key is optional.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReportTable {
+    /// Measured displacement traces (traces.csv) for the waterfall figures.
+    pub traces: Option<PathBuf>,
+    /// Truth of a virtual experiment (truth.json of `beadfit synth`).
+    pub truth: Option<PathBuf>,
+    /// The paper's numbers (data/published/exp_mech_2014.csv).
+    pub published: Option<PathBuf>,
+    /// The paper's configuration name in that file (e.g. `ptfe_chain`).
+    pub configuration: Option<String>,
+}
+
+/// One checked parameter.
+#[derive(Debug, Clone)]
+pub struct Parameter {
+    /// Setup path.
+    pub target: String,
+    /// Bounds (finite or infinite).
+    pub bounds: [f64; 2],
+    /// Start value.
+    pub start: f64,
+    /// Prior (truncated to the bounds).
+    pub prior: Prior,
+    /// Internal scaling.
+    pub scaling: Scaling,
+}
+
+/// A checked study.
+#[derive(Debug, Clone)]
+pub struct Study {
+    /// As written.
+    pub spec: StudySpec,
+    /// The study file.
+    pub path: PathBuf,
+    /// The setup (nominal).
+    pub setup: Setup,
+    /// The observations.
+    pub observations: Observations,
+    /// The parameters.
+    pub parameters: Vec<Parameter>,
+}
+
+/// `p` relative to `base` (a study file's folder), or `p` itself when absolute; every
+/// `folder/..` pair is removed where `folder` is a real directory, not a symbolic link, so
+/// the path names the same file and reads as a user would write it
+/// (`studies/../data/x.csv` becomes `data/x.csv`).
+pub fn resolve(base: &Path, p: &Path) -> PathBuf {
+    use std::path::Component;
+    if p.is_absolute() {
+        return p.to_path_buf();
+    }
+    let mut out = PathBuf::new();
+    for c in base.join(p).components() {
+        let real_folder = || {
+            matches!(out.components().next_back(), Some(Component::Normal(_)))
+                && out.symlink_metadata().is_ok_and(|m| m.is_dir())
+        };
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir if real_folder() => {
+                out.pop();
+            }
+            c => out.push(c),
+        }
+    }
+    if out.as_os_str().is_empty() {
+        out.push(".");
+    }
+    out
+}
+
+impl Study {
+    /// Reads and checks a study file.
+    pub fn from_path(path: impl AsRef<Path>) -> Result<Study, StudyError> {
+        let path = path.as_ref().to_path_buf();
+        let text = std::fs::read_to_string(&path).map_err(|source| StudyError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let spec: StudySpec = toml::from_str(&text).map_err(|e| StudyError::Parse {
+            path: path.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        Self::from_spec(spec, path)
+    }
+
+    /// Checks a study spec; relative paths are taken from `path`'s folder.
+    pub fn from_spec(spec: StudySpec, path: PathBuf) -> Result<Study, StudyError> {
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let invalid = |key: String, value: String, reason: &str| StudyError::Invalid {
+            path: path.clone(),
+            key,
+            value,
+            reason: reason.to_string(),
+        };
+        let setup =
+            Setup::from_path(resolve(&base, &spec.setup)).map_err(|source| StudyError::Setup {
+                study: path.clone(),
+                source,
+            })?;
+        let obs_path = resolve(&base, &spec.observations);
+        let observations = read_observations(&obs_path, setup.n_beads()).map_err(|source| {
+            StudyError::Observations {
+                study: path.clone(),
+                source,
+            }
+        })?;
+        if observations.is_empty() {
+            return Err(invalid(
+                "observations".into(),
+                format!("\"{}\"", spec.observations.display()),
+                "the file holds no observation",
+            ));
+        }
+        if spec.parameters.is_empty() {
+            return Err(invalid(
+                "parameter".into(),
+                "[]".into(),
+                "at least one [[parameter]] is required",
+            ));
+        }
+        let mut parameters = Vec::with_capacity(spec.parameters.len());
+        for (i, p) in spec.parameters.iter().enumerate() {
+            let key = |f: &str| format!("parameter[{}].{f}", i + 1);
+            if spec.parameters[..i].iter().any(|q| q.target == p.target) {
+                return Err(invalid(
+                    key("target"),
+                    format!("\"{}\"", p.target),
+                    "calibrated twice",
+                ));
+            }
+            setup
+                .get(&p.target)
+                .map_err(|e| invalid(key("target"), format!("\"{}\"", p.target), &e.to_string()))?;
+            if let Some([lo, hi]) = p.bounds {
+                if lo.is_nan() || hi.is_nan() || lo >= hi {
+                    return Err(invalid(
+                        key("bounds"),
+                        format!("[{lo}, {hi}]"),
+                        "need lower < upper",
+                    ));
+                }
+            }
+            let prior =
+                Prior::new(p.prior.clone(), p.bounds).map_err(|source| StudyError::Prior {
+                    path: path.clone(),
+                    index: i + 1,
+                    target: p.target.clone(),
+                    source,
+                })?;
+            let (lo, hi) = prior.support();
+            let start = p.start.unwrap_or_else(|| prior.median());
+            if !(start.is_finite() && start > lo && start < hi) {
+                return Err(invalid(
+                    key("start"),
+                    format!("{start}"),
+                    &format!("the start must lie strictly inside the bounds ({lo}, {hi})"),
+                ));
+            }
+            let scaling = match p.scale {
+                Some(ScaleChoice::Log) => Scaling::Log,
+                Some(ScaleChoice::Linear) => Scaling::Linear,
+                None => {
+                    let positive_kind =
+                        p.target.ends_with("youngs_modulus") || p.target.ends_with("density");
+                    if positive_kind || matches!(p.prior, PriorSpec::LogNormal { .. }) {
+                        Scaling::Log
+                    } else {
+                        Scaling::Linear
+                    }
+                }
+            };
+            if scaling == Scaling::Log && lo < 0.0 {
+                return Err(invalid(
+                    key("scale"),
+                    "\"log\"".into(),
+                    &format!("log scaling needs a support on x > 0 (lower bound {lo})"),
+                ));
+            }
+            parameters.push(Parameter {
+                target: p.target.clone(),
+                bounds: [lo, hi],
+                start,
+                prior,
+                scaling,
+            });
+        }
+        if spec.fit.starts == 0 {
+            return Err(invalid("fit.starts".into(), "0".into(), "must be >= 1"));
+        }
+        spec.fit
+            .solver
+            .validate()
+            .map_err(|e| invalid("fit.solver".into(), "(see message)".into(), &e.to_string()))?;
+        let study = Study {
+            spec,
+            path,
+            setup,
+            observations,
+            parameters,
+        };
+        study.check_producible()?;
+        Ok(study)
+    }
+
+    /// The study's name.
+    pub fn name(&self) -> &str {
+        &self.spec.name
+    }
+
+    /// The targets, in parameter order.
+    pub fn targets(&self) -> Vec<String> {
+        self.parameters.iter().map(|p| p.target.clone()).collect()
+    }
+
+    /// Start values, in parameter order.
+    pub fn starts(&self) -> Vec<f64> {
+        self.parameters.iter().map(|p| p.start).collect()
+    }
+
+    /// The forward model of this study.
+    pub fn forward_model(&self) -> Result<ForwardModel, StudyError> {
+        ForwardModel::new(
+            self.setup.clone(),
+            self.targets(),
+            &self.observations,
+            self.spec.sampling,
+        )
+        .map_err(|source| StudyError::Forward {
+            path: self.path.clone(),
+            source,
+        })
+    }
+
+    /// Refuses observations the setup cannot produce at the start point.
+    fn check_producible(&self) -> Result<(), StudyError> {
+        let model = self.forward_model()?;
+        let setup = model
+            .setup_at(&self.starts())
+            .map_err(|source| StudyError::Forward {
+                path: self.path.clone(),
+                source,
+            })?;
+        let sim = model
+            .observables_of(&setup)
+            .map_err(|source| StudyError::Forward {
+                path: self.path.clone(),
+                source,
+            })?;
+        for (row, o) in self.observations.iter().enumerate() {
+            if let Err(e) = beadfit_model::forward::pick(&sim, o.kind, o.index) {
+                let reason = match e {
+                    ForwardError::Missing { reason, .. } => reason,
+                    other => other.to_string(),
+                };
+                return Err(StudyError::Unproducible {
+                    path: self.path.clone(),
+                    kind: o.kind.as_str().to_string(),
+                    index: o.index,
+                    row: row + 1,
+                    reason,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod resolve_tests {
+    use super::resolve;
+    use std::path::Path;
+
+    #[test]
+    fn resolve_drops_folder_dotdot_pairs_of_real_folders_only() {
+        let root = tempfile::tempdir().unwrap();
+        let studies = root.path().join("studies");
+        std::fs::create_dir(&studies).unwrap();
+        // A real folder: `studies/../data/x.csv` names `data/x.csv`.
+        assert_eq!(
+            resolve(&studies, Path::new("../data/x.csv")),
+            root.path().join("data/x.csv")
+        );
+        assert_eq!(
+            resolve(&studies, Path::new("./a/./b.toml")),
+            studies.join("a/b.toml")
+        );
+        // A missing folder is kept: the path stays what the user wrote.
+        assert_eq!(
+            resolve(&root.path().join("nowhere"), Path::new("../x")),
+            root.path().join("nowhere/../x")
+        );
+        // Absolute paths are returned as given.
+        assert_eq!(
+            resolve(&studies, Path::new("/a/../b")),
+            Path::new("/a/../b")
+        );
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn resolve_keeps_dotdot_after_a_symbolic_link() {
+        let root = tempfile::tempdir().unwrap();
+        let target = root.path().join("deep/inner");
+        std::fs::create_dir_all(&target).unwrap();
+        let link = root.path().join("link");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        // `link/..` is `deep`, not `root`: removing the pair would name another file.
+        assert_eq!(resolve(&link, Path::new("../x")), link.join("../x"));
+    }
+}

@@ -1,0 +1,21 @@
+//! # beadfit-infer: from observations and a model to parameters with uncertainty
+//!
+//! In the order data flow through it:
+//! - [`prior`]: prior distributions of the parameters;
+//! - [`transform`]: maps between bounded parameters and the unconstrained spaces of the
+//!   fit and the sampler;
+//! - [`calibrate`]: the study file, the least-squares objective, the bounded solver and
+//!   the fit with its covariance;
+//! - [`sample`]: the ensemble MCMC sampler, its diagnostics, storage and checkpoints
+//!   (generic: it knows nothing of chains);
+//! - [`posterior`]: a study's log posterior for the sampler, and its report;
+//! - [`sbc`]: simulation-based calibration of the whole.
+//!
+//! It builds on `beadfit-core` and `beadfit-model` (the forward model).
+
+pub mod calibrate;
+pub mod posterior;
+pub mod prior;
+pub mod sample;
+pub mod sbc;
+pub mod transform;

@@ -1,0 +1,734 @@
+//! The posterior of a study and `beadfit sample STUDY.toml --out DIR`.
+//!
+//! **Density.** Posterior = prior x likelihood. Each parameter is sampled in an
+//! unconstrained space `y` ([`crate::transform::Transform::for_prior`]: logit of the
+//! bounded support, log for half-lines), so
+//! `ln p(y) = sum_j [ln prior_j(x_j(y_j)) + ln |dx_j/dy_j|] + ln L(x(y))`.
+//! The likelihood is Gaussian in `(simulated - observed) / sigma` by default, or Student-t
+//! with `nu` degrees of freedom (`[sample] likelihood = { kind = "student_t", nu = 4 }`)
+//! for data with outliers. A failed simulation is a rejected proposal
+//! ([`LogDensityError::Recoverable`]), counted and reported.
+//!
+//! **Noise scales.** When the sigmas of a kind of observation are not trusted (the
+//! bootstrap sees white noise only, not the systematic part of an edge extraction), a
+//! noise scale `s_k` per kind multiplies them and is sampled with its own prior:
+//! `[sample.noise_scale] peak_force_n = { distribution = "lognormal", median = 1.0,
+//! sigma = 0.5 }`. The likelihood of an observation of that kind becomes
+//! `N(f; o, (s_k sigma)^2)`, i.e. `-r^2 / (2 s_k^2) - ln s_k` with `r = (f - o) / sigma`
+//! (Gelman et al., *Bayesian Data Analysis*, 3rd ed., sec. 14.7, unknown variance
+//! scale); for Student-t the scale is `s_k sigma`. Each scale is a column
+//! `noise_scale.<kind>` after the study's parameters. The fit does not see them; the
+//! sampler starts them at the fit's `sqrt(chi^2_k / n_k)`.
+//!
+//! **Derived quantities** stored with every draw: the restitution coefficient e(alpha)
+//! of every calibrated alpha (`restitution.<target>`), then the posterior-predictive value
+//! of every observation (`predicted.<kind>.<index>`), which the report uses for its bands.
+//!
+//! **Start.** From draws of the Laplace approximation at the least-squares optimum (the
+//! fit's covariance, widened by the noise scales; see [`laplace_start`]), or from prior
+//! draws (`init = "prior"`).
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::calibrate::fit::run_fit;
+use crate::calibrate::study::Study;
+use crate::sample::diagnostics::{
+    run_warnings, summarize, write_summary_file, DiagnosticThresholds, SummaryRow,
+};
+use crate::sample::{
+    read_cmdstan_csv, Checkpoint, CmdStanCsv, ColumnNames, Evaluation, Initialization, LogDensity,
+    LogDensityError, Progress, RunConfig, RunReport, Sampler,
+};
+use crate::transform::Transform;
+use beadfit_core::dataset::{Observation, ObservationKind};
+use beadfit_model::forward::ForwardModel;
+
+/// The likelihood of the observations.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Likelihood {
+    /// Gaussian with the observations' sigmas (default).
+    #[default]
+    Gaussian,
+    /// Student-t with `nu` degrees of freedom and scale sigma (robust to outliers).
+    StudentT {
+        /// Degrees of freedom (> 0).
+        nu: f64,
+    },
+}
+
+/// How the ensembles start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum InitKind {
+    /// Draws of the Laplace approximation at the least-squares optimum (default).
+    #[default]
+    Fit,
+    /// Draws from the priors.
+    Prior,
+}
+
+/// A noise scale of one kind of observation, sampled with its prior.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NoiseScale {
+    /// The kind whose sigmas it multiplies.
+    pub kind: ObservationKind,
+    /// Its prior (support within (0, inf)).
+    #[serde(serialize_with = "serialize_prior")]
+    pub prior: crate::prior::Prior,
+}
+
+fn serialize_prior<S: serde::Serializer>(p: &crate::prior::Prior, s: S) -> Result<S::Ok, S::Error> {
+    p.spec().serialize(s)
+}
+
+/// `[sample]` of a study: the run configuration plus likelihood and start.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct SampleSettings {
+    /// Sampler run configuration (chains, walkers, warmup, steps, thin, seed, moves,
+    /// checkpoint interval).
+    pub run: RunConfig,
+    /// Likelihood. Default Gaussian.
+    pub likelihood: Likelihood,
+    /// Start. Default `fit`.
+    pub init: InitKind,
+    /// Noise scales per observation kind. Default none (the sigmas are trusted).
+    pub noise_scale: Vec<NoiseScale>,
+}
+
+/// A failed sampling run.
+#[derive(Debug, thiserror::Error)]
+pub enum PosteriorError {
+    /// A bad `[sample]` table.
+    #[error("{path}: [sample]: {message}")]
+    Settings {
+        /// Study file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The study or its fit.
+    #[error(transparent)]
+    Fit(#[from] crate::calibrate::fit::FitError),
+    /// The sampler.
+    #[error(transparent)]
+    Sample(#[from] crate::sample::SampleError),
+    /// Reading back the draws.
+    #[error(transparent)]
+    Storage(#[from] crate::sample::StorageError),
+    /// Checkpoints.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::sample::CheckpointError),
+    /// Writing outputs.
+    #[error(transparent)]
+    Output(#[from] beadfit_core::output::OutputError),
+    /// Diagnostics.
+    #[error(transparent)]
+    Diagnostics(#[from] crate::sample::diagnostics::DiagnosticsError),
+    /// Transforms.
+    #[error(transparent)]
+    Transform(#[from] crate::transform::TransformError),
+}
+
+impl SampleSettings {
+    /// Reads `[sample]` of a study: `likelihood` and `init` keys, the rest is the
+    /// [`RunConfig`].
+    pub fn from_study(study: &Study) -> Result<SampleSettings, PosteriorError> {
+        let err = |message: String| PosteriorError::Settings {
+            path: study.path.clone(),
+            message,
+        };
+        let mut table = study.spec.sample.clone();
+        let likelihood = match table.remove("likelihood") {
+            Some(v) => v
+                .try_into()
+                .map_err(|e: toml::de::Error| err(format!("likelihood: {e}")))?,
+            None => Likelihood::default(),
+        };
+        let init = match table.remove("init") {
+            Some(v) => v
+                .try_into()
+                .map_err(|e: toml::de::Error| err(format!("init: {e}")))?,
+            None => InitKind::default(),
+        };
+        let mut noise_scale = Vec::new();
+        if let Some(v) = table.remove("noise_scale") {
+            let toml::Value::Table(t) = v else {
+                return Err(err(format!(
+                    "noise_scale = {v}: must be a table of observation kinds and priors"
+                )));
+            };
+            for (key, spec) in t {
+                let kind: ObservationKind = key.parse().map_err(|_| {
+                    err(format!(
+                        "noise_scale.{key}: unknown observation kind (one of {})",
+                        ObservationKind::ALL.map(|k| k.as_str()).join(", ")
+                    ))
+                })?;
+                let spec: crate::prior::PriorSpec = spec
+                    .try_into()
+                    .map_err(|e: toml::de::Error| err(format!("noise_scale.{key}: {e}")))?;
+                let prior = crate::prior::Prior::new(spec, None)
+                    .map_err(|e| err(format!("noise_scale.{key}: {e}")))?;
+                if prior.support().0 < 0.0 {
+                    return Err(err(format!(
+                        "noise_scale.{key}: the prior's support starts at {}; a noise scale \
+                         is positive (use lognormal or half_normal)",
+                        prior.support().0
+                    )));
+                }
+                noise_scale.push(NoiseScale { kind, prior });
+            }
+        }
+        let run: RunConfig = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| err(e.to_string().trim_end().to_string()))?;
+        if let Likelihood::StudentT { nu } = likelihood {
+            if !(nu.is_finite() && nu > 0.0) {
+                return Err(err(format!("likelihood.nu = {nu}: must be finite and > 0")));
+            }
+        }
+        run.validate(study.parameters.len() + noise_scale.len())
+            .map_err(|e| err(e.to_string()))?;
+        Ok(SampleSettings {
+            run,
+            likelihood,
+            init,
+            noise_scale,
+        })
+    }
+}
+
+/// The posterior density of a study in the unconstrained space.
+pub struct Posterior {
+    model: ForwardModel,
+    observations: Vec<Observation>,
+    priors: Vec<crate::prior::Prior>,
+    transforms: Vec<Transform>,
+    alphas: Vec<usize>,
+    likelihood: Likelihood,
+    law: beadfit_model::contact::ContactLaw,
+    names: ColumnNames,
+    /// Study parameters (the first `n_model` coordinates go to the forward model).
+    n_model: usize,
+    /// Per observation: the index of its noise scale among the coordinates, if any.
+    scale_of: Vec<Option<usize>>,
+}
+
+impl Posterior {
+    /// The posterior of `study` with `likelihood`.
+    pub fn new(study: &Study, likelihood: Likelihood) -> Result<Posterior, PosteriorError> {
+        let model = study
+            .forward_model()
+            .map_err(|e| crate::calibrate::fit::FitError::Study(Box::new(e)))?;
+        let transforms = study
+            .parameters
+            .iter()
+            .map(|p| Transform::for_prior(&p.prior, p.scaling))
+            .collect::<Result<Vec<_>, _>>()?;
+        let alphas: Vec<usize> = study
+            .parameters
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.target.ends_with(".alpha"))
+            .map(|(i, _)| i)
+            .collect();
+        let observations: Vec<Observation> = study.observations.iter().copied().collect();
+        let mut derived: Vec<String> = alphas
+            .iter()
+            .map(|&i| format!("restitution.{}", study.parameters[i].target))
+            .collect();
+        derived.extend(
+            observations
+                .iter()
+                .map(|o| format!("predicted.{}.{}", o.kind.as_str(), o.index)),
+        );
+        Ok(Posterior {
+            model,
+            observations,
+            priors: study.parameters.iter().map(|p| p.prior.clone()).collect(),
+            transforms,
+            alphas,
+            likelihood,
+            law: beadfit_model::contact::ContactLaw {
+                clip_tensile: study.setup.spec().simulation.clip_tensile,
+            },
+            names: ColumnNames::new(study.targets(), derived),
+            n_model: study.parameters.len(),
+            scale_of: vec![None; study.observations.len()],
+        })
+    }
+
+    /// Adds a noise-scale parameter per entry of `scales` (module docs), after the
+    /// study's parameters.
+    pub fn with_noise_scales(mut self, scales: &[NoiseScale]) -> Result<Self, PosteriorError> {
+        for s in scales {
+            let j = self.transforms.len();
+            self.transforms.push(Transform::for_prior(
+                &s.prior,
+                crate::transform::Scaling::Log,
+            )?);
+            self.priors.push(s.prior.clone());
+            self.names
+                .parameters
+                .push(format!("noise_scale.{}", s.kind.as_str()));
+            for (o, slot) in self.observations.iter().zip(self.scale_of.iter_mut()) {
+                if o.kind == s.kind {
+                    *slot = Some(j);
+                }
+            }
+        }
+        Ok(self)
+    }
+
+    /// Number of study parameters (the forward model's inputs); noise scales follow.
+    pub fn n_model(&self) -> usize {
+        self.n_model
+    }
+
+    /// `sqrt(chi^2 / n)` of the observations of `kind` at the model inputs `x` (the
+    /// maximum-likelihood noise scale); 1 when none or the simulation fails.
+    pub fn chi_scale(&self, x: &[f64], kind: ObservationKind) -> f64 {
+        let Ok(pred) = self.model.predict(&x[..self.n_model]) else {
+            return 1.0;
+        };
+        let (mut c2, mut n) = (0.0, 0usize);
+        for (o, &f) in self.observations.iter().zip(&pred) {
+            if o.kind == kind {
+                c2 += ((f - o.value) / o.sigma).powi(2);
+                n += 1;
+            }
+        }
+        if n == 0 || c2.is_nan() || c2 <= 0.0 {
+            1.0
+        } else {
+            (c2 / n as f64).sqrt()
+        }
+    }
+
+    /// Number of observations of `kind`.
+    pub fn count(&self, kind: ObservationKind) -> usize {
+        self.observations.iter().filter(|o| o.kind == kind).count()
+    }
+
+    /// Column names of the draws files.
+    pub fn names(&self) -> &ColumnNames {
+        &self.names
+    }
+
+    /// External values of unconstrained `y`.
+    pub fn external(&self, y: &[f64]) -> Vec<f64> {
+        self.transforms
+            .iter()
+            .zip(y)
+            .map(|(t, &v)| t.to_external(v))
+            .collect()
+    }
+
+    /// Unconstrained values of external `x` (None outside the support).
+    pub fn internal(&self, x: &[f64]) -> Option<Vec<f64>> {
+        self.transforms
+            .iter()
+            .zip(x)
+            .map(|(t, &v)| t.to_internal(v).ok())
+            .collect()
+    }
+
+    /// The transforms.
+    pub fn transforms(&self) -> &[Transform] {
+        &self.transforms
+    }
+}
+
+impl LogDensity for Posterior {
+    fn dim(&self) -> usize {
+        self.transforms.len()
+    }
+
+    fn blob_len(&self) -> usize {
+        self.alphas.len() + self.observations.len()
+    }
+
+    fn log_density(&self, y: &[f64]) -> Result<Evaluation, LogDensityError> {
+        let x = self.external(y);
+        let mut lp = 0.0;
+        for ((p, t), (&xi, &yi)) in self
+            .priors
+            .iter()
+            .zip(&self.transforms)
+            .zip(x.iter().zip(y))
+        {
+            lp += p.ln_pdf(xi) + t.ln_abs_det_jacobian(yi);
+        }
+        if !lp.is_finite() {
+            return Ok(Evaluation::outside_support());
+        }
+        let pred = self
+            .model
+            .predict(&x[..self.n_model])
+            .map_err(|e| LogDensityError::recoverable(e.to_string()))?;
+        for ((o, &f), scale) in self.observations.iter().zip(&pred).zip(&self.scale_of) {
+            let s = scale.map_or(1.0, |j| x[j]);
+            let r = (f - o.value) / (o.sigma * s);
+            lp += match self.likelihood {
+                Likelihood::Gaussian => -0.5 * r * r,
+                Likelihood::StudentT { nu } => -0.5 * (nu + 1.0) * (r * r / nu).ln_1p(),
+            };
+            if scale.is_some() {
+                lp -= s.ln();
+            }
+        }
+        let mut blob: Vec<f64> = self
+            .alphas
+            .iter()
+            .map(|&i| {
+                beadfit_model::restitution::restitution(x[i].max(0.0), self.law).unwrap_or(f64::NAN)
+            })
+            .collect();
+        blob.extend(pred);
+        Ok(Evaluation::with_blob(lp, blob))
+    }
+
+    fn user_values(&self, y: &[f64]) -> Vec<f64> {
+        self.external(y)
+    }
+}
+
+/// posterior.json.
+#[derive(Debug, Clone, Serialize)]
+pub struct PosteriorReport {
+    /// beadfit version.
+    pub beadfit_version: &'static str,
+    /// Study name.
+    pub study: String,
+    /// Study file.
+    pub study_file: PathBuf,
+    /// Effective settings (seed included).
+    pub settings: SampleSettings,
+    /// Summary rows (lp__, parameters, derived quantities).
+    pub summary: Vec<SummaryRow>,
+    /// Posterior correlations of the parameters (user space).
+    pub correlation: Vec<Vec<f64>>,
+    /// Diagnostic warnings, each with what to do.
+    pub warnings: Vec<String>,
+    /// Log-density evaluations (forward simulations).
+    pub evaluations: u64,
+    /// Rejected proposals whose simulation failed.
+    pub rejected_failures: u64,
+    /// Where they were (user space), capped.
+    pub failure_locations: Vec<Vec<f64>>,
+    /// Wall time, s (the fit that starts the walkers included).
+    pub wall_time_s: f64,
+    /// Wall time of that fit, s (0 for `init = "prior"` and for a resumed run).
+    pub fit_time_s: f64,
+    /// Smallest bulk ESS over the parameters per second of wall time.
+    pub min_ess_bulk_per_s: f64,
+    /// The draws files.
+    pub draws_files: Vec<PathBuf>,
+}
+
+/// Start of the ensembles for `init = "fit"`: the Laplace approximation of the posterior at
+/// the least-squares optimum, in the unconstrained space `y`; returns its mean and the
+/// lower Cholesky factor of its covariance. Every walker is one draw `mean + L z`.
+///
+/// - Model parameters: `N(y_hat, D C D)` with `C` the fit's correlation matrix and `D` the
+///   fit's standard deviations mapped to `y` by the delta method (`sd_y = sd_x / |dx/dy|`),
+///   each multiplied by the largest noise-scale start (the fit trusts the sigmas, the
+///   sampled scales widen the posterior by about that factor).
+/// - Noise scales: centred on the fit's maximum-likelihood scale `s_k = sqrt(chi^2_k / n_k)`
+///   with sd `s_k / sqrt(2 n_k)` (`chi^2_k ~ s_k^2 chi^2(n_k)` has variance `2 n_k s_k^4`, so
+///   `s_k^2` has sd `s_k^2 sqrt(2 / n_k)`), independent of the parameters.
+///
+/// Draws from it are close to posterior draws, so a short warmup suffices, and they are
+/// dispersed over the posterior's width, which split R-hat needs. A standard deviation that
+/// is not finite and positive (a parameter at a bound) becomes `1e-3`, and all are clamped to
+/// `[1e-8, 1]` in `y`; a correlation matrix that is not positive definite is replaced by the
+/// identity. Walkers drawn outside the support are re-drawn by the sampler.
+///
+/// `noise_scale` must be the scales `post` samples (none for a posterior without them).
+pub(crate) fn laplace_start(
+    fit: &crate::calibrate::fit::FitReport,
+    post: &Posterior,
+    study: &Study,
+    noise_scale: &[NoiseScale],
+) -> (Vec<f64>, nalgebra::DMatrix<f64>) {
+    let mut x: Vec<f64> = fit.parameters.iter().map(|p| p.estimate).collect();
+    let n_model = x.len();
+    let widen = noise_scale
+        .iter()
+        .map(|s| post.chi_scale(&x, s.kind))
+        .fold(1.0_f64, f64::max);
+    let mut sds: Vec<f64> = fit.parameters.iter().map(|p| widen * p.sd).collect();
+    for s in noise_scale {
+        let value = post.chi_scale(&x, s.kind);
+        let n = post.count(s.kind).max(1) as f64;
+        x.push(value);
+        sds.push(value / (2.0 * n).sqrt());
+    }
+    let mean = post.internal(&x).unwrap_or_else(|| {
+        let mut start = study.starts();
+        start.extend(noise_scale.iter().map(|s| s.prior.median()));
+        post.internal(&start).unwrap_or_default()
+    });
+    let dim = mean.len();
+    let sd_y: Vec<f64> = sds
+        .iter()
+        .zip(post.transforms())
+        .zip(&mean)
+        .map(|((&sd, t), &y)| {
+            let d = t.dx_dy(y).abs();
+            let s = if sd.is_finite() && sd > 0.0 && d > 0.0 {
+                sd / d
+            } else {
+                1e-3
+            };
+            s.clamp(1e-8, 1.0)
+        })
+        .collect();
+    let correlation = nalgebra::DMatrix::from_fn(dim, dim, |i, j| {
+        if i == j {
+            1.0
+        } else if i < n_model && j < n_model {
+            fit.correlation
+                .get(i)
+                .and_then(|r| r.get(j))
+                .copied()
+                .filter(|c| c.is_finite())
+                .unwrap_or(0.0)
+        } else {
+            0.0
+        }
+    });
+    (mean, gaussian_factor(&sd_y, correlation))
+}
+
+/// Lower-triangular `L` with `L L^T = D C D` (`D = diag(sd)`, `C` a correlation matrix):
+/// `D` times the Cholesky factor of `C`, or `D` alone when `C` is not positive definite.
+pub(crate) fn gaussian_factor(
+    sd: &[f64],
+    correlation: nalgebra::DMatrix<f64>,
+) -> nalgebra::DMatrix<f64> {
+    let dim = sd.len();
+    let l = correlation
+        .cholesky()
+        .map(|c| c.l())
+        .unwrap_or_else(|| nalgebra::DMatrix::identity(dim, dim));
+    nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(sd)) * l
+}
+
+/// A draw `mean + L z`, `z ~ N(0, I)` (the walkers' start for `init = "fit"`); `factor` is
+/// lower triangular.
+pub(crate) fn gaussian_draw(
+    mean: Vec<f64>,
+    factor: nalgebra::DMatrix<f64>,
+) -> impl Fn(&mut crate::sample::SampleRng) -> Vec<f64> + Send + Sync {
+    move |rng| {
+        let z: Vec<f64> = (0..mean.len())
+            .map(|_| rng.sample(rand_distr::StandardNormal))
+            .collect();
+        (0..mean.len())
+            .map(|i| mean[i] + (0..=i).map(|j| factor[(i, j)] * z[j]).sum::<f64>())
+            .collect()
+    }
+}
+
+/// Runs (or resumes) the sampler of a study into `dir`; `progress` sees every iteration.
+pub fn run_sample(
+    study: &Study,
+    dir: &Path,
+    resume: bool,
+    progress: &mut dyn FnMut(&Progress) -> std::ops::ControlFlow<()>,
+) -> Result<PosteriorReport, PosteriorError> {
+    let t0 = Instant::now();
+    let settings = SampleSettings::from_study(study)?;
+    let post =
+        Posterior::new(study, settings.likelihood)?.with_noise_scales(&settings.noise_scale)?;
+    std::fs::create_dir_all(dir).map_err(|source| beadfit_core::output::OutputError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let checkpoint_path = dir.join("checkpoint.json");
+    let mut storage = CmdStanCsv::new(dir, "draws_chain", study.name(), post.names().clone())?;
+    let mut fit_time_s = 0.0;
+    let report: RunReport = if resume {
+        let cp = Checkpoint::load(&checkpoint_path)?;
+        let mut s = Sampler::from_checkpoint(&post, cp)?.with_checkpoint_file(&checkpoint_path);
+        s.run(&mut storage, progress)?
+    } else {
+        let (draw, draw_fit);
+        let init = match settings.init {
+            InitKind::Fit => {
+                let fit = run_fit(study)?;
+                fit_time_s = t0.elapsed().as_secs_f64();
+                let (mean, factor) = laplace_start(&fit, &post, study, &settings.noise_scale);
+                draw_fit = gaussian_draw(mean, factor);
+                Initialization::Draw(&draw_fit)
+            }
+            InitKind::Prior => {
+                let priors: Vec<crate::prior::Prior> = study
+                    .parameters
+                    .iter()
+                    .map(|p| p.prior.clone())
+                    .chain(settings.noise_scale.iter().map(|s| s.prior.clone()))
+                    .collect();
+                let transforms = post.transforms().to_vec();
+                draw = move |rng: &mut crate::sample::SampleRng| {
+                    priors
+                        .iter()
+                        .zip(&transforms)
+                        .map(|(p, t)| t.to_internal(p.sample(rng)).unwrap_or(0.0))
+                        .collect::<Vec<f64>>()
+                };
+                Initialization::Draw(&draw)
+            }
+        };
+        let mut s = Sampler::new(&post, settings.run.clone(), &init)?
+            .with_checkpoint_file(&checkpoint_path);
+        s.run(&mut storage, progress)?
+    };
+    let files: Vec<PathBuf> = (0..settings.run.chains)
+        .map(|c| dir.join(format!("draws_chain_{c}.csv")))
+        .collect();
+    if report.status != crate::sample::RunStatus::Completed {
+        return Err(PosteriorError::Settings {
+            path: study.path.clone(),
+            message: "the run was interrupted; continue it with --resume".into(),
+        });
+    }
+    let run = read_cmdstan_csv(&files)?;
+    let thresholds = DiagnosticThresholds::default();
+    let mut summary = summarize(&run.draws, &thresholds);
+    // Diagnostics warn about the sampled parameters and the restitution coefficients;
+    // a predicted observation that the data pin is not something to act on.
+    summary
+        .warnings
+        .retain(|w| w.quantity().is_none_or(|q| !q.starts_with("predicted.")));
+    summary
+        .warnings
+        .extend(run_warnings(&report.chains, &thresholds));
+    write_summary_file(&summary.rows, &dir.join("summary.csv"))?;
+    let parameter_names = post.names().parameters.clone();
+    let np = parameter_names.len();
+    let names = run.draws.names().to_vec();
+    let cols: Vec<Vec<f64>> = parameter_names
+        .iter()
+        .map(|t| {
+            let c = names.iter().position(|n| n == t).unwrap_or(0);
+            run.draws.series(c).values().to_vec()
+        })
+        .collect();
+    let correlation = (0..np)
+        .map(|i| (0..np).map(|j| corr(&cols[i], &cols[j])).collect())
+        .collect();
+    // One log-density evaluation per walker per iteration (plus initialization).
+    let walkers = report.config.effective_walkers(np) as u64;
+    let evaluations = report
+        .chains
+        .iter()
+        .map(|c| (c.warmup.iterations + c.sampling.iterations) * walkers)
+        .sum();
+    let rejected_failures = report
+        .chains
+        .iter()
+        .map(|c| c.warmup.rejected_failures + c.sampling.rejected_failures)
+        .sum();
+    let failure_locations = report
+        .chains
+        .iter()
+        .flat_map(|c| c.failures.iter().map(|f| post.external(&f.point)))
+        .take(100)
+        .collect();
+    let wall = t0.elapsed().as_secs_f64();
+    let min_ess = summary
+        .rows
+        .iter()
+        .filter(|r| parameter_names.contains(&r.name))
+        .map(|r| r.ess_bulk)
+        .fold(f64::INFINITY, f64::min);
+    let out = PosteriorReport {
+        beadfit_version: beadfit_core::VERSION,
+        study: study.name().to_string(),
+        study_file: study.path.clone(),
+        settings,
+        summary: summary.rows,
+        correlation,
+        warnings: summary
+            .warnings
+            .iter()
+            .map(|w| format!("{} — {}", w.message(), w.suggestion()))
+            .collect(),
+        evaluations,
+        rejected_failures,
+        failure_locations,
+        wall_time_s: wall,
+        fit_time_s,
+        min_ess_bulk_per_s: min_ess / wall,
+        draws_files: files,
+    };
+    beadfit_core::output::write_json_atomic(&dir.join("posterior.json"), &out)?;
+    Ok(out)
+}
+
+fn corr(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len()) as f64;
+    if n < 2.0 {
+        return f64::NAN;
+    }
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn the_gaussian_factor_reproduces_the_covariance_d_c_d() {
+        let corr = nalgebra::DMatrix::from_row_slice(2, 2, &[1.0, 0.5, 0.5, 1.0]);
+        let l = gaussian_factor(&[2.0, 3.0], corr);
+        assert_eq!(l[(0, 1)], 0.0, "lower triangular");
+        let cov = &l * l.transpose();
+        // D C D = [[4, 0.5 * 2 * 3], [3, 9]].
+        for (got, want) in cov.iter().zip([4.0, 3.0, 3.0, 9.0]) {
+            assert!((got - want).abs() < 1e-12, "{cov}");
+        }
+        // Not positive definite (|rho| > 1): the correlations are dropped, the sds kept.
+        let bad = nalgebra::DMatrix::from_row_slice(2, 2, &[1.0, 1.5, 1.5, 1.0]);
+        let l = gaussian_factor(&[2.0, 3.0], bad);
+        assert_eq!(
+            l,
+            nalgebra::DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 3.0])
+        );
+    }
+
+    #[test]
+    fn gaussian_draws_have_the_requested_mean_and_covariance() {
+        let corr = nalgebra::DMatrix::from_row_slice(2, 2, &[1.0, -0.8, -0.8, 1.0]);
+        let draw = gaussian_draw(vec![1.0, -2.0], gaussian_factor(&[0.5, 2.0], corr));
+        let mut rng = crate::sample::SampleRng::seed_from_u64(7);
+        let n = 40_000;
+        let xs: Vec<Vec<f64>> = (0..n).map(|_| draw(&mut rng)).collect();
+        let mean = |i: usize| xs.iter().map(|x| x[i]).sum::<f64>() / n as f64;
+        let (m0, m1) = (mean(0), mean(1));
+        let cov = |i: usize, j: usize, mi: f64, mj: f64| {
+            xs.iter().map(|x| (x[i] - mi) * (x[j] - mj)).sum::<f64>() / (n - 1) as f64
+        };
+        // Standard errors: sd / sqrt(n) for the means (0.0025, 0.01), about
+        // sqrt((1 + rho^2) / n) sd_i sd_j for the covariances (<= 0.6 %).
+        assert!((m0 - 1.0).abs() < 4.0 * 0.5 / (n as f64).sqrt(), "{m0}");
+        assert!((m1 + 2.0).abs() < 4.0 * 2.0 / (n as f64).sqrt(), "{m1}");
+        assert!((cov(0, 0, m0, m0) - 0.25).abs() < 0.25 * 0.03);
+        assert!((cov(1, 1, m1, m1) - 4.0).abs() < 4.0 * 0.03);
+        assert!((cov(0, 1, m0, m1) + 0.8).abs() < 0.8 * 0.03);
+    }
+}

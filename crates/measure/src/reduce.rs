@@ -1,0 +1,462 @@
+//! Data reduction: measured displacement traces to observations with uncertainties
+//! (`beadfit observe TRACES.csv --setup SETUP.toml --out observations.csv`).
+//!
+//! For each contact whose two beads are measured (contact N, the wall, needs bead N only):
+//! relative approach `delta = [u_n - u_{n+1}]_+` (paper eq. 3) and Hertz force
+//! `F = A delta^(3/2)` (eq. 4) with the setup's nominal `A`; then the same observables as
+//! the simulation ([`beadfit_core::observe`]): arrival time (FWHM centre), peak force, and for
+//! each measured bead its peak displacement and time of peak. Velocities (for figures)
+//! come from a Savitzky-Golay derivative ([`crate::smooth`]).
+//!
+//! **Uncertainty.** The displacement noise of each bead is estimated from the data: the
+//! robust standard deviation of the second differences, `1.4826 MAD(d2 u) / sqrt(6)`
+//! (white noise of sd s gives second differences of sd s sqrt(6); the motion's own
+//! curvature contributes little at camera rates). A parametric bootstrap adds noise of
+//! that size to the traces `bootstrap` times (seeded) and recomputes every observable;
+//! the observation's sigma is the bootstrap standard deviation combined in quadrature
+//! with a floor per kind (the sampling and model error a noise-free trace still has).
+//!
+//! **Bias correction.** Noise biases nonlinear observables: the largest of noisy samples
+//! sits above the largest of the true ones, and a noisy half-maximum level moves a
+//! pulse's FWHM centre. The forward model sees noise-free samples, so the bias would go
+//! straight into the parameters (on the PTFE reference, alpha came out 1 % low, outside
+//! its interval). The bootstrap estimates the bias as the shift of its replicas from the
+//! data's value (Efron & Tibshirani, *An Introduction to the Bootstrap*, 1993, sec. 10.6)
+//! and the corrected value is `2 value - median(replicas)`. The median, not the mean:
+//! a replica in which noise moves the detection to another pulse must not drag the
+//! correction. The correction removes the bias to first order in the noise variance; a
+//! bias linear in the noise sd is removed in part (about 40 %).
+//! The sigma is the bootstrap sd of the replicas.
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use beadfit_core::dataset::{
+    Observation, ObservationError, ObservationKind, Observations, SamplingError, Traces,
+};
+use beadfit_core::observe::{
+    incident_pulse_with, peak_interior, wave_speed, ContactObservation, Series,
+};
+use beadfit_model::setup::{Setup, SetupError};
+
+/// Settings of the reduction. Every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReduceSettings {
+    /// Observation kinds to produce. Default: arrival times, peak forces, peak
+    /// displacements and times to peak. The wave speed is a linear function of the
+    /// arrival times, so using both counts the same information twice; it is off by
+    /// default.
+    pub kinds: Vec<ObservationKind>,
+    /// Beads whose peak displacement and time to peak are reported; default (`None`):
+    /// every measured bead.
+    pub beads: Option<Vec<usize>>,
+    /// Contacts whose arrival and peak force are reported; default: every measurable one.
+    pub contacts: Option<Vec<usize>>,
+    /// Bootstrap replicas for the sigmas. Default 200.
+    pub bootstrap: usize,
+    /// Seed of the bootstrap. Default 1.
+    pub seed: u64,
+    /// Displacement noise sd (m) to use instead of the estimate from the data.
+    pub noise: Option<f64>,
+    /// A pulse peak must exceed the force of this many sds of the relative approach, and
+    /// its prominence this many sds of the force noise at its level. Default 5.
+    pub noise_floor_sigmas: f64,
+    /// Keep pulses whose force does not fall to half the peak before the next rise
+    /// (their FWHM is measured above the plateau, see [`beadfit_core::observe`]). Default true.
+    pub keep_merged: bool,
+    /// Sigma floor of arrival times, s. Default 1e-7.
+    pub arrival_floor_s: f64,
+    /// Relative sigma floor of peak forces. Default 0.005.
+    pub force_floor_rel: f64,
+    /// Sigma floor of peak displacements, m. Default 1e-7.
+    pub displacement_floor_m: f64,
+    /// Sigma floor of times to peak, s. Default 1e-6.
+    pub time_floor_s: f64,
+    /// Relative sigma floor of the wave speed. Default 0.001.
+    pub speed_floor_rel: f64,
+    /// Remove the noise bias of every observable by the bootstrap (module docs).
+    /// Default false: the peak estimators average noise out ([`beadfit_core::observe`]), and on
+    /// the reference experiments the correction removed no bias left by them but added
+    /// scatter.
+    pub bias_correction: bool,
+}
+
+impl Default for ReduceSettings {
+    fn default() -> Self {
+        ReduceSettings {
+            kinds: vec![
+                ObservationKind::ArrivalTime,
+                ObservationKind::PeakForce,
+                ObservationKind::PeakDisplacement,
+                ObservationKind::TimeToPeak,
+            ],
+            beads: None,
+            contacts: None,
+            bootstrap: 200,
+            seed: 1,
+            noise: None,
+            noise_floor_sigmas: 5.0,
+            keep_merged: true,
+            arrival_floor_s: 1e-7,
+            force_floor_rel: 0.005,
+            displacement_floor_m: 1e-7,
+            time_floor_s: 1e-6,
+            speed_floor_rel: 0.001,
+            bias_correction: false,
+        }
+    }
+}
+
+/// A failed reduction.
+#[derive(Debug, thiserror::Error)]
+pub enum ReduceError {
+    /// The traces are not uniformly sampled.
+    #[error(transparent)]
+    Sampling(#[from] SamplingError),
+    /// The setup cannot be built.
+    #[error(transparent)]
+    Setup(#[from] SetupError),
+    /// The observations do not validate (an index out of the setup's range).
+    #[error(transparent)]
+    Observations(#[from] ObservationError),
+    /// Nothing could be observed.
+    #[error("no observation could be extracted from the traces ({0})")]
+    Empty(String),
+}
+
+/// The reduced data.
+#[derive(Debug, Clone)]
+pub struct Reduced {
+    /// Observations with sigmas.
+    pub observations: Observations,
+    /// Estimated displacement noise per measured bead (bead, sd in m).
+    pub noise: Vec<(usize, f64)>,
+    /// Contacts left out because their pulse merged with the next.
+    pub merged: Vec<usize>,
+}
+
+/// Merges several traces files into one: the union of their beads, each bead from the
+/// first file that has it; the files must share the time grid (the shortest is used).
+pub fn merge_traces(
+    list: &[Traces],
+    n_beads: usize,
+) -> Result<Traces, beadfit_core::dataset::TracesError> {
+    let len = list.iter().map(Traces::len).min().unwrap_or(0);
+    let time = list
+        .first()
+        .map(|t| t.time_s()[..len].to_vec())
+        .unwrap_or_default();
+    let mut beads: Vec<(usize, Vec<Option<f64>>)> = Vec::new();
+    for t in list {
+        for (b, cells) in t.beads() {
+            if !beads.iter().any(|(x, _)| x == b) {
+                beads.push((*b, cells[..len].to_vec()));
+            }
+        }
+    }
+    beads.sort_by_key(|(b, _)| *b);
+    Traces::new(time, beads, n_beads)
+}
+
+/// Robust sd of white noise from second differences (see the module docs).
+pub fn noise_sd(u: &[f64]) -> f64 {
+    let mut d2: Vec<f64> = u
+        .windows(3)
+        .filter(|w| w.iter().all(|x| x.is_finite()))
+        .map(|w| (w[0] - 2.0 * w[1] + w[2]).abs())
+        .collect();
+    if d2.is_empty() {
+        return 0.0;
+    }
+    let mid = d2.len() / 2;
+    let (_, m, _) = d2.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    1.4826 * *m / 6f64.sqrt()
+}
+
+struct Geometry {
+    hertz: Vec<f64>,
+    /// Noise sd of each contact's relative approach, m.
+    delta_sd: Vec<f64>,
+    /// Noise multiple of the floors.
+    sigmas: f64,
+    positions: Vec<f64>,
+    n: usize,
+    range: [usize; 2],
+    settings: beadfit_core::observe::ObservableSettings,
+}
+
+/// Per-trace observables of one (possibly perturbed) data set.
+struct Extracted {
+    contacts: Vec<Option<ContactObservation>>,
+    peaks: Vec<Option<(f64, f64)>>,
+    speed: Option<f64>,
+}
+
+fn extract(u: &[Option<Vec<f64>>], t0: f64, dt: f64, g: &Geometry, floors: &[f64]) -> Extracted {
+    let n = g.n;
+    let contacts = (0..n)
+        .map(|k| {
+            let left = u[k].as_ref()?;
+            let delta: Vec<f64> = if k + 1 < n {
+                let right = u[k + 1].as_ref()?;
+                left.iter().zip(right).map(|(a, b)| a - b).collect()
+            } else {
+                left.clone()
+            };
+            let f: Vec<f64> = delta
+                .iter()
+                .map(|&d| {
+                    if d > 0.0 {
+                        g.hertz[k] * d * d.sqrt()
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            // Force noise at force F: dF = 1.5 A^(2/3) F^(1/3) sd(delta) (eq. 4 linearized).
+            let (a, sd, kk) = (g.hertz[k], g.delta_sd[k], g.sigmas);
+            let min_prominence = |fp: f64| kk * 1.5 * a.powf(2.0 / 3.0) * fp.cbrt() * sd;
+            let series = Series { t0, dt, values: &f };
+            incident_pulse_with(series, &g.settings, floors[k], min_prominence).map(|p| {
+                ContactObservation {
+                    contact: k + 1,
+                    arrival_time: p.arrival_time,
+                    peak_force: p.peak,
+                    merged: p.merged,
+                }
+            })
+        })
+        .collect::<Vec<_>>();
+    let peaks = u
+        .iter()
+        .map(|s| {
+            s.as_ref()
+                .and_then(|s| peak_interior(Series { t0, dt, values: s }))
+        })
+        .collect();
+    let found: Vec<ContactObservation> = contacts
+        .iter()
+        .flatten()
+        .filter(|c| !c.merged)
+        .copied()
+        .collect();
+    let speed = wave_speed(&found, &g.positions, g.range).map(|w| w.speed);
+    Extracted {
+        contacts,
+        peaks,
+        speed,
+    }
+}
+
+/// Reduces traces to observations (see the module docs).
+pub fn reduce(
+    traces: &Traces,
+    setup: &Setup,
+    settings: &ReduceSettings,
+) -> Result<Reduced, ReduceError> {
+    let dt = traces.sample_interval(beadfit_core::dataset::DEFAULT_SAMPLING_REL_TOL)?;
+    let t0 = traces.time_s()[0];
+    let chain = setup.build_chain()?;
+    let n = chain.len();
+    let len = traces.len();
+    // Series per bead; a bead with missing samples keeps its longest leading run only
+    // (observables need a contiguous record from the start).
+    let mut u: Vec<Option<Vec<f64>>> = vec![None; n];
+    for (bead, cells) in traces.beads() {
+        if *bead == 0 || *bead > n {
+            continue;
+        }
+        let run: Vec<f64> = cells.iter().map_while(|c| *c).collect();
+        if run.len() >= 3 {
+            u[bead - 1] = Some(run);
+        }
+    }
+    // Equal lengths per contact: truncate every series to the shortest present.
+    let shortest = u.iter().flatten().map(Vec::len).min().unwrap_or(0).min(len);
+    if shortest < 3 {
+        return Err(ReduceError::Empty("fewer than 3 contiguous samples".into()));
+    }
+    for s in u.iter_mut().flatten() {
+        s.truncate(shortest);
+    }
+    let noise: Vec<(usize, f64)> = u
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| {
+            s.as_ref()
+                .map(|s| (i + 1, settings.noise.unwrap_or_else(|| noise_sd(s))))
+        })
+        .collect();
+    let sd_of = |bead: usize| noise.iter().find(|(b, _)| *b == bead).map_or(0.0, |x| x.1);
+    let delta_sd: Vec<f64> = (0..n)
+        .map(|k| {
+            if k + 1 < n {
+                (sd_of(k + 1).powi(2) + sd_of(k + 2).powi(2)).sqrt()
+            } else {
+                sd_of(k + 1)
+            }
+        })
+        .collect();
+    let floors: Vec<f64> = (0..n)
+        .map(|k| {
+            let d = settings.noise_floor_sigmas * delta_sd[k];
+            chain.hertz[k] * d * d.sqrt()
+        })
+        .collect();
+    let g = Geometry {
+        hertz: chain.hertz.clone(),
+        delta_sd,
+        sigmas: settings.noise_floor_sigmas,
+        positions: chain.contact_position.clone(),
+        n,
+        range: setup.spec().observables.wave_speed_range(n),
+        settings: setup.spec().observables,
+    };
+    let base = extract(&u, t0, dt, &g, &floors);
+
+    // The observations to report, from the unperturbed data.
+    let want = |k: ObservationKind| settings.kinds.contains(&k);
+    let contact_ok = |c: usize| settings.contacts.as_ref().is_none_or(|v| v.contains(&c));
+    let bead_ok = |b: usize| settings.beads.as_ref().is_none_or(|v| v.contains(&b));
+    let mut merged = Vec::new();
+    let mut items: Vec<(ObservationKind, usize, f64)> = Vec::new();
+    for c in base.contacts.iter().flatten() {
+        if c.merged && !settings.keep_merged {
+            merged.push(c.contact);
+            continue;
+        }
+        if !contact_ok(c.contact) {
+            continue;
+        }
+        if want(ObservationKind::ArrivalTime) {
+            items.push((ObservationKind::ArrivalTime, c.contact, c.arrival_time));
+        }
+        if want(ObservationKind::PeakForce) {
+            items.push((ObservationKind::PeakForce, c.contact, c.peak_force));
+        }
+    }
+    for (i, p) in base.peaks.iter().enumerate() {
+        if let Some((v, t)) = p {
+            if !bead_ok(i + 1) {
+                continue;
+            }
+            if want(ObservationKind::PeakDisplacement) {
+                items.push((ObservationKind::PeakDisplacement, i + 1, *v));
+            }
+            if want(ObservationKind::TimeToPeak) {
+                items.push((ObservationKind::TimeToPeak, i + 1, *t));
+            }
+        }
+    }
+    if want(ObservationKind::WaveSpeed) {
+        if let Some(s) = base.speed {
+            items.push((ObservationKind::WaveSpeed, 0, s));
+        }
+    }
+    if items.is_empty() {
+        return Err(ReduceError::Empty("no pulse or peak found".into()));
+    }
+
+    // Parametric bootstrap: every replica's value of every item.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
+    let mut replicas = vec![Vec::with_capacity(settings.bootstrap); items.len()];
+    for _ in 0..settings.bootstrap {
+        let perturbed: Vec<Option<Vec<f64>>> = u
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                s.as_ref().map(|s| {
+                    let sd = sd_of(i + 1);
+                    match Normal::new(0.0, sd) {
+                        Ok(d) if sd > 0.0 => s.iter().map(|x| x + d.sample(&mut rng)).collect(),
+                        _ => s.clone(),
+                    }
+                })
+            })
+            .collect();
+        let e = extract(&perturbed, t0, dt, &g, &floors);
+        for (slot, &(kind, index, _)) in replicas.iter_mut().zip(&items) {
+            let v = match kind {
+                ObservationKind::ArrivalTime => e.contacts[index - 1].map(|c| c.arrival_time),
+                ObservationKind::PeakForce => e.contacts[index - 1].map(|c| c.peak_force),
+                ObservationKind::PeakDisplacement => e.peaks[index - 1].map(|p| p.0),
+                ObservationKind::TimeToPeak => e.peaks[index - 1].map(|p| p.1),
+                ObservationKind::WaveSpeed => e.speed,
+            };
+            if let Some(v) = v {
+                slot.push(v);
+            }
+        }
+    }
+    // A correction needs most replicas to have found the observable.
+    let min_count = settings.bootstrap.div_ceil(2).max(2);
+    let observations = items
+        .iter()
+        .zip(&replicas)
+        .map(|(&(kind, index, value), r)| {
+            let boot = sample_sd(r);
+            let floor = match kind {
+                ObservationKind::ArrivalTime => settings.arrival_floor_s,
+                ObservationKind::PeakForce => settings.force_floor_rel * value.abs(),
+                ObservationKind::PeakDisplacement => settings.displacement_floor_m,
+                ObservationKind::TimeToPeak => settings.time_floor_s,
+                ObservationKind::WaveSpeed => settings.speed_floor_rel * value.abs(),
+            };
+            let value = if settings.bias_correction && r.len() >= min_count {
+                2.0 * value - median(r)
+            } else {
+                value
+            };
+            Observation {
+                kind,
+                index,
+                value,
+                sigma: (boot * boot + floor * floor).sqrt().max(f64::MIN_POSITIVE),
+            }
+        })
+        .collect();
+    Ok(Reduced {
+        observations: Observations::new(observations, n)?,
+        noise,
+        merged,
+    })
+}
+
+/// Sample standard deviation (0 with fewer than two values).
+fn sample_sd(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+}
+
+/// Median of a non-empty slice.
+fn median(v: &[f64]) -> f64 {
+    let mut w = v.to_vec();
+    w.sort_by(|a, b| a.total_cmp(b));
+    let n = w.len();
+    if n % 2 == 1 {
+        w[n / 2]
+    } else {
+        0.5 * (w[n / 2 - 1] + w[n / 2])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noise_sd_of_white_noise_on_a_smooth_signal() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let d = Normal::new(0.0, 1e-6).unwrap();
+        let u: Vec<f64> = (0..5000)
+            .map(|j| 4e-5 * (1.0 - (-(j as f64) / 300.0).exp()) + d.sample(&mut rng))
+            .collect();
+        let s = noise_sd(&u);
+        assert!((s / 1e-6 - 1.0).abs() < 0.05, "estimated {s:e}");
+    }
+}

@@ -1,0 +1,390 @@
+//! The observation operator: from a setup and parameter values to the predicted value of
+//! every observation, computed exactly as a measurement computes it (MODEL.md,
+//! "Observables").
+//!
+//! The chain is simulated and sampled at the camera's frame interval; the contact forces
+//! are the Hertz forces of the sampled relative approaches (paper eqs. 3-4), the pulses,
+//! peaks and wave speed come from [`beadfit_core::observe`], the same functions that reduce
+//! measured traces. So the sampling bias of a coarsely sampled peak appears in the
+//! prediction as in the data and cancels instead of biasing E or alpha.
+
+use serde::{Deserialize, Serialize};
+
+use crate::setup::{Setup, SetupError};
+use crate::simulate::{simulate_forces_for, PulseNeeds, SimulationError, SimulationSettings};
+use beadfit_core::dataset::{ObservationKind, Observations};
+use beadfit_core::observe::{
+    incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series,
+};
+
+/// The paper's frame rate, 111,111 frames/s.
+pub const PAPER_FRAME_RATE: f64 = 111_111.0;
+
+/// How the measurement samples the motion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Sampling {
+    /// Frame rate of the camera, frames/s. Default 111,111 (the paper's).
+    pub frame_rate: f64,
+}
+
+impl Default for Sampling {
+    fn default() -> Self {
+        Sampling {
+            frame_rate: PAPER_FRAME_RATE,
+        }
+    }
+}
+
+/// The simulation settings of a prediction: `setup`'s settings, sampled at the camera's
+/// frame interval (the simulated observables are computed from the motion sampled as the
+/// camera samples it), with the adaptive integrators at the setup's `forward_tolerance`
+/// and `forward_dense_output` (see [`SimulationSettings::forward_tolerance`]).
+pub fn forward_settings(setup: &SimulationSettings, sampling: &Sampling) -> SimulationSettings {
+    SimulationSettings {
+        output_interval: 1.0 / sampling.frame_rate,
+        rtol: setup.forward_tolerance,
+        atol: setup.forward_tolerance,
+        dense_output: setup.forward_dense_output,
+        ..*setup
+    }
+}
+
+/// Why a prediction could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ForwardError {
+    /// The parameter values make an invalid setup (e.g. a negative modulus).
+    #[error("the parameter values give an invalid setup: {0}")]
+    Setup(#[from] SetupError),
+    /// The simulation failed.
+    #[error("{0}")]
+    Simulation(#[from] SimulationError),
+    /// The simulated motion does not produce an observable (e.g. no pulse at a contact).
+    #[error("the simulation produces no {kind} at index {index}: {reason}")]
+    Missing {
+        /// Kind of observation.
+        kind: ObservationKind,
+        /// Its index.
+        index: usize,
+        /// Why.
+        reason: String,
+    },
+    /// The number of parameter values does not match the targets.
+    #[error("{given} parameter values for {expected} targets")]
+    Dimension {
+        /// Values given.
+        given: usize,
+        /// Targets.
+        expected: usize,
+    },
+    /// A bad sampling setting.
+    #[error("frame rate {0} must be finite and > 0")]
+    FrameRate(f64),
+}
+
+impl ForwardError {
+    /// Whether the failure belongs to the parameter point (reject it and go on) rather than
+    /// to the study (abort). Invalid setups, failed simulations and missing observables at
+    /// a trial point are recoverable.
+    pub fn is_recoverable(&self) -> bool {
+        !matches!(
+            self,
+            ForwardError::Dimension { .. } | ForwardError::FrameRate(_)
+        )
+    }
+}
+
+/// Predicts observations of one setup as functions of named numeric setup fields.
+#[derive(Debug, Clone)]
+pub struct ForwardModel {
+    setup: Setup,
+    targets: Vec<String>,
+    requests: Vec<(ObservationKind, usize)>,
+    sampling: Sampling,
+    /// Hertz coefficients of the nominal setup, per contact: the `A` with which
+    /// `beadfit observe` turned measured approaches into forces.
+    nominal_hertz: Vec<f64>,
+}
+
+/// Which observables a prediction reads (see [`ForwardModel::observables_for`]).
+#[derive(Debug, Clone)]
+struct Wanted {
+    /// Incident pulse of contact k (0-based).
+    contacts: Vec<bool>,
+    /// Displacement peak of bead i (0-based).
+    beads: Vec<bool>,
+}
+
+/// Observables computed from one simulation, indexed for lookup.
+#[derive(Debug, Clone, Default)]
+pub struct SimulatedObservables {
+    /// Incident pulse per contact (None where not found), index contact - 1.
+    pub contacts: Vec<Option<ContactObservation>>,
+    /// (peak displacement, time of peak) per bead.
+    pub peaks: Vec<Option<(f64, f64)>>,
+    /// Wave speed over the setup's contact range.
+    pub wave_speed: Option<f64>,
+}
+
+impl ForwardModel {
+    /// A model predicting `observations` (their kinds and indices, in order) from the
+    /// values of `targets` (dotted setup paths, see [`Setup::get`]).
+    pub fn new(
+        setup: Setup,
+        targets: Vec<String>,
+        observations: &Observations,
+        sampling: Sampling,
+    ) -> Result<Self, ForwardError> {
+        if !(sampling.frame_rate.is_finite() && sampling.frame_rate > 0.0) {
+            return Err(ForwardError::FrameRate(sampling.frame_rate));
+        }
+        for t in &targets {
+            setup.check_target(t)?;
+        }
+        let nominal_hertz = setup.build_chain()?.hertz;
+        Ok(ForwardModel {
+            setup,
+            targets,
+            requests: observations.iter().map(|o| (o.kind, o.index)).collect(),
+            sampling,
+            nominal_hertz,
+        })
+    }
+
+    /// The nominal setup.
+    pub fn setup(&self) -> &Setup {
+        &self.setup
+    }
+
+    /// The parameter targets.
+    pub fn targets(&self) -> &[String] {
+        &self.targets
+    }
+
+    /// The current values of the targets in the nominal setup.
+    pub fn nominal(&self) -> Result<Vec<f64>, ForwardError> {
+        Ok(self
+            .targets
+            .iter()
+            .map(|t| self.setup.get(t))
+            .collect::<Result<Vec<_>, _>>()?)
+    }
+
+    /// The setup with the targets set to `values`.
+    pub fn setup_at(&self, values: &[f64]) -> Result<Setup, ForwardError> {
+        if values.len() != self.targets.len() {
+            return Err(ForwardError::Dimension {
+                given: values.len(),
+                expected: self.targets.len(),
+            });
+        }
+        let mut s = self.setup.clone();
+        for (t, &v) in self.targets.iter().zip(values) {
+            s.set(t, v)?;
+        }
+        Ok(s)
+    }
+
+    /// The simulation settings used for predictions: the setup's, sampled at the frame
+    /// interval.
+    pub fn simulation_settings(&self, setup: &Setup) -> SimulationSettings {
+        forward_settings(&setup.spec().simulation, &self.sampling)
+    }
+
+    /// Simulates `setup` and computes every observable the camera could give.
+    ///
+    /// A camera measures approaches, not forces: `beadfit observe` turns the measured
+    /// approach `delta` into `A_nom delta^(3/2)` with the nominal setup's Hertz
+    /// coefficient (paper eq. 4). The prediction is the same measured quantity,
+    /// `A_nom delta_model^(3/2) = (A_nom / A) F_model`, so a modulus that differs from its
+    /// nominal value changes the predicted forces only through the motion. (Arrival
+    /// times, FWHM centres, do not depend on the scale of the force.)
+    pub fn observables_of(&self, setup: &Setup) -> Result<SimulatedObservables, ForwardError> {
+        self.observables_for(setup, false, None)
+    }
+
+    /// The contacts whose incident pulses and the beads whose displacement peaks the
+    /// requested observations read (0-based flags; the wave speed reads every contact
+    /// of its range).
+    fn wanted(&self, setup: &Setup) -> Wanted {
+        let n = setup.n_beads();
+        let mut w = Wanted {
+            contacts: vec![false; n],
+            beads: vec![false; n],
+        };
+        for &(kind, index) in &self.requests {
+            let flags = match kind {
+                ObservationKind::ArrivalTime | ObservationKind::PeakForce => &mut w.contacts,
+                ObservationKind::PeakDisplacement | ObservationKind::TimeToPeak => &mut w.beads,
+                ObservationKind::WaveSpeed => {
+                    let [a, b] = setup.spec().observables.wave_speed_range(n);
+                    for f in w.contacts.iter_mut().take(b).skip(a.saturating_sub(1)) {
+                        *f = true;
+                    }
+                    continue;
+                }
+            };
+            if let Some(f) = index.checked_sub(1).and_then(|i| flags.get_mut(i)) {
+                *f = true;
+            }
+        }
+        w
+    }
+
+    /// The incident pulses the requested observations need, or None if they need more
+    /// (peak displacements and their times are read from the whole run).
+    fn pulse_needs(&self, setup: &Setup) -> Option<PulseNeeds> {
+        let n = setup.n_beads();
+        let observables = setup.spec().observables;
+        let mut contacts = Vec::new();
+        for &(kind, index) in &self.requests {
+            match kind {
+                ObservationKind::ArrivalTime | ObservationKind::PeakForce => {
+                    contacts.push(index.checked_sub(1)?);
+                }
+                ObservationKind::WaveSpeed => {
+                    let [a, b] = observables.wave_speed_range(n);
+                    contacts.extend(a.saturating_sub(1)..b);
+                }
+                ObservationKind::PeakDisplacement | ObservationKind::TimeToPeak => return None,
+            }
+        }
+        Some(PulseNeeds {
+            contacts,
+            observables,
+        })
+    }
+
+    /// [`ForwardModel::observables_of`]; with `early_stop`, the simulation stops once the
+    /// requested observations are final (the setup's `forward_early_stop`), and only those
+    /// are the full run's (the others may be truncated). With `wanted`, only the pulses
+    /// and peaks it flags are extracted (the others are `None`): a prediction reads no
+    /// others, and the extraction is a good part of a prediction's cost on a long record.
+    fn observables_for(
+        &self,
+        setup: &Setup,
+        early_stop: bool,
+        wanted: Option<&Wanted>,
+    ) -> Result<SimulatedObservables, ForwardError> {
+        let chain = setup.build_chain()?;
+        let settings = self.simulation_settings(setup);
+        let needs = if early_stop && settings.forward_early_stop {
+            self.pulse_needs(setup)
+        } else {
+            None
+        };
+        let rec = simulate_forces_for(&chain, &settings, needs.as_ref())?;
+        let obs_settings = setup.spec().observables;
+        let dt = rec.interval;
+        // Contacts and beads the motion never reached have constant series: no pulse, and
+        // a displacement peak of 0 at t = 0 (what `incident_pulse` and `peak_parabolic`
+        // return for a constant series), without extracting them.
+        let reached = rec.reached();
+        let mut columns = rec.force_series_all(reached).into_iter();
+        let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
+            .map(|k| {
+                let column = columns.next();
+                if k >= reached || wanted.is_some_and(|w| !w.contacts[k]) {
+                    return None;
+                }
+                let mut f = column?;
+                let ratio = self
+                    .nominal_hertz
+                    .get(k)
+                    .map_or(1.0, |a| a / chain.hertz[k]);
+                if ratio != 1.0 {
+                    f.iter_mut().for_each(|x| *x *= ratio);
+                }
+                incident_pulse(
+                    Series {
+                        t0: 0.0,
+                        dt,
+                        values: &f,
+                    },
+                    &obs_settings,
+                )
+                .map(|p| ContactObservation {
+                    contact: k + 1,
+                    arrival_time: p.arrival_time,
+                    peak_force: p.peak,
+                    merged: p.merged,
+                })
+            })
+            .collect();
+        let peaks = (0..rec.n)
+            .map(|i| {
+                if wanted.is_some_and(|w| !w.beads[i]) {
+                    return None;
+                }
+                if i >= reached {
+                    return Some((0.0, 0.0));
+                }
+                let u = rec.displacement_series(i);
+                peak_parabolic(Series {
+                    t0: 0.0,
+                    dt,
+                    values: &u,
+                })
+            })
+            .collect();
+        let found: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
+        let ws = wave_speed(
+            &found,
+            &chain.contact_position,
+            obs_settings.wave_speed_range(rec.n),
+        )
+        .map(|w| w.speed);
+        Ok(SimulatedObservables {
+            contacts,
+            peaks,
+            wave_speed: ws,
+        })
+    }
+
+    /// Predicted values of the requested observations at parameter values `values`.
+    pub fn predict(&self, values: &[f64]) -> Result<Vec<f64>, ForwardError> {
+        let setup = self.setup_at(values)?;
+        let wanted = self.wanted(&setup);
+        let sim = self.observables_for(&setup, true, Some(&wanted))?;
+        self.requests
+            .iter()
+            .map(|&(kind, index)| pick(&sim, kind, index))
+            .collect()
+    }
+}
+
+/// The value of one observation in a simulation's observables.
+pub fn pick(
+    sim: &SimulatedObservables,
+    kind: ObservationKind,
+    index: usize,
+) -> Result<f64, ForwardError> {
+    let missing = |reason: &str| ForwardError::Missing {
+        kind,
+        index,
+        reason: reason.to_string(),
+    };
+    let contact = || {
+        sim.contacts
+            .get(index.wrapping_sub(1))
+            .copied()
+            .flatten()
+            .ok_or_else(|| missing("no incident pulse is found at this contact"))
+    };
+    let peak = || {
+        sim.peaks
+            .get(index.wrapping_sub(1))
+            .copied()
+            .flatten()
+            .ok_or_else(|| missing("no displacement record for this bead"))
+    };
+    match kind {
+        ObservationKind::ArrivalTime => Ok(contact()?.arrival_time),
+        ObservationKind::PeakForce => Ok(contact()?.peak_force),
+        ObservationKind::PeakDisplacement => Ok(peak()?.0),
+        ObservationKind::TimeToPeak => Ok(peak()?.1),
+        ObservationKind::WaveSpeed => sim
+            .wave_speed
+            .ok_or_else(|| missing("fewer than two arrivals fall in the wave-speed range")),
+    }
+}

@@ -1,0 +1,653 @@
+//! The setup file: materials, damping pairs, chain, striker, wall and simulation settings.
+//!
+//! A setup is read from TOML once ([`Setup::from_path`] / [`Setup::from_toml_str`]),
+//! checked, and turned into a [`Chain`](crate::chain::Chain) with [`Setup::build_chain`].
+//! Every refusal names the file, the key and the bad value (see [`SetupError`]).
+//!
+//! ```toml
+//! name = "steel_chain"
+//! [[material]]
+//! name = "chrome_steel"
+//! density = 7780.0        # kg/m^3
+//! youngs_modulus = 210e9  # Pa
+//! poisson_ratio = 0.28
+//! [[damping]]             # Tsuji alpha per material pair (order-free)
+//! pair = ["chrome_steel", "chrome_steel"]
+//! alpha = 0.01
+//! [chain]
+//! beads = 47              # bead 1 is the striker
+//! radius = 9.525e-3       # m
+//! material = "chrome_steel"
+//! [striker]
+//! velocity = 1.49         # m/s
+//! [simulation]
+//! duration = 2.0e-3       # s
+//! output_interval = 1.0e-6
+//! ```
+//!
+//! Numeric fields can be read and changed by a dotted path ([`Setup::get`],
+//! [`Setup::set`]); calibration targets use these paths:
+//! `material.<name>.{density,youngs_modulus,poisson_ratio}`,
+//! `damping.<a>.<b>.alpha` (order-free), `chain.radius`, `chain.precompression`,
+//! `chain.bead.<index>.radius`, `striker.velocity`, `wall.youngs_modulus`,
+//! `wall.poisson_ratio`, `wall.alpha`.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use crate::chain::Chain;
+use crate::simulate::SimulationSettings;
+use beadfit_core::observe::ObservableSettings;
+
+/// Default wall Young's modulus: stainless steel, 193 GPa (MODEL.md: the paper gives no
+/// value; this is ours).
+pub const DEFAULT_WALL_YOUNGS_MODULUS: f64 = 193e9;
+/// Default wall Poisson ratio: stainless steel, 0.30 (MODEL.md).
+pub const DEFAULT_WALL_POISSON_RATIO: f64 = 0.30;
+
+/// A refused setup: which file, which key, which value, and why.
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    /// The file could not be read.
+    #[error("{path}: cannot read setup file: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key, a missing key or a value of the wrong type.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (it names the key and the line).
+        message: String,
+    },
+    /// A key whose value is not allowed.
+    #[error("{path}: key `{key}` = {value}: {reason}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Dotted key, e.g. `material[2].youngs_modulus`.
+        key: String,
+        /// The bad value as written.
+        value: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A parameter path that names no numeric field of the setup.
+    #[error("{path}: `{target}` is not a numeric field of this setup ({reason})")]
+    UnknownTarget {
+        /// The file.
+        path: PathBuf,
+        /// The path asked for.
+        target: String,
+        /// Why it does not resolve.
+        reason: String,
+    },
+}
+
+/// One material: density, Young's modulus, Poisson ratio (SI units).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Material {
+    /// Name other tables refer to.
+    pub name: String,
+    /// Density, kg/m^3.
+    pub density: f64,
+    /// Young's modulus, Pa.
+    pub youngs_modulus: f64,
+    /// Poisson ratio, in (-1, 0.5).
+    pub poisson_ratio: f64,
+}
+
+/// The Tsuji damping coefficient of a material pair (order-free).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Damping {
+    /// The two material names.
+    pub pair: [String; 2],
+    /// Tsuji alpha (dimensionless, >= 0).
+    pub alpha: f64,
+}
+
+/// A per-bead override of material and/or radius (1-based index).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BeadOverride {
+    /// 1-based bead index (bead 1 is the striker).
+    pub index: usize,
+    /// Material name; the chain's default if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub material: Option<String>,
+    /// Radius in m; the chain's default if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<f64>,
+}
+
+/// The chain of beads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChainSpec {
+    /// Number of beads N (>= 2); bead 1 is the striker.
+    pub beads: usize,
+    /// Default radius, m.
+    pub radius: f64,
+    /// Default material name.
+    pub material: String,
+    /// Static precompression force F_0 in N (default 0): applied to bead 1 from the
+    /// striker side, the chain starts in static equilibrium under it (MODEL.md).
+    #[serde(default)]
+    pub precompression: f64,
+    /// Per-bead overrides.
+    #[serde(default, rename = "bead", skip_serializing_if = "Vec::is_empty")]
+    pub beads_override: Vec<BeadOverride>,
+}
+
+/// The striker (bead 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StrikerSpec {
+    /// Impact speed toward the wall, m/s (> 0).
+    pub velocity: f64,
+}
+
+/// The fixed wall after bead N.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallSpec {
+    /// Whether there is a wall at all. Default true; `false` leaves bead N free (contact N
+    /// never acts), e.g. for momentum checks.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub present: bool,
+    /// A material of the `[[material]]` list; its E and nu are used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub material: Option<String>,
+    /// Wall Young's modulus, Pa (instead of `material`). Default 193 GPa.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub youngs_modulus: Option<f64>,
+    /// Wall Poisson ratio (instead of `material`). Default 0.30.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub poisson_ratio: Option<f64>,
+    /// Bead-wall Tsuji alpha; default: the alpha of bead N's material with itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<f64>,
+}
+
+impl Default for WallSpec {
+    fn default() -> Self {
+        WallSpec {
+            present: true,
+            material: None,
+            youngs_modulus: None,
+            poisson_ratio: None,
+            alpha: None,
+        }
+    }
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_true(b: &bool) -> bool {
+    *b
+}
+
+/// A whole setup file, as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SetupSpec {
+    /// Name of the setup (used in reports).
+    pub name: String,
+    /// Materials.
+    #[serde(rename = "material")]
+    pub materials: Vec<Material>,
+    /// Damping coefficients per material pair.
+    #[serde(default, rename = "damping")]
+    pub dampings: Vec<Damping>,
+    /// The chain.
+    pub chain: ChainSpec,
+    /// The striker.
+    pub striker: StrikerSpec,
+    /// The wall (default: stainless steel, MODEL.md).
+    #[serde(default)]
+    pub wall: WallSpec,
+    /// Simulation settings.
+    #[serde(default)]
+    pub simulation: SimulationSettings,
+    /// How observables are extracted.
+    #[serde(default)]
+    pub observables: ObservableSettings,
+}
+
+/// A checked setup: [`SetupSpec`] plus the file it came from. Every `Setup` that exists has
+/// passed [`Setup::validate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Setup {
+    spec: SetupSpec,
+    path: PathBuf,
+}
+
+/// One bead's resolved properties.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BeadProps {
+    /// Index into `SetupSpec::materials`.
+    pub material: usize,
+    /// Radius, m.
+    pub radius: f64,
+}
+
+fn fmt_f64(x: f64) -> String {
+    format!("{x:e}")
+}
+
+impl Setup {
+    /// Reads and checks a setup file.
+    pub fn from_path(path: impl AsRef<Path>) -> Result<Self, SetupError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| SetupError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and checks setup TOML; `path` is used in messages.
+    pub fn from_toml_str(text: &str, path: impl AsRef<Path>) -> Result<Self, SetupError> {
+        let path = path.as_ref().to_path_buf();
+        let spec: SetupSpec = toml::from_str(text).map_err(|e| SetupError::Parse {
+            path: path.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        Self::from_spec(spec, path)
+    }
+
+    /// Checks an in-memory spec; `path` is used in messages.
+    pub fn from_spec(spec: SetupSpec, path: impl AsRef<Path>) -> Result<Self, SetupError> {
+        let setup = Setup {
+            spec,
+            path: path.as_ref().to_path_buf(),
+        };
+        setup.validate()?;
+        Ok(setup)
+    }
+
+    /// The setup as written (after any [`Setup::set`]).
+    pub fn spec(&self) -> &SetupSpec {
+        &self.spec
+    }
+
+    /// The file this setup came from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The setup's name.
+    pub fn name(&self) -> &str {
+        &self.spec.name
+    }
+
+    /// Number of beads N.
+    pub fn n_beads(&self) -> usize {
+        self.spec.chain.beads
+    }
+
+    /// Serializes the setup back to TOML (for reports and datasets).
+    pub fn to_toml_string(&self) -> String {
+        // Serializing plain data structs cannot fail; fall back to a comment if it does.
+        toml::to_string_pretty(&self.spec)
+            .unwrap_or_else(|e| format!("# serialization failed: {e}\n"))
+    }
+
+    fn invalid(
+        &self,
+        key: impl Into<String>,
+        value: impl fmt::Display,
+        reason: &str,
+    ) -> SetupError {
+        SetupError::Invalid {
+            path: self.path.clone(),
+            key: key.into(),
+            value: value.to_string(),
+            reason: reason.to_string(),
+        }
+    }
+
+    fn check_positive(&self, key: impl Into<String>, x: f64) -> Result<(), SetupError> {
+        if x.is_finite() && x > 0.0 {
+            Ok(())
+        } else {
+            Err(self.invalid(key, fmt_f64(x), "must be a finite number > 0"))
+        }
+    }
+
+    fn check_poisson(&self, key: impl Into<String>, nu: f64) -> Result<(), SetupError> {
+        if nu.is_finite() && nu > -1.0 && nu < 0.5 {
+            Ok(())
+        } else {
+            Err(self.invalid(key, fmt_f64(nu), "Poisson ratio must lie in (-1, 0.5)"))
+        }
+    }
+
+    fn material_index(&self, key: impl Into<String>, name: &str) -> Result<usize, SetupError> {
+        self.spec
+            .materials
+            .iter()
+            .position(|m| m.name == name)
+            .ok_or_else(|| {
+                self.invalid(
+                    key,
+                    format!("\"{name}\""),
+                    "no [[material]] of that name is defined",
+                )
+            })
+    }
+
+    /// Checks every rule of the format; called by every constructor and by [`Setup::set`].
+    pub fn validate(&self) -> Result<(), SetupError> {
+        let s = &self.spec;
+        if s.materials.is_empty() {
+            return Err(self.invalid("material", "[]", "at least one [[material]] is required"));
+        }
+        for (i, m) in s.materials.iter().enumerate() {
+            let k = |f: &str| format!("material[{}].{f}", i + 1);
+            if m.name.trim().is_empty() {
+                return Err(self.invalid(k("name"), "\"\"", "must not be empty"));
+            }
+            if s.materials[..i].iter().any(|o| o.name == m.name) {
+                return Err(self.invalid(k("name"), format!("\"{}\"", m.name), "defined twice"));
+            }
+            self.check_positive(k("density"), m.density)?;
+            self.check_positive(k("youngs_modulus"), m.youngs_modulus)?;
+            self.check_poisson(k("poisson_ratio"), m.poisson_ratio)?;
+        }
+        for (i, d) in s.dampings.iter().enumerate() {
+            let k = |f: &str| format!("damping[{}].{f}", i + 1);
+            self.material_index(k("pair"), &d.pair[0])?;
+            self.material_index(k("pair"), &d.pair[1])?;
+            if !(d.alpha.is_finite() && d.alpha >= 0.0) {
+                return Err(self.invalid(
+                    k("alpha"),
+                    fmt_f64(d.alpha),
+                    "must be a finite number >= 0",
+                ));
+            }
+            if s.dampings[..i].iter().any(|o| same_pair(&o.pair, &d.pair)) {
+                return Err(self.invalid(
+                    k("pair"),
+                    format!("[\"{}\", \"{}\"]", d.pair[0], d.pair[1]),
+                    "this material pair is given twice",
+                ));
+            }
+        }
+        let c = &s.chain;
+        if c.beads < 2 {
+            return Err(self.invalid("chain.beads", c.beads, "a chain needs at least 2 beads"));
+        }
+        self.check_positive("chain.radius", c.radius)?;
+        self.material_index("chain.material", &c.material)?;
+        if !(c.precompression.is_finite() && c.precompression >= 0.0) {
+            return Err(self.invalid(
+                "chain.precompression",
+                fmt_f64(c.precompression),
+                "must be a finite force >= 0 (N)",
+            ));
+        }
+        if c.precompression > 0.0 && !s.wall.present {
+            return Err(self.invalid(
+                "chain.precompression",
+                fmt_f64(c.precompression),
+                "a precompressed chain needs a wall (wall.present = true)",
+            ));
+        }
+        for (i, b) in c.beads_override.iter().enumerate() {
+            let k = |f: &str| format!("chain.bead[{}].{f}", i + 1);
+            if b.index < 1 || b.index > c.beads {
+                return Err(self.invalid(
+                    k("index"),
+                    b.index,
+                    &format!("bead index must be in 1..={}", c.beads),
+                ));
+            }
+            if c.beads_override[..i].iter().any(|o| o.index == b.index) {
+                return Err(self.invalid(k("index"), b.index, "bead overridden twice"));
+            }
+            if let Some(m) = &b.material {
+                self.material_index(k("material"), m)?;
+            }
+            if let Some(r) = b.radius {
+                self.check_positive(k("radius"), r)?;
+            }
+        }
+        let v = s.striker.velocity;
+        if !(v.is_finite() && v > 0.0) {
+            return Err(self.invalid(
+                "striker.velocity",
+                fmt_f64(v),
+                "must be a finite speed > 0 (m/s)",
+            ));
+        }
+        let w = &s.wall;
+        if let Some(m) = &w.material {
+            self.material_index("wall.material", m)?;
+            if w.youngs_modulus.is_some() || w.poisson_ratio.is_some() {
+                return Err(self.invalid(
+                    "wall.material",
+                    format!("\"{m}\""),
+                    "give either `material` or `youngs_modulus`/`poisson_ratio`, not both",
+                ));
+            }
+        }
+        if let Some(e) = w.youngs_modulus {
+            self.check_positive("wall.youngs_modulus", e)?;
+        }
+        if let Some(nu) = w.poisson_ratio {
+            self.check_poisson("wall.poisson_ratio", nu)?;
+        }
+        if let Some(a) = w.alpha {
+            if !(a.is_finite() && a >= 0.0) {
+                return Err(self.invalid("wall.alpha", fmt_f64(a), "must be a finite number >= 0"));
+            }
+        }
+        // Every contact's pair must have an alpha: resolve them now.
+        let beads = self.beads()?;
+        for k in 0..beads.len() - 1 {
+            let (a, b) = (beads[k].material, beads[k + 1].material);
+            if self.pair_alpha(a, b).is_none() {
+                return Err(self.invalid(
+                    "damping",
+                    format!(
+                        "[\"{}\", \"{}\"]",
+                        s.materials[a].name, s.materials[b].name
+                    ),
+                    &format!(
+                        "no alpha is given for this material pair (beads {} and {} touch); add a [[damping]] entry",
+                        k + 1,
+                        k + 2
+                    ),
+                ));
+            }
+        }
+        let last = beads[beads.len() - 1].material;
+        if w.present && w.alpha.is_none() && self.pair_alpha(last, last).is_none() {
+            return Err(self.invalid(
+                "wall.alpha",
+                "(absent)",
+                &format!(
+                    "bead {} is `{}` and no alpha is given for that material with itself; set wall.alpha",
+                    beads.len(),
+                    s.materials[last].name
+                ),
+            ));
+        }
+        s.simulation.validate().map_err(|(key, value, reason)| {
+            self.invalid(format!("simulation.{key}"), value, &reason)
+        })?;
+        s.observables
+            .validate(c.beads)
+            .map_err(|(key, value, reason)| {
+                self.invalid(format!("observables.{key}"), value, &reason)
+            })?;
+        Ok(())
+    }
+
+    /// Resolved material and radius of every bead.
+    pub fn beads(&self) -> Result<Vec<BeadProps>, SetupError> {
+        let c = &self.spec.chain;
+        let default = self.material_index("chain.material", &c.material)?;
+        let mut beads = vec![
+            BeadProps {
+                material: default,
+                radius: c.radius
+            };
+            c.beads
+        ];
+        for (i, b) in c.beads_override.iter().enumerate() {
+            let bead = beads.get_mut(b.index.wrapping_sub(1)).ok_or_else(|| {
+                self.invalid(
+                    format!("chain.bead[{}].index", i + 1),
+                    b.index,
+                    "out of range",
+                )
+            })?;
+            if let Some(m) = &b.material {
+                bead.material =
+                    self.material_index(format!("chain.bead[{}].material", i + 1), m)?;
+            }
+            if let Some(r) = b.radius {
+                bead.radius = r;
+            }
+        }
+        Ok(beads)
+    }
+
+    /// The alpha of a material pair (by material index), if given.
+    pub fn pair_alpha(&self, a: usize, b: usize) -> Option<f64> {
+        let (na, nb) = (&self.spec.materials[a].name, &self.spec.materials[b].name);
+        self.spec
+            .dampings
+            .iter()
+            .find(|d| same_pair(&d.pair, &[na.clone(), nb.clone()]))
+            .map(|d| d.alpha)
+    }
+
+    /// The wall's Young's modulus and Poisson ratio.
+    pub fn wall_elastic(&self) -> (f64, f64) {
+        let w = &self.spec.wall;
+        if let Some(name) = &w.material {
+            if let Some(m) = self.spec.materials.iter().find(|m| &m.name == name) {
+                return (m.youngs_modulus, m.poisson_ratio);
+            }
+        }
+        (
+            w.youngs_modulus.unwrap_or(DEFAULT_WALL_YOUNGS_MODULUS),
+            w.poisson_ratio.unwrap_or(DEFAULT_WALL_POISSON_RATIO),
+        )
+    }
+
+    /// Builds the checked chain (masses, contact coefficients) for simulation.
+    pub fn build_chain(&self) -> Result<Chain, SetupError> {
+        Chain::from_setup(self)
+    }
+
+    fn unknown(&self, target: &str, reason: &str) -> SetupError {
+        SetupError::UnknownTarget {
+            path: self.path.clone(),
+            target: target.to_string(),
+            reason: reason.to_string(),
+        }
+    }
+
+    /// Reads a numeric field by dotted path (see the module docs for the paths).
+    pub fn get(&self, target: &str) -> Result<f64, SetupError> {
+        let mut copy = self.spec.clone();
+        let value = match slot(&mut copy, target).map_err(|r| self.unknown(target, &r))? {
+            Slot::Required(x) => Some(*x),
+            Slot::Optional(x) => *x,
+        };
+        value.ok_or_else(|| self.unknown(target, "the field is not set in this setup"))
+    }
+
+    /// Sets a numeric field by dotted path and re-validates; on error the setup is unchanged.
+    pub fn set(&mut self, target: &str, value: f64) -> Result<(), SetupError> {
+        let mut spec = self.spec.clone();
+        match slot(&mut spec, target).map_err(|r| self.unknown(target, &r))? {
+            Slot::Required(x) => *x = value,
+            Slot::Optional(x) => *x = Some(value),
+        }
+        let candidate = Setup {
+            spec,
+            path: self.path.clone(),
+        };
+        candidate.validate()?;
+        *self = candidate;
+        Ok(())
+    }
+
+    /// Checks that a target path resolves to a numeric field of this setup.
+    pub fn check_target(&self, target: &str) -> Result<(), SetupError> {
+        self.get(target).map(|_| ())
+    }
+}
+
+fn same_pair(p: &[String; 2], q: &[String; 2]) -> bool {
+    (p[0] == q[0] && p[1] == q[1]) || (p[0] == q[1] && p[1] == q[0])
+}
+
+/// A mutable view of one numeric field of a spec.
+enum Slot<'a> {
+    Required(&'a mut f64),
+    Optional(&'a mut Option<f64>),
+}
+
+/// Resolves a dotted path to a numeric field.
+fn slot<'a>(spec: &'a mut SetupSpec, target: &str) -> Result<Slot<'a>, String> {
+    let parts: Vec<&str> = target.split('.').collect();
+    let slot = match parts.as_slice() {
+        ["material", name, field] => {
+            let m = spec
+                .materials
+                .iter_mut()
+                .find(|m| m.name == *name)
+                .ok_or_else(|| format!("no material named `{name}`"))?;
+            match *field {
+                "density" => Slot::Required(&mut m.density),
+                "youngs_modulus" => Slot::Required(&mut m.youngs_modulus),
+                "poisson_ratio" => Slot::Required(&mut m.poisson_ratio),
+                other => return Err(format!("materials have no numeric field `{other}`")),
+            }
+        }
+        ["damping", a, b, "alpha"] => {
+            let pair = [a.to_string(), b.to_string()];
+            let d = spec
+                .dampings
+                .iter_mut()
+                .find(|d| same_pair(&d.pair, &pair))
+                .ok_or_else(|| format!("no [[damping]] entry for the pair ({a}, {b})"))?;
+            Slot::Required(&mut d.alpha)
+        }
+        ["chain", "radius"] => Slot::Required(&mut spec.chain.radius),
+        ["chain", "precompression"] => Slot::Required(&mut spec.chain.precompression),
+        ["chain", "bead", idx, "radius"] => {
+            let i: usize = idx
+                .parse()
+                .map_err(|_| format!("`{idx}` is not a bead index"))?;
+            let b = spec
+                .chain
+                .beads_override
+                .iter_mut()
+                .find(|b| b.index == i)
+                .ok_or_else(|| format!("bead {i} has no [[chain.bead]] override"))?;
+            Slot::Optional(&mut b.radius)
+        }
+        ["striker", "velocity"] => Slot::Required(&mut spec.striker.velocity),
+        ["wall", "youngs_modulus"] => Slot::Optional(&mut spec.wall.youngs_modulus),
+        ["wall", "poisson_ratio"] => Slot::Optional(&mut spec.wall.poisson_ratio),
+        ["wall", "alpha"] => Slot::Optional(&mut spec.wall.alpha),
+        _ => return Err("unknown path".to_string()),
+    };
+    Ok(slot)
+}

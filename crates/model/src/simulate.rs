@@ -1,0 +1,665 @@
+//! Running the forward model: a [`Chain`] integrated in time, sampled on a uniform grid.
+//!
+//! [`simulate`] returns a [`Trajectory`]: displacements (from each bead's start position,
+//! positive toward the wall), velocities, total contact forces, elastic (Hertz) forces and
+//! the energy bookkeeping of MODEL.md at every output time.
+
+use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
+use std::time::Instant;
+
+use crate::chain::Chain;
+use crate::integrate::rk::{DenseOutput, Dop853, Dopri5, RkSettings};
+use crate::integrate::rkn::Rkn4;
+use crate::integrate::verlet::VelocityVerlet;
+use crate::integrate::{
+    IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
+    Problem,
+};
+use beadfit_core::observe::{incident_pulse_is_final, ObservableSettings, Series};
+
+/// Largest number of stored values (samples x beads) a simulation may produce.
+pub const MAX_STORED_VALUES: usize = 200_000_000;
+
+/// `[simulation]` settings of a setup file. Every field has a default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimulationSettings {
+    /// Simulated time, s. Default 2.0e-3.
+    pub duration: f64,
+    /// Output sampling interval, s. Default 1.0e-6.
+    pub output_interval: f64,
+    /// Integrator: `"dop853"` (default), `"dopri5"`, `"verlet"` or `"rkn4"`.
+    pub integrator: IntegratorKind,
+    /// Relative tolerance of the adaptive integrators. Default 1e-10.
+    pub rtol: f64,
+    /// Absolute tolerance of the adaptive integrators, relative to the chain's scales
+    /// (impact overlap, striker speed, initial energy). Default 1e-10.
+    pub atol: f64,
+    /// Largest adaptive step, s; default unlimited.
+    pub max_step: Option<f64>,
+    /// Maximum number of integrator steps. Default 10,000,000.
+    pub max_steps: u64,
+    /// Velocity-Verlet step, s. Default 1.0e-8 (arrival times within 10 ns and peak forces
+    /// within 1e-4 of the adaptive solution on the steel reference chain).
+    pub verlet_step: f64,
+    /// Largest step of the fixed-step Runge-Kutta-Nyström integrator (`"rkn4"`), s; the
+    /// step used is the largest that divides the output interval. Default 3.1e-6: 3 steps
+    /// per frame at the camera's 111,111 frames/s (the forward model), one step per
+    /// output at the default 1 us output interval. On the steel reference chain it keeps
+    /// arrival times within 10 ns and peak forces within 1e-4 of the converged solution
+    /// at 2.5x less CPU time than DOP853; on the PTFE and impurity reference setups it
+    /// does not (the Tsuji force `~ delta^(1/4) d(delta)/dt` is singular where a contact
+    /// closes or opens, which a fixed step does not resolve: `beadfit bench`).
+    pub rkn_step: f64,
+    /// Clip the total contact force at zero (no tension). Default false (MODEL.md).
+    pub clip_tensile: bool,
+    /// Tolerance (used as both rtol and atol) of the adaptive integrators in the forward
+    /// model's predictions (fits, posteriors, `beadfit bench`), in place of `rtol` and
+    /// `atol`, which stay the tolerances of `beadfit simulate` and `beadfit synth`.
+    /// Default 1e-6: tuned to what the observables need, not a blanket tolerance; on the
+    /// three reference setups sampled at the camera rate it keeps arrival times within
+    /// 3.5 ns and peak forces within 2e-5 of a converged solution (DOP853 at 1e-13),
+    /// against the required 10 ns and 1e-4 (3e-6 already gives 24 ns on PTFE;
+    /// `beadfit bench` prints the accuracy reached). Set it to `rtol` to predict with the
+    /// setup's own tolerance.
+    pub forward_tolerance: f64,
+    /// Dense output of the adaptive integrators (samples between steps):
+    /// `"method"` (default; DOP853's 7th-order extension) or `"hermite"` (no extra force
+    /// evaluations; see [`DenseOutput`]).
+    pub dense_output: DenseOutput,
+    /// Dense output in the forward model's predictions, in place of `dense_output`.
+    /// Default `"method"`. `"hermite"` saves about 15 % of the force evaluations at
+    /// `forward_tolerance = 1e-6` but misses the required accuracy on the PTFE and
+    /// impurity reference setups (arrival 18 ns, peak force 1.1e-4: `beadfit bench`).
+    pub forward_dense_output: DenseOutput,
+    /// Stop the forward model's simulations as soon as every requested observable is
+    /// final (each requested incident pulse has fallen below half its peak and been
+    /// settled by an opening of its contact or a larger pulse, see
+    /// [`beadfit_core::observe::incident_pulse_is_final`]); the predictions are identical to
+    /// those of the full run. Only predictions of arrival times, peak forces and wave
+    /// speeds stop early. Default false: on the reference chains the contacts behind
+    /// the wave stay slightly compressed and the reflection is weaker than the incident
+    /// pulse, so a pulse's base (the lowest force after it) depends on the whole record,
+    /// no run stops early, and watching costs about 5 % (PTFE study's log density,
+    /// `beadfit bench`). Worth it for requested contacts that open after their pulse
+    /// (near the striker) in a run much longer than the pulses.
+    pub forward_early_stop: bool,
+}
+
+impl Default for SimulationSettings {
+    fn default() -> Self {
+        SimulationSettings {
+            duration: 2.0e-3,
+            output_interval: 1.0e-6,
+            integrator: IntegratorKind::Dop853,
+            rtol: 1e-10,
+            atol: 1e-10,
+            max_step: None,
+            max_steps: 10_000_000,
+            verlet_step: 1.0e-8,
+            rkn_step: 3.1e-6,
+            clip_tensile: false,
+            forward_tolerance: 1e-6,
+            dense_output: DenseOutput::Method,
+            forward_dense_output: DenseOutput::Method,
+            forward_early_stop: false,
+        }
+    }
+}
+
+impl SimulationSettings {
+    /// The adaptive integrators' settings.
+    pub fn rk(&self) -> RkSettings {
+        RkSettings {
+            rtol: self.rtol,
+            atol: self.atol,
+            initial_step: None,
+            max_step: self.max_step,
+            max_steps: self.max_steps,
+            dense_output: self.dense_output,
+        }
+    }
+
+    /// Checks the settings; on error returns (key, value, reason).
+    pub fn validate(&self) -> Result<(), (String, String, String)> {
+        let pos = |k: &str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err((
+                    k.to_string(),
+                    format!("{x:e}"),
+                    "must be a finite number > 0".to_string(),
+                ))
+            }
+        };
+        pos("duration", self.duration)?;
+        pos("output_interval", self.output_interval)?;
+        if self.output_interval > self.duration {
+            return Err((
+                "output_interval".into(),
+                format!("{:e}", self.output_interval),
+                format!("must not exceed the duration {:e} s", self.duration),
+            ));
+        }
+        if self.duration / self.output_interval > 1e7 {
+            return Err((
+                "output_interval".into(),
+                format!("{:e}", self.output_interval),
+                "more than 10^7 output samples; use a larger interval".into(),
+            ));
+        }
+        pos("verlet_step", self.verlet_step)?;
+        pos("rkn_step", self.rkn_step)?;
+        pos("forward_tolerance", self.forward_tolerance)?;
+        self.rk().validate()
+    }
+}
+
+/// Energies at one output time (J).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EnergySample {
+    /// Kinetic energy K.
+    pub kinetic: f64,
+    /// Elastic potential energy P.
+    pub potential: f64,
+    /// Dissipated energy D.
+    pub dissipated: f64,
+    /// K + P + D - W_ext - E0 (zero up to the integrator's error).
+    pub balance_error: f64,
+}
+
+/// A sampled simulation.
+#[derive(Debug, Clone)]
+pub struct Trajectory {
+    /// Number of beads N.
+    pub n: usize,
+    /// Output interval, s.
+    pub interval: f64,
+    /// Output times, s.
+    pub time: Vec<f64>,
+    /// Displacements from the start position, sample-major (`[j * n + i]`), m.
+    pub displacement: Vec<f64>,
+    /// Velocities, sample-major, m/s.
+    pub velocity: Vec<f64>,
+    /// Total contact forces (Hertz + Tsuji), sample-major, N.
+    pub force: Vec<f64>,
+    /// Elastic (Hertz) contact forces `A [delta]_+^(3/2)`, sample-major, N.
+    pub elastic_force: Vec<f64>,
+    /// Energies per sample.
+    pub energy: Vec<EnergySample>,
+    /// Initial energy E0, J.
+    pub initial_energy: f64,
+    /// Integrator used.
+    pub integrator: &'static str,
+    /// Integrator counters.
+    pub stats: IntegratorStats,
+    /// Wall-clock time of the integration, s.
+    pub wall_time_s: f64,
+}
+
+impl Trajectory {
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.time.len()
+    }
+
+    /// Whether there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.time.is_empty()
+    }
+
+    /// The time series of one column (bead or contact, 0-based) of a sample-major array.
+    pub fn column(&self, data: &[f64], i: usize) -> Vec<f64> {
+        data.iter().skip(i).step_by(self.n).copied().collect()
+    }
+
+    /// Largest |balance error| / E0 over the run.
+    pub fn max_relative_balance_error(&self) -> f64 {
+        self.energy
+            .iter()
+            .map(|e| e.balance_error.abs())
+            .fold(0.0, f64::max)
+            / self.initial_energy
+    }
+}
+
+/// A failed simulation: the integrator could not complete.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimulationError {
+    /// The integrator failed.
+    #[error("integration failed: {0}")]
+    Integrate(#[from] IntegrateError),
+    /// The requested output would be too large.
+    #[error("the requested output has {values} values, more than the limit {limit}")]
+    TooLarge {
+        /// Values requested.
+        values: usize,
+        /// The limit.
+        limit: usize,
+    },
+}
+
+/// Integrates `chain` with `settings` and records the full trajectory.
+pub fn simulate(
+    chain: &Chain,
+    settings: &SimulationSettings,
+) -> Result<Trajectory, SimulationError> {
+    let n = chain.len();
+    let u0 = chain.initial_displacement();
+    let v0 = chain.initial_velocity();
+    let problem = Problem {
+        u0: &u0,
+        v0: &v0,
+        t_end: settings.duration,
+        interval: settings.output_interval,
+    };
+    let n_samples = problem.n_samples();
+    let values = n_samples.saturating_mul(n);
+    if values > MAX_STORED_VALUES {
+        return Err(SimulationError::TooLarge {
+            values,
+            limit: MAX_STORED_VALUES,
+        });
+    }
+    let e0 = chain.initial_energy();
+    let mut tr = Trajectory {
+        n,
+        interval: settings.output_interval,
+        time: Vec::with_capacity(n_samples),
+        displacement: Vec::with_capacity(values),
+        velocity: Vec::with_capacity(values),
+        force: Vec::with_capacity(values),
+        elastic_force: Vec::with_capacity(values),
+        energy: Vec::with_capacity(n_samples),
+        initial_energy: e0,
+        integrator: "",
+        stats: IntegratorStats::default(),
+        wall_time_s: 0.0,
+    };
+    let mut fbuf = vec![0.0; n];
+    let start = Instant::now();
+    let mut record = |t: f64, u: &[f64], v: &[f64], d: f64| {
+        tr.time.push(t);
+        tr.displacement
+            .extend(u.iter().zip(&u0).map(|(a, b)| a - b));
+        tr.velocity.extend_from_slice(v);
+        chain.contact_forces(u, v, &mut fbuf);
+        tr.force.extend_from_slice(&fbuf);
+        chain.elastic_forces(u, &mut fbuf);
+        tr.elastic_force.extend_from_slice(&fbuf);
+        let kinetic = chain.kinetic_energy(v);
+        let potential = chain.potential_energy(u);
+        let w = chain.external_work(u, &u0);
+        tr.energy.push(EnergySample {
+            kinetic,
+            potential,
+            dissipated: d,
+            balance_error: kinetic + potential + d - w - e0,
+        });
+        ControlFlow::Continue(())
+    };
+    let (name, stats) = run_integrator(chain, settings, &problem, &mut record)?;
+    tr.wall_time_s = start.elapsed().as_secs_f64();
+    tr.integrator = name;
+    tr.stats = stats;
+    Ok(tr)
+}
+
+/// Runs the configured integrator on any system with any observer.
+pub fn run_integrator<S: MechanicalSystem, O: crate::integrate::Observer>(
+    system: &S,
+    settings: &SimulationSettings,
+    problem: &Problem,
+    observer: &mut O,
+) -> Result<(&'static str, IntegratorStats), IntegrateError> {
+    match settings.integrator {
+        IntegratorKind::Dop853 => {
+            let i = Dop853::new(settings.rk());
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+        IntegratorKind::Dopri5 => {
+            let i = Dopri5::new(settings.rk());
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+        IntegratorKind::Verlet => {
+            let mut i = VelocityVerlet::new(settings.verlet_step);
+            i.max_steps = settings.max_steps.max(1) * 10;
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+        IntegratorKind::Rkn4 => {
+            let mut i = Rkn4::new(settings.rkn_step);
+            i.max_steps = settings.max_steps.max(1) * 10;
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+    }
+}
+
+/// Elastic (Hertz) contact forces and displacements sampled on the output grid: the lean
+/// path used by calibration and benchmarks, which need only the observables.
+///
+/// Only the moving part of the chain is stored: row `j` holds contacts and beads
+/// `0..row_len(j)` (the integrator's active window); beyond it the chain is exactly in its
+/// initial state (displacement 0, the initial elastic force), so storage and recording
+/// cost grow with the part of the chain the wave has reached, not with N.
+#[derive(Debug, Clone)]
+pub struct ForceRecord {
+    /// Number of contacts (= beads).
+    pub n: usize,
+    /// Sampling interval, s.
+    pub interval: f64,
+    /// Integrator counters.
+    pub stats: IntegratorStats,
+    /// Elastic forces of the stored rows, concatenated, N.
+    elastic_force: Vec<f64>,
+    /// Displacements from the start position of the stored rows, concatenated, m.
+    displacement: Vec<f64>,
+    /// Start of each row in the concatenated arrays.
+    row_start: Vec<usize>,
+    /// Elastic force of each contact in the initial state, N.
+    rest_force: Vec<f64>,
+}
+
+impl ForceRecord {
+    /// Number of samples.
+    pub fn samples(&self) -> usize {
+        self.row_start.len()
+    }
+
+    /// Number of contacts and beads stored in row `j` (the others are at rest).
+    #[inline]
+    fn row_len(&self, j: usize) -> usize {
+        let end = self
+            .row_start
+            .get(j + 1)
+            .copied()
+            .unwrap_or(self.elastic_force.len());
+        end - self.row_start[j]
+    }
+
+    /// Contacts and beads that left their initial state at some sample: from this index
+    /// on, every series is constant.
+    pub fn reached(&self) -> usize {
+        (0..self.samples())
+            .map(|j| self.row_len(j))
+            .max()
+            .unwrap_or(0)
+    }
+
+    fn series(&self, data: &[f64], k: usize, rest: f64) -> Vec<f64> {
+        (0..self.samples())
+            .map(|j| {
+                if k < self.row_len(j) {
+                    data[self.row_start[j] + k]
+                } else {
+                    rest
+                }
+            })
+            .collect()
+    }
+
+    /// The force series of contact k (0-based).
+    pub fn force_series(&self, k: usize) -> Vec<f64> {
+        self.series(&self.elastic_force, k, self.rest_force[k])
+    }
+
+    /// The force series of contacts `0..m` in one pass over the record: the same values as
+    /// [`ForceRecord::force_series`] of each contact, read row by row instead of one
+    /// strided column at a time (one pass over the record instead of `m`). One vector per
+    /// contact: small allocations that the allocator reuses, where one large block would
+    /// be mapped and unmapped by the kernel on every run.
+    pub fn force_series_all(&self, m: usize) -> Vec<Vec<f64>> {
+        let m = m.min(self.n);
+        let samples = self.samples();
+        let mut out: Vec<Vec<f64>> = (0..m).map(|_| Vec::with_capacity(samples)).collect();
+        for j in 0..samples {
+            let (start, len) = (self.row_start[j], self.row_len(j).min(m));
+            let row = &self.elastic_force[start..start + len];
+            for (column, &f) in out.iter_mut().zip(row) {
+                column.push(f);
+            }
+            for (column, &rest) in out[len..].iter_mut().zip(&self.rest_force[len..m]) {
+                column.push(rest);
+            }
+        }
+        out
+    }
+
+    /// The displacement series of bead i (0-based).
+    pub fn displacement_series(&self, i: usize) -> Vec<f64> {
+        self.series(&self.displacement, i, 0.0)
+    }
+}
+
+/// The incident pulses a run must deliver; once they are all final the run may stop
+/// (see [`simulate_forces_for`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PulseNeeds {
+    /// Contacts (0-based) whose incident pulses are needed.
+    pub contacts: Vec<usize>,
+    /// The pulse rule.
+    pub observables: ObservableSettings,
+}
+
+/// Stops a [`ForceRecorder`] once every needed pulse is final.
+struct EarlyStop {
+    /// Needed contacts whose pulse is not yet final.
+    pending: Vec<Pending>,
+    observables: ObservableSettings,
+}
+
+/// Margin on the mechanical energy bound E0, relative to E0: the integrators' energy
+/// error is far smaller (MODEL.md, "Energy bookkeeping"). With `2/5 A delta^(5/2) <= E`,
+/// a contact's elastic force never exceeds `A^(2/5) (5 E / 2)^(3/5)`.
+const ENERGY_BOUND_MARGIN: f64 = 0.05;
+
+impl EarlyStop {
+    /// None when the chain is precompressed (the external work has no a-priori bound, and
+    /// the contacts do not open).
+    fn new(chain: &Chain, needs: &PulseNeeds) -> Option<Self> {
+        if chain.precompression != 0.0 {
+            return None;
+        }
+        let mut pending: Vec<usize> = needs
+            .contacts
+            .iter()
+            .copied()
+            .filter(|&k| k < chain.len())
+            .collect();
+        pending.sort_unstable();
+        pending.dedup();
+        if pending.is_empty() {
+            return None;
+        }
+        // Mechanical energy never exceeds E0 without external work (D >= 0, MODEL.md).
+        let energy = (1.0 + ENERGY_BOUND_MARGIN) * chain.initial_energy();
+        let frac = needs.observables.min_peak_fraction;
+        Some(EarlyStop {
+            pending: pending
+                .into_iter()
+                .map(|contact| {
+                    let bound = chain.hertz[contact].powf(0.4) * (2.5 * energy).powf(0.6);
+                    Pending {
+                        contact,
+                        bound,
+                        arm: frac * bound,
+                        done: false,
+                        max: 0.0,
+                        fell: false,
+                        check_at: None,
+                    }
+                })
+                .collect(),
+            observables: needs.observables,
+        })
+    }
+
+    /// After the newest row of `rec`: whether every needed pulse is final. A pulse is
+    /// checked only when a sample may settle it (see [`incident_pulse_is_final`]): the
+    /// force just fell to exactly 0, or it exceeds the contact's largest force so far
+    /// after having fallen below half of it; so the series is read about once per pulse,
+    /// `crossing_fit_half_width` samples after that sample.
+    fn done(&mut self, rec: &ForceRecord) -> bool {
+        let j = rec.samples() - 1;
+        // The newest row and the one before (rows hold the active window only).
+        let cur = &rec.elastic_force[rec.row_start[j]..];
+        let before: &[f64] = if j > 0 {
+            &rec.elastic_force[rec.row_start[j - 1]..rec.row_start[j]]
+        } else {
+            &[]
+        };
+        let rest = &rec.rest_force;
+        let mut finished = false;
+        for c in &mut self.pending {
+            let k = c.contact;
+            let x = cur.get(k).copied().unwrap_or(rest[k]);
+            // Only a peak of at least min_peak_fraction of the bound can be final, so
+            // smaller forces (the precursor ahead of the wave, which flickers between 0
+            // and tiny values) never trigger a check.
+            if c.max < c.arm {
+                c.max = c.max.max(x);
+                continue;
+            }
+            let prev = before.get(k).copied().unwrap_or(rest[k]);
+            let settles = (x == 0.0 && prev > 0.0) || (c.fell && x > c.max);
+            c.max = c.max.max(x);
+            c.fell |= x < 0.5 * c.max;
+            if settles && c.check_at.is_none() {
+                // Checked once the lines refining the crossings have their samples.
+                c.check_at = Some(j + self.observables.crossing_fit_half_width.ceil() as usize);
+            }
+            if c.check_at.is_some_and(|at| j >= at) {
+                c.check_at = None;
+                let f = rec.force_series(k);
+                let series = Series {
+                    t0: 0.0,
+                    dt: rec.interval,
+                    values: &f,
+                };
+                c.done = incident_pulse_is_final(series, &self.observables, c.bound);
+                finished |= c.done;
+            }
+        }
+        if finished {
+            self.pending.retain(|c| !c.done);
+        }
+        self.pending.is_empty()
+    }
+}
+
+/// A needed contact whose pulse is not yet final.
+struct Pending {
+    contact: usize,
+    /// Bound on its elastic force over the whole run, N.
+    bound: f64,
+    /// `min_peak_fraction * bound`: smaller peaks are never final.
+    arm: f64,
+    /// Its pulse is final.
+    done: bool,
+    /// Largest force so far.
+    max: f64,
+    /// The force has fallen below half of `max` since `max` could be a final peak.
+    fell: bool,
+    /// Sample at which to check a pulse a sample may have settled: the settling sample
+    /// plus `crossing_fit_half_width`.
+    check_at: Option<usize>,
+}
+
+/// The observer of [`simulate_forces`].
+struct ForceRecorder<'a> {
+    chain: &'a Chain,
+    u0: &'a [f64],
+    rec: ForceRecord,
+    stop: Option<EarlyStop>,
+}
+
+impl Observer for ForceRecorder<'_> {
+    fn sample(&mut self, t: f64, u: &[f64], v: &[f64], d: f64) -> ControlFlow<()> {
+        self.sample_active(t, u, v, d, u.len())
+    }
+
+    fn sample_active(
+        &mut self,
+        _t: f64,
+        u: &[f64],
+        _v: &[f64],
+        _d: f64,
+        active: usize,
+    ) -> ControlFlow<()> {
+        let m = active.min(u.len());
+        let rec = &mut self.rec;
+        rec.row_start.push(rec.elastic_force.len());
+        let start = rec.elastic_force.len();
+        rec.elastic_force.resize(start + m, 0.0);
+        // Contacts 0..m: contact m - 1 joins the last active bead and a bead at rest (or
+        // the wall); contacts m.. join beads at rest.
+        self.chain
+            .elastic_forces(u, &mut rec.elastic_force[start..]);
+        rec.displacement
+            .extend(u[..m].iter().zip(&self.u0[..m]).map(|(a, b)| a - b));
+        let done = self.stop.as_mut().is_some_and(|stop| stop.done(rec));
+        if done {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    }
+}
+
+/// Integrates `chain` and records only elastic forces and displacements.
+pub fn simulate_forces(
+    chain: &Chain,
+    settings: &SimulationSettings,
+) -> Result<ForceRecord, SimulationError> {
+    simulate_forces_for(chain, settings, None)
+}
+
+/// [`simulate_forces`], stopped as soon as every incident pulse in `needs` is final
+/// ([`beadfit_core::observe::incident_pulse_is_final`], with the future forces bounded by the
+/// initial energy E0 plus [`ENERGY_BOUND_MARGIN`]): the record
+/// then ends early, and those pulses are exactly the full run's. No early stop for a
+/// precompressed chain or with `needs` = None. Other series of a stopped record are
+/// truncated.
+pub fn simulate_forces_for(
+    chain: &Chain,
+    settings: &SimulationSettings,
+    needs: Option<&PulseNeeds>,
+) -> Result<ForceRecord, SimulationError> {
+    let n = chain.len();
+    let u0 = chain.initial_displacement();
+    let v0 = chain.initial_velocity();
+    let problem = Problem {
+        u0: &u0,
+        v0: &v0,
+        t_end: settings.duration,
+        interval: settings.output_interval,
+    };
+    let values = problem.n_samples().saturating_mul(n);
+    if values > MAX_STORED_VALUES {
+        return Err(SimulationError::TooLarge {
+            values,
+            limit: MAX_STORED_VALUES,
+        });
+    }
+    let mut rest_force = vec![0.0; n];
+    chain.elastic_forces(&u0, &mut rest_force);
+    let mut recorder = ForceRecorder {
+        chain,
+        u0: &u0,
+        rec: ForceRecord {
+            n,
+            interval: settings.output_interval,
+            stats: IntegratorStats::default(),
+            elastic_force: Vec::new(),
+            displacement: Vec::new(),
+            row_start: Vec::with_capacity(problem.n_samples()),
+            rest_force,
+        },
+        stop: needs.and_then(|n| EarlyStop::new(chain, n)),
+    };
+    let (_, stats) = run_integrator(chain, settings, &problem, &mut recorder)?;
+    let mut rec = recorder.rec;
+    rec.stats = stats;
+    Ok(rec)
+}

@@ -1,0 +1,329 @@
+//! `results.json`: everything a calibration report shows, gathered once from the fit and
+//! the sampler's outputs.
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use beadfit_infer::calibrate::fit::FitReport;
+use beadfit_infer::calibrate::study::Study;
+use beadfit_infer::posterior::PosteriorReport;
+use beadfit_infer::sample::diagnostics::SummaryRow;
+use beadfit_infer::sample::read_cmdstan_csv;
+
+use super::ReportError;
+
+/// File name of the gathered results in a report folder.
+pub const RESULTS_FILE: &str = "results.json";
+/// Most draws per parameter kept for the corner plot.
+const CORNER_DRAWS: usize = 4000;
+/// Most steps per walker kept for the trace plots.
+const TRACE_STEPS: usize = 400;
+
+/// Posterior-predictive summary of one observation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PredictiveRow {
+    /// Kind (`arrival_time_s`, ...).
+    pub kind: String,
+    /// Contact or bead.
+    pub index: usize,
+    /// Observed value (SI).
+    pub value: f64,
+    /// Its sigma (SI), as given in the observations file.
+    pub sigma: f64,
+    /// Median of the model prediction over the posterior.
+    pub model_median: f64,
+    /// 5 % and 95 % quantiles of the posterior predictive (model plus noise of sd
+    /// `noise_scale * sigma`).
+    pub predictive_q5: f64,
+    /// See `predictive_q5`.
+    pub predictive_q95: f64,
+    /// The noise-free value of the virtual experiment, when its truth is known.
+    pub truth: Option<f64>,
+}
+
+/// A parameter estimate of the least-squares fit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitRow {
+    /// Target.
+    pub name: String,
+    /// Estimate.
+    pub estimate: f64,
+    /// Laplace standard deviation.
+    pub sd: f64,
+}
+
+/// Everything a calibration report shows (module docs of [`crate::report`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StudyResults {
+    /// beadfit version that made the results.
+    pub beadfit_version: String,
+    /// Study name.
+    pub study: String,
+    /// Study file, as given on the command line.
+    pub study_file: PathBuf,
+    /// Setup file (resolved from the study file).
+    pub setup_file: PathBuf,
+    /// Observations file.
+    pub observations_file: PathBuf,
+    /// Measured traces (`[report] traces`), if any.
+    pub traces_file: Option<PathBuf>,
+    /// Truth of the virtual experiment (`[report] truth`), if any.
+    pub truth_file: Option<PathBuf>,
+    /// The paper's numbers (`[report] published`), if any.
+    pub published_file: Option<PathBuf>,
+    /// Configuration name of the paper's rows (`[report] configuration`).
+    pub configuration: Option<String>,
+    /// Shortened run (`--quick`).
+    pub quick: bool,
+    /// Targets of the study's parameters (the forward model's inputs).
+    pub targets: Vec<String>,
+    /// Sampled parameters: the targets, then the noise scales.
+    pub sampled: Vec<String>,
+    /// Effective fit settings.
+    pub fit_settings: serde_json::Value,
+    /// Effective sampler settings (seed included).
+    pub sample_settings: serde_json::Value,
+    /// The fit's estimates.
+    pub fit: Vec<FitRow>,
+    /// The fit's chi-square, degrees of freedom and reduced chi-square.
+    pub fit_chi_square: [f64; 3],
+    /// The fit's restitution coefficients (target, e).
+    pub fit_restitution: Vec<(String, f64)>,
+    /// Fit wall time, s.
+    pub fit_wall_time_s: f64,
+    /// Posterior summary: `lp__`, sampled parameters, restitution coefficients.
+    pub summary: Vec<SummaryRow>,
+    /// Posterior correlations of the sampled parameters.
+    pub correlation: Vec<Vec<f64>>,
+    /// Warnings: the fit's goodness of fit, then the sampler's diagnostics.
+    pub warnings: Vec<String>,
+    /// Log-density evaluations.
+    pub evaluations: u64,
+    /// Rejected proposals whose simulation failed.
+    pub rejected_failures: u64,
+    /// Sampler wall time, s.
+    pub sample_wall_time_s: f64,
+    /// Smallest bulk ESS of the sampled parameters per second.
+    pub min_ess_bulk_per_s: f64,
+    /// Posterior medians of the targets.
+    pub posterior_median: Vec<f64>,
+    /// Posterior-predictive rows, one per observation.
+    pub predictive: Vec<PredictiveRow>,
+    /// Thinned draws per sampled parameter and restitution coefficient (same order as
+    /// `corner_names`).
+    pub corner_draws: Vec<Vec<f64>>,
+    /// Names of `corner_draws`.
+    pub corner_names: Vec<String>,
+    /// Trace plots: `[chain][parameter]` series of walker 0, thinned.
+    pub trace_draws: Vec<Vec<Vec<f64>>>,
+    /// Truth of the targets (virtual experiments), in target order.
+    pub truth: Option<Vec<f64>>,
+    /// Wall time of the whole study, s.
+    pub wall_time_s: f64,
+}
+
+/// The truth of a virtual experiment: `truth.json` of `beadfit synth`.
+#[derive(Debug, Clone, Deserialize)]
+pub(crate) struct TruthFile {
+    pub parameters: Vec<(String, f64)>,
+    pub noise_free_observations: Vec<beadfit_core::dataset::Observation>,
+}
+
+pub(crate) fn read_truth(path: &Path) -> Result<TruthFile, ReportError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ReportError::Read {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    serde_json::from_str(&text).map_err(|e| ReportError::Read {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+fn quantile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let h = p * (sorted.len() - 1) as f64;
+    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
+/// Sorted finite values.
+fn sorted(v: impl IntoIterator<Item = f64>) -> Vec<f64> {
+    let mut s: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
+    s.sort_by(f64::total_cmp);
+    s
+}
+
+impl StudyResults {
+    /// Gathers the results of `study` from its fit and its posterior run in
+    /// `posterior_dir` (the draws files). The posterior-predictive noise draws are seeded
+    /// by the sampler's seed.
+    pub fn gather(
+        study: &Study,
+        report_spec: &super::run::ReportSpec,
+        fit: &FitReport,
+        post: &PosteriorReport,
+        quick: bool,
+        wall_time_s: f64,
+    ) -> Result<StudyResults, ReportError> {
+        let run = read_cmdstan_csv(&post.draws_files)?;
+        let draws = &run.draws;
+        let names = draws.names().to_vec();
+        let targets = study.targets();
+        let sampled: Vec<String> = post
+            .summary
+            .iter()
+            .map(|r| r.name.clone())
+            .filter(|n| targets.contains(n) || n.starts_with("noise_scale."))
+            .collect();
+        let column = |name: &str| names.iter().position(|n| n == name);
+        let values = |name: &str| -> Vec<f64> {
+            column(name)
+                .map(|c| draws.series(c).values().to_vec())
+                .unwrap_or_default()
+        };
+        let median_of = |name: &str| quantile(&sorted(values(name)), 0.5);
+        let posterior_median: Vec<f64> = targets.iter().map(|t| median_of(t)).collect();
+
+        // Posterior predictive: model draw plus noise of sd scale * sigma.
+        let seed = post.settings.run.seed;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7072_6564);
+        let truth_file = report_spec.truth.as_deref().map(read_truth).transpose()?;
+        let mut predictive = Vec::new();
+        for o in study.observations.iter() {
+            let name = format!("predicted.{}.{}", o.kind.as_str(), o.index);
+            let model = values(&name);
+            let scale = values(&format!("noise_scale.{}", o.kind.as_str()));
+            let reps = sorted(model.iter().enumerate().map(|(k, &m)| {
+                let s = scale.get(k).copied().unwrap_or(1.0);
+                let z: f64 = StandardNormal.sample(&mut rng);
+                m + s * o.sigma * z
+            }));
+            let truth = truth_file.as_ref().and_then(|t| {
+                t.noise_free_observations
+                    .iter()
+                    .find(|x| x.kind == o.kind && x.index == o.index)
+                    .map(|x| x.value)
+            });
+            predictive.push(PredictiveRow {
+                kind: o.kind.as_str().to_string(),
+                index: o.index,
+                value: o.value,
+                sigma: o.sigma,
+                model_median: quantile(&sorted(model), 0.5),
+                predictive_q5: quantile(&reps, 0.05),
+                predictive_q95: quantile(&reps, 0.95),
+                truth,
+            });
+        }
+
+        // Thinned draws for the corner and trace plots.
+        let mut corner_names = sampled.clone();
+        corner_names.extend(
+            names
+                .iter()
+                .filter(|n| n.starts_with("restitution."))
+                .cloned(),
+        );
+        let corner_draws: Vec<Vec<f64>> = corner_names
+            .iter()
+            .map(|n| {
+                let v = values(n);
+                let step = v.len().div_ceil(CORNER_DRAWS).max(1);
+                v.into_iter().step_by(step).collect()
+            })
+            .collect();
+        let trace_draws: Vec<Vec<Vec<f64>>> = (0..draws.chains())
+            .map(|c| {
+                sampled
+                    .iter()
+                    .map(|n| {
+                        column(n)
+                            .map(|col| {
+                                let w = draws.series(col).walker(c, 0).to_vec();
+                                let step = w.len().div_ceil(TRACE_STEPS).max(1);
+                                w.into_iter().step_by(step).collect()
+                            })
+                            .unwrap_or_default()
+                    })
+                    .collect()
+            })
+            .collect();
+        let truth = truth_file.as_ref().map(|t| {
+            targets
+                .iter()
+                .map(|name| {
+                    t.parameters
+                        .iter()
+                        .find(|(n, _)| n == name)
+                        .map_or(f64::NAN, |p| p.1)
+                })
+                .collect()
+        });
+        let summary: Vec<SummaryRow> = post
+            .summary
+            .iter()
+            .filter(|r| !r.name.starts_with("predicted."))
+            .cloned()
+            .collect();
+        Ok(StudyResults {
+            beadfit_version: beadfit_core::VERSION.to_string(),
+            study: study.name().to_string(),
+            study_file: study.path.clone(),
+            setup_file: report_spec.setup.clone(),
+            observations_file: report_spec.observations.clone(),
+            traces_file: report_spec.traces.clone(),
+            truth_file: report_spec.truth.clone(),
+            published_file: report_spec.published.clone(),
+            configuration: report_spec.configuration.clone(),
+            quick,
+            targets,
+            sampled,
+            fit_settings: serde_json::to_value(&study.spec.fit).unwrap_or_default(),
+            sample_settings: serde_json::to_value(&post.settings).unwrap_or_default(),
+            fit: fit
+                .parameters
+                .iter()
+                .map(|p| FitRow {
+                    name: p.target.clone(),
+                    estimate: p.estimate,
+                    sd: p.sd,
+                })
+                .collect(),
+            fit_chi_square: [fit.chi_square, fit.dof as f64, fit.reduced_chi_square],
+            fit_restitution: fit
+                .restitution
+                .iter()
+                .map(|r| (r.target.clone(), r.e))
+                .collect(),
+            fit_wall_time_s: fit.wall_time_s,
+            summary,
+            correlation: post.correlation.clone(),
+            warnings: fit
+                .goodness_of_fit_warning()
+                .into_iter()
+                .chain(post.warnings.iter().cloned())
+                .collect(),
+            evaluations: post.evaluations,
+            rejected_failures: post.rejected_failures,
+            sample_wall_time_s: post.wall_time_s,
+            min_ess_bulk_per_s: post.min_ess_bulk_per_s,
+            posterior_median,
+            predictive,
+            corner_draws,
+            corner_names,
+            trace_draws,
+            truth,
+            wall_time_s,
+        })
+    }
+
+    /// The summary row of `name`.
+    pub fn row(&self, name: &str) -> Option<&SummaryRow> {
+        self.summary.iter().find(|r| r.name == name)
+    }
+}
