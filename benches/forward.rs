@@ -1,6 +1,7 @@
 //! Criterion benchmarks of the forward model: the same cases as `beadfit bench`
 //! (see `beadfit::bench`), timed by criterion. Run with `cargo bench`.
 
+use beadfit::chain::Chain;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -30,7 +31,7 @@ fn reference_setups(c: &mut Criterion) {
         ),
     ] {
         let setup = Setup::from_path(data("data/setups").join(file)).expect("setup");
-        let chain = setup.build_chain().expect("chain");
+        let chain = Chain::from_setup(&setup).expect("chain");
         let settings = SimulationSettings {
             duration,
             ..default_configuration(&setup)
@@ -51,7 +52,7 @@ fn chain_length(c: &mut Criterion) {
         let mut spec = steel.spec().clone();
         spec.chain.beads = n;
         let setup = Setup::from_spec(spec, steel.path()).expect("setup");
-        let chain = setup.build_chain().expect("chain");
+        let chain = Chain::from_setup(&setup).expect("chain");
         let settings = SimulationSettings {
             duration: STEEL_DURATION,
             ..default_configuration(&setup)

@@ -196,7 +196,7 @@ pub fn bench_case(
     method: (&str, SimulationSettings),
     runs: usize,
 ) -> Result<BenchCase, BenchError> {
-    let chain = setup.build_chain()?;
+    let chain = Chain::from_setup(setup)?;
     let obs_settings = setup.spec().observables;
     let settings = SimulationSettings {
         duration,

@@ -70,7 +70,7 @@
 //! output_interval = 1.0e-6
 //! "#;
 //! let setup = Setup::from_toml_str(toml, "inline.toml").unwrap();
-//! let chain = setup.build_chain().unwrap();
+//! let chain = beadfit::chain::Chain::from_setup(&setup).unwrap();
 //! let traj = beadfit::simulate::simulate(&chain, &setup.spec().simulation).unwrap();
 //! assert!(traj.max_relative_balance_error() < 1e-8);
 //! ```

@@ -1,6 +1,7 @@
 //! The `beadfit` command line: parses arguments, runs the library, maps errors to exit
 //! codes. Everything else lives in the library.
 
+use beadfit::chain::Chain;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -197,7 +198,7 @@ enum Command {
 
 fn simulate(setup: PathBuf, out: PathBuf) -> Result<()> {
     let setup = beadfit::setup::Setup::from_path(&setup)?;
-    let chain = setup.build_chain()?;
+    let chain = Chain::from_setup(&setup)?;
     let tr = beadfit::simulate::simulate(&chain, &setup.spec().simulation)
         .with_context(|| format!("simulating {}", setup.path().display()))?;
     let summary = beadfit::export::write_simulation_dir(&out, &setup, &chain, &tr)

@@ -1,6 +1,7 @@
 //! Acceptance tests of the forward model on the reference setups (issue: forward model).
 
 use approx::assert_relative_eq;
+use beadfit::chain::Chain;
 use beadfit::integrate::IntegratorKind;
 use beadfit::observe::{contact_observations, nesterenko_speed, wave_speed, ContactObservation};
 use beadfit::setup::Setup;
@@ -22,7 +23,7 @@ fn undamped_steel_chain_conserves_energy_to_1e_8() {
     setup
         .set("damping.chrome_steel.chrome_steel.alpha", 0.0)
         .unwrap();
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let tr = simulate(&chain, &setup.spec().simulation).unwrap();
     let err = tr.max_relative_balance_error();
     assert!(err < 1e-8, "|K+P-E0|/E0 = {err:e}");
@@ -36,7 +37,7 @@ fn undamped_steel_chain_conserves_energy_to_1e_8() {
 fn damped_chains_balance_energy_to_1e_6() {
     for name in ["steel_chain", "ptfe_chain", "steel_ptfe_impurity"] {
         let setup = reference(name);
-        let chain = setup.build_chain().unwrap();
+        let chain = Chain::from_setup(&setup).unwrap();
         let tr = simulate(&chain, &setup.spec().simulation).unwrap();
         let err = tr.max_relative_balance_error();
         assert!(err < 1e-6, "{name}: |K+P+D-E0|/E0 = {err:e}");
@@ -49,7 +50,7 @@ fn damped_chains_balance_energy_to_1e_6() {
 #[test]
 fn verlet_and_dop853_agree_on_arrivals_and_peaks_and_verlet_is_converged() {
     let setup = reference("steel_chain");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let base = SimulationSettings {
         duration: 1.2e-3,
         ..setup.spec().simulation
@@ -100,7 +101,7 @@ fn rkn4_at_its_default_step_meets_the_forward_accuracy_on_the_steel_reference() 
     use beadfit::bench::{observation_errors, reference_settings, run_observables};
     use beadfit::forward::{forward_settings, Sampling};
     let setup = reference("steel_chain");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let obs = setup.spec().observables;
     let base = SimulationSettings {
         duration: 1.2e-3,
@@ -125,7 +126,7 @@ fn rkn4_at_its_default_step_meets_the_forward_accuracy_on_the_steel_reference() 
 #[test]
 fn dopri5_agrees_with_dop853() {
     let setup = reference("steel_chain");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let base = SimulationSettings {
         duration: 1.2e-3,
         ..setup.spec().simulation
@@ -151,7 +152,7 @@ fn dopri5_agrees_with_dop853() {
 #[test]
 fn steel_wave_speed_is_within_2_percent_of_nesterenko() {
     let setup = reference("steel_chain");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let tr = simulate(&chain, &setup.spec().simulation).unwrap();
     let obs = observations(&setup, &tr);
     let fit = wave_speed(
@@ -185,7 +186,7 @@ fn undamped_steel_wave_speed_matches_nesterenko_closely() {
     setup
         .set("damping.chrome_steel.chrome_steel.alpha", 0.0)
         .unwrap();
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let tr = simulate(&chain, &setup.spec().simulation).unwrap();
     let obs = observations(&setup, &tr);
     let fit = wave_speed(&obs, &chain.contact_position, [10, 40]).unwrap();
@@ -232,7 +233,7 @@ duration = 2.0e-4
 output_interval = 1.0e-7
 "#;
     let setup = Setup::from_toml_str(text, "pair.toml").unwrap();
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     for integrator in [
         IntegratorKind::Dop853,
         IntegratorKind::Dopri5,
@@ -265,7 +266,7 @@ fn ptfe_reference_reproduces_the_papers_scales() {
     // MODEL.md: lead-bead peak displacement about 260-280 um; flight time to the wall
     // about 7.4-8 ms; strong force decay along the chain.
     let setup = reference("ptfe_chain");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let tr = simulate(&chain, &setup.spec().simulation).unwrap();
     let u2: Vec<f64> = tr.column(&tr.displacement, 1);
     let u2max = u2.iter().copied().fold(0.0, f64::max);
@@ -289,7 +290,7 @@ fn ptfe_reference_reproduces_the_papers_scales() {
 fn impurity_reference_reproduces_the_papers_peaks() {
     // MODEL.md: bead 22 peaks near 310-330 um, bead 23 near 185-200 um.
     let setup = reference("steel_ptfe_impurity");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     assert_relative_eq!(chain.hertz[21] / chain.hertz[0], 0.0095, epsilon = 3e-4);
     let tr = simulate(&chain, &setup.spec().simulation).unwrap();
     let peak = |i: usize| {
@@ -352,7 +353,7 @@ fn the_active_window_changes_nothing() {
     use beadfit::integrate::MechanicalSystem;
     for name in ["steel_chain", "steel_ptfe_impurity"] {
         let setup = reference(name);
-        let chain = setup.build_chain().unwrap();
+        let chain = Chain::from_setup(&setup).unwrap();
         for integrator in [
             IntegratorKind::Dop853,
             IntegratorKind::Verlet,
@@ -395,7 +396,7 @@ fn the_force_record_stores_only_the_moving_part_and_equals_the_full_trajectory()
     spec.simulation.duration = 0.6e-3;
     spec.simulation.output_interval = 9e-6;
     let setup = Setup::from_spec(spec, steel.path()).unwrap();
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let settings = setup.spec().simulation;
     let tr = simulate(&chain, &settings).unwrap();
     let rec = simulate_forces(&chain, &settings).unwrap();
@@ -431,7 +432,7 @@ fn early_stop_ends_the_run_once_the_needed_pulses_are_final_with_the_same_pulses
     use beadfit::forward::{forward_settings, Sampling};
     use beadfit::simulate::{simulate_forces_for, PulseNeeds};
     let setup = reference("steel_chain");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let obs = setup.spec().observables;
     let settings = forward_settings(&setup.spec().simulation, &Sampling::default());
     let pulses = |rec: &beadfit::simulate::ForceRecord, contacts: usize| {

@@ -1,6 +1,7 @@
 //! Measurement acceptance: virtual experiments through the virtual camera (issue:
 //! measurement).
 
+use beadfit::chain::Chain;
 use beadfit::dataset::ObservationKind;
 use beadfit::observe::{contact_observations, wave_speed, ContactObservation};
 use beadfit::setup::Setup;
@@ -76,7 +77,7 @@ fn steel_virtual_experiment_arrivals_within_1_us_and_wave_speed_within_1_percent
         arrivals.len()
     );
     assert!(worst < 1e-6, "arrival error {worst:e} s");
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     let range = setup.spec().observables.wave_speed_range(chain.len());
     let vm = wave_speed(
         &as_contacts(&arrivals, true),
@@ -123,7 +124,7 @@ fn ptfe_virtual_experiment_peak_forces_within_5_percent_on_contacts_2_to_40() {
 #[test]
 fn camera_sampling_biases_steel_peaks_low_and_the_same_operator_reproduces_it() {
     let setup = reference("steel_chain", 1.6e-3);
-    let chain = setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&setup).unwrap();
     // The true (continuous) peaks: the simulation sampled at 0.05 us.
     let fine = SimulationSettings {
         output_interval: 5e-8,

@@ -4,6 +4,7 @@
 //! (Fig. 10a, MODEL.md); smaller impurities give larger, longer-lived breathers
 //! (Fig. 11).
 
+use beadfit::chain::Chain;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -189,7 +190,7 @@ fn full_size_steel_impurity_is_the_homogeneous_steel_chain() {
     };
     let result = run_sweep(&impurity_setup_file(), &settings).unwrap();
     let steel = Setup::from_path(setup_path("steel_chain.toml")).unwrap();
-    let chain = steel.build_chain().unwrap();
+    let chain = Chain::from_setup(&steel).unwrap();
     let tr = beadfit::simulate::simulate(&chain, &settings.simulation(&steel)).unwrap();
     let u23 = tr.column(&tr.displacement, 22);
     let p = &result.points[0];
@@ -213,7 +214,7 @@ fn localized_energy_counts_beads_22_to_24_and_contacts_21_to_24() {
     assert_eq!(result.localized_beads, vec![22, 23, 24]);
     assert_eq!(result.localized_contacts, vec![21, 22, 23, 24]);
     let point_setup = impurity_setup(&base, &settings, "ptfe", 0.5).unwrap();
-    let chain = point_setup.build_chain().unwrap();
+    let chain = Chain::from_setup(&point_setup).unwrap();
     // The impurity is a PTFE bead of radius R/2.
     let r = 0.5 * 9.525e-3;
     assert_relative_eq!(chain.radius[22], r, max_relative = 1e-15);
@@ -259,20 +260,16 @@ fn localized_energy_counts_beads_22_to_24_and_contacts_21_to_24() {
 fn interface_alpha_setting_replaces_the_setups() {
     let base = impurity_setup_file();
     let mut settings = SweepSettings::default();
-    let default = impurity_setup(&base, &settings, "ptfe", 0.5)
-        .unwrap()
-        .build_chain()
-        .unwrap();
+    let default =
+        Chain::from_setup(&impurity_setup(&base, &settings, "ptfe", 0.5).unwrap()).unwrap();
     // Contacts 22 and 23 (0-based 21, 22) touch the impurity: the paper's 0.118.
     assert_relative_eq!(default.alpha[21], 0.118);
     assert_relative_eq!(default.alpha[22], 0.118);
     assert_relative_eq!(default.alpha[20], 0.01);
     settings.interface_alpha.insert("ptfe".into(), 0.3);
     settings.host_alpha = Some(0.02);
-    let changed = impurity_setup(&base, &settings, "ptfe", 0.5)
-        .unwrap()
-        .build_chain()
-        .unwrap();
+    let changed =
+        Chain::from_setup(&impurity_setup(&base, &settings, "ptfe", 0.5).unwrap()).unwrap();
     assert_relative_eq!(changed.alpha[21], 0.3);
     assert_relative_eq!(changed.alpha[22], 0.3);
     assert_relative_eq!(changed.alpha[20], 0.02);

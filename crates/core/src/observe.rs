@@ -188,7 +188,7 @@ pub struct Pulse {
 /// Finds the incident pulse of a force series (see the module docs for the rule).
 ///
 /// ```
-/// use beadfit::observe::{incident_pulse, ObservableSettings, Series};
+/// use beadfit_core::observe::{incident_pulse, ObservableSettings, Series};
 /// // A symmetric pulse centred at t = 5 s on a 1 s grid, then a larger one.
 /// let f = [0.0, 0.0, 1.0, 3.0, 6.0, 8.0, 6.0, 3.0, 1.0, 0.0, 5.0, 12.0, 5.0, 0.0];
 /// let p = incident_pulse(Series { t0: 0.0, dt: 1.0, values: &f }, &ObservableSettings::default()).unwrap();

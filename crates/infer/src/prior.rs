@@ -281,7 +281,7 @@ impl Prior {
     /// with no probability mass.
     ///
     /// ```
-    /// use beadfit::prior::{Prior, PriorSpec};
+    /// use beadfit_infer::prior::{Prior, PriorSpec};
     /// let spec = PriorSpec::Normal { mean: 1.29, sd: 0.11 };
     /// let prior = Prior::new(spec, Some([1.0, 1.6])).unwrap();
     /// assert_eq!(prior.support(), (1.0, 1.6));

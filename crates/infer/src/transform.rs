@@ -234,7 +234,7 @@ impl Transform {
     /// (or `-inf`) lower bound.
     ///
     /// ```
-    /// use beadfit::transform::{ScaleHint, Scaling, Transform};
+    /// use beadfit_infer::transform::{ScaleHint, Scaling, Transform};
     /// let hint = ScaleHint::new(1.0e9, 5.0e8).unwrap();
     /// let t = Transform::choose(Some([1.0e8, 1.0e11]), Scaling::Log, hint).unwrap();
     /// assert_eq!(t, Transform::LogLogit { lower: 1.0e8, upper: 1.0e11 });

@@ -28,6 +28,7 @@
 //! bias linear in the noise sd is removed in part (about 40 %).
 //! The sigma is the bootstrap sd of the replicas.
 
+use beadfit_model::chain::Chain;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
@@ -258,7 +259,7 @@ pub fn reduce(
 ) -> Result<Reduced, ReduceError> {
     let dt = traces.sample_interval(beadfit_core::dataset::DEFAULT_SAMPLING_REL_TOL)?;
     let t0 = traces.time_s()[0];
-    let chain = setup.build_chain()?;
+    let chain = Chain::from_setup(setup)?;
     let n = chain.len();
     let len = traces.len();
     // Series per bead; a bead with missing samples keeps its longest leading run only

@@ -69,7 +69,7 @@ impl SavitzkyGolay {
     /// Filters `y` (spacing `dt`): `deriv = 0` smooths, `1` gives the first derivative.
     ///
     /// ```
-    /// use beadfit::smooth::SavitzkyGolay;
+    /// use beadfit_measure::smooth::SavitzkyGolay;
     /// let y: Vec<f64> = (0..20).map(|j| 2.0 * j as f64 * 0.1).collect();
     /// let v = SavitzkyGolay::default().apply(&y, 0.1, 1).unwrap();
     /// assert!(v.iter().all(|d| (d - 2.0).abs() < 1e-9));

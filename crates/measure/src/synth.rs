@@ -17,6 +17,7 @@
 //! Everything is drawn from one seed: interface n's camera noise uses the ChaCha8 stream
 //! `n`, the striker speed stream 0, so the dataset is reproducible.
 
+use beadfit_model::chain::Chain;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
@@ -199,7 +200,7 @@ pub fn synthesize(nominal: &Setup, settings: &SynthSettings) -> Result<Dataset, 
     };
     let mut truth_setup = nominal.clone();
     truth_setup.set("striker.velocity", v_true)?;
-    let chain = truth_setup.build_chain()?;
+    let chain = Chain::from_setup(&truth_setup)?;
     let n = chain.len();
     let sim = SimulationSettings {
         output_interval: 0.25 / rate,

@@ -38,7 +38,7 @@ pub const NEGLIGIBLE_OVERLAP: f64 = 1e-100;
 /// For identical beads this is the paper's eq. 4, `A = E sqrt(2R) / (3 (1 - nu^2))`:
 /// ```
 /// let (e, nu, r) = (210e9, 0.28, 9.525e-3);
-/// let a = beadfit::contact::hertz_coefficient(e, nu, r, e, nu, r);
+/// let a = beadfit_model::contact::hertz_coefficient(e, nu, r, e, nu, r);
 /// let paper = e * (2.0 * r).sqrt() / (3.0 * (1.0 - nu * nu));
 /// assert!((a - paper).abs() < 1e-9 * paper);
 /// ```

@@ -8,6 +8,7 @@
 //! measured traces. So the sampling bias of a coarsely sampled peak appears in the
 //! prediction as in the data and cancels instead of biasing E or alpha.
 
+use crate::chain::Chain;
 use serde::{Deserialize, Serialize};
 
 use crate::setup::{Setup, SetupError};
@@ -141,7 +142,7 @@ impl ForwardModel {
         for t in &targets {
             setup.check_target(t)?;
         }
-        let nominal_hertz = setup.build_chain()?.hertz;
+        let nominal_hertz = Chain::from_setup(&setup)?.hertz;
         Ok(ForwardModel {
             setup,
             targets,
@@ -266,7 +267,7 @@ impl ForwardModel {
         early_stop: bool,
         wanted: Option<&Wanted>,
     ) -> Result<SimulatedObservables, ForwardError> {
-        let chain = setup.build_chain()?;
+        let chain = Chain::from_setup(setup)?;
         let settings = self.simulation_settings(setup);
         let needs = if early_stop && settings.forward_early_stop {
             self.pulse_needs(setup)

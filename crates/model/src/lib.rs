@@ -2,6 +2,7 @@
 //!
 //! The forward discrete-element model of a struck chain (MODEL.md; Kim, Yang et al.,
 //! *Exp. Mech.* 54 (2014), eqs. 4-8), in the order data flow through it:
+//! - [`settings`]: the `[simulation]` settings (duration, sampling, integrator);
 //! - [`setup`]: the setup file (TOML), validated once;
 //! - [`contact`]: the Hertz + Tsuji contact law (eqs. 5-7);
 //! - [`chain`]: the validated chain built from a setup, and its equations of motion;
@@ -37,7 +38,7 @@
 //! output_interval = 1.0e-6
 //! "#;
 //! let setup = Setup::from_toml_str(toml, "inline.toml").unwrap();
-//! let chain = setup.build_chain().unwrap();
+//! let chain = beadfit_model::chain::Chain::from_setup(&setup).unwrap();
 //! let traj = beadfit_model::simulate::simulate(&chain, &setup.spec().simulation).unwrap();
 //! assert!(traj.max_relative_balance_error() < 1e-8);
 //! ```
@@ -48,5 +49,6 @@ pub mod export;
 pub mod forward;
 pub mod integrate;
 pub mod restitution;
+pub mod settings;
 pub mod setup;
 pub mod simulate;

@@ -196,8 +196,8 @@ pub fn collision_restitution(
 /// e(alpha) for the law (scale-free: unit mass, stiffness and speed).
 ///
 /// ```
-/// use beadfit::contact::ContactLaw;
-/// let e = beadfit::restitution::restitution(0.0, ContactLaw::default()).unwrap();
+/// use beadfit_model::contact::ContactLaw;
+/// let e = beadfit_model::restitution::restitution(0.0, ContactLaw::default()).unwrap();
 /// assert!((e - 1.0).abs() < 1e-8);
 /// ```
 pub fn restitution(alpha: f64, law: ContactLaw) -> Result<f64, RestitutionError> {

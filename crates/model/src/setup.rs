@@ -1,7 +1,7 @@
 //! The setup file: materials, damping pairs, chain, striker, wall and simulation settings.
 //!
 //! A setup is read from TOML once ([`Setup::from_path`] / [`Setup::from_toml_str`]),
-//! checked, and turned into a [`Chain`](crate::chain::Chain) with [`Setup::build_chain`].
+//! checked, and turned into a chain by `Chain::from_setup` (crate::chain).
 //! Every refusal names the file, the key and the bad value (see [`SetupError`]).
 //!
 //! ```toml
@@ -36,8 +36,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use crate::chain::Chain;
-use crate::simulate::SimulationSettings;
+use crate::settings::SimulationSettings;
 use beadfit_core::observe::ObservableSettings;
 
 /// Default wall Young's modulus: stainless steel, 193 GPa (MODEL.md: the paper gives no
@@ -546,11 +545,6 @@ impl Setup {
             w.youngs_modulus.unwrap_or(DEFAULT_WALL_YOUNGS_MODULUS),
             w.poisson_ratio.unwrap_or(DEFAULT_WALL_POISSON_RATIO),
         )
-    }
-
-    /// Builds the checked chain (masses, contact coefficients) for simulation.
-    pub fn build_chain(&self) -> Result<Chain, SetupError> {
-        Chain::from_setup(self)
     }
 
     fn unknown(&self, target: &str, reason: &str) -> SetupError {

@@ -28,8 +28,8 @@
 //! atomically ([`AtomicDir`]).
 //!
 //! ```no_run
-//! use beadfit::setup::Setup;
-//! use beadfit::sweep::{run_sweep, write_sweep_dir, SweepSettings};
+//! use beadfit_model::setup::Setup;
+//! use beadfit_report::sweep::{run_sweep, write_sweep_dir, SweepSettings};
 //! let setup = Setup::from_path("data/setups/steel_ptfe_impurity.toml")?;
 //! let result = run_sweep(&setup, &SweepSettings::default())?;
 //! write_sweep_dir("sweep-out".as_ref(), &result)?;
@@ -47,6 +47,7 @@ use serde::{Deserialize, Serialize};
 use crate::figure::{self, Axis, FigureError, LineSeries, LineStyle, SweepSeries, Unit};
 use beadfit_core::observe::{self, Series};
 use beadfit_core::output::{fmt_f64, write_file_atomic, write_json_atomic, AtomicDir, OutputError};
+use beadfit_model::chain::Chain;
 use beadfit_model::contact::hertz_potential;
 use beadfit_model::integrate::{MechanicalSystem, Problem};
 use beadfit_model::setup::{BeadOverride, Damping, Setup, SetupError};
@@ -55,7 +56,7 @@ use beadfit_model::simulate::{run_integrator, SimulationError, SimulationSetting
 /// Localized energy of one state (module docs): the kinetic energy of `beads` plus the
 /// Hertz energy of `contacts` (0-based indices).
 pub fn localized_energy_of(
-    chain: &beadfit_model::chain::Chain,
+    chain: &Chain,
     u: &[f64],
     v: &[f64],
     beads: &[usize],
@@ -90,7 +91,7 @@ pub const DEFAULT_FIGURE_RADII: usize = 8;
 /// settings file names only what it changes; unknown keys are refused.
 ///
 /// ```
-/// let s: beadfit::sweep::SweepSettings = toml::from_str("duration = 1.5e-3").unwrap();
+/// let s: beadfit_report::sweep::SweepSettings = toml::from_str("duration = 1.5e-3").unwrap();
 /// assert_eq!(s.radius_fractions.len(), 40);
 /// assert_eq!(s.impurity_index, 23);
 /// ```
@@ -418,8 +419,8 @@ pub struct Lifetime {
 /// between r = 0.925 R and 0.95 R, while the `1/e` one follows the drop for every radius.
 ///
 /// ```
-/// use beadfit::observe::Series;
-/// use beadfit::sweep::{breather_lifetime, LifetimeStatus};
+/// use beadfit_core::observe::Series;
+/// use beadfit_report::sweep::{breather_lifetime, LifetimeStatus};
 /// // A triangle 0 -> 4 -> 0 on a unit grid, then a later, smaller return (a reflection):
 /// // above 2 from t = 2 to t = 6; the return does not extend the lifetime.
 /// let e = [0.0, 1.0, 2.0, 3.0, 4.0, 3.0, 2.0, 1.0, 0.0, 3.0, 0.0];
@@ -747,7 +748,7 @@ fn run_point(
 ) -> Result<SweepPoint, SweepError> {
     let radius = radius_fraction * plan.host_radius;
     let point = point_setup(setup, settings, plan, material, radius_fraction)?;
-    let chain = point.build_chain().map_err(|e| SweepError::Setup {
+    let chain = Chain::from_setup(&point).map_err(|e| SweepError::Setup {
         material: material.to_string(),
         radius_m: radius,
         index: settings.impurity_index,

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::config::RunConfig;
-use super::ensemble::ChainStats;
+use super::counts::ChainStats;
 
 /// Version of the checkpoint layout written by this code.
 pub const CHECKPOINT_FORMAT: u32 = 1;

@@ -112,7 +112,7 @@ impl LogDensityError {
 /// Only [`dim`](LogDensity::dim) and [`log_density`](LogDensity::log_density) are required.
 ///
 /// ```
-/// use beadfit::sample::{Evaluation, LogDensity, LogDensityError};
+/// use beadfit_infer::sample::{Evaluation, LogDensity, LogDensityError};
 ///
 /// /// Standard normal in 2-D whose blob is the squared radius.
 /// struct Radius;

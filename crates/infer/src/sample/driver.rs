@@ -11,8 +11,9 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{ChainCheckpoint, Checkpoint, CHECKPOINT_FORMAT};
 use super::config::RunConfig;
+use super::counts::{ChainStats, Phase};
 use super::density::LogDensity;
-use super::ensemble::{chain_rng, ChainStats, EnsembleState, Initialization, Phase};
+use super::ensemble::{chain_rng, EnsembleState, Initialization};
 use super::error::SampleError;
 use super::storage::{RunInfo, Storage, StoredStep, WalkerDraw};
 
@@ -87,7 +88,7 @@ pub struct RunReport {
 ///
 /// ```
 /// use std::ops::ControlFlow;
-/// use beadfit::sample::{
+/// use beadfit_infer::sample::{
 ///     ColumnNames, Evaluation, Initialization, LogDensity, LogDensityError, MemoryStorage,
 ///     RunConfig, RunStatus, Sampler,
 /// };

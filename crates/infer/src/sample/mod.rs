@@ -47,6 +47,7 @@
 pub mod checkpoint;
 pub mod cmdstan;
 pub mod config;
+pub mod counts;
 pub mod density;
 pub mod diagnostics;
 pub mod driver;
@@ -64,14 +65,13 @@ pub type SampleRng = rand_chacha::ChaCha8Rng;
 pub use checkpoint::{Checkpoint, CheckpointError, CHECKPOINT_FORMAT};
 pub use cmdstan::{read_cmdstan_csv, CmdStanCsv, CmdStanRun};
 pub use config::{default_walkers, ConfigError, Move, RunConfig};
+pub use counts::{ChainStats, FailureRecord, Phase, PhaseStats};
 pub use density::{Evaluation, LogDensity, LogDensityError};
 pub use diagnostics::{
     DiagnosticThresholds, DiagnosticWarning, Draws, Series, Summary, SummaryRow,
 };
 pub use driver::{IterationInfo, Progress, RunReport, RunStatus, Sampler, VERSION};
-pub use ensemble::{
-    chain_rng, ChainStats, EnsembleState, FailureRecord, Initialization, Phase, PhaseStats,
-};
+pub use ensemble::{chain_rng, EnsembleState, Initialization};
 pub use error::SampleError;
 pub use storage::{
     ChainTrace, ColumnNames, MemoryStorage, RunInfo, Storage, StorageError, StoredStep, WalkerDraw,

@@ -196,7 +196,7 @@ impl RankHistogram {
     /// number of ranks times the fraction of the `draws + 1` rank values it holds.
     ///
     /// ```
-    /// use beadfit::sample::sbc::RankHistogram;
+    /// use beadfit_infer::sbc::RankHistogram;
     /// let h = RankHistogram::new(&[0, 1, 2, 3, 4, 5, 6, 7, 8, 9], 9, 5);
     /// assert_eq!(h.counts, vec![2, 2, 2, 2, 2]);
     /// assert_eq!(h.chi_square, 0.0);
@@ -247,7 +247,7 @@ impl RankHistogram {
 /// `p = P(X^2_dof >= X^2)` from statrs' chi-square distribution.
 ///
 /// ```
-/// use beadfit::sample::sbc::pearson_chi_square;
+/// use beadfit_infer::sbc::pearson_chi_square;
 /// // X^2 = (100 + 0 + 100) / 20 = 10 on 2 dof: p = exp(-10 / 2).
 /// let (x2, dof, p) = pearson_chi_square(&[10, 20, 30], &[20.0, 20.0, 20.0]);
 /// assert_eq!((x2, dof), (10.0, 2));

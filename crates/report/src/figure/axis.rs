@@ -120,7 +120,7 @@ pub enum Scale {
 /// One axis of a figure: what is plotted, in which display unit, on which scale.
 ///
 /// ```
-/// use beadfit::figure::{Axis, Unit};
+/// use beadfit_report::figure::{Axis, Unit};
 /// let t = Axis::new("Time", Unit::Millisecond);
 /// assert_eq!(t.title(), "Time (ms)");
 /// let n = Axis::new("Bead number", Unit::None);

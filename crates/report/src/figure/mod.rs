@@ -18,7 +18,7 @@
 //!   [`FigureError::LengthMismatch`], never a panic.
 //!
 //! ```
-//! use beadfit::figure::{lines, Axis, LineSeries, Unit};
+//! use beadfit_report::figure::{lines, Axis, LineSeries, Unit};
 //! let dir = tempfile::tempdir().unwrap();
 //! let t: Vec<f64> = (0..100).map(|i| i as f64 * 3e-5).collect(); // s
 //! let u: Vec<f64> = t.iter().map(|t| 1e-4 * (t / 1e-3).tanh()).collect(); // m

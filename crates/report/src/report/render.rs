@@ -129,7 +129,7 @@ fn impurity_bead(setup: &Setup) -> Option<usize> {
 fn context(r: &StudyResults) -> Result<Context, ReportError> {
     let setup = Setup::from_path(&r.setup_file)?;
     let n = setup.n_beads();
-    let nominal = setup.build_chain()?;
+    let nominal = Chain::from_setup(&setup)?;
     let observations = read_observations(&r.observations_file, n)?;
     let forward = ForwardModel::new(
         setup.clone(),
@@ -147,7 +147,7 @@ fn context(r: &StudyResults) -> Result<Context, ReportError> {
             path: r.setup_file.clone(),
             message: e.to_string(),
         })?;
-    let model_chain = model_setup.build_chain()?;
+    let model_chain = Chain::from_setup(&model_setup)?;
     let traces = r
         .traces_file
         .as_ref()

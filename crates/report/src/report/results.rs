@@ -7,12 +7,49 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use beadfit_infer::calibrate::fit::FitReport;
-use beadfit_infer::calibrate::study::Study;
+use beadfit_infer::calibrate::study::{resolve, ReportTable, Study};
 use beadfit_infer::posterior::PosteriorReport;
 use beadfit_infer::sample::diagnostics::SummaryRow;
 use beadfit_infer::sample::read_cmdstan_csv;
 
 use super::ReportError;
+
+/// The resolved inputs of a report (paths relative to the current folder).
+#[derive(Debug, Clone, Default)]
+pub struct ReportSpec {
+    /// Setup file.
+    pub setup: PathBuf,
+    /// Observations file.
+    pub observations: PathBuf,
+    /// Traces.
+    pub traces: Option<PathBuf>,
+    /// Truth.
+    pub truth: Option<PathBuf>,
+    /// The paper's numbers.
+    pub published: Option<PathBuf>,
+    /// The paper's configuration name.
+    pub configuration: Option<String>,
+}
+
+impl ReportSpec {
+    pub(crate) fn resolve(
+        table: &ReportTable,
+        study_file: &Path,
+        setup: PathBuf,
+        obs: PathBuf,
+    ) -> Self {
+        let base = study_file.parent().unwrap_or(Path::new(""));
+        let at = |p: &Option<PathBuf>| p.as_ref().map(|p| resolve(base, p));
+        ReportSpec {
+            setup,
+            observations: obs,
+            traces: at(&table.traces),
+            truth: at(&table.truth),
+            published: at(&table.published),
+            configuration: table.configuration.clone(),
+        }
+    }
+}
 
 /// File name of the gathered results in a report folder.
 pub const RESULTS_FILE: &str = "results.json";
@@ -164,7 +201,7 @@ impl StudyResults {
     /// by the sampler's seed.
     pub fn gather(
         study: &Study,
-        report_spec: &super::run::ReportSpec,
+        report_spec: &ReportSpec,
         fit: &FitReport,
         post: &PosteriorReport,
         quick: bool,

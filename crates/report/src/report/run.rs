@@ -11,40 +11,8 @@ use beadfit_infer::calibrate::study::{resolve, ReportTable, Study};
 use beadfit_infer::posterior::run_sample;
 use beadfit_model::setup::Setup;
 
-use super::results::{StudyResults, RESULTS_FILE};
+use super::results::{ReportSpec, StudyResults, RESULTS_FILE};
 use super::ReportError;
-
-/// The resolved inputs of a report (paths relative to the current folder).
-#[derive(Debug, Clone, Default)]
-pub struct ReportSpec {
-    /// Setup file.
-    pub setup: PathBuf,
-    /// Observations file.
-    pub observations: PathBuf,
-    /// Traces.
-    pub traces: Option<PathBuf>,
-    /// Truth.
-    pub truth: Option<PathBuf>,
-    /// The paper's numbers.
-    pub published: Option<PathBuf>,
-    /// The paper's configuration name.
-    pub configuration: Option<String>,
-}
-
-impl ReportSpec {
-    fn resolve(table: &ReportTable, study_file: &Path, setup: PathBuf, obs: PathBuf) -> Self {
-        let base = study_file.parent().unwrap_or(Path::new(""));
-        let at = |p: &Option<PathBuf>| p.as_ref().map(|p| resolve(base, p));
-        ReportSpec {
-            setup,
-            observations: obs,
-            traces: at(&table.traces),
-            truth: at(&table.truth),
-            published: at(&table.published),
-            configuration: table.configuration.clone(),
-        }
-    }
-}
 
 /// A sweep study file: a name, a setup, the sweep's settings and `[report]`.
 #[derive(Debug, Clone, Serialize, Deserialize)]

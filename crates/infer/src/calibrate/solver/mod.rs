@@ -26,7 +26,7 @@
 //!
 //! # Example
 //! ```
-//! use beadfit::calibrate::solver::{
+//! use beadfit_infer::calibrate::solver::{
 //!     fit_bounded, Bounds, EvalError, ResidualProblem, SolverSettings, Vector,
 //! };
 //!
@@ -52,7 +52,7 @@
 //! let fit = fit_bounded(&problem, &[1.0, 1.0], &bounds, &SolverSettings::default())?;
 //! assert!(fit.status.is_converged());
 //! assert!((fit.x[0] - 2.0).abs() < 1e-8 && (fit.x[1] - 0.5).abs() < 1e-8);
-//! # Ok::<(), beadfit::calibrate::solver::SolverError>(())
+//! # Ok::<(), beadfit_infer::calibrate::solver::SolverError>(())
 //! ```
 
 pub mod covariance;

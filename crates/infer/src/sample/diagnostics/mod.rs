@@ -28,7 +28,7 @@ pub use autocorr::{
 pub use convergence::{ess_bulk, ess_mean, ess_quantile, ess_tail, mcse_mean, rhat, rhat_walkers};
 pub use stats::{hdi, hdi_sorted, mean, quantile, quantile_sorted, sd, variance};
 
-use super::ensemble::ChainStats;
+use super::counts::ChainStats;
 
 /// Errors building draws or writing a summary.
 #[derive(Debug, thiserror::Error)]

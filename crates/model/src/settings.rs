@@ -1,0 +1,144 @@
+//! The `[simulation]` table of a setup file: how long to integrate, how finely to sample,
+//! with which integrator and tolerances. The settings live here, below the setup that reads
+//! them and the simulation that follows them, so that neither imports the other.
+
+use serde::{Deserialize, Serialize};
+
+use crate::integrate::rk::{DenseOutput, RkSettings};
+use crate::integrate::IntegratorKind;
+
+/// `[simulation]` settings of a setup file. Every field has a default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimulationSettings {
+    /// Simulated time, s. Default 2.0e-3.
+    pub duration: f64,
+    /// Output sampling interval, s. Default 1.0e-6.
+    pub output_interval: f64,
+    /// Integrator: `"dop853"` (default), `"dopri5"`, `"verlet"` or `"rkn4"`.
+    pub integrator: IntegratorKind,
+    /// Relative tolerance of the adaptive integrators. Default 1e-10.
+    pub rtol: f64,
+    /// Absolute tolerance of the adaptive integrators, relative to the chain's scales
+    /// (impact overlap, striker speed, initial energy). Default 1e-10.
+    pub atol: f64,
+    /// Largest adaptive step, s; default unlimited.
+    pub max_step: Option<f64>,
+    /// Maximum number of integrator steps. Default 10,000,000.
+    pub max_steps: u64,
+    /// Velocity-Verlet step, s. Default 1.0e-8 (arrival times within 10 ns and peak forces
+    /// within 1e-4 of the adaptive solution on the steel reference chain).
+    pub verlet_step: f64,
+    /// Largest step of the fixed-step Runge-Kutta-Nyström integrator (`"rkn4"`), s; the
+    /// step used is the largest that divides the output interval. Default 3.1e-6: 3 steps
+    /// per frame at the camera's 111,111 frames/s (the forward model), one step per
+    /// output at the default 1 us output interval. On the steel reference chain it keeps
+    /// arrival times within 10 ns and peak forces within 1e-4 of the converged solution
+    /// at 2.5x less CPU time than DOP853; on the PTFE and impurity reference setups it
+    /// does not (the Tsuji force `~ delta^(1/4) d(delta)/dt` is singular where a contact
+    /// closes or opens, which a fixed step does not resolve: `beadfit bench`).
+    pub rkn_step: f64,
+    /// Clip the total contact force at zero (no tension). Default false (MODEL.md).
+    pub clip_tensile: bool,
+    /// Tolerance (used as both rtol and atol) of the adaptive integrators in the forward
+    /// model's predictions (fits, posteriors, `beadfit bench`), in place of `rtol` and
+    /// `atol`, which stay the tolerances of `beadfit simulate` and `beadfit synth`.
+    /// Default 1e-6: tuned to what the observables need, not a blanket tolerance; on the
+    /// three reference setups sampled at the camera rate it keeps arrival times within
+    /// 3.5 ns and peak forces within 2e-5 of a converged solution (DOP853 at 1e-13),
+    /// against the required 10 ns and 1e-4 (3e-6 already gives 24 ns on PTFE;
+    /// `beadfit bench` prints the accuracy reached). Set it to `rtol` to predict with the
+    /// setup's own tolerance.
+    pub forward_tolerance: f64,
+    /// Dense output of the adaptive integrators (samples between steps):
+    /// `"method"` (default; DOP853's 7th-order extension) or `"hermite"` (no extra force
+    /// evaluations; see [`DenseOutput`]).
+    pub dense_output: DenseOutput,
+    /// Dense output in the forward model's predictions, in place of `dense_output`.
+    /// Default `"method"`. `"hermite"` saves about 15 % of the force evaluations at
+    /// `forward_tolerance = 1e-6` but misses the required accuracy on the PTFE and
+    /// impurity reference setups (arrival 18 ns, peak force 1.1e-4: `beadfit bench`).
+    pub forward_dense_output: DenseOutput,
+    /// Stop the forward model's simulations as soon as every requested observable is
+    /// final (each requested incident pulse has fallen below half its peak and been
+    /// settled by an opening of its contact or a larger pulse, see
+    /// [`beadfit_core::observe::incident_pulse_is_final`]); the predictions are identical to
+    /// those of the full run. Only predictions of arrival times, peak forces and wave
+    /// speeds stop early. Default false: on the reference chains the contacts behind
+    /// the wave stay slightly compressed and the reflection is weaker than the incident
+    /// pulse, so a pulse's base (the lowest force after it) depends on the whole record,
+    /// no run stops early, and watching costs about 5 % (PTFE study's log density,
+    /// `beadfit bench`). Worth it for requested contacts that open after their pulse
+    /// (near the striker) in a run much longer than the pulses.
+    pub forward_early_stop: bool,
+}
+
+impl Default for SimulationSettings {
+    fn default() -> Self {
+        SimulationSettings {
+            duration: 2.0e-3,
+            output_interval: 1.0e-6,
+            integrator: IntegratorKind::Dop853,
+            rtol: 1e-10,
+            atol: 1e-10,
+            max_step: None,
+            max_steps: 10_000_000,
+            verlet_step: 1.0e-8,
+            rkn_step: 3.1e-6,
+            clip_tensile: false,
+            forward_tolerance: 1e-6,
+            dense_output: DenseOutput::Method,
+            forward_dense_output: DenseOutput::Method,
+            forward_early_stop: false,
+        }
+    }
+}
+
+impl SimulationSettings {
+    /// The adaptive integrators' settings.
+    pub fn rk(&self) -> RkSettings {
+        RkSettings {
+            rtol: self.rtol,
+            atol: self.atol,
+            initial_step: None,
+            max_step: self.max_step,
+            max_steps: self.max_steps,
+            dense_output: self.dense_output,
+        }
+    }
+
+    /// Checks the settings; on error returns (key, value, reason).
+    pub fn validate(&self) -> Result<(), (String, String, String)> {
+        let pos = |k: &str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err((
+                    k.to_string(),
+                    format!("{x:e}"),
+                    "must be a finite number > 0".to_string(),
+                ))
+            }
+        };
+        pos("duration", self.duration)?;
+        pos("output_interval", self.output_interval)?;
+        if self.output_interval > self.duration {
+            return Err((
+                "output_interval".into(),
+                format!("{:e}", self.output_interval),
+                format!("must not exceed the duration {:e} s", self.duration),
+            ));
+        }
+        if self.duration / self.output_interval > 1e7 {
+            return Err((
+                "output_interval".into(),
+                format!("{:e}", self.output_interval),
+                "more than 10^7 output samples; use a larger interval".into(),
+            ));
+        }
+        pos("verlet_step", self.verlet_step)?;
+        pos("rkn_step", self.rkn_step)?;
+        pos("forward_tolerance", self.forward_tolerance)?;
+        self.rk().validate()
+    }
+}
