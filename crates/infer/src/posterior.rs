@@ -99,6 +99,86 @@ pub struct SampleSettings {
     pub noise_scale: Vec<NoiseScale>,
 }
 
+/// Warmup iterations of a study's sampler when `[sample]` names none: 200 from the fit's
+/// Laplace approximation (the shipped studies need 100), 1000 from prior draws.
+pub const STUDY_WARMUP_FIT: u64 = 200;
+/// See [`STUDY_WARMUP_FIT`].
+pub const STUDY_WARMUP_PRIOR: u64 = 1000;
+/// The largest number of sampling iterations of a study whose `[sample]` names no `steps`:
+/// with the stop rule on (the default), the run ends when its target is met, and this only
+/// bounds it.
+pub const STUDY_MAX_STEPS: u64 = 20_000;
+
+/// The study-level defaults of `[sample]`, the sampler's settings validated on beadfit's
+/// posteriors (the generic [`RunConfig`] defaults stay emcee's: stretch move, fixed
+/// length). Only keys the table does not name are filled in:
+/// - `moves`: 80 % differential evolution, 20 % stretch (autocorrelation time ~15 steps on
+///   the PTFE posterior against ~47 for the stretch move alone; a 5-D Gaussian test in
+///   `sample::tests::reference`);
+/// - `warmup`: [`STUDY_WARMUP_FIT`] or [`STUDY_WARMUP_PRIOR`];
+/// - `steps`: [`STUDY_MAX_STEPS`], a maximum;
+/// - `stop`: [`crate::sample::StopRule`]'s defaults (bulk ESS at least 1000, R-hat at most
+///   1.01, at least 50 autocorrelation times, checked every 100 stored steps), its target
+///   from `target_ess` when given; `target_ess = 0` turns the rule off (all `steps` run).
+///
+/// A table that names `steps` but not `target_ess` or `stop` keeps today's fixed length.
+fn study_defaults(
+    table: &mut toml::Table,
+    init: InitKind,
+    target_ess: Option<f64>,
+) -> Result<(), String> {
+    if !table.contains_key("moves") {
+        let mut de = toml::Table::new();
+        de.insert("kind".into(), "differential_evolution".into());
+        de.insert("weight".into(), 0.8.into());
+        let mut st = toml::Table::new();
+        st.insert("kind".into(), "stretch".into());
+        st.insert("weight".into(), 0.2.into());
+        table.insert(
+            "moves".into(),
+            toml::Value::Array(vec![toml::Value::Table(de), toml::Value::Table(st)]),
+        );
+    }
+    if !table.contains_key("warmup") {
+        let w = match init {
+            InitKind::Fit => STUDY_WARMUP_FIT,
+            InitKind::Prior => STUDY_WARMUP_PRIOR,
+        };
+        table.insert("warmup".into(), toml::Value::Integer(w as i64));
+    }
+    let fixed_length = table.contains_key("steps");
+    if !fixed_length {
+        table.insert("steps".into(), toml::Value::Integer(STUDY_MAX_STEPS as i64));
+    }
+    match target_ess {
+        Some(t) if !(t.is_finite() && t >= 0.0) => {
+            return Err(format!(
+                "target_ess = {t}: must be finite and >= 0 (0 runs all `steps`)"
+            ))
+        }
+        Some(0.0) => {
+            if table.contains_key("stop") {
+                return Err("target_ess = 0 and a `stop` table: give one of them".into());
+            }
+        }
+        Some(t) => {
+            let stop = table
+                .entry("stop")
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            let toml::Value::Table(stop) = stop else {
+                return Err("stop: must be a table".into());
+            };
+            stop.insert("target_ess".into(), t.into());
+        }
+        None => {
+            if !fixed_length && !table.contains_key("stop") {
+                table.insert("stop".into(), toml::Value::Table(toml::Table::new()));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// A failed sampling run.
 #[derive(Debug, thiserror::Error)]
 pub enum PosteriorError {
@@ -183,6 +263,17 @@ impl SampleSettings {
                 noise_scale.push(NoiseScale { kind, prior });
             }
         }
+        let target_ess = match table.remove("target_ess") {
+            None => None,
+            Some(toml::Value::Integer(i)) => Some(i as f64),
+            Some(toml::Value::Float(x)) => Some(x),
+            Some(v) => {
+                return Err(err(format!(
+                    "target_ess = {v}: must be a number (0 runs all `steps`)"
+                )))
+            }
+        };
+        study_defaults(&mut table, init, target_ess).map_err(err)?;
         let run: RunConfig = toml::Value::Table(table)
             .try_into()
             .map_err(|e: toml::de::Error| err(e.to_string().trim_end().to_string()))?;
@@ -428,6 +519,9 @@ pub struct PosteriorReport {
     pub min_ess_bulk_per_s: f64,
     /// The draws files.
     pub draws_files: Vec<PathBuf>,
+    /// The stop rule's last check (with `[sample] target_ess`, the default): where the
+    /// run stopped and the ESS, R-hat and autocorrelation time it saw there.
+    pub stop_check: Option<crate::sample::StopCheck>,
 }
 
 /// Start of the ensembles for `init = "fit"`: the Laplace approximation of the posterior at
@@ -667,6 +761,7 @@ pub fn run_sample(
         fit_time_s,
         min_ess_bulk_per_s: min_ess / wall,
         draws_files: files,
+        stop_check: report.stop_check.clone(),
     };
     beadfit_core::output::write_json_atomic(&dir.join("posterior.json"), &out)?;
     Ok(out)
@@ -691,6 +786,71 @@ fn corr(a: &[f64], b: &[f64]) -> f64 {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    fn run_of(text: &str, init: InitKind) -> Result<RunConfig, String> {
+        let mut table: toml::Table = toml::from_str(text).unwrap();
+        let target = table.remove("target_ess").map(|v| match v {
+            toml::Value::Integer(i) => i as f64,
+            toml::Value::Float(x) => x,
+            _ => f64::NAN,
+        });
+        study_defaults(&mut table, init, target)?;
+        toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| e.to_string())
+    }
+
+    #[test]
+    fn a_minimal_sample_table_gets_the_validated_study_defaults() {
+        let run = run_of("", InitKind::Fit).unwrap();
+        assert_eq!(run.warmup, STUDY_WARMUP_FIT);
+        assert_eq!(run.steps, STUDY_MAX_STEPS);
+        assert_eq!(run.stop, Some(crate::sample::StopRule::default()));
+        assert_eq!(run.moves.len(), 2);
+        assert!(matches!(
+            run.moves[0],
+            crate::sample::Move::DifferentialEvolution { weight, .. } if weight == 0.8
+        ));
+        assert!(matches!(
+            run.moves[1],
+            crate::sample::Move::Stretch { weight, .. } if weight == 0.2
+        ));
+        assert_eq!(
+            run_of("", InitKind::Prior).unwrap().warmup,
+            STUDY_WARMUP_PRIOR
+        );
+    }
+
+    #[test]
+    fn what_a_sample_table_names_is_kept() {
+        // A fixed length (the shipped studies) stays fixed.
+        let run = run_of("warmup = 100\nsteps = 1200", InitKind::Fit).unwrap();
+        assert_eq!((run.warmup, run.steps, run.stop), (100, 1200, None));
+        // A target with a fixed maximum.
+        let run = run_of("steps = 5000\ntarget_ess = 2000", InitKind::Fit).unwrap();
+        assert_eq!(run.steps, 5000);
+        assert_eq!(run.stop.unwrap().target_ess, 2000.0);
+        // target_ess = 0: all steps.
+        assert_eq!(run_of("target_ess = 0", InitKind::Fit).unwrap().stop, None);
+        let run = run_of("moves = [{ kind = \"stretch\" }]", InitKind::Fit).unwrap();
+        assert_eq!(run.moves, vec![crate::sample::Move::default()]);
+        // A full stop table.
+        let run = run_of(
+            "stop = { target_ess = 500, check_every = 50 }",
+            InitKind::Fit,
+        )
+        .unwrap();
+        let stop = run.stop.unwrap();
+        assert_eq!((stop.target_ess, stop.check_every), (500.0, 50));
+    }
+
+    #[test]
+    fn a_bad_target_is_refused_with_its_value() {
+        let err = run_of("target_ess = -3", InitKind::Fit).unwrap_err();
+        assert!(err.contains("target_ess = -3"), "{err}");
+        let err = run_of("target_ess = 0\nstop = { check_every = 5 }", InitKind::Fit).unwrap_err();
+        assert!(err.contains("give one of them"), "{err}");
+    }
 
     #[test]
     fn the_gaussian_factor_reproduces_the_covariance_d_c_d() {

@@ -124,6 +124,13 @@ pub struct Checkpoint {
     pub stored_steps: u64,
     /// Ensembles.
     pub chains: Vec<ChainCheckpoint>,
+    /// With a stop rule: per ensemble, every stored position `[step][walker][dim]`, so that
+    /// a resumed run checks the rule on the same draws as an uninterrupted one.
+    #[serde(default)]
+    pub trail: Vec<Vec<f64>>,
+    /// The last stop-rule check.
+    #[serde(default)]
+    pub stop_check: Option<super::config::StopCheck>,
 }
 
 /// Checkpoint I/O errors.

@@ -143,11 +143,31 @@ impl CmdStanCsv {
         line(format!("# warmup = {}", c.warmup));
         line(format!("# steps = {}", c.steps));
         line(format!("# thin = {}", c.thin));
-        line(format!("# stored_steps = {}", c.stored_steps()));
-        line(format!(
-            "# draws = {} (stored_steps * walkers)",
-            c.stored_steps() * info.walkers as u64
-        ));
+        match &c.stop {
+            None => {
+                line(format!("# stored_steps = {}", c.stored_steps()));
+                line(format!(
+                    "# draws = {} (stored_steps * walkers)",
+                    c.stored_steps() * info.walkers as u64
+                ));
+            }
+            Some(stop) => {
+                line(format!(
+                    "# stored_steps = at most {} (the run stops once bulk ESS >= {}, \
+                     R-hat <= {} and >= {} autocorrelation times, checked every {} stored \
+                     steps; the rows below are what was stored)",
+                    c.stored_steps(),
+                    stop.target_ess,
+                    stop.rhat_max,
+                    stop.tau_multiple,
+                    stop.check_every
+                ));
+                line(format!(
+                    "# draws = at most {} (stored_steps * walkers)",
+                    c.stored_steps() * info.walkers as u64
+                ));
+            }
+        }
         line(format!("# moves = {}", moves.join(" + ")));
         line(
             "# row_order = step-major then walker: row r is stored step r / walkers, \

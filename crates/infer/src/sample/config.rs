@@ -3,6 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::diagnostics::{ess_bulk, integrated_time, rhat, Series, DEFAULT_WINDOW_C};
+
 /// Settings of one ensemble-MCMC run.
 ///
 /// Every field has a documented default, and unknown fields are rejected, so a TOML table
@@ -53,6 +55,43 @@ pub struct RunConfig {
     /// Per ensemble, at most this many recoverable failures are recorded with their location
     /// (all are counted). Default 100.
     pub max_failure_records: usize,
+    /// Stop on a target instead of a fixed length: with `Some(stop)`, the run ends at the
+    /// first check ([`StopRule::check_every`] stored steps apart) where every sampled
+    /// coordinate meets the rule, and `steps` is only the maximum. Default `None`: all
+    /// `steps` are made. (A study's `[sample]` sets it by default; see the README.)
+    pub stop: Option<StopRule>,
+}
+
+/// When a run has enough draws (Vehtari et al. 2021, Secs. 4.1 and 4.3; emcee's
+/// `integrated_time(tol = 50)`): every sampled coordinate has a rank-normalized bulk ESS of
+/// at least `target_ess` over all walkers of all ensembles, a rank-normalized split R-hat
+/// (ensembles as chains) of at most `rhat_max`, and the stored steps span at least
+/// `tau_multiple` integrated autocorrelation times. Evaluated on the sampler's own
+/// (unconstrained) coordinates: bulk ESS and R-hat are rank-based, so a monotone map to
+/// user space does not change them. The decision depends on the draws alone, so it is the
+/// same at any number of threads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StopRule {
+    /// Smallest bulk ESS of every coordinate. Default 1000.
+    pub target_ess: f64,
+    /// Largest R-hat of every coordinate. Default 1.01.
+    pub rhat_max: f64,
+    /// Smallest run length in autocorrelation times. Default 50.
+    pub tau_multiple: f64,
+    /// Stored steps between checks. Default 100.
+    pub check_every: u64,
+}
+
+impl Default for StopRule {
+    fn default() -> Self {
+        Self {
+            target_ess: 1000.0,
+            rhat_max: 1.01,
+            tau_multiple: 50.0,
+            check_every: 100,
+        }
+    }
 }
 
 impl Default for RunConfig {
@@ -68,6 +107,7 @@ impl Default for RunConfig {
             checkpoint_every: 100,
             max_init_attempts: 100,
             max_failure_records: 100,
+            stop: None,
         }
     }
 }
@@ -227,6 +267,16 @@ pub enum ConfigError {
     /// No move given.
     #[error("at least one move is required")]
     NoMoves,
+    /// A stop rule's setting is out of range.
+    #[error("stop.{key} = {value}: {reason}")]
+    InvalidStopRule {
+        /// The setting.
+        key: &'static str,
+        /// Its value.
+        value: f64,
+        /// The range it must lie in.
+        reason: &'static str,
+    },
     /// A move weight is not finite and positive.
     #[error("move {index} has weight {weight}; weights must be finite and > 0")]
     InvalidMoveWeight {
@@ -324,6 +374,25 @@ impl RunConfig {
         if self.moves.is_empty() {
             return Err(ConfigError::NoMoves);
         }
+        if let Some(stop) = &self.stop {
+            let bad = |key, value, reason| ConfigError::InvalidStopRule { key, value, reason };
+            if !(stop.target_ess.is_finite() && stop.target_ess > 0.0) {
+                return Err(bad("target_ess", stop.target_ess, "must be finite and > 0"));
+            }
+            if !(stop.rhat_max.is_finite() && stop.rhat_max > 1.0) {
+                return Err(bad("rhat_max", stop.rhat_max, "must be finite and > 1"));
+            }
+            if !(stop.tau_multiple.is_finite() && stop.tau_multiple >= 0.0) {
+                return Err(bad(
+                    "tau_multiple",
+                    stop.tau_multiple,
+                    "must be finite and >= 0",
+                ));
+            }
+            if stop.check_every == 0 {
+                return Err(bad("check_every", 0.0, "must be at least 1"));
+            }
+        }
         for (index, m) in self.moves.iter().enumerate() {
             let weight = m.weight();
             if !(weight.is_finite() && weight > 0.0) {
@@ -367,6 +436,73 @@ impl RunConfig {
             });
         }
         Ok(())
+    }
+}
+
+/// One evaluation of a [`StopRule`] over the stored steps so far.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StopCheck {
+    /// Stored steps per ensemble at the check.
+    pub stored_steps: u64,
+    /// Smallest bulk ESS over the coordinates.
+    pub min_ess_bulk: f64,
+    /// Largest R-hat over the coordinates.
+    pub max_rhat: f64,
+    /// Largest integrated autocorrelation time over the coordinates, in stored steps.
+    pub max_tau: f64,
+    /// Whether the rule was met (the run stopped here).
+    pub met: bool,
+}
+
+impl StopCheck {
+    /// Evaluates `rule` on `trail`: per ensemble, the stored positions `[step][walker][dim]`.
+    /// Not-a-number statistics (too few steps, constant draws) never meet the rule.
+    pub fn evaluate(rule: &StopRule, trail: &[Vec<f64>], walkers: usize, dim: usize) -> Self {
+        let chains = trail.len();
+        let steps = trail
+            .first()
+            .map_or(0, |t| t.len() / (walkers * dim).max(1));
+        let (mut min_ess, mut max_rhat, mut max_tau) = (f64::INFINITY, 0.0f64, 0.0f64);
+        let mut column = vec![0.0; chains * walkers * steps];
+        for j in 0..dim {
+            for (c, t) in trail.iter().enumerate() {
+                for w in 0..walkers {
+                    for s in 0..steps {
+                        column[(c * walkers + w) * steps + s] = t[(s * walkers + w) * dim + j];
+                    }
+                }
+            }
+            let (e, r, tau) = match Series::new(&column, chains, walkers, steps) {
+                Ok(series) => (
+                    ess_bulk(&series),
+                    rhat(&series),
+                    integrated_time(&series, DEFAULT_WINDOW_C),
+                ),
+                Err(_) => (f64::NAN, f64::NAN, f64::NAN),
+            };
+            // NaN propagates: a NaN statistic makes the rule fail below.
+            min_ess = if e.is_nan() { f64::NAN } else { min_ess.min(e) };
+            max_rhat = if r.is_nan() || max_rhat.is_nan() {
+                f64::NAN
+            } else {
+                max_rhat.max(r)
+            };
+            max_tau = if tau.is_nan() || max_tau.is_nan() {
+                f64::NAN
+            } else {
+                max_tau.max(tau)
+            };
+        }
+        let met = min_ess >= rule.target_ess
+            && max_rhat <= rule.rhat_max
+            && steps as f64 >= rule.tau_multiple * max_tau;
+        Self {
+            stored_steps: steps as u64,
+            min_ess_bulk: min_ess,
+            max_rhat,
+            max_tau,
+            met,
+        }
     }
 }
 

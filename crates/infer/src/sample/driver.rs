@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{ChainCheckpoint, Checkpoint, CHECKPOINT_FORMAT};
-use super::config::RunConfig;
+use super::config::{RunConfig, StopCheck};
 use super::counts::{ChainStats, Phase};
 use super::density::LogDensity;
 use super::ensemble::{chain_rng, EnsembleState, Initialization};
@@ -82,6 +82,9 @@ pub struct RunReport {
     pub checkpoints_written: u64,
     /// Wall-clock seconds of this call.
     pub elapsed_seconds: f64,
+    /// The last check of the stop rule ([`RunConfig::stop`]), if one was made; when it was
+    /// met the run stopped there, before `steps`.
+    pub stop_check: Option<StopCheck>,
 }
 
 /// Several independent ensembles over one density, with the run loop.
@@ -118,6 +121,10 @@ pub struct Sampler<'d, D: LogDensity + ?Sized> {
     checkpoint_path: Option<PathBuf>,
     last_checkpoint: Option<u64>,
     continuing: bool,
+    /// Per ensemble, the stored positions `[step][walker][dim]` (kept only with a stop rule).
+    trail: Vec<Vec<f64>>,
+    /// The last stop-rule check.
+    stop_check: Option<StopCheck>,
 }
 
 impl<D: LogDensity + ?Sized> std::fmt::Debug for Sampler<'_, D> {
@@ -159,6 +166,7 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                 )
             })
             .collect::<Result<Vec<_>, _>>()?;
+        let chains_n = config.chains;
         Ok(Self {
             density,
             config,
@@ -168,6 +176,8 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             checkpoint_path: None,
             last_checkpoint: None,
             continuing: false,
+            trail: vec![Vec::new(); chains_n],
+            stop_check: None,
         })
     }
 
@@ -247,6 +257,19 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                 max_failure_records: cp.config.max_failure_records,
             });
         }
+        let trail = if cp.config.stop.is_some() {
+            let expected = cp.stored_steps as usize * walkers * dim;
+            if cp.trail.len() != cp.config.chains || cp.trail.iter().any(|t| t.len() != expected) {
+                return Err(mismatch(
+                    "stop-rule trail",
+                    format!("{} ensembles of {expected} values", cp.config.chains),
+                    format!("{} ensembles", cp.trail.len()),
+                ));
+            }
+            cp.trail
+        } else {
+            vec![Vec::new(); cp.config.chains]
+        };
         Ok(Self {
             density,
             config: cp.config,
@@ -256,6 +279,8 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             checkpoint_path: None,
             last_checkpoint: Some(cp.iteration),
             continuing: true,
+            trail,
+            stop_check: cp.stop_check,
         })
     }
 
@@ -301,6 +326,16 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
         self.chains.iter().map(|c| c.stats().clone()).collect()
     }
 
+    /// Whether the stop rule was met at its last check (no further iterations are made).
+    pub fn stopped(&self) -> bool {
+        self.stop_check.as_ref().is_some_and(|c| c.met)
+    }
+
+    /// The last check of the stop rule, if any.
+    pub fn stop_check(&self) -> Option<&StopCheck> {
+        self.stop_check.as_ref()
+    }
+
     /// Phase and storage flag of iteration `it`.
     fn classify(&self, it: u64) -> (Phase, bool) {
         if it < self.config.warmup {
@@ -319,7 +354,7 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
     /// [`Sampler::run`] are missing from its storage.
     pub fn step(&mut self) -> Result<Option<IterationInfo>, SampleError> {
         let iteration = self.iteration();
-        if iteration >= self.config.total_iterations() {
+        if iteration >= self.config.total_iterations() || self.stopped() {
             return Ok(None);
         }
         let (phase, stored) = self.classify(iteration);
@@ -395,6 +430,12 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                     failure_points: c.stats.failures.iter().map(|f| f.point.clone()).collect(),
                 })
                 .collect(),
+            trail: if self.config.stop.is_some() {
+                self.trail.clone()
+            } else {
+                Vec::new()
+            },
+            stop_check: self.stop_check.clone(),
         }
     }
 
@@ -430,6 +471,19 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             })?;
         }
         self.stored_steps += 1;
+        if let Some(rule) = &self.config.stop {
+            for (c, t) in self.chains.iter().zip(self.trail.iter_mut()) {
+                t.extend_from_slice(&c.positions);
+            }
+            if self.stored_steps % rule.check_every == 0 {
+                self.stop_check = Some(StopCheck::evaluate(
+                    rule,
+                    &self.trail,
+                    self.walkers,
+                    self.density.dim(),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -453,7 +507,8 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
     }
 
     /// Runs (or, after [`Sampler::from_checkpoint`] or an interruption, continues) until all
-    /// `warmup + steps` iterations are made or `progress` returns `ControlFlow::Break`.
+    /// `warmup + steps` iterations are made, the stop rule ([`RunConfig::stop`]) is met at
+    /// one of its checks, or `progress` returns `ControlFlow::Break`.
     ///
     /// Each iteration: every ensemble steps; stored iterations are recorded (every ensemble,
     /// in order); every `checkpoint_every` iterations the storage is flushed and a checkpoint
@@ -500,6 +555,7 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             version: VERSION.to_string(),
             chains: self.stats(),
             checkpoints_written: written,
+            stop_check: self.stop_check.clone(),
             elapsed_seconds: start.elapsed().as_secs_f64(),
         }
     }

@@ -64,7 +64,7 @@ pub type SampleRng = rand_chacha::ChaCha8Rng;
 
 pub use checkpoint::{Checkpoint, CheckpointError, CHECKPOINT_FORMAT};
 pub use cmdstan::{read_cmdstan_csv, CmdStanCsv, CmdStanRun};
-pub use config::{default_walkers, ConfigError, Move, RunConfig};
+pub use config::{default_walkers, ConfigError, Move, RunConfig, StopCheck, StopRule};
 pub use counts::{ChainStats, FailureRecord, Phase, PhaseStats};
 pub use density::{Evaluation, LogDensity, LogDensityError};
 pub use diagnostics::{

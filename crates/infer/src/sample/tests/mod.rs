@@ -7,4 +7,5 @@ mod driver;
 mod harness;
 mod reference;
 mod reproducibility;
+mod stop_rule;
 mod storage_layout;
