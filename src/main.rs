@@ -516,6 +516,27 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
         "{} evaluations ({} failed simulations rejected), {:.1} s, min bulk ESS/s {:.2}",
         report.evaluations, report.rejected_failures, report.wall_time_s, report.min_ess_bulk_per_s
     );
+    if let Some(c) = &report.stop_check {
+        if c.met {
+            println!(
+                "stopped at {} stored steps: target met (min bulk ESS {:.0}, max R-hat {:.4}, \
+                 {:.0} autocorrelation times)",
+                c.stored_steps,
+                c.min_ess_bulk,
+                c.max_rhat,
+                c.stored_steps as f64 / c.max_tau
+            );
+        } else {
+            println!(
+                "warning: the stop target was not met in the maximum {} stored steps (min bulk \
+                 ESS {:.0}, max R-hat {:.4}, {:.0} autocorrelation times); raise [sample] steps",
+                c.stored_steps,
+                c.min_ess_bulk,
+                c.max_rhat,
+                c.stored_steps as f64 / c.max_tau
+            );
+        }
+    }
     Ok(())
 }
 
