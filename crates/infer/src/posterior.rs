@@ -519,9 +519,21 @@ pub struct PosteriorReport {
     pub min_ess_bulk_per_s: f64,
     /// The draws files.
     pub draws_files: Vec<PathBuf>,
+    /// Their CmdStan column names and the dotted names they stand for (also in each file's
+    /// `# column` comments), in column order after `lp__,accept_stat__`.
+    pub draws_columns: Vec<DrawsColumn>,
     /// The stop rule's last check (with `[sample] target_ess`, the default): where the
     /// run stopped and the ESS, R-hat and autocorrelation time it saw there.
     pub stop_check: Option<crate::sample::StopCheck>,
+}
+
+/// One column of the draws files.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DrawsColumn {
+    /// The CmdStan column name ([`crate::sample::cmdstan::cmdstan_column`]).
+    pub column: String,
+    /// The name in summary.csv and the study (a target path or a derived quantity).
+    pub name: String,
 }
 
 /// Start of the ensembles for `init = "fit"`: the Laplace approximation of the posterior at
@@ -761,6 +773,14 @@ pub fn run_sample(
         fit_time_s,
         min_ess_bulk_per_s: min_ess / wall,
         draws_files: files,
+        draws_columns: post
+            .names()
+            .all()
+            .map(|n| DrawsColumn {
+                column: crate::sample::cmdstan::cmdstan_column(n),
+                name: n.clone(),
+            })
+            .collect(),
         stop_check: report.stop_check.clone(),
     };
     beadfit_core::output::write_json_atomic(&dir.join("posterior.json"), &out)?;

@@ -9,20 +9,36 @@
 //! # chain_id = 0
 //! # seed = 42
 //! # ...  (rng, chains, walkers, dim, warmup, steps, thin, stored_steps, draws, moves, ...)
+//! # column material__ptfe__youngs_modulus = material.ptfe.youngs_modulus
+//! # ...
 //! # config = {"chains":4,...}
-//! lp__,accept_stat__,material.ptfe.youngs_modulus,...,restitution.pair_1,...
+//! lp__,accept_stat__,material__ptfe__youngs_modulus,...,restitution__pair_1,...
 //! -12.5,1,2.31e9,...
 //! ```
 //!
-//! One row per draw, **step-major then walker** (row `r` is stored step `r / walkers`, walker
-//! `r % walkers`); `accept_stat__` is 1 if the walker's proposal was accepted at that
-//! iteration, else 0. Values are written in the shortest form that reads back bit for bit
-//! (`nan`, `inf`, `-inf` as CmdStan writes them).
+//! *Column names* follow CmdStan's rules, so that every CmdStan reader (ArviZ's
+//! `from_cmdstan`, cmdstanpy, R's posterior) loads the files: a dot separates array indices
+//! there (`theta.1.2`), so beadfit's dotted names (`material.ptfe.youngs_modulus`) are
+//! written as scalar identifiers, the dots replaced by `__` and any character outside
+//! `[A-Za-z0-9_]` by `_` ([`cmdstan_column`]). A `# column IDENT = dotted.name` comment per
+//! column records the mapping, and [`read_cmdstan_csv`] maps the names back.
 //!
-//! While the run is going the file is `{prefix}_{chain}.csv.partial`; [`Storage::finalize`]
-//! renames it, so an interrupted run never leaves a file that looks complete. On resume the
-//! partial file's header is checked against the run and the file is truncated to the
-//! checkpointed number of rows, then appended to.
+//! *Row order*: one file per independent ensemble (R-hat is computed between ensembles;
+//! the walkers of one ensemble are not independent chains), and in the finished file the
+//! rows are **walker-major**: all stored steps of walker 0, then of walker 1, ... (row `r`
+//! is walker `r / stored_steps`, stored step `r % stored_steps`). A reader that takes a
+//! file for one Markov chain then computes autocorrelations along walkers, and its ESS
+//! approximates the ensemble ESS beadfit reports (interleaved walkers would look
+//! independent and inflate it many times). `accept_stat__` is 1 if the walker's proposal
+//! was accepted at that iteration, else 0. Values are written in the shortest form that
+//! reads back bit for bit (`nan`, `inf`, `-inf` as CmdStan writes them).
+//!
+//! While the run is going the file is `{prefix}_{chain}.csv.partial`, its rows appended
+//! step by step (step-major: stored step `r / walkers`, walker `r % walkers`);
+//! [`Storage::finalize`] reorders it walker-major into the finished file, so an
+//! interrupted run never leaves a file that looks complete. On resume the partial file's
+//! header is checked against the run and the file is truncated to the checkpointed number
+//! of rows, then appended to (a finished file is first reordered back into a partial one).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{BufRead, BufReader, BufWriter, Write};
@@ -45,6 +61,36 @@ pub fn format_value(v: f64) -> String {
     }
 }
 
+/// The CmdStan column name of a beadfit name: the dotted segments joined by `__`, any
+/// character outside `[A-Za-z0-9_]` replaced by `_` (CmdStan reads a dot as an array index).
+///
+/// ```
+/// use beadfit_infer::sample::cmdstan::cmdstan_column;
+/// assert_eq!(cmdstan_column("material.ptfe.youngs_modulus"), "material__ptfe__youngs_modulus");
+/// assert_eq!(cmdstan_column("predicted.arrival_time_s.3"), "predicted__arrival_time_s__3");
+/// assert_eq!(cmdstan_column("material.steel-304.density"), "material__steel_304__density");
+/// ```
+pub fn cmdstan_column(name: &str) -> String {
+    name.split('.')
+        .map(|seg| {
+            seg.chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '_' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect::<String>()
+        })
+        .collect::<Vec<_>>()
+        .join("__")
+}
+
+/// Row order of the finished file's rows.
+const ROW_ORDER_WALKER_MAJOR: &str = "row_order = walker-major: row r is walker r / stored_steps, \
+     stored step r % stored_steps (step-major while the file is .csv.partial)";
+
 struct ChainFile {
     writer: BufWriter<File>,
     rows: u64,
@@ -56,6 +102,7 @@ pub struct CmdStanCsv {
     prefix: String,
     model: String,
     names: ColumnNames,
+    columns: Vec<String>,
     walkers: usize,
     files: Vec<Option<ChainFile>>,
 }
@@ -94,11 +141,26 @@ impl CmdStanCsv {
         if model.contains(['\n', '\r']) {
             return Err(StorageError::InvalidColumnName { name: model });
         }
+        let columns: Vec<String> = names.all().map(|n| cmdstan_column(n)).collect();
+        let mut seen = std::collections::HashMap::new();
+        for (name, column) in names.all().zip(&columns) {
+            if column == "lp__" || column == "accept_stat__" {
+                return Err(StorageError::InvalidColumnName { name: name.clone() });
+            }
+            if let Some(other) = seen.insert(column.as_str(), name) {
+                return Err(StorageError::ColumnClash {
+                    first: other.clone(),
+                    second: name.clone(),
+                    column: column.clone(),
+                });
+            }
+        }
         Ok(Self {
             dir: dir.into(),
             prefix: prefix.into(),
             model,
             names,
+            columns,
             walkers: 0,
             files: Vec::new(),
         })
@@ -169,11 +231,7 @@ impl CmdStanCsv {
             }
         }
         line(format!("# moves = {}", moves.join(" + ")));
-        line(
-            "# row_order = step-major then walker: row r is stored step r / walkers, \
-             walker r % walkers"
-                .into(),
-        );
+        line(format!("# {ROW_ORDER_WALKER_MAJOR}"));
         line(
             "# accept_stat__ = 1 if the walker's proposal was accepted at that iteration, else 0"
                 .into(),
@@ -182,9 +240,12 @@ impl CmdStanCsv {
             "# values = parameters in user space (as the model maps them), then derived quantities"
                 .into(),
         );
+        for (name, column) in self.names.all().zip(&self.columns) {
+            line(format!("# column {column} = {name}"));
+        }
         line(format!("# config = {config_json}"));
         let mut cols = vec!["lp__".to_string(), "accept_stat__".to_string()];
-        cols.extend(self.names.all().cloned());
+        cols.extend(self.columns.iter().cloned());
         line(cols.join(","));
         h
     }
@@ -211,7 +272,8 @@ impl CmdStanCsv {
         if !path.exists() {
             let done = self.path(chain);
             if done.exists() {
-                fs::rename(&done, &path).map_err(io_err("renaming", &done))?;
+                reorder_rows(&done, &path, info.walkers, false)?;
+                fs::remove_file(&done).map_err(io_err("removing", &done))?;
             } else {
                 return Err(StorageError::MissingFile { chain, path });
             }
@@ -368,12 +430,62 @@ impl Storage for CmdStanCsv {
             if self.files[chain].take().is_some() {
                 let from = self.partial_path(chain);
                 let to = self.path(chain);
-                fs::rename(&from, &to).map_err(io_err("renaming", &from))?;
+                reorder_rows(&from, &to, self.walkers, true)?;
+                fs::remove_file(&from).map_err(io_err("removing", &from))?;
             }
         }
         self.files.clear();
         Ok(())
     }
+}
+
+/// Copies the CSV file `from` to `to` (through a temporary sibling and a rename, so `to`
+/// never exists half-written) with its draw rows reordered: step-major (stored step
+/// `r / walkers`, walker `r % walkers`) to walker-major when `to_walker_major`, and back
+/// otherwise. Comment lines and the column line are kept.
+fn reorder_rows(
+    from: &Path,
+    to: &Path,
+    walkers: usize,
+    to_walker_major: bool,
+) -> Result<(), StorageError> {
+    let text = fs::read_to_string(from).map_err(io_err("reading", from))?;
+    let mut lines = text.lines();
+    let mut out = String::with_capacity(text.len());
+    for line in lines.by_ref() {
+        out.push_str(line);
+        out.push('\n');
+        if !line.starts_with('#') {
+            break; // the column line
+        }
+    }
+    let rows: Vec<&str> = lines.collect();
+    if walkers == 0 || rows.len() % walkers != 0 {
+        return Err(read_error(
+            from,
+            format!("{} rows is not a multiple of {walkers} walkers", rows.len()),
+        ));
+    }
+    let steps = rows.len() / walkers;
+    for i in 0..rows.len() {
+        let r = if to_walker_major {
+            let (walker, step) = (i / steps, i % steps);
+            step * walkers + walker
+        } else {
+            let (step, walker) = (i / walkers, i % walkers);
+            walker * steps + step
+        };
+        out.push_str(rows[r]);
+        out.push('\n');
+    }
+    let tmp = to.with_extension("csv.reordering");
+    {
+        let mut f = File::create(&tmp).map_err(io_err("creating", &tmp))?;
+        f.write_all(out.as_bytes())
+            .map_err(io_err("writing", &tmp))?;
+        f.sync_data().map_err(io_err("syncing", &tmp))?;
+    }
+    fs::rename(&tmp, to).map_err(io_err("renaming", &tmp))
 }
 
 /// Draws read back from CmdStan-layout CSV files written by [`CmdStanCsv`].
@@ -399,6 +511,7 @@ fn read_error(path: &Path, message: impl Into<String>) -> StorageError {
 pub fn read_cmdstan_csv<P: AsRef<Path>>(paths: &[P]) -> Result<CmdStanRun, StorageError> {
     let mut names: Option<Vec<String>> = None;
     let mut walkers: Option<usize> = None;
+    let mut order: Option<bool> = None;
     let mut per_chain: Vec<(Vec<Vec<f64>>, Vec<String>)> = Vec::new();
     for p in paths {
         let path = p.as_ref();
@@ -416,6 +529,17 @@ pub fn read_cmdstan_csv<P: AsRef<Path>>(paths: &[P]) -> Result<CmdStanRun, Stora
         if *walkers.get_or_insert(w) != w {
             return Err(read_error(path, "walkers differ between files"));
         }
+        let walker_major = comments
+            .iter()
+            .any(|c| c.starts_with("row_order = walker-major"));
+        if *order.get_or_insert(walker_major) != walker_major {
+            return Err(read_error(path, "row orders differ between files"));
+        }
+        let dotted: std::collections::HashMap<&str, &str> = comments
+            .iter()
+            .filter_map(|c| c.strip_prefix("column "))
+            .filter_map(|c| c.split_once(" = "))
+            .collect();
         let mut reader = csv::ReaderBuilder::new()
             .comment(Some(b'#'))
             .from_reader(text.as_bytes());
@@ -423,7 +547,7 @@ pub fn read_cmdstan_csv<P: AsRef<Path>>(paths: &[P]) -> Result<CmdStanRun, Stora
             .headers()
             .map_err(|e| read_error(path, e.to_string()))?
             .iter()
-            .map(str::to_string)
+            .map(|c| dotted.get(c).copied().unwrap_or(c).to_string())
             .collect();
         if header.len() < 2 || header[0] != "lp__" || header[1] != "accept_stat__" {
             return Err(read_error(
@@ -471,12 +595,21 @@ pub fn read_cmdstan_csv<P: AsRef<Path>>(paths: &[P]) -> Result<CmdStanRun, Stora
         ));
     }
     let chains = per_chain.len();
+    // Row of walker k at stored step s: walker-major in finished files, step-major in files
+    // of earlier versions (their header says so).
+    let row = |k: usize, s: usize| {
+        if order == Some(true) {
+            k * steps + s
+        } else {
+            s * walkers + k
+        }
+    };
     let mut data = Vec::with_capacity((names.len() - 1) * chains * walkers * steps);
     for col in std::iter::once(0).chain(2..names.len()) {
         for (rows, _) in &per_chain {
             for k in 0..walkers {
                 for s in 0..steps {
-                    data.push(rows[s * walkers + k][col]);
+                    data.push(rows[row(k, s)][col]);
                 }
             }
         }
@@ -485,7 +618,7 @@ pub fn read_cmdstan_csv<P: AsRef<Path>>(paths: &[P]) -> Result<CmdStanRun, Stora
         .iter()
         .map(|(rows, _)| {
             (0..walkers)
-                .map(|k| (0..steps).map(|s| rows[s * walkers + k][1]).sum::<f64>() / steps as f64)
+                .map(|k| (0..steps).map(|s| rows[row(k, s)][1]).sum::<f64>() / steps as f64)
                 .collect()
         })
         .collect();

@@ -129,6 +129,16 @@ pub enum StorageError {
         /// The name.
         name: String,
     },
+    /// Two names map to the same CmdStan column name.
+    #[error("{first:?} and {second:?} would both be written as CmdStan column {column:?}")]
+    ColumnClash {
+        /// The first name.
+        first: String,
+        /// The second name.
+        second: String,
+        /// The column name they share.
+        column: String,
+    },
     /// A draw has another number of values than there are column names.
     #[error(
         "chain {chain}: a draw has {found} values (user values + blob), but {expected} \

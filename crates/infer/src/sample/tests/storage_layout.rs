@@ -91,11 +91,20 @@ fn cmdstan_csv_should_have_header_comments_columns_and_one_row_per_draw() {
         }
         assert!(comments.iter().any(|l| l.starts_with("# config = {")));
         let header = lines[comments.len()];
+        // CmdStan identifiers (a dot would be read as an array index), with the mapping
+        // back to the dotted names in the comments.
         assert_eq!(
             header,
-            "lp__,accept_stat__,material.ptfe.youngs_modulus,material.ptfe.tsuji_alpha,\
-             restitution.pair_1"
+            "lp__,accept_stat__,material__ptfe__youngs_modulus,material__ptfe__tsuji_alpha,\
+             restitution__pair_1"
         );
+        for expected in [
+            "# column material__ptfe__youngs_modulus = material.ptfe.youngs_modulus",
+            "# column material__ptfe__tsuji_alpha = material.ptfe.tsuji_alpha",
+            "# column restitution__pair_1 = restitution.pair_1",
+        ] {
+            assert!(comments.contains(&expected), "missing {expected:?}");
+        }
         let rows = &lines[comments.len() + 1..];
         assert_eq!(rows.len(), 5 * 6, "stored steps * walkers rows");
         for row in rows {
@@ -105,13 +114,17 @@ fn cmdstan_csv_should_have_header_comments_columns_and_one_row_per_draw() {
             let e: f64 = fields[2].parse().unwrap();
             assert!(e > 1e6 && e < 1e12, "user-space Young's modulus {e}");
         }
-        // Row order: step-major then walker, same values as the memory storage.
+        // Row order: walker-major (all 5 stored steps of walker 0, then walker 1, ...), same
+        // values as the memory storage.
         let mem = &storage.1;
         for (r, row) in rows.iter().enumerate() {
-            let (step, walker) = (r / 6, r % 6);
+            let (walker, step) = (r / 5, r % 5);
             let fields: Vec<f64> = row.split(',').map(|f| f.parse().unwrap()).collect();
             let trace = mem.trace(chain);
-            assert_eq!(fields[0].to_bits(), trace.log_density[r].to_bits());
+            assert_eq!(
+                fields[0].to_bits(),
+                trace.log_density[step * 6 + walker].to_bits()
+            );
             for col in 0..3 {
                 assert_eq!(
                     fields[2 + col].to_bits(),
