@@ -382,7 +382,7 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
         report.failed_evaluations,
         report.status
     );
-    if let Some(w) = report.goodness_of_fit_warning() {
+    for w in report.warnings() {
         eprintln!("warning: {w}");
     }
     Ok(())

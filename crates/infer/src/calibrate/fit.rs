@@ -130,6 +130,10 @@ pub struct FitReport {
     pub wall_time_s: f64,
     /// Effective fit settings.
     pub settings: FitSettings,
+    /// Joint mode: the objective (data plus prior chi-square) that the fit reached from
+    /// each start, in start order (start 0 is the study's start, the others its
+    /// `[fit] seed`'s prior draws); `null` where a start failed. Empty in sequential mode.
+    pub start_objectives: Vec<Option<f64>>,
 }
 
 /// Reduced chi-square above which [`FitReport::goodness_of_fit_warning`] warns: the
@@ -139,7 +143,36 @@ pub struct FitReport {
 /// chi-square 742; the global fits have 1 to 2.5.
 pub const SUSPICIOUS_REDUCED_CHI_SQUARE: f64 = 4.0;
 
+/// Two starts reached the same minimum when their objectives differ by less than this, or
+/// by less than [`SAME_MINIMUM_RELATIVE`] of the best (the objective's noise from the
+/// integrator's tolerance is far below either).
+pub const SAME_MINIMUM_ABSOLUTE: f64 = 0.1;
+/// See [`SAME_MINIMUM_ABSOLUTE`].
+pub const SAME_MINIMUM_RELATIVE: f64 = 1.0e-4;
+
 impl FitReport {
+    fn with_start_objectives(mut self, objectives: Vec<Option<f64>>) -> Self {
+        self.start_objectives = objectives;
+        self
+    }
+
+    /// Every warning about the fit: [`FitReport::goodness_of_fit_warning`] and
+    /// [`FitReport::multistart_warnings`].
+    pub fn warnings(&self) -> Vec<String> {
+        self.goodness_of_fit_warning()
+            .into_iter()
+            .chain(self.multistart_warnings())
+            .collect()
+    }
+
+    /// Warnings from the starts' objectives: the study's own start stopped in a local
+    /// minimum that another start beats (the reported fit is the best, but a single start
+    /// would have been wrong), or only one of three or more starts reached the reported
+    /// minimum (a lower one may exist).
+    pub fn multistart_warnings(&self) -> Vec<String> {
+        multistart_warnings(&self.start_objectives, self.settings.starts)
+    }
+
     /// A plain warning when the fit describes the data far worse than their sigmas
     /// allow (reduced chi-square above [`SUSPICIOUS_REDUCED_CHI_SQUARE`]), with what to
     /// do; `None` otherwise.
@@ -157,11 +190,45 @@ impl FitReport {
     }
 }
 
+/// The warnings of [`FitReport::multistart_warnings`] from the objectives reached from
+/// each start (start 0 the study's own) and the `[fit] starts` setting.
+pub fn multistart_warnings(start_objectives: &[Option<f64>], starts: usize) -> Vec<String> {
+    let reached: Vec<f64> = start_objectives.iter().flatten().copied().collect();
+    let Some(best) = reached.iter().copied().reduce(f64::min) else {
+        return Vec::new();
+    };
+    let tol = SAME_MINIMUM_ABSOLUTE.max(SAME_MINIMUM_RELATIVE * best);
+    let mut out = Vec::new();
+    if let Some(Some(first)) = start_objectives.first() {
+        if *first > best + tol {
+            out.push(format!(
+                "the fit from the study's start stopped in a local minimum (objective \
+                 {first:.1}); another of the {} starts reached {best:.1}, which is \
+                 reported. The objective has several minima here: keep [fit] starts \
+                 (now {}) at 8 or more",
+                start_objectives.len(),
+                starts
+            ));
+        }
+    }
+    let at_best = reached.iter().filter(|&&c| c <= best + tol).count();
+    if start_objectives.len() >= 3 && at_best == 1 {
+        out.push(format!(
+            "only 1 of {} starts reached the reported minimum (objective {best:.1}): a \
+             lower one may exist; raise [fit] starts",
+            start_objectives.len()
+        ));
+    }
+    out
+}
+
 /// Internal-space result of a fit.
 struct Solution {
     y: Vec<f64>,
     outcome: FitOutcome,
     iterations: u64,
+    /// Objective reached from each start (`None` where the start failed).
+    starts: Vec<Option<f64>>,
 }
 
 fn lm_with_fallback(
@@ -171,6 +238,7 @@ fn lm_with_fallback(
     fs: &FitSettings,
 ) -> Result<Solution, SolverError> {
     let mut iterations = 0;
+    let start_values: Vec<Option<f64>>;
     let mut outcome = if fs.starts > 1 {
         let mut starts = vec![y0.to_vec()];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(fs.seed);
@@ -191,10 +259,16 @@ fn lm_with_fallback(
             .filter_map(|o| o.as_ref().ok())
             .map(|o| o.iterations)
             .sum::<u64>();
+        start_values = ms
+            .outcomes
+            .iter()
+            .map(|o| o.as_ref().ok().map(|f| f.chi_square))
+            .collect();
         ms.best
     } else {
         let o = fit_bounded(obj, y0, bounds, &fs.solver)?;
         iterations += o.iterations;
+        start_values = vec![Some(o.chi_square)];
         o
     };
     if !outcome.status.is_converged() && fs.fallback {
@@ -212,6 +286,7 @@ fn lm_with_fallback(
         y: outcome.x.iter().copied().collect(),
         outcome,
         iterations,
+        starts: start_values,
     })
 }
 
@@ -248,12 +323,14 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
     let y_start = obj.internal(&study.starts());
     let mut iterations = 0;
     let mut sequential_sweeps: Option<Result<usize, usize>> = None;
+    let mut start_objectives: Vec<Option<f64>> = Vec::new();
 
     let (y_final, final_outcome) = match fs.mode {
         FitMode::Joint => {
             let bounds = obj.bounds()?;
             let sol = lm_with_fallback(&obj, &y_start, &bounds, &fs)?;
             iterations += sol.iterations;
+            start_objectives = sol.starts;
             (sol.y, Some(sol.outcome))
         }
         FitMode::Sequential => {
@@ -365,7 +442,8 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
         converged,
         iterations,
         t0,
-    ))
+    )
+    .with_start_objectives(start_objectives))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -508,6 +586,7 @@ fn report(
         iterations,
         wall_time_s: t0.elapsed().as_secs_f64(),
         settings: study.spec.fit.clone(),
+        start_objectives: Vec::new(),
     }
 }
 
@@ -536,4 +615,36 @@ pub fn write_fit_files(out: &AtomicDir, report: &FitReport) -> Result<(), FitErr
     }
     write_file_atomic(&out.path("fit.csv"), csv.as_bytes())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_study_start_beaten_by_another_start_is_flagged() {
+        // The nylon case: the study's start stops at 116.4, the truth's basin has 83.6.
+        let w = multistart_warnings(&[Some(116.4), Some(83.6), Some(83.62), None], 8);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].contains("local minimum (objective 116.4)"), "{}", w[0]);
+        assert!(w[0].contains("reached 83.6"), "{}", w[0]);
+    }
+
+    #[test]
+    fn a_minimum_reached_by_one_start_only_is_flagged() {
+        let w = multistart_warnings(&[Some(50.0), Some(10.0), Some(60.0)], 3);
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert!(w[1].contains("only 1 of 3 starts"), "{}", w[1]);
+    }
+
+    #[test]
+    fn starts_agreeing_within_the_tolerance_give_no_warning() {
+        // 0.05 apart at chi-square 30: the same minimum (tolerance 0.1).
+        assert!(multistart_warnings(&[Some(30.05), Some(30.0), Some(30.02)], 3).is_empty());
+        // 1e-4 relative at a large chi-square.
+        assert!(multistart_warnings(&[Some(5000.4), Some(5000.0), Some(5000.1)], 3).is_empty());
+        // One start, or none that succeeded: nothing to compare.
+        assert!(multistart_warnings(&[Some(7.0)], 1).is_empty());
+        assert!(multistart_warnings(&[None, None], 2).is_empty());
+    }
 }

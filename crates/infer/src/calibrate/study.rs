@@ -162,14 +162,23 @@ pub enum FitMode {
     Sequential,
 }
 
+/// Default number of fit starts. One start from the prior's centre stopped in a local
+/// minimum on 1 of 40 PTFE virtual experiments (reduced chi-square 742) and on nylon
+/// virtual experiments (chi-square 116 against 84 at the truth); 8 found the global one on
+/// all of them.
+pub const DEFAULT_STARTS: usize = 8;
+
 /// `[fit]` settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FitSettings {
     /// `"joint"` (default) or `"sequential"`.
     pub mode: FitMode,
-    /// Number of starts: 1 (default) fits from the given starts only; more adds starts
-    /// drawn from the priors (seeded by `seed`) and keeps the best fit.
+    /// Number of starts: the study's start (the parameters' `start`, else their prior
+    /// medians) plus `starts - 1` draws from the priors (seeded by `seed`), fitted in
+    /// parallel; the best fit is kept, and [`crate::calibrate::fit::FitReport`] warns when
+    /// the study's start stopped in a local minimum or only one start reached the best.
+    /// Default [`DEFAULT_STARTS`]; 1 fits from the study's start only.
     pub starts: usize,
     /// Seed of the start draws. Default 1.
     pub seed: u64,
@@ -206,7 +215,7 @@ impl Default for FitSettings {
     fn default() -> Self {
         FitSettings {
             mode: FitMode::Joint,
-            starts: 1,
+            starts: DEFAULT_STARTS,
             seed: 1,
             fallback: true,
             max_sweeps: 100,

@@ -341,7 +341,7 @@ impl StudyResults {
             summary,
             correlation: post.correlation.clone(),
             warnings: fit
-                .goodness_of_fit_warning()
+                .warnings()
                 .into_iter()
                 .chain(post.warnings.iter().cloned())
                 .collect(),
