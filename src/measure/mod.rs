@@ -28,8 +28,10 @@
 #![warn(missing_docs)]
 
 pub mod camera;
+pub mod cine;
 pub mod edge;
 pub mod frames;
+pub mod recording;
 
 pub use camera::{
     render_frame, render_sequence, Camera, CameraError, CameraSettings, InterfaceGeometry,

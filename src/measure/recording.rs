@@ -1,0 +1,670 @@
+//! A recording of one interface: its frames, each frame's time from the
+//! recording's own numbering, and the frames missing from it.
+//!
+//! Two sources (`beadfit measure PATH --interface N --out traces.csv`):
+//! - **A folder of frames** (PNG/TIFF, [`super::frames`]). The number in each file
+//!   name is the frame's index ([`frame_number`]): the last run of digits of the
+//!   file stem, negative when a `-` directly precedes it and that `-` starts the
+//!   stem or follows a character that is not a letter or digit (`frame_-0012.png`
+//!   is -12, `frame_00012.png` 12, `shot-3_0012.tif` 12). Frame `i` is at
+//!   `(i - trigger_frame) / frame_rate` seconds. The frame rate and trigger frame
+//!   come from the command line or from `recording.toml` beside the frames
+//!   ([`RecordingToml`]); a value given in both must agree. An index absent
+//!   between the first and the last is a *gap*: no sample there, later frames keep
+//!   their own times. Two files with one index, and a file name without a number,
+//!   are refused, naming the files.
+//! - **A Phantom `.cine` file** ([`super::cine`]): the file gives the times. With
+//!   per-frame stamps, each frame's position in the saved sequence is its stamp's
+//!   distance from the first stamp in saved periods (the median stamp interval),
+//!   rounded; a jump of more than one is a gap. The times written are the
+//!   least-squares line through the stamps against those positions (the stamps
+//!   jitter by a fraction of a microsecond, the camera's frame clock does not), so
+//!   the sampling is uniform apart from gaps. Without stamps, image number `i` is at
+//!   `i / FrameRate`. Times are seconds from the trigger either way.
+//!
+//! [`Measured::to_traces`] writes one row per frame index from the first to the
+//! last, gaps included as rows with empty cells (traces.csv's "not recorded");
+//! [`Measured::metadata`] names the gaps, the time origin and the source, for a
+//! side file beside the traces ([`metadata_path`]).
+
+use super::cine::{CineError, CineFile};
+use super::frames::{list_frame_files, read_frame, FrameIoError};
+use super::{extract_displacements, EdgeError, ExtractionSettings, Frame};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Name of the optional recording description beside a folder's frames.
+pub const RECORDING_TOML: &str = "recording.toml";
+
+/// `recording.toml`: how a folder of frames was recorded. Every key optional;
+/// unknown keys are refused.
+///
+/// ```toml
+/// frame_rate = 111111.0   # frames/s
+/// trigger_frame = 0       # index (in the file names) of the trigger frame
+/// ```
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingToml {
+    /// Frame rate, frames/s: positive and finite.
+    pub frame_rate: Option<f64>,
+    /// File-name index of the trigger frame (time 0).
+    pub trigger_frame: Option<i64>,
+}
+
+/// Timing given on the command line (`None`: from `recording.toml`, else the
+/// default: 111,111 frames/s (the paper's), trigger frame 0).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TimingOptions {
+    /// Frame rate, frames/s.
+    pub frame_rate: Option<f64>,
+    /// File-name index of the trigger frame.
+    pub trigger_frame: Option<i64>,
+}
+
+/// The frame rate used when neither the command line nor `recording.toml` gives
+/// one: the paper's 111,111 frames/s (the command line's earlier default).
+pub const DEFAULT_FRAME_RATE: f64 = 111_111.0;
+
+/// Why a recording could not be measured.
+#[derive(Debug, Error)]
+pub enum RecordingError {
+    /// The frame files could not be listed or read.
+    #[error(transparent)]
+    Frames(#[from] FrameIoError),
+    /// The cine file could not be read.
+    #[error(transparent)]
+    Cine(#[from] CineError),
+    /// A frame file's name holds no frame number.
+    #[error("{}: the file name holds no frame number (expected e.g. frame_00012.png or frame_-0012.png)", path.display())]
+    NoFrameNumber {
+        /// The file.
+        path: PathBuf,
+    },
+    /// Two frame files carry the same number.
+    #[error("{} and {} both carry frame number {index}", first.display(), second.display())]
+    DuplicateFrameNumber {
+        /// The frame number.
+        index: i64,
+        /// The first file.
+        first: PathBuf,
+        /// The second file.
+        second: PathBuf,
+    },
+    /// `recording.toml` could not be read or parsed.
+    #[error("{}: {message}", path.display())]
+    RecordingToml {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A timing value is invalid or contradicts another source.
+    #[error("{source_name}: {key} = {value}: {reason}")]
+    BadTiming {
+        /// Where the value came from (a file path or "the command line").
+        source_name: String,
+        /// The key.
+        key: &'static str,
+        /// The value.
+        value: String,
+        /// Why it is refused.
+        reason: String,
+    },
+    /// The cine file's stamps do not increase.
+    #[error("{}: time stamp of frame {frame} is not after the previous one", path.display())]
+    StampsNotIncreasing {
+        /// The file.
+        path: PathBuf,
+        /// The frame (0-based among the saved images).
+        frame: usize,
+    },
+    /// Edge extraction failed on a frame (`path` is the frame file or the cine file).
+    #[error("{}: {source}", path.display())]
+    Edge {
+        /// The frame file, or the recording.
+        path: PathBuf,
+        /// The extraction error.
+        #[source]
+        source: EdgeError,
+    },
+}
+
+/// The frame number in a frame file's name (see the module docs), `None` when
+/// its stem holds no digit.
+pub fn frame_number(path: &Path) -> Option<i64> {
+    let stem = path.file_stem()?.to_str()?;
+    let bytes = stem.as_bytes();
+    let end = bytes.iter().rposition(u8::is_ascii_digit)? + 1;
+    let start = bytes[..end]
+        .iter()
+        .rposition(|b| !b.is_ascii_digit())
+        .map_or(0, |p| p + 1);
+    let magnitude: i64 = stem[start..end].parse().ok()?;
+    let negative = start >= 1
+        && bytes[start - 1] == b'-'
+        && (start == 1 || !bytes[start - 2].is_ascii_alphanumeric());
+    Some(if negative { -magnitude } else { magnitude })
+}
+
+/// A frame missing from a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Gap {
+    /// Its frame index (file-name number, or the cine image number).
+    pub index: i64,
+    /// The time it would have had, seconds from the trigger.
+    pub time_s: f64,
+}
+
+/// What the recording says about its time base (written beside the traces).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordingMetadata {
+    /// The folder or cine file measured.
+    pub source: PathBuf,
+    /// `"frames"` (a folder) or `"cine"`.
+    pub kind: &'static str,
+    /// Frame rate of the samples written, frames/s (`1 / period`).
+    pub frame_rate_hz: f64,
+    /// Sample period, s.
+    pub frame_period_s: f64,
+    /// The frames' time origin: 0 s is the trigger (trigger frame of a folder,
+    /// trigger time of a cine file).
+    pub time_origin: &'static str,
+    /// Index of the first frame (file-name number, or cine image number).
+    pub first_index: i64,
+    /// Time of the first frame, s from the trigger.
+    pub first_frame_time_s: f64,
+    /// Trigger frame of a folder (its file-name index).
+    pub trigger_frame: Option<i64>,
+    /// Frames present.
+    pub frames: usize,
+    /// Frames missing between the first and the last.
+    pub gaps: Vec<Gap>,
+    /// Cine only: what the file's header says.
+    pub cine: Option<CineMetadata>,
+}
+
+/// The cine file's own time information.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CineMetadata {
+    /// `FrameRate` of the SETUP: the recording rate, frames/s.
+    pub header_frame_rate_hz: f64,
+    /// `FirstImageNo`: first saved image, from the trigger image 0.
+    pub first_image_no: i32,
+    /// `ImageCount`.
+    pub image_count: u32,
+    /// `TriggerTime` as Unix seconds (with its fraction).
+    pub trigger_time_unix_s: f64,
+    /// Whether per-frame stamps were used.
+    pub stamps: bool,
+    /// Recorded frames per saved frame (from the stamps; 1 = saved whole).
+    pub saved_every: Option<u32>,
+    /// `SETUP.Decimation` as written (not used: see the cine module docs).
+    pub setup_decimation: Option<u32>,
+    /// First stamp minus the trigger time, s.
+    pub first_stamp_minus_trigger_s: Option<f64>,
+    /// Largest distance of a stamp from the fitted line, s.
+    pub stamp_residual_max_s: Option<f64>,
+}
+
+/// A measured recording: the two beads' displacements at the frames present.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Measured {
+    /// Frame index of each frame present, increasing.
+    pub index: Vec<i64>,
+    /// Time of each frame present, s from the trigger.
+    pub time_s: Vec<f64>,
+    /// Displacement of bead n (left), m.
+    pub u_left: Vec<f64>,
+    /// Displacement of bead n+1 (right), m.
+    pub u_right: Vec<f64>,
+    /// Time of index `i` is `time_at_index.0 + time_at_index.1 * i`, s.
+    pub time_at_index: (f64, f64),
+    /// What the recording says about its time base.
+    pub metadata: RecordingMetadata,
+}
+
+impl Measured {
+    /// traces.csv content: `time_s,bead_n,bead_n+1`, one row per index from the
+    /// first to the last frame, empty cells at gaps.
+    pub fn to_traces(
+        &self,
+        interface: usize,
+        n_beads: usize,
+    ) -> Result<crate::dataset::Traces, crate::dataset::TracesError> {
+        let (first, last) = match (self.index.first(), self.index.last()) {
+            (Some(&a), Some(&b)) => (a, b),
+            _ => (0, -1),
+        };
+        let (a, b) = self.time_at_index;
+        let mut time = Vec::new();
+        let mut left = Vec::new();
+        let mut right = Vec::new();
+        let mut k = 0;
+        for i in first..=last {
+            if self.index.get(k) == Some(&i) {
+                time.push(self.time_s[k]);
+                left.push(Some(self.u_left[k]));
+                right.push(Some(self.u_right[k]));
+                k += 1;
+            } else {
+                time.push(a + b * i as f64);
+                left.push(None);
+                right.push(None);
+            }
+        }
+        crate::dataset::Traces::new(
+            time,
+            vec![(interface, left), (interface + 1, right)],
+            n_beads,
+        )
+    }
+}
+
+/// The side file of `traces`: `traces.csv` -> `traces.recording.json`.
+pub fn metadata_path(traces: &Path) -> PathBuf {
+    traces.with_extension("recording.json")
+}
+
+/// True when `path` names a `.cine` file (by extension, any case).
+pub fn is_cine(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("cine"))
+}
+
+/// Measures a folder of frames or a `.cine` file (see the module docs).
+/// `settings.frame_rate_hz` and `start_time_s` are not used: times come from the
+/// recording. For a cine file, `timing` must be empty.
+pub fn measure_recording(
+    path: &Path,
+    timing: TimingOptions,
+    settings: &ExtractionSettings,
+) -> Result<Measured, RecordingError> {
+    if is_cine(path) {
+        if timing.frame_rate.is_some() || timing.trigger_frame.is_some() {
+            return Err(RecordingError::BadTiming {
+                source_name: "the command line".into(),
+                key: if timing.frame_rate.is_some() {
+                    "frame_rate"
+                } else {
+                    "trigger_frame"
+                },
+                value: format!("{:?}", timing.frame_rate.map_or(0.0, |r| r)),
+                reason: format!(
+                    "{} gives its own frame rate, trigger and times",
+                    path.display()
+                ),
+            });
+        }
+        measure_cine(path, settings)
+    } else {
+        measure_folder(path, timing, settings)
+    }
+}
+
+/// The frame files of a folder sorted by their number, refusing names without a
+/// number and duplicate numbers.
+pub fn indexed_frame_files(dir: &Path) -> Result<Vec<(i64, PathBuf)>, RecordingError> {
+    let files = list_frame_files(dir)?;
+    let mut by_index: BTreeMap<i64, PathBuf> = BTreeMap::new();
+    for path in files {
+        let index = frame_number(&path)
+            .ok_or_else(|| RecordingError::NoFrameNumber { path: path.clone() })?;
+        if let Some(first) = by_index.get(&index) {
+            return Err(RecordingError::DuplicateFrameNumber {
+                index,
+                first: first.clone(),
+                second: path,
+            });
+        }
+        by_index.insert(index, path);
+    }
+    Ok(by_index.into_iter().collect())
+}
+
+/// Frame rate and trigger frame of a folder: the command line, `recording.toml`
+/// (which must agree where both give a value), else the defaults.
+pub fn folder_timing(dir: &Path, cli: TimingOptions) -> Result<(f64, i64), RecordingError> {
+    let toml_path = dir.join(RECORDING_TOML);
+    let file = if toml_path.is_file() {
+        let text =
+            std::fs::read_to_string(&toml_path).map_err(|e| RecordingError::RecordingToml {
+                path: toml_path.clone(),
+                message: e.to_string(),
+            })?;
+        toml::from_str::<RecordingToml>(&text).map_err(|e| RecordingError::RecordingToml {
+            path: toml_path.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?
+    } else {
+        RecordingToml::default()
+    };
+    let file_name = toml_path.display().to_string();
+    let check_rate = |source_name: &str, r: f64| {
+        if r.is_finite() && r > 0.0 {
+            Ok(r)
+        } else {
+            Err(RecordingError::BadTiming {
+                source_name: source_name.to_string(),
+                key: "frame_rate",
+                value: r.to_string(),
+                reason: "must be positive and finite (frames/s)".into(),
+            })
+        }
+    };
+    if let Some(r) = file.frame_rate {
+        check_rate(&file_name, r)?;
+    }
+    if let Some(r) = cli.frame_rate {
+        check_rate("the command line", r)?;
+    }
+    let disagree = |key: &'static str, cli: String, file: String| RecordingError::BadTiming {
+        source_name: file_name.clone(),
+        key,
+        value: file,
+        reason: format!("the command line says {cli}"),
+    };
+    if let (Some(c), Some(f)) = (cli.frame_rate, file.frame_rate) {
+        if c != f {
+            return Err(disagree("frame_rate", c.to_string(), f.to_string()));
+        }
+    }
+    if let (Some(c), Some(f)) = (cli.trigger_frame, file.trigger_frame) {
+        if c != f {
+            return Err(disagree("trigger_frame", c.to_string(), f.to_string()));
+        }
+    }
+    Ok((
+        cli.frame_rate
+            .or(file.frame_rate)
+            .unwrap_or(DEFAULT_FRAME_RATE),
+        cli.trigger_frame.or(file.trigger_frame).unwrap_or(0),
+    ))
+}
+
+/// Frames with their index and file, sorted by index.
+pub type IndexedFrames = Vec<(i64, PathBuf, Frame)>;
+
+/// Reads a folder's frames with their indices and times (see the module docs):
+/// `(index, path, frame)` sorted by index, the frame rate and the trigger frame.
+pub fn read_indexed_frames(
+    dir: &Path,
+    timing: TimingOptions,
+) -> Result<(IndexedFrames, f64, i64), RecordingError> {
+    let (rate, trigger) = folder_timing(dir, timing)?;
+    let files = indexed_frame_files(dir)?;
+    let mut out: Vec<(i64, PathBuf, Frame)> = Vec::with_capacity(files.len());
+    for (index, path) in files {
+        let frame = read_frame(&path)?;
+        if let Some((_, _, first)) = out.first() {
+            let expected = (first.width(), first.height());
+            let found = (frame.width(), frame.height());
+            if found != expected {
+                return Err(FrameIoError::MixedSizes {
+                    path,
+                    expected,
+                    found,
+                }
+                .into());
+            }
+            if frame.bit_depth() != first.bit_depth() {
+                return Err(FrameIoError::MixedBitDepths {
+                    path,
+                    expected: first.bit_depth().bits(),
+                    found: frame.bit_depth().bits(),
+                }
+                .into());
+            }
+        }
+        out.push((index, path, frame));
+    }
+    Ok((out, rate, trigger))
+}
+
+fn gaps_of(index: &[i64], time_at: (f64, f64)) -> Vec<Gap> {
+    index
+        .windows(2)
+        .flat_map(|w| (w[0] + 1)..w[1])
+        .map(|i| Gap {
+            index: i,
+            time_s: time_at.0 + time_at.1 * i as f64,
+        })
+        .collect()
+}
+
+fn measure_folder(
+    dir: &Path,
+    timing: TimingOptions,
+    settings: &ExtractionSettings,
+) -> Result<Measured, RecordingError> {
+    let (frames, rate, trigger) = read_indexed_frames(dir, timing)?;
+    let paths: Vec<PathBuf> = frames.iter().map(|(_, p, _)| p.clone()).collect();
+    let index: Vec<i64> = frames.iter().map(|(i, _, _)| *i).collect();
+    let frames: Vec<Frame> = frames.into_iter().map(|(_, _, f)| f).collect();
+    let t = extract_displacements(&frames, settings).map_err(|source| {
+        let path = source
+            .frame()
+            .and_then(|k| paths.get(k))
+            .cloned()
+            .unwrap_or_else(|| dir.to_path_buf());
+        RecordingError::Edge { path, source }
+    })?;
+    let time_at = (-(trigger as f64) / rate, 1.0 / rate);
+    let time_s: Vec<f64> = index.iter().map(|&i| (i - trigger) as f64 / rate).collect();
+    let gaps = gaps_of(&index, time_at);
+    let metadata = RecordingMetadata {
+        source: dir.to_path_buf(),
+        kind: "frames",
+        frame_rate_hz: rate,
+        frame_period_s: 1.0 / rate,
+        time_origin: "trigger frame",
+        first_index: index[0],
+        first_frame_time_s: time_s[0],
+        trigger_frame: Some(trigger),
+        frames: index.len(),
+        gaps,
+        cine: None,
+    };
+    Ok(Measured {
+        index,
+        time_s,
+        u_left: t.u_left,
+        u_right: t.u_right,
+        time_at_index: time_at,
+        metadata,
+    })
+}
+
+/// Frame indices and times of a cine file's frames ([`cine_frame_times`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameTimes {
+    /// Image number of each frame (from the trigger image 0; gaps skipped).
+    pub index: Vec<i64>,
+    /// Time of each frame, s from the trigger.
+    pub time_s: Vec<f64>,
+    /// `(a, b)`: image number `i` is at `a + b i` seconds.
+    pub line: (f64, f64),
+    /// Largest distance of a stamp from that line, s (`None` without stamps).
+    pub stamp_residual_max_s: Option<f64>,
+}
+
+/// Frame indices (image numbers) and times of a cine file's frames (module docs).
+pub fn cine_frame_times(cine: &CineFile) -> Result<FrameTimes, RecordingError> {
+    let n = cine.len();
+    let first = cine.image_number(0);
+    let Some(stamps) = cine.stamp_times_s() else {
+        let rate = cine.header().frame_rate_hz;
+        let index: Vec<i64> = (0..n).map(|k| cine.image_number(k)).collect();
+        let times = index.iter().map(|&i| i as f64 / rate).collect();
+        return Ok(FrameTimes {
+            index,
+            time_s: times,
+            line: (0.0, 1.0 / rate),
+            stamp_residual_max_s: None,
+        });
+    };
+    for k in 1..n {
+        if stamps[k] <= stamps[k - 1] {
+            return Err(RecordingError::StampsNotIncreasing {
+                path: cine.path().to_path_buf(),
+                frame: k,
+            });
+        }
+    }
+    let period = cine.saved_period_s();
+    let position: Vec<i64> = stamps
+        .iter()
+        .map(|&t| ((t - stamps[0]) / period).round() as i64)
+        .collect();
+    for k in 1..n {
+        if position[k] <= position[k - 1] {
+            return Err(RecordingError::StampsNotIncreasing {
+                path: cine.path().to_path_buf(),
+                frame: k,
+            });
+        }
+    }
+    let index: Vec<i64> = position.iter().map(|&p| first + p).collect();
+    // Least-squares line t = a + b i through the stamps.
+    let (a, b) = if n >= 2 {
+        let m = n as f64;
+        let mi = index.iter().map(|&i| (i - first) as f64).sum::<f64>() / m;
+        let mt = stamps.iter().sum::<f64>() / m;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for (&i, &t) in index.iter().zip(&stamps) {
+            let x = (i - first) as f64 - mi;
+            sxy += x * (t - mt);
+            sxx += x * x;
+        }
+        let b = sxy / sxx;
+        (mt - b * mi - b * first as f64, b)
+    } else {
+        (stamps[0] - period * first as f64, period)
+    };
+    let times: Vec<f64> = index.iter().map(|&i| a + b * i as f64).collect();
+    let resid = times
+        .iter()
+        .zip(&stamps)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    Ok(FrameTimes {
+        index,
+        time_s: times,
+        line: (a, b),
+        stamp_residual_max_s: Some(resid),
+    })
+}
+
+fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, RecordingError> {
+    let mut cine = CineFile::open(path)?;
+    let frames = cine.read_frames()?;
+    let FrameTimes {
+        index,
+        time_s,
+        line: time_at,
+        stamp_residual_max_s: resid,
+    } = cine_frame_times(&cine)?;
+    let t = extract_displacements(&frames, settings).map_err(|source| RecordingError::Edge {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let h = cine.header().clone();
+    let (ts, tf) = h.trigger_time;
+    let metadata = RecordingMetadata {
+        source: path.to_path_buf(),
+        kind: "cine",
+        frame_rate_hz: 1.0 / time_at.1,
+        frame_period_s: time_at.1,
+        time_origin: "cine TriggerTime",
+        first_index: index[0],
+        first_frame_time_s: time_s[0],
+        trigger_frame: None,
+        frames: index.len(),
+        gaps: gaps_of(&index, time_at),
+        cine: Some(CineMetadata {
+            header_frame_rate_hz: h.frame_rate_hz,
+            first_image_no: h.first_image_no,
+            image_count: h.image_count,
+            trigger_time_unix_s: f64::from(ts) + f64::from(tf) / 4_294_967_296.0,
+            stamps: cine.has_stamps(),
+            saved_every: cine.saved_every(),
+            setup_decimation: h.decimation,
+            first_stamp_minus_trigger_s: cine.stamp_times_s().and_then(|s| s.first().copied()),
+            stamp_residual_max_s: resid,
+        }),
+    };
+    Ok(Measured {
+        index,
+        time_s,
+        u_left: t.u_left,
+        u_right: t.u_right,
+        time_at_index: time_at,
+        metadata,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_numbers_should_be_read_from_the_last_digits_with_an_optional_sign() {
+        let n = |s: &str| frame_number(Path::new(s));
+        assert_eq!(n("frame_00012.png"), Some(12));
+        assert_eq!(n("frame_-0012.png"), Some(-12));
+        assert_eq!(n("-0012.tif"), Some(-12));
+        assert_eq!(n("shot-3_0012.tif"), Some(12));
+        assert_eq!(n("frame-0012.png"), Some(12));
+        assert_eq!(n("cam2 -7.png"), Some(-7));
+        assert_eq!(n("frame.png"), None);
+        assert_eq!(n("99999999999999999999999.png"), None);
+    }
+
+    #[test]
+    fn recording_toml_should_refuse_unknown_keys_bad_values_and_contradictions() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        let write = |text: &str| std::fs::write(dir.join(RECORDING_TOML), text).expect("write");
+        assert_eq!(
+            folder_timing(dir, TimingOptions::default()).expect("defaults"),
+            (DEFAULT_FRAME_RATE, 0)
+        );
+        write("frame_rate = 50000.0\ntrigger_frame = -20\n");
+        assert_eq!(
+            folder_timing(dir, TimingOptions::default()).expect("file"),
+            (50_000.0, -20)
+        );
+        let err = folder_timing(
+            dir,
+            TimingOptions {
+                frame_rate: Some(40_000.0),
+                trigger_frame: None,
+            },
+        )
+        .expect_err("contradiction");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("recording.toml") && msg.contains("frame_rate") && msg.contains("50000"),
+            "{msg}"
+        );
+        write("frame_rate = -3.0\n");
+        let msg = folder_timing(dir, TimingOptions::default())
+            .expect_err("negative")
+            .to_string();
+        assert!(
+            msg.contains("recording.toml") && msg.contains("frame_rate = -3"),
+            "{msg}"
+        );
+        write("fps = 3.0\n");
+        let msg = folder_timing(dir, TimingOptions::default())
+            .expect_err("unknown key")
+            .to_string();
+        assert!(
+            msg.contains("recording.toml") && msg.contains("fps"),
+            "{msg}"
+        );
+    }
+}
