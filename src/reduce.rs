@@ -133,6 +133,9 @@ pub struct Reduced {
     pub noise: Vec<(usize, f64)>,
     /// Contacts left out because their pulse merged with the next.
     pub merged: Vec<usize>,
+    /// Rows of the traces used (the longest run where every measured bead has a
+    /// sample); the whole record unless samples are missing.
+    pub rows: std::ops::Range<usize>,
 }
 
 /// Merges several traces files into one: the union of their beads, each bead from the
@@ -255,29 +258,33 @@ pub fn reduce(
     settings: &ReduceSettings,
 ) -> Result<Reduced, ReduceError> {
     let dt = traces.sample_interval(crate::dataset::DEFAULT_SAMPLING_REL_TOL)?;
-    let t0 = traces.time_s()[0];
     let chain = setup.build_chain()?;
     let n = chain.len();
-    let len = traces.len();
-    // Series per bead; a bead with missing samples keeps its longest leading run only
-    // (observables need a contiguous record from the start).
-    let mut u: Vec<Option<Vec<f64>>> = vec![None; n];
-    for (bead, cells) in traces.beads() {
-        if *bead == 0 || *bead > n {
-            continue;
-        }
-        let run: Vec<f64> = cells.iter().map_while(|c| *c).collect();
-        if run.len() >= 3 {
-            u[bead - 1] = Some(run);
-        }
-    }
-    // Equal lengths per contact: truncate every series to the shortest present.
-    let shortest = u.iter().flatten().map(Vec::len).min().unwrap_or(0).min(len);
-    if shortest < 3 {
+    // Observables need a contiguous, uniformly sampled record: the rows used are the
+    // longest run (the first of equal ones) in which every bead with at least 3
+    // samples has one. A dropped frame (a row of empty cells) thus splits the record
+    // and nothing is interpolated across it; the rows left out are reported.
+    let used: Vec<(usize, &Vec<Option<f64>>)> = traces
+        .beads()
+        .iter()
+        .filter(|(bead, cells)| {
+            (1..=n).contains(bead) && cells.iter().filter(|c| c.is_some()).count() >= 3
+        })
+        .map(|(bead, cells)| (*bead, cells))
+        .collect();
+    let rows = complete_run(traces.len(), &used);
+    if rows.len() < 3 {
         return Err(ReduceError::Empty("fewer than 3 contiguous samples".into()));
     }
-    for s in u.iter_mut().flatten() {
-        s.truncate(shortest);
+    let t0 = traces.time_s()[rows.start];
+    let mut u: Vec<Option<Vec<f64>>> = vec![None; n];
+    for (bead, cells) in &used {
+        u[bead - 1] = Some(
+            cells[rows.clone()]
+                .iter()
+                .map(|c| c.unwrap_or(0.0))
+                .collect(),
+        );
     }
     let noise: Vec<(usize, f64)> = u
         .iter()
@@ -419,7 +426,29 @@ pub fn reduce(
         observations: Observations::new(observations, n)?,
         noise,
         merged,
+        rows,
     })
+}
+
+/// The longest run of rows `0..len` in which every series has a sample (the first
+/// of equal ones).
+fn complete_run(len: usize, series: &[(usize, &Vec<Option<f64>>)]) -> std::ops::Range<usize> {
+    let complete = |i: usize| {
+        series
+            .iter()
+            .all(|(_, c)| c.get(i).is_some_and(Option::is_some))
+    };
+    let mut best = 0..0;
+    let mut start = 0;
+    for i in 0..=len {
+        if i == len || !complete(i) {
+            if i - start > best.len() {
+                best = start..i;
+            }
+            start = i + 1;
+        }
+    }
+    best
 }
 
 /// Sample standard deviation (0 with fewer than two values).
