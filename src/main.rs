@@ -52,7 +52,8 @@ enum Command {
     },
     /// Extract the two beads' displacement traces from one interface's frames.
     Measure {
-        /// Folder of frames (PNG or TIFF, 8/16-bit grayscale, sorted by name).
+        /// Folder of frames (PNG or TIFF, 8/16-bit grayscale; the number in each
+        /// file name is the frame index), or a Phantom .cine file.
         frames: PathBuf,
         /// Interface number n: the frames show beads n and n+1.
         #[arg(long)]
@@ -63,9 +64,14 @@ enum Command {
         /// Edge method: `half-intensity` (paper) or `edge-fit`.
         #[arg(long, default_value = "half-intensity")]
         method: String,
-        /// Frame rate, frames/s.
-        #[arg(long, default_value_t = 111_111.0)]
-        frame_rate: f64,
+        /// Frame rate of a folder's frames, frames/s (default: recording.toml beside
+        /// the frames, else 111,111). A .cine file gives its own.
+        #[arg(long, alias = "fps")]
+        frame_rate: Option<f64>,
+        /// File-name index of the trigger frame (time 0) of a folder's frames
+        /// (default: recording.toml, else 0).
+        #[arg(long, allow_negative_numbers = true)]
+        trigger_frame: Option<i64>,
         /// Pixel size, m.
         #[arg(long, default_value_t = 47.15e-6)]
         pixel_size: f64,
@@ -279,7 +285,7 @@ fn measure(
     interface: usize,
     out: PathBuf,
     method: String,
-    frame_rate: f64,
+    timing: beadfit::measure::recording::TimingOptions,
     pixel_size: f64,
 ) -> Result<()> {
     let method = match method.as_str() {
@@ -293,24 +299,35 @@ fn measure(
     );
     let settings = beadfit::measure::ExtractionSettings {
         method,
-        frame_rate_hz: frame_rate,
         pixel_size_m: pixel_size,
         ..Default::default()
     };
-    let t = beadfit::measure::extract_displacements_from_folder(&frames, &settings)?;
-    let traces = beadfit::dataset::Traces::new(
-        t.time_s.clone(),
-        vec![
-            (interface, t.u_left.iter().map(|x| Some(*x)).collect()),
-            (interface + 1, t.u_right.iter().map(|x| Some(*x)).collect()),
-        ],
-        usize::MAX,
-    )?;
+    let m = beadfit::measure::recording::measure_recording(&frames, timing, &settings)?;
+    let traces = m.to_traces(interface, usize::MAX)?;
+    let side = beadfit::measure::recording::metadata_path(&out);
+    beadfit::output::write_json_atomic(&side, &m.metadata)?;
     beadfit::dataset::write_traces(&out, &traces)?;
+    if !m.metadata.gaps.is_empty() {
+        let list: Vec<String> = m
+            .metadata
+            .gaps
+            .iter()
+            .map(|g| format!("{} (t = {:e} s)", g.index, g.time_s))
+            .collect();
+        eprintln!(
+            "warning: {} frame(s) missing from {}: {}; traces.csv has empty cells there",
+            list.len(),
+            frames.display(),
+            list.join(", ")
+        );
+    }
     println!(
-        "wrote {} ({} frames, beads {} and {})",
+        "wrote {} and {} ({} frames, {:.6} frames/s, first frame at {:e} s from the trigger, beads {} and {})",
         out.display(),
-        t.len(),
+        side.display(),
+        m.index.len(),
+        m.metadata.frame_rate_hz,
+        m.metadata.first_frame_time_s,
         interface,
         interface + 1
     );
@@ -332,6 +349,18 @@ fn observe(
     let merged = beadfit::reduce::merge_traces(&all, n)?;
     let s = read_settings(&settings)?.reduce;
     let reduced = beadfit::reduce::reduce(&merged, &setup, &s)?;
+    if reduced.rows != (0..merged.len()) {
+        let t = merged.time_s();
+        eprintln!(
+            "warning: samples are missing (dropped frames or beads recorded for part of the \
+             time); observables use rows {}..{} only (t = {:e} .. {:e} s) of {}",
+            reduced.rows.start,
+            reduced.rows.end,
+            t[reduced.rows.start],
+            t[reduced.rows.end - 1],
+            merged.len()
+        );
+    }
     beadfit::dataset::write_observations(&out, &reduced.observations)?;
     println!(
         "wrote {}: {} observations{}",
@@ -737,8 +766,15 @@ fn main() -> ExitCode {
             out,
             method,
             frame_rate,
+            trigger_frame,
             pixel_size,
-        } => measure(frames, interface, out, method, frame_rate, pixel_size),
+        } => {
+            let timing = beadfit::measure::recording::TimingOptions {
+                frame_rate,
+                trigger_frame,
+            };
+            measure(frames, interface, out, method, timing, pixel_size)
+        }
         Command::Observe {
             traces,
             setup,

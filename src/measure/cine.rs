@@ -729,6 +729,14 @@ pub fn time64(seconds: f64) -> u64 {
     ((s as u64) << 32) | f as u64
 }
 
+/// The TIME64 `seconds` after (before, when negative) the TIME64 `base`, computed
+/// in 2^-32 s units so that no precision is lost to the epoch offset (a double holds
+/// a 2020 Unix time only to 2^-22 s).
+pub fn time64_offset(base: u64, seconds: f64) -> u64 {
+    let ticks = (seconds * 4_294_967_296.0).round() as i64;
+    base.wrapping_add_signed(ticks)
+}
+
 /// Writes `frames` (all of one size and bit depth) as a minimal version-1 grey
 /// `.cine` file of the layout [`CineFile::open`] reads (the full SETUP size of
 /// PIMS's field list, zero where not set), atomically. For tests and for exporting
