@@ -486,4 +486,22 @@ mod tests {
         let s = noise_sd(&u);
         assert!((s / 1e-6 - 1.0).abs() < 0.05, "estimated {s:e}");
     }
+
+    #[test]
+    fn the_rows_used_should_be_the_longest_run_with_every_bead_present() {
+        let a: Vec<Option<f64>> = vec![Some(0.0); 10];
+        let mut b = a.clone();
+        b[3] = None; // a dropped frame
+        assert_eq!(complete_run(10, &[(1, &a), (2, &b)]), 4..10);
+        b[8] = None;
+        assert_eq!(complete_run(10, &[(1, &a), (2, &b)]), 4..8);
+        b[8] = Some(0.0);
+        b[7] = None;
+        assert_eq!(
+            complete_run(10, &[(1, &a), (2, &b)]),
+            0..3,
+            "first of the longest"
+        );
+        assert_eq!(complete_run(10, &[(1, &a)]), 0..10);
+    }
 }

@@ -860,3 +860,74 @@ pub fn cine_bytes(frames: &[Frame], spec: &CineWriteSpec) -> Vec<u8> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(w: usize, h: usize, depth: BitDepth, max: u16) -> Frame {
+        let data = (0..w * h)
+            .map(|i| ((i as u32 * 7919 + 13) % (u32::from(max) + 1)) as u16)
+            .collect();
+        Frame::new(w, h, depth, data).expect("frame")
+    }
+
+    fn spec(packed_bits: Option<u8>) -> CineWriteSpec {
+        CineWriteSpec {
+            frame_rate_hz: 1000,
+            first_image_no: -3,
+            trigger_time: time64(1_500_000_000.5),
+            stamps: None,
+            packed_bits,
+        }
+    }
+
+    #[test]
+    fn written_files_should_read_back_exactly_8_16_and_packed_10_12_bit() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        for (depth, max, packed) in [
+            (BitDepth::Eight, 255, None),
+            (BitDepth::Sixteen, 65535, None),
+            (BitDepth::Sixteen, 1023, Some(10)),
+            (BitDepth::Sixteen, 4095, Some(12)),
+        ] {
+            let frames = vec![frame(8, 5, depth, max), frame(8, 5, depth, max / 3)];
+            let path = tmp.path().join(format!("{}-{packed:?}.cine", depth.bits()));
+            write_cine(&path, &frames, &spec(packed)).expect("write");
+            let mut c = CineFile::open(&path).expect("open");
+            assert_eq!(c.read_frames().expect("frames"), frames, "{packed:?}");
+            assert!(!c.has_stamps());
+            assert_eq!(c.image_number(1), -2);
+            assert_eq!(c.saved_period_s(), 1e-3);
+        }
+    }
+
+    #[test]
+    fn rows_should_be_stored_bottom_up_for_8_and_16_bit_images() {
+        let f = frame(3, 2, BitDepth::Eight, 255);
+        let bytes = cine_bytes(std::slice::from_ref(&f), &spec(None));
+        // One image of 6 bytes at the end; its first stored row is the frame's last.
+        let stored = &bytes[bytes.len() - 6..];
+        let top: Vec<u8> = f.row(0).expect("row").iter().map(|&v| v as u8).collect();
+        let bottom: Vec<u8> = f.row(1).expect("row").iter().map(|&v| v as u8).collect();
+        assert_eq!(&stored[..3], bottom.as_slice());
+        assert_eq!(&stored[3..], top.as_slice());
+    }
+
+    #[test]
+    fn ten_and_twelve_bit_unpacking_should_follow_pims_bit_order() {
+        // PIMS _ten2sixteen: b0 = (a0 << 2) | (a1 >> 6), ...
+        assert_eq!(
+            unpack_10(&[0xff, 0xc0, 0x00, 0x00, 0x01]),
+            vec![1023, 0, 0, 1]
+        );
+        assert_eq!(unpack_12(&[0xab, 0xcd, 0xef]), vec![0xabc, 0xdef]);
+    }
+
+    #[test]
+    fn a_missing_file_should_be_named() {
+        let err = CineFile::open(Path::new("/nonexistent/x.cine")).expect_err("missing");
+        assert!(matches!(err, CineError::Io { .. }));
+        assert!(err.to_string().contains("/nonexistent/x.cine"));
+    }
+}

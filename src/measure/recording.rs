@@ -667,4 +667,75 @@ mod tests {
             "{msg}"
         );
     }
+
+    fn frame(v: u16) -> Frame {
+        Frame::new(4, 4, super::super::BitDepth::Eight, vec![v; 16]).expect("frame")
+    }
+
+    fn save(dir: &Path, name: &str, v: u16) {
+        let tmp = dir.join(format!(".tmp-{name}"));
+        super::super::write_frames(&tmp, &[frame(v)], super::super::FrameFileFormat::Png)
+            .expect("write");
+        std::fs::rename(tmp.join("frame_00000.png"), dir.join(name)).expect("rename");
+        std::fs::remove_dir(&tmp).expect("rmdir");
+    }
+
+    #[test]
+    fn frames_should_be_ordered_by_number_and_duplicates_or_unnumbered_names_refused() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path().join("a");
+        std::fs::create_dir(&dir).expect("mkdir");
+        save(&dir, "frame_-0002.png", 1);
+        save(&dir, "frame_0010.png", 3);
+        save(&dir, "frame_-0001.png", 2);
+        let files = indexed_frame_files(&dir).expect("indexed");
+        let idx: Vec<i64> = files.iter().map(|(i, _)| *i).collect();
+        assert_eq!(idx, vec![-2, -1, 10], "by number, not by name");
+        let (frames, rate, trigger) = read_indexed_frames(
+            &dir,
+            TimingOptions {
+                frame_rate: Some(1000.0),
+                trigger_frame: Some(-1),
+            },
+        )
+        .expect("read");
+        assert_eq!((rate, trigger), (1000.0, -1));
+        assert_eq!(frames[0].2, frame(1));
+        assert_eq!(gaps_of(&idx, (0.0, 1e-3)).len(), 10);
+        assert_eq!(gaps_of(&idx, (0.0, 1e-3))[0].index, 0);
+
+        save(&dir, "img_10.png", 4);
+        let err = indexed_frame_files(&dir).expect_err("duplicate");
+        let msg = err.to_string();
+        assert!(matches!(
+            err,
+            RecordingError::DuplicateFrameNumber { index: 10, .. }
+        ));
+        assert!(
+            msg.contains("frame_0010.png") && msg.contains("img_10.png"),
+            "{msg}"
+        );
+        std::fs::remove_file(dir.join("img_10.png")).expect("rm");
+
+        save(&dir, "last.png", 5);
+        let err = indexed_frame_files(&dir).expect_err("no number");
+        assert!(matches!(err, RecordingError::NoFrameNumber { .. }));
+        assert!(err.to_string().contains("last.png"), "{err}");
+    }
+
+    #[test]
+    fn a_cine_file_should_refuse_timing_from_the_command_line() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let path = tmp.path().join("x.cine");
+        let err = measure_recording(
+            &path,
+            TimingOptions {
+                frame_rate: Some(5.0),
+                trigger_frame: None,
+            },
+            &ExtractionSettings::default(),
+        )
+        .expect_err("refused");
+        assert!(err.to_string().contains("its own frame rate"), "{err}");
+    }
 }
