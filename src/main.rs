@@ -334,6 +334,36 @@ fn measure(
     Ok(())
 }
 
+/// Traces are merged row by row: refuses files whose first samples are not at the same
+/// time (within 1 % of a period) or whose sample intervals differ by more than 0.1 %,
+/// e.g. recordings with different time origins from their triggers.
+fn check_same_time_grid(paths: &[PathBuf], all: &[beadfit::dataset::Traces]) -> Result<()> {
+    let grid = |t: &beadfit::dataset::Traces| {
+        let ts = t.time_s();
+        let dt = (ts.len() >= 2).then(|| (ts[ts.len() - 1] - ts[0]) / (ts.len() - 1) as f64);
+        (ts.first().copied().unwrap_or(0.0), dt)
+    };
+    let (Some(first), Some(p0)) = (all.first(), paths.first()) else {
+        return Ok(());
+    };
+    let (t0, dt0) = grid(first);
+    for (t, p) in all.iter().zip(paths).skip(1) {
+        let (t1, dt1) = grid(t);
+        let (Some(a), Some(b)) = (dt0, dt1) else {
+            continue;
+        };
+        anyhow::ensure!(
+            (a - b).abs() <= 1e-3 * a && (t1 - t0).abs() <= 0.01 * a,
+            "{} starts at {t1:e} s with interval {b:e} s, {} at {t0:e} s with {a:e} s: \
+             traces are merged row by row and must share one time grid; reduce such \
+             recordings one by one and concatenate their observations",
+            p.display(),
+            p0.display()
+        );
+    }
+    Ok(())
+}
+
 fn observe(
     traces: Vec<PathBuf>,
     setup: PathBuf,
@@ -346,6 +376,7 @@ fn observe(
     for p in &traces {
         all.push(beadfit::dataset::read_traces(p, n)?);
     }
+    check_same_time_grid(&traces, &all)?;
     let merged = beadfit::reduce::merge_traces(&all, n)?;
     let s = read_settings(&settings)?.reduce;
     let reduced = beadfit::reduce::reduce(&merged, &setup, &s)?;

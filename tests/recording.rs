@@ -323,3 +323,36 @@ fn a_dropped_frame_should_be_a_gap_at_its_time_and_leave_later_arrivals_unchange
     // The test can fail: closing the gap moves the arrival one frame early.
     assert!(a_full - a_shift > 5.0 * s_full, "{a_shift} vs {a_full}");
 }
+
+#[test]
+fn observe_should_refuse_to_merge_traces_with_different_time_origins() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let rows = |t0: f64| {
+        let mut s = String::from("time_s,bead_5,bead_6\n");
+        for k in 0..20 {
+            s.push_str(&format!("{},0,0\n", t0 + k as f64 * 9e-6));
+        }
+        s
+    };
+    std::fs::write(dir.join("a.csv"), rows(0.0)).unwrap();
+    std::fs::write(dir.join("b.csv"), rows(-0.6)).unwrap();
+    let setup = format!(
+        "{}/data/setups/steel_chain.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_beadfit"))
+        .args([
+            "observe", "a.csv", "b.csv", "--setup", &setup, "--out", "o.csv",
+        ])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("b.csv") && err.contains("a.csv") && err.contains("one time grid"),
+        "{err}"
+    );
+    assert!(!dir.join("o.csv").exists());
+}

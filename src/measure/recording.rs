@@ -122,13 +122,12 @@ pub enum RecordingError {
         frame: usize,
     },
     /// Edge extraction failed on a frame (`path` is the frame file or the cine file).
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Edge {
         /// The frame file, or the recording.
         path: PathBuf,
-        /// The extraction error.
-        #[source]
-        source: EdgeError,
+        /// The extraction error (in the message, not repeated as a cause).
+        error: EdgeError,
     },
 }
 
@@ -292,7 +291,11 @@ pub fn measure_recording(
                 } else {
                     "trigger_frame"
                 },
-                value: format!("{:?}", timing.frame_rate.map_or(0.0, |r| r)),
+                value: match (timing.frame_rate, timing.trigger_frame) {
+                    (Some(r), _) => r.to_string(),
+                    (None, Some(t)) => t.to_string(),
+                    (None, None) => String::new(),
+                },
                 reason: format!(
                     "{} gives its own frame rate, trigger and times",
                     path.display()
@@ -450,7 +453,10 @@ fn measure_folder(
             .and_then(|k| paths.get(k))
             .cloned()
             .unwrap_or_else(|| dir.to_path_buf());
-        RecordingError::Edge { path, source }
+        RecordingError::Edge {
+            path,
+            error: source,
+        }
     })?;
     let time_at = (-(trigger as f64) / rate, 1.0 / rate);
     let time_s: Vec<f64> = index.iter().map(|&i| (i - trigger) as f64 / rate).collect();
@@ -567,9 +573,9 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
         line: time_at,
         stamp_residual_max_s: resid,
     } = cine_frame_times(&cine)?;
-    let t = extract_displacements(&frames, settings).map_err(|source| RecordingError::Edge {
+    let t = extract_displacements(&frames, settings).map_err(|error| RecordingError::Edge {
         path: path.to_path_buf(),
-        source,
+        error,
     })?;
     let h = cine.header().clone();
     let (ts, tf) = h.trigger_time;
