@@ -43,8 +43,10 @@
 #![warn(missing_docs)]
 
 pub mod camera;
+pub mod cine;
 pub mod edge;
 pub mod frames;
+pub mod recording;
 pub mod reduce;
 pub mod smooth;
 pub mod synth;
