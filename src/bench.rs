@@ -21,7 +21,9 @@
 //!   the same with the forward model's early stop forced on and off
 //!   (`forward_early_stop`).
 //! - `<case>/rkn4_<k>_per_frame`: the fixed-step RKN4 integrator at k steps per camera
-//!   frame (steel, PTFE and impurity reference setups).
+//!   frame (steel, PTFE and impurity reference setups);
+//! - `<case>/rkn43_<tol>`: the adaptive RKN 4(3) integrator at rtol = atol = tol (the
+//!   three reference setups at [`RKN43_TOLERANCES`], steel also at 1e-5 and 3e-6).
 //!
 //!
 //! Effective samples per second of the PTFE posterior ([`posterior_case`], `beadfit bench
@@ -238,12 +240,7 @@ pub fn method_label(s: &SimulationSettings) -> String {
         ),
         k => format!(
             "{} rtol={:e} atol={:e}, {sampling}",
-            match k {
-                IntegratorKind::Dop853 => "dop853",
-                IntegratorKind::Dopri5 => "dopri5",
-                IntegratorKind::Verlet => "verlet",
-                IntegratorKind::Rkn4 => "rkn4",
-            },
+            k.name(),
             s.rtol,
             s.atol
         ),
@@ -269,6 +266,9 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
                 ..*base
             },
         ));
+    }
+    for tol in [1e-5, 3e-6] {
+        v.push((format!("rkn43_{tol:e}"), rkn43_at(base, tol)));
     }
     v.push((
         "dopri5_1e-8".into(),
@@ -300,6 +300,19 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
         },
     ));
     v
+}
+
+/// Tolerances (rtol = atol) of the adaptive RKN 4(3) rows on the three reference setups.
+pub const RKN43_TOLERANCES: [f64; 2] = [1e-6, 3e-7];
+
+/// `base` with the adaptive RKN 4(3) integrator at rtol = atol = `tol`.
+pub fn rkn43_at(base: &SimulationSettings, tol: f64) -> SimulationSettings {
+    SimulationSettings {
+        integrator: IntegratorKind::Rkn43,
+        rtol: tol,
+        atol: tol,
+        ..*base
+    }
 }
 
 /// `base` with the fixed-step RKN4 integrator at `k` steps per output interval.
@@ -369,6 +382,18 @@ pub fn suite(
             for k in [3u32, 4] {
                 let suffix = format!("rkn4_{k}_per_frame");
                 let settings = rkn4_per_frame(&default_configuration(&s), k);
+                let c = bench_case(
+                    &format!("{name}/{suffix}"),
+                    &s,
+                    duration,
+                    (&suffix, settings),
+                    runs,
+                )?;
+                push(c, &mut cases);
+            }
+            for tol in RKN43_TOLERANCES {
+                let suffix = format!("rkn43_{tol:e}");
+                let settings = rkn43_at(&default_configuration(&s), tol);
                 let c = bench_case(
                     &format!("{name}/{suffix}"),
                     &s,

@@ -11,6 +11,7 @@ use std::time::Instant;
 use crate::chain::Chain;
 use crate::integrate::rk::{DenseOutput, Dop853, Dopri5, RkSettings};
 use crate::integrate::rkn::Rkn4;
+use crate::integrate::rkn43::Rkn43;
 use crate::integrate::verlet::VelocityVerlet;
 use crate::integrate::{
     IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
@@ -29,7 +30,9 @@ pub struct SimulationSettings {
     pub duration: f64,
     /// Output sampling interval, s. Default 1.0e-6.
     pub output_interval: f64,
-    /// Integrator: `"dop853"` (default), `"dopri5"`, `"verlet"` or `"rkn4"`.
+    /// Integrator: `"dop853"` (default), `"dopri5"`, `"verlet"`, `"rkn4"` or `"rkn43"`
+    /// (adaptive Runge-Kutta 4(3) in Nyström form, [`Rkn43`]; `rtol`, `atol` and
+    /// `forward_tolerance` apply to it as to the other adaptive methods).
     pub integrator: IntegratorKind,
     /// Relative tolerance of the adaptive integrators. Default 1e-10.
     pub rtol: f64,
@@ -331,6 +334,10 @@ pub fn run_integrator<S: MechanicalSystem, O: crate::integrate::Observer>(
         IntegratorKind::Rkn4 => {
             let mut i = Rkn4::new(settings.rkn_step);
             i.max_steps = settings.max_steps.max(1) * 10;
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+        IntegratorKind::Rkn43 => {
+            let i = Rkn43::new(settings.rk());
             Ok((i.name(), i.integrate(system, problem, observer)?))
         }
     }

@@ -47,6 +47,26 @@ fn damped_chains_balance_energy_to_1e_6() {
 }
 
 #[test]
+fn rkn43_balances_energy_on_the_damped_reference_chains() {
+    // At the setups' own tolerance (rtol = atol = 1e-10, as for DOP853 above); D is
+    // integrated with the method's own weights.
+    for name in ["steel_chain", "ptfe_chain", "steel_ptfe_impurity"] {
+        let setup = reference(name);
+        let chain = setup.build_chain().unwrap();
+        let s = SimulationSettings {
+            integrator: IntegratorKind::Rkn43,
+            ..setup.spec().simulation
+        };
+        let tr = simulate(&chain, &s).unwrap();
+        let err = tr.max_relative_balance_error();
+        println!("{name} rkn43: |K+P+D-E0|/E0 = {err:e}, {:?}", tr.stats);
+        assert!(err < 1e-6, "{name}: |K+P+D-E0|/E0 = {err:e}");
+        let d_end = tr.energy.last().unwrap().dissipated;
+        assert!(d_end > 1e3 * err * tr.initial_energy, "{name}: D = {d_end}");
+    }
+}
+
+#[test]
 fn verlet_and_dop853_agree_on_arrivals_and_peaks_and_verlet_is_converged() {
     let setup = reference("steel_chain");
     let chain = setup.build_chain().unwrap();
@@ -120,6 +140,40 @@ fn rkn4_at_its_default_step_meets_the_forward_accuracy_on_the_steel_reference() 
     assert!(df < 1e-4, "peak forces differ by {df:e}");
     // 3 steps of 4 evaluations per frame over the 133 frames.
     assert_eq!(evals, 133 * 3 * 4);
+}
+
+#[test]
+fn rkn43_meets_the_forward_accuracy_on_the_three_reference_setups() {
+    // The forward model's camera sampling to the end of each bench case (steel 1.2 ms,
+    // PTFE 9 ms, impurity 2 ms), against the converged reference of `beadfit bench`
+    // (DOP853 at 1e-13): arrivals within 10 ns, peak forces within 1e-4, at
+    // rtol = atol = 3e-7 (at 1e-6 the PTFE arrivals miss by 26 ns: `beadfit bench`).
+    use beadfit::bench::{
+        observation_errors, reference_settings, rkn43_at, run_observables, IMPURITY_DURATION,
+        PTFE_DURATION, STEEL_DURATION,
+    };
+    use beadfit::forward::{forward_settings, Sampling};
+    for (name, duration) in [
+        ("steel_chain", STEEL_DURATION),
+        ("ptfe_chain", PTFE_DURATION),
+        ("steel_ptfe_impurity", IMPURITY_DURATION),
+    ] {
+        let setup = reference(name);
+        let chain = setup.build_chain().unwrap();
+        let obs = setup.spec().observables;
+        let base = SimulationSettings {
+            duration,
+            ..forward_settings(&setup.spec().simulation, &Sampling::default())
+        };
+        let (reference, _) = run_observables(&chain, &reference_settings(&base), &obs).unwrap();
+        let (o, evals) = run_observables(&chain, &rkn43_at(&base, 3e-7), &obs).unwrap();
+        assert!(reference.len() >= 20, "{name}: {} pulses", reference.len());
+        assert_eq!(o.len(), reference.len(), "{name}");
+        let (dt, df) = observation_errors(&o, &reference);
+        println!("{name} rkn43: arrival {dt:e} s, peak {df:e}, {evals} force evaluations");
+        assert!(dt < 10e-9, "{name}: arrival times differ by {dt:e} s");
+        assert!(df < 1e-4, "{name}: peak forces differ by {df:e}");
+    }
 }
 
 #[test]
@@ -238,6 +292,7 @@ output_interval = 1.0e-7
         IntegratorKind::Dopri5,
         IntegratorKind::Verlet,
         IntegratorKind::Rkn4,
+        IntegratorKind::Rkn43,
     ] {
         let s = SimulationSettings {
             integrator,
@@ -357,6 +412,7 @@ fn the_active_window_changes_nothing() {
             IntegratorKind::Dop853,
             IntegratorKind::Verlet,
             IntegratorKind::Rkn4,
+            IntegratorKind::Rkn43,
         ] {
             let settings = SimulationSettings {
                 duration: 0.6e-3,

@@ -9,7 +9,9 @@
 //! - [`verlet::VelocityVerlet`]: fixed-step velocity Verlet (Swope et al. 1982), the
 //!   usual discrete-element scheme;
 //! - [`rkn::Rkn4`]: fixed-step fourth-order Runge-Kutta-Nyström for `u'' = a(t, u, u')`
-//!   (Abramowitz & Stegun 25.5.20), its step dividing the output interval.
+//!   (Abramowitz & Stegun 25.5.20), its step dividing the output interval;
+//! - [`rkn43::Rkn43`]: adaptive Runge-Kutta 4(3) in Nyström form with an FSAL error
+//!   estimate and quintic Hermite dense output (Hairer et al. II.1, II.4, II.6).
 //!
 //! All report the state at a uniform grid of output times (`t = j * interval`, including
 //! `t = 0`) to an [`Observer`], which may stop the run early. The adaptive methods
@@ -21,6 +23,7 @@
 
 pub mod rk;
 pub mod rkn;
+pub mod rkn43;
 pub mod verlet;
 
 use serde::{Deserialize, Serialize};
@@ -222,6 +225,21 @@ pub enum IntegratorKind {
     Verlet,
     /// Fourth-order Runge-Kutta-Nyström, fixed step dividing the output interval.
     Rkn4,
+    /// Runge-Kutta 4(3) in Nyström form, adaptive, Hermite dense output.
+    Rkn43,
+}
+
+impl IntegratorKind {
+    /// The name used in setup files.
+    pub fn name(self) -> &'static str {
+        match self {
+            IntegratorKind::Dop853 => "dop853",
+            IntegratorKind::Dopri5 => "dopri5",
+            IntegratorKind::Verlet => "verlet",
+            IntegratorKind::Rkn4 => "rkn4",
+            IntegratorKind::Rkn43 => "rkn43",
+        }
+    }
 }
 
 #[cfg(test)]
@@ -307,6 +325,7 @@ mod tests {
     use super::harness::*;
     use super::rk::{Dop853, Dopri5, RkSettings};
     use super::rkn::Rkn4;
+    use super::rkn43::Rkn43;
     use super::verlet::VelocityVerlet;
     use super::*;
 
@@ -454,6 +473,81 @@ mod tests {
         // 5th order: about 1000^(1/5) = 4x steps.
         let ratio = st.steps as f64 / sl.steps as f64;
         assert!(ratio > 2.5 && ratio < 6.0, "dopri5 step ratio {ratio}");
+    }
+
+    #[test]
+    fn rkn43_tracks_the_oscillators_and_the_dissipation() {
+        let tol = |t: f64| RkSettings {
+            rtol: t,
+            atol: t,
+            ..RkSettings::default()
+        };
+        let o = osc(0.0);
+        let (e, en, _) = oscillator_errors(&Rkn43::new(tol(1e-10)), &o, 20.0 * o.scales().time);
+        assert!(e < 1e-8 && en < 1e-8, "undamped {e} {en}");
+        let o = osc(2.0 * 0.05 * (4.0e6f64 * 0.028).sqrt()); // 5 % of critical damping
+        let (e, en, _) = oscillator_errors(&Rkn43::new(tol(1e-10)), &o, 10.0 * o.scales().time);
+        assert!(e < 1e-8 && en < 1e-8, "damped {e} {en}");
+    }
+
+    #[test]
+    fn rkn43_error_and_cost_follow_its_order() {
+        // The global error follows the tolerance; a step-size law of a 4(3) pair,
+        // h ~ tol^(1/4), costs about 1000^(1/4) = 5.6x the steps for 1000x tighter
+        // tolerance. A wrong stage coefficient would stall the error at a lower order,
+        // a wrong error estimate would give another step ratio.
+        let o = osc(2.0 * 0.05 * (4.0e6f64 * 0.028).sqrt());
+        let t_end = 10.0 * o.scales().time;
+        let mk = |t: f64| {
+            Rkn43::new(RkSettings {
+                rtol: t,
+                atol: t,
+                ..RkSettings::default()
+            })
+        };
+        let (el, enl, sl) = oscillator_errors(&mk(1e-6), &o, t_end);
+        let (et, ent, st) = oscillator_errors(&mk(1e-9), &o, t_end);
+        assert!(et < el / 100.0, "error {el} -> {et}");
+        assert!(ent < enl / 100.0, "energy balance {enl} -> {ent}");
+        let ratio = st.steps as f64 / sl.steps as f64;
+        assert!(ratio > 4.0 && ratio < 7.5, "step ratio {ratio}");
+        // Four evaluations per attempted step plus the first one (FSAL).
+        assert_eq!(sl.rhs_evaluations, 4 * (sl.steps + sl.rejected_steps) + 1);
+    }
+
+    #[test]
+    fn rkn43_refuses_invalid_requests_and_stops_on_request() {
+        let o = osc(0.0);
+        let (u0, v0) = ([0.0], [1.5]);
+        let bad = Problem {
+            u0: &u0,
+            v0: &v0,
+            t_end: f64::NAN,
+            interval: 1e-4,
+        };
+        let never = &mut |_: f64, _: &[f64], _: &[f64], _: f64| ControlFlow::Continue(());
+        let r = Rkn43::default().integrate(&o, &bad, never);
+        assert!(matches!(r, Err(IntegrateError::InvalidRequest(_))));
+        let bad_tol = Rkn43::new(RkSettings {
+            rtol: -1.0,
+            ..RkSettings::default()
+        });
+        let ok = Problem { t_end: 1e-2, ..bad };
+        let r = bad_tol.integrate(&o, &ok, never);
+        assert!(matches!(r, Err(IntegrateError::InvalidRequest(_))));
+        let mut n = 0;
+        let stats = Rkn43::default()
+            .integrate(&o, &ok, &mut |_: f64, _: &[f64], _: &[f64], _: f64| {
+                n += 1;
+                if n == 7 {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            })
+            .unwrap();
+        assert!(stats.stopped_early);
+        assert_eq!(stats.samples, 7);
     }
 
     #[test]
