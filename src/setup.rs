@@ -387,6 +387,46 @@ impl Setup {
         if c.beads < 2 {
             return Err(self.invalid("chain.beads", c.beads, "a chain needs at least 2 beads"));
         }
+        // Sizes before anything of that size is allocated (the bead list below, the
+        // chain, the integrator's buffers and the stored output).
+        {
+            use crate::simulate::{
+                estimated_bytes, format_bytes, BYTES_PER_BEAD, MAX_BEADS, MAX_STORED_VALUES,
+            };
+            if c.beads > MAX_BEADS {
+                let bytes = estimated_bytes(c.beads, 0);
+                return Err(self.invalid(
+                    "chain.beads",
+                    c.beads,
+                    &format!(
+                        "a chain of {} beads needs about {} for its per-bead arrays and the \
+                         integrator's buffers ({BYTES_PER_BEAD} bytes per bead); at most \
+                         {MAX_BEADS} beads ({})",
+                        c.beads,
+                        format_bytes(bytes),
+                        format_bytes(estimated_bytes(MAX_BEADS, 0))
+                    ),
+                ));
+            }
+            if let Some(samples) = s.simulation.n_samples() {
+                let values = samples as f64 * c.beads as f64;
+                if values > MAX_STORED_VALUES as f64 {
+                    return Err(self.invalid(
+                        "simulation.output_interval",
+                        fmt_f64(s.simulation.output_interval),
+                        &format!(
+                            "{samples} output samples (simulation.duration = {:e} s) of {} \
+                             beads are {values:e} stored values, about {} for `simulate`'s \
+                             output; at most {MAX_STORED_VALUES:e} values: use a larger \
+                             interval, a shorter duration or fewer beads",
+                            s.simulation.duration,
+                            c.beads,
+                            format_bytes(estimated_bytes(c.beads, samples))
+                        ),
+                    ));
+                }
+            }
+        }
         self.check_positive("chain.radius", c.radius)?;
         self.material_index("chain.material", &c.material)?;
         if !(c.precompression.is_finite() && c.precompression >= 0.0) {

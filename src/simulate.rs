@@ -22,6 +22,40 @@ use crate::observe::{incident_pulse_is_final, ObservableSettings, Series};
 /// Largest number of stored values (samples x beads) a simulation may produce.
 pub const MAX_STORED_VALUES: usize = 200_000_000;
 
+/// Largest chain a setup may ask for: 1,000,000 beads, about 0.5 GB of per-bead arrays
+/// ([`BYTES_PER_BEAD`]).
+pub const MAX_BEADS: usize = 1_000_000;
+
+/// Memory per bead of a run, bytes, an upper bound over the integrators: the chain's 12
+/// per-bead arrays and the resolved bead list (13 values), DOP853's 16 stage slots, state,
+/// trial state, output and error buffers over `[u, v, D]` (21 x 2 values), 8 bytes each.
+pub const BYTES_PER_BEAD: usize = 8 * (13 + 2 * 21);
+
+/// Bytes `beadfit simulate` stores per bead and sample (displacement, velocity, total and
+/// elastic force) and per sample (time and the four energies).
+pub const BYTES_PER_VALUE: usize = 4 * 8;
+/// See [`BYTES_PER_VALUE`].
+pub const BYTES_PER_SAMPLE: usize = 5 * 8;
+
+/// Estimated memory of a run of `beads` beads with `samples` output samples, bytes: the
+/// per-bead arrays plus the stored trajectory of `beadfit simulate` (the forward model
+/// stores less). A float, so that no product overflows.
+pub fn estimated_bytes(beads: usize, samples: usize) -> f64 {
+    let (n, j) = (beads as f64, samples as f64);
+    n * BYTES_PER_BEAD as f64 + j * (n * BYTES_PER_VALUE as f64 + BYTES_PER_SAMPLE as f64)
+}
+
+/// A byte count for messages: `1.23 GB` (decimal units).
+pub fn format_bytes(bytes: f64) -> String {
+    let units = [(1e12, "TB"), (1e9, "GB"), (1e6, "MB"), (1e3, "kB")];
+    for (scale, unit) in units {
+        if bytes >= scale {
+            return format!("{:.3} {unit}", bytes / scale);
+        }
+    }
+    format!("{bytes:.0} bytes")
+}
+
 /// `[simulation]` settings of a setup file. Every field has a default.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -112,6 +146,19 @@ impl Default for SimulationSettings {
 }
 
 impl SimulationSettings {
+    /// Number of output samples (`t = 0, interval, ..., <= duration`), as the integrators
+    /// count them ([`Problem::n_samples`]); `None` unless duration and interval are
+    /// finite and positive.
+    pub fn n_samples(&self) -> Option<usize> {
+        let ok = |x: f64| x.is_finite() && x > 0.0;
+        if !(ok(self.duration) && ok(self.output_interval)) {
+            return None;
+        }
+        let samples = (self.duration / self.output_interval * (1.0 + 1e-12)).floor() + 1.0;
+        // Saturates for absurd ratios (the cast clamps); validate() refuses those.
+        Some(samples as usize)
+    }
+
     /// The adaptive integrators' settings.
     pub fn rk(&self) -> RkSettings {
         RkSettings {

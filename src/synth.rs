@@ -174,6 +174,54 @@ pub fn material_parameters(setup: &Setup) -> Vec<(String, f64)> {
     v
 }
 
+/// Largest memory the rendered frames of a virtual experiment may take, bytes (4 GB).
+pub const MAX_FRAME_BYTES: f64 = 4e9;
+
+/// Refuses a virtual experiment whose frames would take more than [`MAX_FRAME_BYTES`]
+/// before any is rendered: one recording of `simulation.duration` at the camera's frame
+/// rate per interface, 2 bytes per pixel, all interfaces' recordings kept with
+/// `write_frames`, one at a time otherwise.
+fn check_frame_memory(
+    setup: &Setup,
+    settings: &SynthSettings,
+    interfaces: usize,
+) -> Result<(), SynthError> {
+    let c = &settings.camera;
+    let duration = setup.spec().simulation.duration;
+    let frames = (duration * c.frame_rate_hz).floor() + 1.0;
+    let kept = if settings.write_frames {
+        interfaces as f64
+    } else {
+        1.0
+    };
+    let bytes = frames * kept * (c.width as f64) * (c.height as f64) * 2.0;
+    if bytes > MAX_FRAME_BYTES {
+        return Err(SynthError::Settings(format!(
+            "{}: simulation.duration = {duration:e} s: {frames:e} frames per interface at \
+             {} frames/s, {} kept ({} interfaces{}), about {} of {}x{} 16-bit frames; at \
+             most {}",
+            setup.path().display(),
+            c.frame_rate_hz,
+            if settings.write_frames {
+                "all"
+            } else {
+                "one recording"
+            },
+            interfaces,
+            if settings.write_frames {
+                ", --frames"
+            } else {
+                ""
+            },
+            crate::simulate::format_bytes(bytes),
+            c.width,
+            c.height,
+            crate::simulate::format_bytes(MAX_FRAME_BYTES)
+        )));
+    }
+    Ok(())
+}
+
 /// Runs a virtual experiment of `nominal` (see the module docs).
 pub fn synthesize(nominal: &Setup, settings: &SynthSettings) -> Result<Dataset, SynthError> {
     if !(settings.velocity_sd.is_finite() && settings.velocity_sd >= 0.0) {
@@ -214,6 +262,7 @@ pub fn synthesize(nominal: &Setup, settings: &SynthSettings) -> Result<Dataset, 
         pixel_size_m: settings.camera.pixel_size_m,
         ..settings.extraction.clone()
     };
+    check_frame_memory(nominal, settings, n - 1)?;
     let mut interface_traces = Vec::with_capacity(n - 1);
     let mut frames_kept = Vec::new();
     for iface in 1..n {

@@ -243,3 +243,66 @@ fn restitution_converts_both_ways() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("1.5"));
 }
+
+#[test]
+fn sizes_a_setup_asks_for_are_refused_before_memory_is_taken() {
+    // A chain of 10^8 beads aborted with an out-of-memory error while the chain was built;
+    // it is refused with the estimate, as is an output of 10^9 stored values.
+    let huge = GOOD.replace("beads = 8", "beads = 100000000");
+    assert_refused(&huge, "chain.beads", "100000000");
+    let (_, err) = simulate_text(&huge);
+    assert!(err.contains("44.000 GB"), "no estimate in: {err}");
+    let long = GOOD
+        .replace("beads = 8", "beads = 10000")
+        .replace("duration = 2.0e-4", "duration = 0.1");
+    assert_refused(&long, "simulation.output_interval", "1e-6");
+    let (_, err) = simulate_text(&long);
+    assert!(
+        err.contains("100001 output samples") && err.contains("GB"),
+        "no estimate in: {err}"
+    );
+}
+
+#[test]
+fn a_virtual_experiment_whose_frames_exceed_the_memory_bound_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = GOOD
+        .replace("beads = 8", "beads = 30")
+        .replace("duration = 2.0e-4", "duration = 0.2");
+    std::fs::write(dir.path().join("setup.toml"), text).unwrap();
+    let out = beadfit(
+        &["synth", "setup.toml", "--out", "data", "--frames"],
+        dir.path(),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    for part in ["setup.toml", "simulation.duration", "2e-1", "GB"] {
+        assert!(err.contains(part), "`{part}` missing in: {err}");
+    }
+    assert!(!dir.path().join("data").exists());
+}
+
+#[test]
+fn a_sampler_run_whose_draws_exceed_the_memory_bound_is_refused_before_the_fit() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let study = std::fs::read_to_string(format!("{root}/studies/ptfe_chain.toml"))
+        .unwrap()
+        .replace("../data", &format!("{root}/data"))
+        .replace("\nsteps = 1200", "\nsteps = 100000000");
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("study.toml"), study).unwrap();
+    let start = std::time::Instant::now();
+    let out = beadfit(&["sample", "study.toml", "--out", "run"], dir.path());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    for part in [
+        "study.toml",
+        "walkers = 16",
+        "steps = 100000000",
+        "307.200 GB",
+    ] {
+        assert!(err.contains(part), "`{part}` missing in: {err}");
+    }
+    // Refused from the settings, not after a fit.
+    assert!(start.elapsed().as_secs_f64() < 10.0);
+}

@@ -188,6 +188,11 @@ impl Move {
     }
 }
 
+/// Largest memory the stored draws of a run may take, bytes (4 GB).
+pub const MAX_DRAW_BYTES: u64 = 4_000_000_000;
+/// Bytes per stored value of a draw (one f64).
+pub const BYTES_PER_DRAW_VALUE: usize = 8;
+
 /// An invalid [`RunConfig`]; each variant carries the offending value.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
@@ -212,6 +217,31 @@ pub enum ConfigError {
         dim: usize,
         /// Minimum accepted.
         minimum: usize,
+    },
+    /// The stored draws would take more memory than [`MAX_DRAW_BYTES`].
+    #[error(
+        "chains = {chains}, walkers = {walkers}, steps = {steps} with thin = {thin} store \
+         {draws:e} draws of {dim} parameters, about {bytes_text} ({BYTES_PER_DRAW_VALUE} bytes \
+         per value, the log density included); at most {limit_text}: use fewer steps, a \
+         larger thin or fewer walkers"
+    )]
+    TooLarge {
+        /// Ensembles.
+        chains: usize,
+        /// Walkers per ensemble.
+        walkers: usize,
+        /// Sampling iterations.
+        steps: u64,
+        /// Thinning.
+        thin: u64,
+        /// Problem dimension.
+        dim: usize,
+        /// Stored draws (chains x walkers x steps / thin).
+        draws: f64,
+        /// The estimate, formatted.
+        bytes_text: String,
+        /// The limit, formatted.
+        limit_text: String,
     },
     /// `thin` is zero.
     #[error("thin must be at least 1 (got 0)")]
@@ -316,6 +346,20 @@ impl RunConfig {
             return Err(ConfigError::NoStoredDraws {
                 steps: self.steps,
                 thin: self.thin,
+            });
+        }
+        let draws = self.chains as f64 * walkers as f64 * self.stored_steps() as f64;
+        let bytes = draws * (dim + 1) as f64 * BYTES_PER_DRAW_VALUE as f64;
+        if bytes > MAX_DRAW_BYTES as f64 {
+            return Err(ConfigError::TooLarge {
+                chains: self.chains,
+                walkers,
+                steps: self.steps,
+                thin: self.thin,
+                dim,
+                draws,
+                bytes_text: crate::simulate::format_bytes(bytes),
+                limit_text: crate::simulate::format_bytes(MAX_DRAW_BYTES as f64),
             });
         }
         if self.max_init_attempts == 0 {
