@@ -19,7 +19,8 @@
 //!   ([`crate::posterior::Posterior`]) at its starting point; with the method
 //!   comparison also `ptfe_study/log_density_early_stop` and `.../log_density_full_run`,
 //!   the same with the forward model's early stop forced on and off
-//!   (`forward_early_stop`).
+//!   (`forward_early_stop`); `ptfe_study/forward_solve`, the forward solve alone at the
+//!   same point ([`forward_solve_case`]).
 //! - `<case>/rkn4_<k>_per_frame`: the fixed-step RKN4 integrator at k steps per camera
 //!   frame (steel, PTFE and impurity reference setups);
 //! - `<case>/rkn43_<tol>`: the adaptive RKN 4(3) integrator at rtol = atol = tol (the
@@ -73,7 +74,22 @@ pub struct BenchCase {
     pub arrival_error_s: Option<f64>,
     /// Largest relative peak-force error against the converged reference.
     pub peak_force_rel_error: Option<f64>,
+    /// Integrator of the case (`dop853`, `rkn43`, ...; `None` for log-density cases,
+    /// which use the study setup's).
+    pub integrator: Option<String>,
+    /// Whether the case runs the forward model's default configuration (the setup's
+    /// settings sampled at the camera rate, [`default_configuration`]).
+    pub default_configuration: bool,
+    /// Whether the accuracy reached meets the forward model's requirement (arrivals
+    /// within [`ARRIVAL_TARGET_S`], peak forces within [`PEAK_FORCE_TARGET`] of the
+    /// converged reference); `None` where no reference applies.
+    pub meets_accuracy: Option<bool>,
 }
+
+/// Required accuracy of predicted arrival times against the converged reference, s.
+pub const ARRIVAL_TARGET_S: f64 = 10e-9;
+/// Required relative accuracy of predicted peak forces against the converged reference.
+pub const PEAK_FORCE_TARGET: f64 = 1e-4;
 
 /// A benchmark that could not run.
 #[derive(Debug, thiserror::Error)]
@@ -215,6 +231,10 @@ pub fn bench_case(
     }
     let (obs, evals) = last.unwrap_or_default();
     let (dt, df) = observation_errors(&obs, &ref_obs);
+    let default = SimulationSettings {
+        duration,
+        ..default_configuration(setup)
+    };
     Ok(BenchCase {
         name: name.to_string(),
         beads: chain.len(),
@@ -224,6 +244,9 @@ pub fn bench_case(
         rhs_evaluations: Some(evals),
         arrival_error_s: Some(dt),
         peak_force_rel_error: Some(df),
+        integrator: Some(settings.integrator.name().to_string()),
+        default_configuration: settings == default,
+        meets_accuracy: Some(dt <= ARRIVAL_TARGET_S && df <= PEAK_FORCE_TARGET),
     })
 }
 
@@ -429,6 +452,7 @@ pub fn suite(
     }
     if select.log_density {
         push(log_density_case(study, runs)?, &mut cases);
+        push(forward_solve_case(study, runs)?, &mut cases);
         if select.methods {
             for flag in [true, false] {
                 push(log_density_case_with(study, runs, Some(flag))?, &mut cases);
@@ -504,6 +528,49 @@ pub fn log_density_case_with(
         rhs_evaluations: None,
         arrival_error_s: None,
         peak_force_rel_error: None,
+        integrator: None,
+        default_configuration: early_stop.is_none(),
+        meets_accuracy: None,
+    })
+}
+
+/// Times the forward solve alone of a study's log density: the chain of the study's setup
+/// at its starting point integrated and recorded as a prediction does
+/// ([`simulate_forces`] with the forward model's settings at the default camera rate),
+/// without the observables and the likelihood.
+pub fn forward_solve_case(study_path: &Path, runs: usize) -> Result<BenchCase, BenchError> {
+    let err = |message: String| study_error(study_path, message);
+    let study = load_study(study_path)?;
+    let model = study.forward_model().map_err(|e| err(e.to_string()))?;
+    let setup = model
+        .setup_at(&study.starts())
+        .map_err(|e| err(e.to_string()))?;
+    let chain = setup.build_chain()?;
+    let settings = default_configuration(&setup);
+    let mut times = Vec::with_capacity(runs);
+    let mut evals = 0;
+    for _ in 0..runs.max(1) {
+        let start = CpuTimer::start();
+        let rec = simulate_forces(&chain, &settings)?;
+        times.push(start.elapsed_s());
+        evals = rec.stats.rhs_evaluations;
+        std::hint::black_box(rec);
+    }
+    Ok(BenchCase {
+        name: format!(
+            "{}_study/forward_solve",
+            study.name().trim_end_matches("_chain")
+        ),
+        beads: chain.len(),
+        method: method_label(&settings),
+        runs: times.len(),
+        median_s_per_run: median(times),
+        rhs_evaluations: Some(evals),
+        arrival_error_s: None,
+        peak_force_rel_error: None,
+        integrator: Some(settings.integrator.name().to_string()),
+        default_configuration: true,
+        meets_accuracy: None,
     })
 }
 
