@@ -24,7 +24,7 @@
 //! - `<case>/rkn4_<k>_per_frame`: the fixed-step RKN4 integrator at k steps per camera
 //!   frame (steel, PTFE and impurity reference setups);
 //! - `<case>/rkn43_<tol>`: the adaptive RKN 4(3) integrator at rtol = atol = tol (the
-//!   three reference setups at [`RKN43_TOLERANCES`], steel also at 1e-5 and 3e-6).
+//!   three reference setups at [`RKN43_TOLERANCES`], steel also at 1e-5 to 3e-7).
 //!
 //!
 //! Effective samples per second of the PTFE posterior ([`posterior_case`], `beadfit bench
@@ -290,7 +290,7 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
             },
         ));
     }
-    for tol in [1e-5, 3e-6] {
+    for tol in [1e-5, 3e-6, 1e-6, 3e-7] {
         v.push((format!("rkn43_{tol:e}"), rkn43_at(base, tol)));
     }
     v.push((
