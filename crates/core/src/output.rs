@@ -174,6 +174,17 @@ pub fn csv_err(path: &Path) -> impl Fn(csv::Error) -> OutputError + '_ {
     }
 }
 
+/// A byte count for messages: `1.23 GB` (decimal units).
+pub fn format_bytes(bytes: f64) -> String {
+    let units = [(1e12, "TB"), (1e9, "GB"), (1e6, "MB"), (1e3, "kB")];
+    for (scale, unit) in units {
+        if bytes >= scale {
+            return format!("{:.3} {unit}", bytes / scale);
+        }
+    }
+    format!("{bytes:.0} bytes")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -11,6 +11,7 @@ use std::time::Instant;
 use crate::chain::Chain;
 use crate::integrate::rk::{Dop853, Dopri5};
 use crate::integrate::rkn::Rkn4;
+use crate::integrate::rkn43::Rkn43;
 use crate::integrate::verlet::VelocityVerlet;
 use crate::integrate::{
     IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
@@ -18,10 +19,10 @@ use crate::integrate::{
 };
 use beadfit_core::observe::{incident_pulse_is_final, ObservableSettings, Series};
 
-pub use crate::settings::SimulationSettings;
-
-/// Largest number of stored values (samples x beads) a simulation may produce.
-pub const MAX_STORED_VALUES: usize = 200_000_000;
+pub use crate::settings::{
+    estimated_bytes, SimulationSettings, BYTES_PER_BEAD, BYTES_PER_SAMPLE, BYTES_PER_VALUE,
+    MAX_BEADS, MAX_STORED_VALUES,
+};
 
 /// Energies at one output time (J).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -197,6 +198,10 @@ pub fn run_integrator<S: MechanicalSystem, O: crate::integrate::Observer>(
         IntegratorKind::Rkn4 => {
             let mut i = Rkn4::new(settings.rkn_step);
             i.max_steps = settings.max_steps.max(1) * 10;
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+        IntegratorKind::Rkn43 => {
+            let i = Rkn43::new(settings.rk());
             Ok((i.name(), i.integrate(system, problem, observer)?))
         }
     }
