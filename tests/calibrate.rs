@@ -30,7 +30,8 @@ prior = { distribution = "uniform" }
         &contacts,
         &[2, 3],
         params,
-        "",
+        // The LM from the given start alone (the default adds 7 prior draws).
+        "[fit]\nstarts = 1",
     );
     let report = run_fit(&study).unwrap();
     println!(
@@ -90,7 +91,8 @@ prior = { distribution = "uniform" }
         &contacts,
         &[2, 3],
         params,
-        "",
+        // The LM from the given start alone (the default adds 7 prior draws).
+        "[fit]\nstarts = 1",
     );
     let report = run_fit(&study).unwrap();
     println!(
@@ -145,7 +147,8 @@ prior = { distribution = "uniform" }
         &contacts,
         &[22],
         params,
-        "",
+        // The LM from the given start alone (the default adds 7 prior draws).
+        "[fit]\nstarts = 1",
     );
     let report = run_fit(&study).unwrap();
     println!(
@@ -200,7 +203,8 @@ prior = { distribution = "uniform" }
         &contacts,
         &[2],
         params,
-        "",
+        // The LM from the given start alone (the default adds 7 prior draws).
+        "[fit]\nstarts = 1",
     ))
     .unwrap();
     let seq = run_fit(&write_case(
@@ -209,7 +213,7 @@ prior = { distribution = "uniform" }
         &contacts,
         &[2],
         params,
-        "[fit]\nmode = \"sequential\"",
+        "[fit]\nmode = \"sequential\"\nstarts = 1",
     ))
     .unwrap();
     for (j, s) in joint.parameters.iter().zip(&seq.parameters) {

@@ -53,7 +53,11 @@ fn sampling_a_small_chain_writes_cmdstan_draws_summary_and_posterior() {
     let post = dir.path().join("post");
     let draws = std::fs::read_to_string(post.join("draws_chain_0.csv")).unwrap();
     let header = draws.lines().find(|l| !l.starts_with('#')).unwrap();
-    assert!(header.starts_with("lp__,accept_stat__,material.chrome_steel.youngs_modulus,damping.chrome_steel.chrome_steel.alpha,restitution.damping.chrome_steel.chrome_steel.alpha,predicted."), "{header}");
+    // CmdStan identifiers (a dot is an array index there), mapped back in the comments.
+    assert!(header.starts_with("lp__,accept_stat__,material__chrome_steel__youngs_modulus,damping__chrome_steel__chrome_steel__alpha,restitution__damping__chrome_steel__chrome_steel__alpha,predicted__"), "{header}");
+    assert!(draws.contains(
+        "# column material__chrome_steel__youngs_modulus = material.chrome_steel.youngs_modulus\n"
+    ));
     let rows = draws.lines().filter(|l| !l.starts_with('#')).count() - 1;
     assert_eq!(rows, 40 * 16, "40 stored steps of 16 walkers");
     let summary = std::fs::read_to_string(post.join("summary.csv")).unwrap();
