@@ -6,6 +6,9 @@
 //! extraction code (MODEL.md, "Observables"): [`camera`] renders the frames a
 //! Phantom v7.1 would have recorded of a simulated motion, [`edge`] turns frames
 //! (rendered or read from disk by [`frames`]) back into displacement traces.
+//! [`cine`] reads Phantom `.cine` files; [`recording`] times a recording's frames
+//! from its own numbering (file-name numbers, or the cine file's stamps) and keeps
+//! its missing frames as gaps.
 //!
 //! # Frame geometry (shared by all submodules)
 //! - A frame is `width x height` pixels, row-major, row 0 at the top, column 0 at
