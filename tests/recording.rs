@@ -118,6 +118,36 @@ fn a_cine_file_and_its_frames_exported_as_png_should_give_the_same_traces() {
     assert_eq!(meta.saved_every, Some(1));
     assert!(meta.stamps);
     assert!(from_cine.metadata.gaps.is_empty());
+
+    // Through the binary: rate, trigger and times from the file.
+    let (stdout, _) = run(
+        tmp.path(),
+        &[
+            "measure",
+            "interface_03.cine",
+            "--interface",
+            "3",
+            "--out",
+            "t03.csv",
+        ],
+    );
+    assert!(stdout.contains("60 frames"), "{stdout}");
+    let text = std::fs::read_to_string(tmp.path().join("t03.csv")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], "time_s,bead_3,bead_4");
+    assert_eq!(lines.len(), 61);
+    let t0: f64 = lines[1].split(',').next().unwrap().parse().unwrap();
+    assert!((t0 - -20.0 / rate).abs() < 1e-9, "{t0}");
+    let side: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(tmp.path().join("t03.recording.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(side["kind"], "cine");
+    assert_eq!(side["first_index"], -20);
+    assert_eq!(side["cine"]["first_image_no"], -20);
+    assert_eq!(side["cine"]["header_frame_rate_hz"], 111_111.0);
+    let trig = side["cine"]["trigger_time_unix_s"].as_f64().unwrap();
+    assert!((trig - trigger).abs() < 1e-6);
 }
 
 #[test]

@@ -390,11 +390,11 @@ impl CineFile {
         } else {
             None
         };
-        if stamps.is_none() && frame_rate == 0 {
+        if stamps.as_ref().is_none_or(|s| s.len() < 2) && frame_rate == 0 {
             return Err(unsupported(
                 "SETUP.FrameRate",
                 "0".into(),
-                "no frame rate and no time stamps: frame times unknown",
+                "no frame rate and fewer than 2 time stamps: frame times unknown",
             ));
         }
 

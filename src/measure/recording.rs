@@ -17,9 +17,11 @@
 //!   per-frame stamps, each frame's position in the saved sequence is its stamp's
 //!   distance from the first stamp in saved periods (the median stamp interval),
 //!   rounded; a jump of more than one is a gap. The times written are the
-//!   least-squares line through the stamps against those positions (the stamps
-//!   jitter by a fraction of a microsecond, the camera's frame clock does not), so
-//!   the sampling is uniform apart from gaps. Without stamps, image number `i` is at
+//!   least-squares line through the stamps against those positions, so the
+//!   sampling is uniform apart from gaps (the stamps are quantized: PIMS's
+//!   `cine_legacy.cine` has intervals of 28.0 to 29.0 us about a fitted 28.5000 us,
+//!   and the frames of a high-speed camera follow its crystal clock, not the stamps'
+//!   rounding). [`CineMetadata::stamp_residual_max_s`] reports the largest departure. Without stamps, image number `i` is at
 //!   `i / FrameRate`. Times are seconds from the trigger either way.
 //!
 //! [`Measured::to_traces`] writes one row per frame index from the first to the
