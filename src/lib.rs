@@ -66,6 +66,7 @@ pub mod report;
 pub mod restitution;
 pub mod sample;
 pub mod sbc;
+pub mod scaling;
 pub mod setup;
 pub mod simulate;
 pub mod smooth;

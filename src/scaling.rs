@@ -1,0 +1,694 @@
+//! One simulation serves every strike: the striker-speed scaling symmetry of Hertz +
+//! Tsuji chains (MODEL.md, "Scaling symmetry"), and the camera trigger it makes cheap to
+//! locate (MODEL.md, "The experiment's protocol").
+//!
+//! # The symmetry
+//!
+//! With `s = V / V0`, every bead of a chain struck at speed `V` moves as
+//!
+//! ```text
+//! u_i(t; V) = s^(4/5) u_i(s^(1/5) t; V0),
+//! ```
+//!
+//! so lengths scale as `s^(4/5)`, times as `s^(-1/5)`, velocities as `s` and forces as
+//! `s^(6/5)`.
+//!
+//! **Derivation.** Try `u_i(t; V) = lambda U_i(t / tau)` with `U` the motion at `V0`.
+//! The overlaps are `delta_k = lambda D_k(t / tau)` and their rates
+//! `delta_k' = (lambda / tau) D_k'`. Each term of the equation of motion
+//! `m_i u_i'' = F_{i-1} - F_i` (MODEL.md, "Contact law"; paper eqs. 5-7) then picks up a
+//! power of `lambda` and `tau`:
+//!
+//! * inertia `m_i u_i''`: `lambda / tau^2`;
+//! * Hertz `A_k delta_k^(3/2)`: `lambda^(3/2)`;
+//! * Tsuji `alpha_k sqrt(m*_k A_k) delta_k^(1/4) delta_k'`: `lambda^(1/4) lambda / tau =
+//!   lambda^(5/4) / tau`.
+//!
+//! Inertia and Hertz balance for every `lambda` if `lambda / tau^2 = lambda^(3/2)`,
+//! i.e. `tau = lambda^(-1/4)`. Then the Tsuji term scales as
+//! `lambda^(5/4) lambda^(1/4) = lambda^(3/2)`: exactly like the other two, so the whole
+//! equation is multiplied by `lambda^(3/2)` and `U` solves it unchanged. The initial
+//! state has to map as well: every bead at rest at zero overlap maps to itself, and the
+//! striker's speed `u_1'(0) = (lambda / tau) U_1'(0) = lambda^(5/4) V0` must be `V`, so
+//! `lambda^(5/4) = s`: `lambda = s^(4/5)`, `tau = s^(-1/5)`. Forces scale as
+//! `lambda^(3/2) = s^(6/5)`, velocities as `lambda / tau = s`, energies as `s^2`.
+//! This is also why the coefficient of restitution does not depend on the impact speed
+//! (MODEL.md, "Restitution"): it is a ratio of velocities, and all velocities of the
+//! collision scale by the same `s`.
+//!
+//! The masses, radii, moduli and alphas never enter the exponents, so the symmetry holds
+//! per contact with mixed materials and radii, per-pair alpha, the fixed wall (its
+//! overlap is `u_N`, a length like the others), without a wall, and with the total
+//! force clipped at zero (`max(F, 0)` commutes with a positive factor).
+//!
+//! **Where it fails** ([`scaling_obstacles`]): anything carrying its own force, length,
+//! velocity or time scale. Static precompression `F_0` (a force that would have to scale
+//! as `s^(6/5)`), initial gaps or static overlaps (lengths), beads other than the striker
+//! moving at `t = 0` (velocities), rail friction or gravity (not modelled), and a
+//! rate-dependent damping law other than Tsuji's (Kuwabara-Kono's `delta^(1/2) delta'`
+//! scales as `lambda^(3/2) / tau`, off by `lambda^(1/4)`: about 0.8 % at `s = 2`; beadfit
+//! has no such law, and [`scaling_obstacles`] destructures the
+//! [`ContactLaw`](crate::contact::ContactLaw) so that adding a law option forces a
+//! decision here). The contact threshold
+//! [`NEGLIGIBLE_OVERLAP`](crate::contact::NEGLIGIBLE_OVERLAP) (1e-100 m) is a length
+//! scale too, 90 orders of magnitude below any overlap that carries force: no observable
+//! sees it. Where the symmetry fails, predictions need one solve per distinct strike.
+//!
+//! # Using it
+//!
+//! [`ReferenceMotion::simulate`] integrates the chain once at its own striker speed
+//! `V0`, stored finely (positions, velocities and accelerations at a fine output
+//! interval); [`ReferenceMotion::at_speed`] gives the motion at any other speed as a
+//! [`StrikeMotion`], read at arbitrary times by quintic Hermite interpolation in the
+//! reference (error of order `(h / T)^6` for an output interval `h` and a pulse time
+//! scale `T`). Forces are evaluated from the interpolated state with the chain's own
+//! contact law, so they are exactly the model's forces of that state.
+//! [`StrikeMotion::first_reaching`] locates the camera trigger (the first time a
+//! contact's force reaches a threshold) and [`StrikeMotion::traces`] samples the
+//! recorded displacements at a recording's frame times.
+
+use crate::chain::Chain;
+use crate::contact::ContactLaw;
+use crate::dataset::{Traces, TracesError};
+use crate::simulate::{simulate, SimulationError, SimulationSettings, Trajectory};
+
+/// Why the speed scaling does not hold for a chain (see the [module docs](self)).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScalingObstacle {
+    /// Static precompression: a force scale.
+    #[error("static precompression {force_n} N (a force scale of its own)")]
+    Precompression {
+        /// The precompression, N.
+        force_n: f64,
+    },
+    /// A bead that does not start at zero displacement (an initial gap or a static
+    /// overlap): a length scale.
+    #[error("bead {bead} starts displaced by {displacement_m} m (a length scale of its own)")]
+    InitialOffset {
+        /// 1-based bead number.
+        bead: usize,
+        /// Its initial displacement, m.
+        displacement_m: f64,
+    },
+    /// A bead other than the striker moving at `t = 0`: a velocity scale.
+    #[error("bead {bead} starts moving at {velocity_m_s} m/s (a velocity scale of its own)")]
+    InitialVelocity {
+        /// 1-based bead number.
+        bead: usize,
+        /// Its initial velocity, m/s.
+        velocity_m_s: f64,
+    },
+    /// A striker speed that is not finite and > 0: nothing to scale from.
+    #[error("striker speed {velocity_m_s} m/s is not finite and > 0")]
+    StrikerSpeed {
+        /// The striker speed, m/s.
+        velocity_m_s: f64,
+    },
+}
+
+/// Everything that breaks the speed scaling of `chain` (empty: it holds exactly).
+pub fn scaling_obstacles(chain: &Chain) -> Vec<ScalingObstacle> {
+    // Every option of the contact law must be scale-free. Clipping the total force at
+    // zero is (max(F, 0) commutes with a positive factor). A new field added to the law
+    // fails to compile here until someone decides whether it keeps the symmetry.
+    let ContactLaw { clip_tensile: _ } = chain.law;
+    let mut out = Vec::new();
+    let v = chain.striker_velocity;
+    if !(v.is_finite() && v > 0.0) {
+        out.push(ScalingObstacle::StrikerSpeed { velocity_m_s: v });
+    }
+    if chain.precompression != 0.0 {
+        out.push(ScalingObstacle::Precompression {
+            force_n: chain.precompression,
+        });
+    }
+    for (i, &u) in chain.initial_displacement().iter().enumerate() {
+        if u != 0.0 {
+            out.push(ScalingObstacle::InitialOffset {
+                bead: i + 1,
+                displacement_m: u,
+            });
+            break;
+        }
+    }
+    for (i, &w) in chain.initial_velocity().iter().enumerate().skip(1) {
+        if w != 0.0 {
+            out.push(ScalingObstacle::InitialVelocity {
+                bead: i + 1,
+                velocity_m_s: w,
+            });
+            break;
+        }
+    }
+    out
+}
+
+/// Whether one solve of `chain` gives its motion at every striker speed by rescaling
+/// ([`scaling_obstacles`] is empty).
+pub fn speed_scaling_applies(chain: &Chain) -> bool {
+    scaling_obstacles(chain).is_empty()
+}
+
+/// The factors that map the motion at `V0` to the motion at `V` (module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpeedScaling {
+    /// `s = V / V0`.
+    pub ratio: f64,
+    /// Lengths (displacements, overlaps): `s^(4/5)`.
+    pub length: f64,
+    /// Times: `s^(-1/5)` (a time `t` at `V` is the time `t / time` at `V0`).
+    pub time: f64,
+    /// Velocities: `s`.
+    pub velocity: f64,
+    /// Forces: `s^(6/5)`.
+    pub force: f64,
+}
+
+impl SpeedScaling {
+    /// The scaling from `v0` to `v`; None unless both are finite and > 0.
+    pub fn new(v: f64, v0: f64) -> Option<SpeedScaling> {
+        let ok = |x: f64| x.is_finite() && x > 0.0;
+        if !(ok(v) && ok(v0)) {
+            return None;
+        }
+        let s = v / v0;
+        let fifth = s.powf(0.2);
+        Some(SpeedScaling {
+            ratio: s,
+            length: fifth.powi(4),
+            time: 1.0 / fifth,
+            velocity: s,
+            force: fifth.powi(6),
+        })
+    }
+}
+
+/// A failed rescaled prediction.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScalingError {
+    /// The chain breaks the symmetry: one solve per strike is needed.
+    #[error("the striker-speed scaling does not hold: {}", list(.0))]
+    NotApplicable(Vec<ScalingObstacle>),
+    /// The reference simulation failed.
+    #[error(transparent)]
+    Simulation(#[from] SimulationError),
+    /// A trajectory that cannot serve as a reference.
+    #[error("the reference trajectory {0}")]
+    Reference(String),
+    /// A target speed that is not finite and > 0.
+    #[error("striker speed {0} m/s must be finite and > 0")]
+    Speed(f64),
+    /// A time beyond the span the reference covers at this speed.
+    #[error("time {time_s} s is beyond the {covered_s} s the reference solve covers at {velocity_m_s} m/s")]
+    OutOfRange {
+        /// The time asked for, s.
+        time_s: f64,
+        /// The span covered at this speed, s.
+        covered_s: f64,
+        /// The striker speed, m/s.
+        velocity_m_s: f64,
+    },
+    /// A bead or contact number outside the chain.
+    #[error("{what} {index} is out of range 1..={n}")]
+    Index {
+        /// "bead" or "contact".
+        what: &'static str,
+        /// The 1-based number given.
+        index: usize,
+        /// Beads (= contacts) in the chain.
+        n: usize,
+    },
+    /// A threshold that is not finite and >= 0.
+    #[error("threshold force {0} N must be finite and >= 0")]
+    Threshold(f64),
+    /// The sampled traces do not validate.
+    #[error(transparent)]
+    Traces(#[from] TracesError),
+}
+
+fn list(v: &[ScalingObstacle]) -> String {
+    v.iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// One finely stored solve of a chain at its own striker speed `V0`: positions,
+/// velocities and accelerations of every bead on a uniform grid `t_j = j h`.
+#[derive(Debug, Clone)]
+pub struct ReferenceMotion {
+    chain: Chain,
+    n: usize,
+    interval: f64,
+    samples: usize,
+    /// Sample-major (`[j * n + i]`) displacement, velocity and acceleration.
+    u: Vec<f64>,
+    v: Vec<f64>,
+    a: Vec<f64>,
+}
+
+impl ReferenceMotion {
+    /// Integrates `chain` at its striker speed with `settings` (duration and output
+    /// interval: the span and the storage step `h` of the reference; choose `h` a small
+    /// fraction of the pulse width, e.g. a sixteenth of a frame).
+    ///
+    /// # Errors
+    /// [`ScalingError::NotApplicable`] where the symmetry does not hold, else the
+    /// simulation's error.
+    pub fn simulate(
+        chain: &Chain,
+        settings: &SimulationSettings,
+    ) -> Result<ReferenceMotion, ScalingError> {
+        let obstacles = scaling_obstacles(chain);
+        if !obstacles.is_empty() {
+            return Err(ScalingError::NotApplicable(obstacles));
+        }
+        let traj = simulate(chain, settings)?;
+        ReferenceMotion::from_trajectory(chain, &traj)
+    }
+
+    /// A reference from a trajectory of `chain` (as [`simulate`] returns it).
+    ///
+    /// # Errors
+    /// [`ScalingError::NotApplicable`] where the symmetry does not hold;
+    /// [`ScalingError::Reference`] for a trajectory of another chain size or with fewer
+    /// than two samples.
+    pub fn from_trajectory(
+        chain: &Chain,
+        traj: &Trajectory,
+    ) -> Result<ReferenceMotion, ScalingError> {
+        let obstacles = scaling_obstacles(chain);
+        if !obstacles.is_empty() {
+            return Err(ScalingError::NotApplicable(obstacles));
+        }
+        let n = chain.len();
+        let samples = traj.len();
+        if traj.n != n || samples < 2 || traj.displacement.len() != samples * n {
+            return Err(ScalingError::Reference(format!(
+                "has {} samples of {} beads; a chain of {n} beads needs at least 2",
+                samples, traj.n
+            )));
+        }
+        if !(traj.interval.is_finite() && traj.interval > 0.0) {
+            return Err(ScalingError::Reference(format!(
+                "has output interval {} s",
+                traj.interval
+            )));
+        }
+        // Accelerations from the recorded total forces: m_i a_i = F_{i-1} - F_i, with
+        // F_0 = 0 (no precompression, checked above).
+        let mut a = Vec::with_capacity(samples * n);
+        for f in traj.force.chunks_exact(n) {
+            for i in 0..n {
+                let left = if i == 0 { 0.0 } else { f[i - 1] };
+                a.push((left - f[i]) * chain.inv_mass[i]);
+            }
+        }
+        Ok(ReferenceMotion {
+            chain: chain.clone(),
+            n,
+            interval: traj.interval,
+            samples,
+            u: traj.displacement.clone(),
+            v: traj.velocity.clone(),
+            a,
+        })
+    }
+
+    /// The chain (its striker speed is the reference speed `V0`).
+    pub fn chain(&self) -> &Chain {
+        &self.chain
+    }
+
+    /// The reference striker speed `V0`, m/s.
+    pub fn reference_velocity(&self) -> f64 {
+        self.chain.striker_velocity
+    }
+
+    /// The span of the reference solve at `V0`, s.
+    pub fn duration(&self) -> f64 {
+        (self.samples - 1) as f64 * self.interval
+    }
+
+    /// The storage step `h` of the reference, s.
+    pub fn interval(&self) -> f64 {
+        self.interval
+    }
+
+    /// The motion at striker speed `velocity` (m/s), by rescaling.
+    ///
+    /// # Errors
+    /// [`ScalingError::Speed`] unless `velocity` is finite and > 0.
+    pub fn at_speed(&self, velocity: f64) -> Result<StrikeMotion<'_>, ScalingError> {
+        let scale = SpeedScaling::new(velocity, self.reference_velocity())
+            .ok_or(ScalingError::Speed(velocity))?;
+        Ok(StrikeMotion {
+            reference: self,
+            scale,
+        })
+    }
+
+    /// State of every bead at reference time `t` (0 <= t <= duration) by quintic
+    /// Hermite interpolation; for `t < 0` the free flight before impact (the striker at
+    /// `V0 t`, the others at rest).
+    fn state_into(&self, t: f64, u: &mut [f64], v: &mut [f64]) {
+        let n = self.n;
+        if t < 0.0 {
+            u.fill(0.0);
+            v.fill(0.0);
+            u[0] = self.reference_velocity() * t;
+            v[0] = self.reference_velocity();
+            return;
+        }
+        let h = self.interval;
+        let x = t / h;
+        let j = (x.floor() as usize).min(self.samples - 2);
+        let f = (x - j as f64).clamp(0.0, 1.0);
+        let w = QuinticWeights::new(f, h);
+        let (p, q) = (j * n, (j + 1) * n);
+        for i in 0..n {
+            let (u0, u1) = (self.u[p + i], self.u[q + i]);
+            let (v0, v1) = (self.v[p + i], self.v[q + i]);
+            let (a0, a1) = (self.a[p + i], self.a[q + i]);
+            u[i] = w.value(u0, v0, a0, u1, v1, a1);
+            v[i] = w.slope(u0, v0, a0, u1, v1, a1);
+        }
+    }
+}
+
+/// Quintic Hermite weights on one interval of length `h` at fraction `f`: matches value,
+/// slope and curvature at both ends (exact for polynomials of degree 5).
+struct QuinticWeights {
+    h: f64,
+    /// Value weights of u0, v0 h, a0 h^2, u1, v1 h, a1 h^2.
+    w: [f64; 6],
+    /// Slope weights (times h) of the same.
+    d: [f64; 6],
+}
+
+impl QuinticWeights {
+    fn new(f: f64, h: f64) -> Self {
+        let (f2, f3) = (f * f, f * f * f);
+        let (f4, f5) = (f3 * f, f3 * f2);
+        let w = [
+            1.0 - 10.0 * f3 + 15.0 * f4 - 6.0 * f5,
+            f - 6.0 * f3 + 8.0 * f4 - 3.0 * f5,
+            0.5 * (f2 - 3.0 * f3 + 3.0 * f4 - f5),
+            10.0 * f3 - 15.0 * f4 + 6.0 * f5,
+            -4.0 * f3 + 7.0 * f4 - 3.0 * f5,
+            0.5 * (f3 - 2.0 * f4 + f5),
+        ];
+        let d = [
+            -30.0 * f2 + 60.0 * f3 - 30.0 * f4,
+            1.0 - 18.0 * f2 + 32.0 * f3 - 15.0 * f4,
+            0.5 * (2.0 * f - 9.0 * f2 + 12.0 * f3 - 5.0 * f4),
+            30.0 * f2 - 60.0 * f3 + 30.0 * f4,
+            -12.0 * f2 + 28.0 * f3 - 15.0 * f4,
+            0.5 * (3.0 * f2 - 8.0 * f3 + 5.0 * f4),
+        ];
+        QuinticWeights { h, w, d }
+    }
+
+    #[inline]
+    fn value(&self, u0: f64, v0: f64, a0: f64, u1: f64, v1: f64, a1: f64) -> f64 {
+        let (h, w) = (self.h, &self.w);
+        w[0] * u0 + w[3] * u1 + h * (w[1] * v0 + w[4] * v1) + h * h * (w[2] * a0 + w[5] * a1)
+    }
+
+    #[inline]
+    fn slope(&self, u0: f64, v0: f64, a0: f64, u1: f64, v1: f64, a1: f64) -> f64 {
+        let (h, d) = (self.h, &self.d);
+        (d[0] * u0 + d[3] * u1) / h + d[1] * v0 + d[4] * v1 + h * (d[2] * a0 + d[5] * a1)
+    }
+}
+
+/// The motion of the chain struck at another speed: a view of a [`ReferenceMotion`]
+/// through a [`SpeedScaling`]. Times are since impact (contact of beads 1 and 2), s;
+/// beads and contacts are numbered from 1 as in the data files (contact `k` joins beads
+/// `k` and `k + 1`, contact `N` is the wall).
+#[derive(Debug, Clone, Copy)]
+pub struct StrikeMotion<'a> {
+    reference: &'a ReferenceMotion,
+    scale: SpeedScaling,
+}
+
+impl StrikeMotion<'_> {
+    /// The striker speed of this strike, m/s.
+    pub fn velocity(&self) -> f64 {
+        self.scale.ratio * self.reference.reference_velocity()
+    }
+
+    /// The factors from the reference speed to this one.
+    pub fn scaling(&self) -> SpeedScaling {
+        self.scale
+    }
+
+    /// The span after impact this strike's motion is known for, s (the reference span
+    /// times `s^(-1/5)`).
+    pub fn duration(&self) -> f64 {
+        self.reference.duration() * self.scale.time
+    }
+
+    fn reference_time(&self, t: f64) -> Result<f64, ScalingError> {
+        let covered = self.duration();
+        // A relative tolerance keeps the last sample despite rounding.
+        if !t.is_finite() || t > covered * (1.0 + 1e-12) {
+            return Err(ScalingError::OutOfRange {
+                time_s: t,
+                covered_s: covered,
+                velocity_m_s: self.velocity(),
+            });
+        }
+        Ok((t / self.scale.time).min(self.reference.duration()))
+    }
+
+    /// Displacements (m) and velocities (m/s) of every bead at time `t` into `u` and `v`
+    /// (each of the chain's length). Before impact (`t < 0`): free flight.
+    ///
+    /// # Errors
+    /// [`ScalingError::OutOfRange`] beyond [`StrikeMotion::duration`] or for a
+    /// non-finite `t`.
+    ///
+    /// # Panics
+    /// If `u` or `v` is not as long as the chain (a programming error).
+    pub fn state(&self, t: f64, u: &mut [f64], v: &mut [f64]) -> Result<(), ScalingError> {
+        assert_eq!(u.len(), self.reference.n, "state buffer length");
+        assert_eq!(v.len(), self.reference.n, "state buffer length");
+        let tr = self.reference_time(t)?;
+        self.reference.state_into(tr, u, v);
+        u.iter_mut().for_each(|x| *x *= self.scale.length);
+        v.iter_mut().for_each(|x| *x *= self.scale.velocity);
+        Ok(())
+    }
+
+    fn check(&self, what: &'static str, index: usize) -> Result<usize, ScalingError> {
+        let n = self.reference.n;
+        if (1..=n).contains(&index) {
+            Ok(index - 1)
+        } else {
+            Err(ScalingError::Index { what, index, n })
+        }
+    }
+
+    /// Samples of one quantity at `times`, computed from the reference state.
+    fn series(
+        &self,
+        times: &[f64],
+        mut of_state: impl FnMut(&[f64], &[f64]) -> f64,
+    ) -> Result<Vec<f64>, ScalingError> {
+        let n = self.reference.n;
+        let (mut u, mut v) = (vec![0.0; n], vec![0.0; n]);
+        times
+            .iter()
+            .map(|&t| {
+                let tr = self.reference_time(t)?;
+                self.reference.state_into(tr, &mut u, &mut v);
+                Ok(of_state(&u, &v))
+            })
+            .collect()
+    }
+
+    /// Displacement of bead `bead` (1-based) at each of `times`, m.
+    ///
+    /// # Errors
+    /// [`ScalingError::Index`] for a bead outside the chain, else as
+    /// [`StrikeMotion::state`].
+    pub fn displacement_series(
+        &self,
+        bead: usize,
+        times: &[f64],
+    ) -> Result<Vec<f64>, ScalingError> {
+        let i = self.check("bead", bead)?;
+        let k = self.scale.length;
+        self.series(times, |u, _| k * u[i])
+    }
+
+    /// Total contact force (Hertz + Tsuji, N) of contact `contact` (1-based) at each of
+    /// `times`.
+    ///
+    /// # Errors
+    /// As [`StrikeMotion::displacement_series`].
+    pub fn force_series(&self, contact: usize, times: &[f64]) -> Result<Vec<f64>, ScalingError> {
+        let k = self.check("contact", contact)?;
+        let c = &self.reference.chain;
+        let scale = self.scale.force;
+        self.series(times, |u, v| {
+            scale
+                * c.law
+                    .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
+                    .total
+        })
+    }
+
+    /// Elastic (Hertz) force `A delta^(3/2)` (N) of contact `contact` (1-based) at each of
+    /// `times`: the force a camera measures (paper eq. 4) when `A` is the true one.
+    ///
+    /// # Errors
+    /// As [`StrikeMotion::displacement_series`].
+    pub fn elastic_force_series(
+        &self,
+        contact: usize,
+        times: &[f64],
+    ) -> Result<Vec<f64>, ScalingError> {
+        let k = self.check("contact", contact)?;
+        let c = &self.reference.chain;
+        let scale = self.scale.force;
+        self.series(times, |u, v| {
+            scale
+                * c.law
+                    .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
+                    .elastic
+        })
+    }
+
+    /// The recorded displacements of `beads` (1-based) at `times` (s since impact) as
+    /// [`Traces`] whose time column is `times - time_origin` (a recording's clock starts
+    /// at its trigger plus frame phase: MODEL.md, "The experiment's protocol").
+    ///
+    /// # Errors
+    /// As [`StrikeMotion::displacement_series`]; [`ScalingError::Traces`] if the times
+    /// are not strictly increasing or `beads` is empty or repeats a bead.
+    pub fn traces(
+        &self,
+        beads: &[usize],
+        times: &[f64],
+        time_origin: f64,
+    ) -> Result<Traces, ScalingError> {
+        let series = beads
+            .iter()
+            .map(|&b| {
+                Ok((
+                    b,
+                    self.displacement_series(b, times)?
+                        .into_iter()
+                        .map(Some)
+                        .collect(),
+                ))
+            })
+            .collect::<Result<Vec<_>, ScalingError>>()?;
+        let clock = times.iter().map(|t| t - time_origin).collect();
+        Ok(Traces::new(clock, series, self.reference.n)?)
+    }
+
+    /// The first time (s since impact) the total force of `contact` (1-based) reaches
+    /// `threshold` N: the instant a threshold trigger on that contact's force fires
+    /// (MODEL.md, "The experiment's protocol"). A threshold of 0 is the contact instant,
+    /// `t = 0`. None if the force never reaches it within [`StrikeMotion::duration`].
+    ///
+    /// Located on the reference grid, then refined by bisection on the interpolated
+    /// force to the time resolution of `f64`. By the symmetry, the trigger at speed `V`
+    /// is `s^(-1/5)` times the reference's trigger at threshold `threshold s^(-6/5)`:
+    /// a faster strike triggers sooner for the same threshold.
+    ///
+    /// # Errors
+    /// [`ScalingError::Threshold`] for a negative or non-finite threshold,
+    /// [`ScalingError::Index`] for a contact outside the chain.
+    pub fn first_reaching(
+        &self,
+        contact: usize,
+        threshold: f64,
+    ) -> Result<Option<f64>, ScalingError> {
+        if !(threshold.is_finite() && threshold >= 0.0) {
+            return Err(ScalingError::Threshold(threshold));
+        }
+        let k = self.check("contact", contact)?;
+        if threshold == 0.0 {
+            return Ok(Some(0.0));
+        }
+        let r = self.reference;
+        let c = &r.chain;
+        let target = threshold / self.scale.force;
+        let n = r.n;
+        let (mut u, mut v) = (vec![0.0; n], vec![0.0; n]);
+        let mut force_at = |t: f64| {
+            r.state_into(t, &mut u, &mut v);
+            c.law
+                .force(c.overlap(&u, k), c.overlap(&v, k), c.hertz[k], c.damping[k])
+                .total
+        };
+        let at_sample = |j: usize| {
+            let (p, q) = (j * n, j * n + n);
+            let (u, v) = (&r.u[p..q], &r.v[p..q]);
+            c.law
+                .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
+                .total
+        };
+        let Some(j) = (0..r.samples).find(|&j| at_sample(j) >= target) else {
+            return Ok(None);
+        };
+        if j == 0 {
+            return Ok(Some(0.0));
+        }
+        let (mut lo, mut hi) = ((j - 1) as f64 * r.interval, j as f64 * r.interval);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if mid <= lo || mid >= hi {
+                break;
+            }
+            if force_at(mid) >= target {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        Ok(Some(hi * self.scale.time))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quintic_hermite_is_exact_for_quintics() {
+        let p = |t: f64| {
+            0.3 - 1.1 * t + 0.7 * t * t + 2.0 * t.powi(3) - 0.4 * t.powi(4) + 0.9 * t.powi(5)
+        };
+        let dp = |t: f64| -1.1 + 1.4 * t + 6.0 * t * t - 1.6 * t.powi(3) + 4.5 * t.powi(4);
+        let ddp = |t: f64| 1.4 + 12.0 * t - 4.8 * t * t + 18.0 * t.powi(3);
+        let (t0, h) = (0.4, 0.7);
+        for f in [0.0, 0.13, 0.5, 0.77, 1.0] {
+            let w = QuinticWeights::new(f, h);
+            let args = (p(t0), dp(t0), ddp(t0), p(t0 + h), dp(t0 + h), ddp(t0 + h));
+            let t = t0 + f * h;
+            let val = w.value(args.0, args.1, args.2, args.3, args.4, args.5);
+            let slope = w.slope(args.0, args.1, args.2, args.3, args.4, args.5);
+            assert!((val - p(t)).abs() < 1e-12, "value at f = {f}");
+            assert!((slope - dp(t)).abs() < 1e-11, "slope at f = {f}");
+        }
+    }
+
+    #[test]
+    fn exponents_compose() {
+        let s = SpeedScaling::new(2.6, 1.3).unwrap();
+        assert!((s.ratio - 2.0).abs() < 1e-15);
+        assert!((s.length - 2f64.powf(0.8)).abs() < 1e-14);
+        assert!((s.time - 2f64.powf(-0.2)).abs() < 1e-14);
+        assert!((s.force - 2f64.powf(1.2)).abs() < 1e-14);
+        // Velocity = length / time; force balance: length / time^2 = length^(3/2).
+        assert!((s.length / s.time - s.velocity).abs() < 1e-14);
+        assert!((s.length / (s.time * s.time) - s.length.powf(1.5)).abs() < 1e-13);
+        assert!(SpeedScaling::new(0.0, 1.0).is_none());
+        assert!(SpeedScaling::new(1.0, f64::NAN).is_none());
+    }
+}
