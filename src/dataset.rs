@@ -33,6 +33,25 @@
 //! * Each `(kind, index)` appears at most once. Rows are kept in file order.
 //! * A file with the header and no rows is valid (no observations).
 //!
+//! **Recordings.** A file may begin with a `recording` column (MODEL.md, "The
+//! experiment's protocol": one recording is one strike, filmed by one camera):
+//!
+//! ```text
+//! recording,kind,index,value,sigma
+//! interface_04,arrival_time_s,4,1.234e-4,2.0e-6
+//! interface_04,peak_displacement_m,5,3.2e-5,1.0e-7
+//! interface_05,peak_displacement_m,5,3.1e-5,1.0e-7
+//! ```
+//!
+//! * A recording name is 1 to 64 ASCII letters, digits, `_` or `-` (it becomes part of
+//!   parameter names such as `recording.<name>.striker_velocity`).
+//! * Each `(recording, kind, index)` appears at most once: a bead filmed in several
+//!   recordings gives one observation in each (repeats are data, not duplicates).
+//! * Without the column, the whole file is one recording (one strike filmed everywhere
+//!   at once, [`SINGLE_RECORDING`]) and is written back without it.
+//! * Rows of different recordings may interleave; [`Observations::recordings`] groups
+//!   them.
+//!
 //! # traces.csv
 //!
 //! Wide form, one time sample a row:
@@ -73,6 +92,35 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Header of `observations.csv`.
 pub const OBSERVATIONS_HEADER: [&str; 4] = ["kind", "index", "value", "sigma"];
+
+/// Header of `observations.csv` with a recording column (module docs, "Recordings").
+pub const RECORDING_OBSERVATIONS_HEADER: [&str; 5] =
+    ["recording", "kind", "index", "value", "sigma"];
+
+/// Name of the one recording of observations without a recording column.
+pub const SINGLE_RECORDING: &str = "all";
+
+/// Longest recording name, characters.
+pub const MAX_RECORDING_NAME: usize = 64;
+
+/// Why `name` cannot name a recording (module docs, "Recordings"), or None if it can.
+pub fn recording_name_problem(name: &str) -> Option<String> {
+    if name.is_empty() {
+        return Some("a recording name must not be empty".into());
+    }
+    if name.chars().count() > MAX_RECORDING_NAME {
+        return Some(format!(
+            "a recording name has at most {MAX_RECORDING_NAME} characters"
+        ));
+    }
+    if !name
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        return Some("a recording name may contain only ASCII letters, digits, '_' and '-'".into());
+    }
+    None
+}
 
 /// Default relative tolerance of [`Traces::sample_interval`]: a spacing may differ
 /// from the mean spacing by 0.1 %, enough for times written with 6 significant digits,
@@ -253,6 +301,63 @@ pub enum DatasetError {
         /// Line of the first occurrence.
         first_line: u64,
     },
+    /// A `recording` cell that cannot name a recording.
+    #[error("{}: line {line}: recording {value:?}: {reason}", .path.display())]
+    InvalidRecording {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: u64,
+        /// The cell.
+        value: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A second row with the same `(recording, kind, index)`.
+    #[error(
+        "{}: line {line}: duplicate observation {kind} index {index} in recording {recording:?} (first on line {first_line})",
+        .path.display()
+    )]
+    DuplicateInRecording {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number of the repeat.
+        line: u64,
+        /// The recording.
+        recording: String,
+        /// The observation kind.
+        kind: ObservationKind,
+        /// The index.
+        index: usize,
+        /// Line of the first occurrence.
+        first_line: u64,
+    },
+    /// Two traces files that give the same recording name.
+    #[error(
+        "recording {name:?} is named twice: by {} and by {} (each traces file is one recording, named by its file stem; rename one, or pass --same-strike if all files film one strike)",
+        .first.display(), .second.display()
+    )]
+    RecordingNamedTwice {
+        /// The recording name.
+        name: String,
+        /// The first file giving it.
+        first: PathBuf,
+        /// The second.
+        second: PathBuf,
+    },
+    /// A traces file whose stem cannot name a recording.
+    #[error("{}: the file stem {value:?} cannot name a recording: {reason}", .path.display())]
+    RecordingFileName {
+        /// The file.
+        path: PathBuf,
+        /// Its stem.
+        value: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A contact whose two beads were filmed in different recordings only.
+    #[error("{0}")]
+    ContactAcrossRecordings(Box<MixedContact>),
     /// A bad column name in the header of `traces.csv`.
     #[error(
         "{}: line {line}: column {column} header {value:?}: {reason}",
@@ -367,6 +472,32 @@ pub enum ObservationError {
         /// The index.
         index: usize,
     },
+    /// Two observations with the same `(recording, kind, index)`.
+    #[error("duplicate observation {kind} index {index} in recording {recording:?}")]
+    DuplicateInRecording {
+        /// The recording.
+        recording: String,
+        /// The observation kind.
+        kind: ObservationKind,
+        /// The index.
+        index: usize,
+    },
+    /// A name that cannot name a recording.
+    #[error("recording {name:?}: {reason}")]
+    InvalidRecording {
+        /// The name given.
+        name: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Replacement values of another length than the observations.
+    #[error("{given} values for {expected} observations")]
+    ValueCount {
+        /// Values given.
+        given: usize,
+        /// Observations.
+        expected: usize,
+    },
 }
 
 /// Errors validating [`Traces`] built in memory ([`Traces::new`]).
@@ -442,6 +573,30 @@ impl fmt::Display for Location {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}: line {}", self.path.display(), self.line)
     }
+}
+
+/// A contact whose two beads are filmed, but only in different recordings
+/// ([`DatasetError::ContactAcrossRecordings`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "contact {contact} joins beads {left_bead} and {right_bead}, which are filmed in different recordings: bead {left_bead} in {left_recording:?} ({}), bead {right_bead} in {right_recording:?} ({}); a contact's force and arrival need both beads of one recording (one strike)",
+    .left_file.display(), .right_file.display()
+)]
+pub struct MixedContact {
+    /// The contact.
+    pub contact: usize,
+    /// Its left bead.
+    pub left_bead: usize,
+    /// A recording filming the left bead.
+    pub left_recording: String,
+    /// That recording's file.
+    pub left_file: PathBuf,
+    /// Its right bead.
+    pub right_bead: usize,
+    /// A recording filming the right bead.
+    pub right_recording: String,
+    /// That recording's file.
+    pub right_file: PathBuf,
 }
 
 /// Errors from [`Traces::sample_interval`].
@@ -631,46 +786,122 @@ pub struct Observation {
 }
 
 /// A validated set of observations for a chain of `n_beads`: indices in range, values
-/// finite, sigmas finite and > 0, no `(kind, index)` twice. Keeps the given order.
+/// finite, sigmas finite and > 0, no `(recording, kind, index)` twice. Keeps the given
+/// order.
+///
+/// Every observation belongs to a recording (one strike: MODEL.md, "The experiment's
+/// protocol"). Observations built by [`Observations::new`] or read from a file without
+/// a `recording` column form one recording, [`SINGLE_RECORDING`];
+/// [`Observations::with_recordings`] names them. Consumers that predict every row from
+/// one simulation treat all recordings as one strike; per-recording predictions group
+/// the rows by [`Observations::recordings`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observations {
     items: Vec<Observation>,
     n_beads: usize,
-    lookup: BTreeMap<(ObservationKind, usize), usize>,
+    /// `(kind, index, recording)` to row.
+    lookup: BTreeMap<(ObservationKind, usize, usize), usize>,
+    /// Recording (index into `recordings`) of each row.
+    recording_of: Vec<usize>,
+    /// Recording names, in order of first appearance.
+    recordings: Vec<String>,
+    /// Whether the recordings are named (written with a `recording` column).
+    named: bool,
+}
+
+/// The observations of one recording (see [`Observations::recordings`]).
+#[derive(Debug, Clone, Copy)]
+pub struct RecordingObservations<'a> {
+    observations: &'a Observations,
+    index: usize,
+}
+
+impl<'a> RecordingObservations<'a> {
+    /// 0-based position of the recording in [`Observations::recording_names`].
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// The recording's name.
+    pub fn name(&self) -> &'a str {
+        &self.observations.recordings[self.index]
+    }
+
+    /// The rows (0-based positions in [`Observations::as_slice`]) of this recording, in
+    /// order.
+    pub fn rows(&self) -> impl Iterator<Item = usize> + 'a {
+        let me = self.index;
+        self.observations
+            .recording_of
+            .iter()
+            .enumerate()
+            .filter(move |(_, &r)| r == me)
+            .map(|(i, _)| i)
+    }
+
+    /// `(row, observation)` of this recording, in order.
+    pub fn iter(&self) -> impl Iterator<Item = (usize, &'a Observation)> + 'a {
+        let items = &self.observations.items;
+        self.rows().map(move |i| (i, &items[i]))
+    }
+
+    /// Number of observations in this recording.
+    pub fn len(&self) -> usize {
+        self.rows().count()
+    }
+
+    /// Whether the recording has none (never for a recording that exists).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The observation of `kind` at `index` in this recording, if present.
+    pub fn get(&self, kind: ObservationKind, index: usize) -> Option<&'a Observation> {
+        let o = self.observations;
+        o.lookup
+            .get(&(kind, index, self.index))
+            .map(|&i| &o.items[i])
+    }
+}
+
+fn check_observation(o: &Observation, n_beads: usize) -> Result<(), ObservationError> {
+    let range = o.kind.index_range(n_beads);
+    if !range.contains(&o.index) {
+        return Err(ObservationError::IndexOutOfRange {
+            kind: o.kind,
+            index: o.index,
+            min: *range.start(),
+            max: *range.end(),
+        });
+    }
+    if !o.value.is_finite() {
+        return Err(ObservationError::NonFiniteValue {
+            kind: o.kind,
+            index: o.index,
+            value: o.value,
+        });
+    }
+    if !valid_sigma(o.sigma) {
+        return Err(ObservationError::InvalidSigma {
+            kind: o.kind,
+            index: o.index,
+            sigma: o.sigma,
+        });
+    }
+    Ok(())
 }
 
 impl Observations {
-    /// Validates `items` for a chain of `n_beads`.
+    /// Validates `items` for a chain of `n_beads`, as one recording
+    /// ([`SINGLE_RECORDING`]).
     ///
     /// # Errors
     /// [`ObservationError`] for the first observation that breaks a rule.
     pub fn new(items: Vec<Observation>, n_beads: usize) -> Result<Self, ObservationError> {
         let mut lookup = BTreeMap::new();
         for (i, o) in items.iter().enumerate() {
-            let range = o.kind.index_range(n_beads);
-            if !range.contains(&o.index) {
-                return Err(ObservationError::IndexOutOfRange {
-                    kind: o.kind,
-                    index: o.index,
-                    min: *range.start(),
-                    max: *range.end(),
-                });
-            }
-            if !o.value.is_finite() {
-                return Err(ObservationError::NonFiniteValue {
-                    kind: o.kind,
-                    index: o.index,
-                    value: o.value,
-                });
-            }
-            if !valid_sigma(o.sigma) {
-                return Err(ObservationError::InvalidSigma {
-                    kind: o.kind,
-                    index: o.index,
-                    sigma: o.sigma,
-                });
-            }
-            if lookup.insert((o.kind, o.index), i).is_some() {
+            check_observation(o, n_beads)?;
+            if lookup.insert((o.kind, o.index, 0), i).is_some() {
                 return Err(ObservationError::Duplicate {
                     kind: o.kind,
                     index: o.index,
@@ -678,10 +909,86 @@ impl Observations {
             }
         }
         Ok(Observations {
+            recording_of: vec![0; items.len()],
+            recordings: vec![SINGLE_RECORDING.to_string()],
+            named: false,
             items,
             n_beads,
             lookup,
         })
+    }
+
+    /// Validates `(recording name, observation)` pairs for a chain of `n_beads`: the
+    /// rules of [`Observations::new`] per recording, and names as the module docs say
+    /// ("Recordings"). Recordings are numbered in order of first appearance.
+    ///
+    /// # Errors
+    /// [`ObservationError`] for the first observation or name that breaks a rule.
+    pub fn with_recordings(
+        items: Vec<(String, Observation)>,
+        n_beads: usize,
+    ) -> Result<Self, ObservationError> {
+        let mut recordings: Vec<String> = Vec::new();
+        let mut recording_of = Vec::with_capacity(items.len());
+        let mut lookup = BTreeMap::new();
+        let mut rows = Vec::with_capacity(items.len());
+        for (i, (name, o)) in items.into_iter().enumerate() {
+            check_observation(&o, n_beads)?;
+            let r = match recordings.iter().position(|x| *x == name) {
+                Some(r) => r,
+                None => {
+                    if let Some(reason) = recording_name_problem(&name) {
+                        return Err(ObservationError::InvalidRecording { name, reason });
+                    }
+                    recordings.push(name);
+                    recordings.len() - 1
+                }
+            };
+            if lookup.insert((o.kind, o.index, r), i).is_some() {
+                return Err(ObservationError::DuplicateInRecording {
+                    recording: recordings[r].clone(),
+                    kind: o.kind,
+                    index: o.index,
+                });
+            }
+            recording_of.push(r);
+            rows.push(o);
+        }
+        Ok(Observations {
+            items: rows,
+            n_beads,
+            lookup,
+            recording_of,
+            recordings,
+            named: true,
+        })
+    }
+
+    /// The same observations (recordings, kinds, indices, sigmas) with other values, in
+    /// row order: simulated data for the same design.
+    ///
+    /// # Errors
+    /// [`ObservationError::ValueCount`] if `values` is not one per row;
+    /// [`ObservationError::NonFiniteValue`] for a value that is not finite.
+    pub fn with_values(&self, values: &[f64]) -> Result<Self, ObservationError> {
+        if values.len() != self.items.len() {
+            return Err(ObservationError::ValueCount {
+                given: values.len(),
+                expected: self.items.len(),
+            });
+        }
+        let mut out = self.clone();
+        for (o, &v) in out.items.iter_mut().zip(values) {
+            if !v.is_finite() {
+                return Err(ObservationError::NonFiniteValue {
+                    kind: o.kind,
+                    index: o.index,
+                    value: v,
+                });
+            }
+            o.value = v;
+        }
+        Ok(out)
     }
 
     /// Beads in the chain the observations were validated for.
@@ -709,16 +1016,76 @@ impl Observations {
         self.items.is_empty()
     }
 
-    /// The observation of `kind` at `index`, if present.
+    /// The observation of `kind` at `index`, if present; with several recordings, the
+    /// one of the first recording (in [`Observations::recording_names`] order) that has
+    /// it ([`RecordingObservations::get`] asks one recording).
     pub fn get(&self, kind: ObservationKind, index: usize) -> Option<&Observation> {
-        self.lookup.get(&(kind, index)).map(|&i| &self.items[i])
+        self.lookup
+            .range((kind, index, 0)..=(kind, index, usize::MAX))
+            .next()
+            .map(|(_, &i)| &self.items[i])
     }
 
-    /// The observations of one kind, in increasing index order.
+    /// The observations of one kind, in increasing index order (and recording order
+    /// within an index).
     pub fn of_kind(&self, kind: ObservationKind) -> impl Iterator<Item = &Observation> + '_ {
         self.lookup
-            .range((kind, 0)..=(kind, usize::MAX))
+            .range((kind, 0, 0)..=(kind, usize::MAX, usize::MAX))
             .map(|(_, &i)| &self.items[i])
+    }
+
+    /// Whether the recordings are named: read from a file with a `recording` column or
+    /// built by [`Observations::with_recordings`] (and written with the column).
+    pub fn has_recording_column(&self) -> bool {
+        self.named
+    }
+
+    /// Recording names, in order of first appearance ([`SINGLE_RECORDING`] alone
+    /// without a recording column).
+    pub fn recording_names(&self) -> &[String] {
+        &self.recordings
+    }
+
+    /// Number of recordings that have observations (0 for no observations).
+    pub fn recording_count(&self) -> usize {
+        if self.items.is_empty() {
+            0
+        } else {
+            self.recordings.len()
+        }
+    }
+
+    /// 0-based recording (position in [`Observations::recording_names`]) of row `row`.
+    ///
+    /// # Panics
+    /// If `row` is not a row (`row >= len()`).
+    pub fn recording_index(&self, row: usize) -> usize {
+        self.recording_of[row]
+    }
+
+    /// Name of the recording of row `row`.
+    ///
+    /// # Panics
+    /// If `row` is not a row (`row >= len()`).
+    pub fn recording_of(&self, row: usize) -> &str {
+        &self.recordings[self.recording_of[row]]
+    }
+
+    /// The recordings with their observations, in order of first appearance (none for
+    /// no observations). Each recording is one strike: per-recording predictions read
+    /// one simulation per group.
+    pub fn recordings(&self) -> Vec<RecordingObservations<'_>> {
+        (0..self.recording_count())
+            .map(|index| RecordingObservations {
+                observations: self,
+                index,
+            })
+            .collect()
+    }
+
+    /// The observations of the recording named `name`, if it has any.
+    pub fn recording(&self, name: &str) -> Option<RecordingObservations<'_>> {
+        self.recordings().into_iter().find(|r| r.name() == name)
     }
 }
 
@@ -749,9 +1116,11 @@ pub fn read_observations(path: &Path, n_beads: usize) -> Result<Observations, Da
 ///
 /// # Errors
 /// A [`DatasetError`] naming the path, line and text for: an empty file, a header
-/// other than `kind,index,value,sigma`, a row with other than 4 cells, an unknown
-/// kind, a non-integer or out-of-range index, a value that is not a finite number, a
-/// sigma that is not a finite number > 0, a repeated `(kind, index)`, or text that is
+/// other than `kind,index,value,sigma` or `recording,kind,index,value,sigma`, a row
+/// with another number of cells than the header, a recording name that breaks the rules
+/// of the module docs, an unknown kind, a non-integer or out-of-range index, a value
+/// that is not a finite number, a sigma that is not a finite number > 0, a repeated
+/// `(kind, index)` (within a recording, with the recording column), or text that is
 /// not UTF-8.
 pub fn parse_observations(
     bytes: &[u8],
@@ -766,15 +1135,22 @@ pub fn parse_observations(
             expected,
         });
     };
-    if header.cells != OBSERVATIONS_HEADER {
+    let named = header.cells == RECORDING_OBSERVATIONS_HEADER;
+    if !named && header.cells != OBSERVATIONS_HEADER {
         return Err(DatasetError::WrongHeader {
             path: path.to_path_buf(),
             line: header.line,
             found: excerpt(&header.cells.join(",")),
-            expected,
+            expected: format!(
+                "{expected} (or {})",
+                RECORDING_OBSERVATIONS_HEADER.join(",")
+            ),
         });
     }
+    let width = header.cells.len();
     let mut items = Vec::new();
+    let mut recordings: Vec<String> = Vec::new();
+    let mut recording_of = Vec::new();
     let mut lookup = BTreeMap::new();
     let mut first_lines = BTreeMap::new();
     for row in rows {
@@ -782,8 +1158,34 @@ pub fn parse_observations(
             path,
             line: row.line,
         };
-        let [kind, index, value, sigma] = row.cells.as_slice() else {
-            return Err(at.column_count(OBSERVATIONS_HEADER.len(), &row.cells));
+        if row.cells.len() != width {
+            return Err(at.column_count(width, &row.cells));
+        }
+        let (recording, rest) = if named {
+            (Some(row.cells[0].as_str()), &row.cells[1..])
+        } else {
+            (None, &row.cells[..])
+        };
+        let [kind, index, value, sigma] = rest else {
+            return Err(at.column_count(width, &row.cells));
+        };
+        let r = match recording {
+            None => 0,
+            Some(name) => match recordings.iter().position(|x| x == name) {
+                Some(r) => r,
+                None => {
+                    if let Some(reason) = recording_name_problem(name) {
+                        return Err(DatasetError::InvalidRecording {
+                            path: path.to_path_buf(),
+                            line: row.line,
+                            value: excerpt(name),
+                            reason,
+                        });
+                    }
+                    recordings.push(name.to_string());
+                    recordings.len() - 1
+                }
+            },
         };
         let kind: ObservationKind = kind.parse().map_err(|_| DatasetError::UnknownKind {
             path: path.to_path_buf(),
@@ -803,17 +1205,28 @@ pub fn parse_observations(
                 value: excerpt(sigma),
             });
         }
-        if let Some(&first_line) = first_lines.get(&(kind, index)) {
-            return Err(DatasetError::DuplicateObservation {
-                path: path.to_path_buf(),
-                line: row.line,
-                kind,
-                index,
-                first_line,
+        if let Some(&first_line) = first_lines.get(&(kind, index, r)) {
+            return Err(match recording {
+                None => DatasetError::DuplicateObservation {
+                    path: path.to_path_buf(),
+                    line: row.line,
+                    kind,
+                    index,
+                    first_line,
+                },
+                Some(name) => DatasetError::DuplicateInRecording {
+                    path: path.to_path_buf(),
+                    line: row.line,
+                    recording: name.to_string(),
+                    kind,
+                    index,
+                    first_line,
+                },
             });
         }
-        first_lines.insert((kind, index), row.line);
-        lookup.insert((kind, index), items.len());
+        first_lines.insert((kind, index, r), row.line);
+        lookup.insert((kind, index, r), items.len());
+        recording_of.push(r);
         items.push(Observation {
             kind,
             index,
@@ -821,10 +1234,16 @@ pub fn parse_observations(
             sigma: sigma_num,
         });
     }
+    if !named {
+        recordings.push(SINGLE_RECORDING.to_string());
+    }
     Ok(Observations {
         items,
         n_beads,
         lookup,
+        recording_of,
+        recordings,
+        named,
     })
 }
 
@@ -871,10 +1290,22 @@ pub fn write_observations(path: &Path, observations: &Observations) -> Result<()
 }
 
 /// The text [`write_observations`] writes.
+///
+/// With named recordings ([`Observations::has_recording_column`]) the first column is
+/// `recording`; otherwise the file has the four columns of a single recording.
 pub fn format_observations(observations: &Observations) -> String {
-    let mut out = OBSERVATIONS_HEADER.join(",");
+    let named = observations.has_recording_column();
+    let mut out = if named {
+        RECORDING_OBSERVATIONS_HEADER.join(",")
+    } else {
+        OBSERVATIONS_HEADER.join(",")
+    };
     out.push('\n');
-    for o in observations {
+    for (row, o) in observations.iter().enumerate() {
+        if named {
+            out.push_str(observations.recording_of(row));
+            out.push(',');
+        }
         out.push_str(&format!(
             "{},{},{},{}\n",
             o.kind,
@@ -1411,6 +1842,9 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
         error(e)
     })
 }
+
+mod recordings;
+pub use recordings::{merge_same_strike, recording_name_of, Recording, RecordingSet};
 
 #[cfg(test)]
 mod tests;

@@ -23,7 +23,6 @@ use rand_distr::StandardNormal;
 
 use crate::calibrate::fit::{run_fit, FitError};
 use crate::calibrate::study::Study;
-use crate::dataset::{Observation, Observations};
 use crate::forward::ForwardModel;
 use crate::posterior::{
     gaussian_draw, laplace_start, InitKind, Posterior, PosteriorError, SampleSettings,
@@ -90,21 +89,22 @@ impl SbcModel for StudyModel {
 
     fn replicate(&self, rng: &mut SampleRng) -> Result<Replication<Posterior>, ModelError> {
         let (theta, pred) = self.draw_simulable(rng)?;
-        let noisy: Vec<Observation> = self
+        let noisy: Vec<f64> = self
             .study
             .observations
             .iter()
             .zip(&pred)
             .map(|(o, &f)| {
                 let e: f64 = rng.sample(StandardNormal);
-                Observation {
-                    value: f + o.sigma * e,
-                    ..*o
-                }
+                f + o.sigma * e
             })
             .collect();
         let mut study = self.study.clone();
-        study.observations = Observations::new(noisy, study.setup.n_beads())
+        // Same rows, recordings and sigmas; simulated values.
+        study.observations = self
+            .study
+            .observations
+            .with_values(&noisy)
             .map_err(|e| format!("simulated observations: {e}"))?;
         let density = Posterior::new(&study, self.settings.likelihood)?;
         let start = match self.settings.init {
