@@ -72,9 +72,14 @@ enum Command {
     },
     /// Reduce traces to observations (arrival times, peak forces, peaks, sigmas).
     Observe {
-        /// traces.csv files; a bead in several files is taken from the first.
+        /// traces.csv files, each one recording (one strike) named by its file stem,
+        /// unless --same-strike.
         #[arg(required = true)]
         traces: Vec<PathBuf>,
+        /// All files film one strike (a multi-camera rig, a full-field view): merge
+        /// them, each bead from the first file that has it.
+        #[arg(long)]
+        same_strike: bool,
         /// The setup (nominal contact coefficients).
         #[arg(long)]
         setup: PathBuf,
@@ -319,6 +324,7 @@ fn measure(
 
 fn observe(
     traces: Vec<PathBuf>,
+    same_strike: bool,
     setup: PathBuf,
     out: PathBuf,
     settings: Option<PathBuf>,
@@ -329,14 +335,19 @@ fn observe(
     for p in &traces {
         all.push(beadfit::dataset::read_traces(p, n)?);
     }
-    let merged = beadfit::reduce::merge_traces(&all, n)?;
+    let set = if same_strike {
+        beadfit::dataset::RecordingSet::same_strike(all, n)?
+    } else {
+        beadfit::dataset::RecordingSet::per_file(all)?
+    };
     let s = read_settings(&settings)?.reduce;
-    let reduced = beadfit::reduce::reduce(&merged, &setup, &s)?;
+    let reduced = beadfit::reduce::reduce_recordings(&set, &setup, &s)?;
     beadfit::dataset::write_observations(&out, &reduced.observations)?;
     println!(
-        "wrote {}: {} observations{}",
+        "wrote {}: {} observations from {} recording(s){}",
         out.display(),
         reduced.observations.len(),
+        reduced.observations.recording_count(),
         if reduced.merged.is_empty() {
             String::new()
         } else {
@@ -741,10 +752,11 @@ fn main() -> ExitCode {
         } => measure(frames, interface, out, method, frame_rate, pixel_size),
         Command::Observe {
             traces,
+            same_strike,
             setup,
             out,
             settings,
-        } => observe(traces, setup, out, settings),
+        } => observe(traces, same_strike, setup, out, settings),
         Command::Restitution {
             alpha,
             e,

@@ -122,6 +122,20 @@ pub enum ReduceError {
     /// Nothing could be observed.
     #[error("no observation could be extracted from the traces ({0})")]
     Empty(String),
+    /// A recording gave no usable pulse or peak, or failed otherwise.
+    #[error("recording {name:?} ({}): {source}", .file.display())]
+    Recording {
+        /// The recording.
+        name: String,
+        /// Its traces file.
+        file: std::path::PathBuf,
+        /// Why.
+        #[source]
+        source: Box<ReduceError>,
+    },
+    /// The recordings cannot be combined (a contact across recordings, a name).
+    #[error(transparent)]
+    Recordings(#[from] crate::dataset::DatasetError),
 }
 
 /// The reduced data.
@@ -135,27 +149,14 @@ pub struct Reduced {
     pub merged: Vec<usize>,
 }
 
-/// Merges several traces files into one: the union of their beads, each bead from the
-/// first file that has it; the files must share the time grid (the shortest is used).
+/// Merges several traces files of one strike into one: the union of their beads, each
+/// bead from the first file that has it; the files must share the time grid (the
+/// shortest is used). See [`crate::dataset::RecordingSet`] for files of several strikes.
 pub fn merge_traces(
     list: &[Traces],
     n_beads: usize,
 ) -> Result<Traces, crate::dataset::TracesError> {
-    let len = list.iter().map(Traces::len).min().unwrap_or(0);
-    let time = list
-        .first()
-        .map(|t| t.time_s()[..len].to_vec())
-        .unwrap_or_default();
-    let mut beads: Vec<(usize, Vec<Option<f64>>)> = Vec::new();
-    for t in list {
-        for (b, cells) in t.beads() {
-            if !beads.iter().any(|(x, _)| x == b) {
-                beads.push((*b, cells[..len].to_vec()));
-            }
-        }
-    }
-    beads.sort_by_key(|(b, _)| *b);
-    Traces::new(time, beads, n_beads)
+    crate::dataset::merge_same_strike(list, n_beads)
 }
 
 /// Robust sd of white noise from second differences (see the module docs).
@@ -417,6 +418,75 @@ pub fn reduce(
         .collect();
     Ok(Reduced {
         observations: Observations::new(observations, n)?,
+        noise,
+        merged,
+    })
+}
+
+/// Reduces each recording of `set` on its own (see [`crate::dataset::RecordingSet`]):
+/// a contact's force and arrival come only from two beads of the same recording, and a
+/// bead filmed in several recordings gives observations in each. The observations are
+/// named by recording (the `recording` column of observations.csv) unless the set is
+/// one merged strike ([`RecordingSet::same_strike`](crate::dataset::RecordingSet::same_strike)),
+/// which reduces exactly as [`reduce`] of the merged traces.
+///
+/// Recording `r` (0-based, in the order given) draws its bootstrap from the seed
+/// `settings.seed + r * 0x9E3779B97F4A7C15` (wrapping), so the result does not depend on
+/// the order of evaluation, and a single recording uses `settings.seed` as [`reduce`]
+/// does. `noise` lists every recording's beads in recording order (a bead once per
+/// recording that films it); `merged` the contacts left out in any recording.
+///
+/// # Errors
+/// [`ReduceError::Recordings`] for a requested contact (`settings.contacts`) whose two
+/// beads are filmed only in different recordings (naming both);
+/// [`ReduceError::Recording`] naming the recording and its file when one gives no
+/// usable pulse or peak or is not uniformly sampled.
+pub fn reduce_recordings(
+    set: &crate::dataset::RecordingSet,
+    setup: &Setup,
+    settings: &ReduceSettings,
+) -> Result<Reduced, ReduceError> {
+    let n = setup.n_beads();
+    if let Some(contacts) = &settings.contacts {
+        set.check_contacts(contacts, n)?;
+    }
+    let recordings = set.recordings();
+    if set.is_same_strike() {
+        let traces = &recordings
+            .first()
+            .ok_or_else(|| ReduceError::Empty("no traces".into()))?
+            .traces;
+        return reduce(traces, setup, settings);
+    }
+    let mut items = Vec::new();
+    let mut noise = Vec::new();
+    let mut merged = Vec::new();
+    for (r, rec) in recordings.iter().enumerate() {
+        let s = ReduceSettings {
+            seed: settings
+                .seed
+                .wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+            ..settings.clone()
+        };
+        let one = reduce(&rec.traces, setup, &s).map_err(|e| ReduceError::Recording {
+            name: rec.name.clone(),
+            file: rec.file().to_path_buf(),
+            source: Box::new(e),
+        })?;
+        items.extend(one.observations.iter().map(|o| (rec.name.clone(), *o)));
+        noise.extend(one.noise);
+        for c in one.merged {
+            if !merged.contains(&c) {
+                merged.push(c);
+            }
+        }
+    }
+    if items.is_empty() {
+        return Err(ReduceError::Empty("no recordings".into()));
+    }
+    merged.sort_unstable();
+    Ok(Reduced {
+        observations: Observations::with_recordings(items, n)?,
         noise,
         merged,
     })

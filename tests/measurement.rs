@@ -224,7 +224,13 @@ fn synth_frames_then_measure_then_observe_reproduces_synth_observations() {
     }
     let mut args = vec!["observe"];
     args.extend(traces.iter().map(String::as_str));
-    args.extend(["--setup", "ds/setup.toml", "--out", "obs.csv"]);
+    args.extend([
+        "--same-strike",
+        "--setup",
+        "ds/setup.toml",
+        "--out",
+        "obs.csv",
+    ]);
     run(&args);
     let a = std::fs::read_to_string(dir.path().join("ds/observations.csv")).unwrap();
     let b = std::fs::read_to_string(dir.path().join("obs.csv")).unwrap();

@@ -1,0 +1,302 @@
+//! Recordings in the data (MODEL.md, "The experiment's protocol"): observations.csv
+//! with and without the `recording` column, traces files as recordings, and the
+//! refusals (a contact mixing recordings, a recording named twice, a recording with no
+//! usable pulse).
+
+use std::path::Path;
+
+use beadfit::dataset::{
+    format_observations, parse_observations, parse_traces, DatasetError, Observation,
+    ObservationError, ObservationKind, Observations, RecordingSet, Traces, SINGLE_RECORDING,
+};
+use beadfit::reduce::{reduce, reduce_recordings, ReduceError, ReduceSettings};
+use beadfit::setup::Setup;
+use beadfit::simulate::simulate;
+
+const N: usize = 12;
+
+fn parse(text: &str) -> Result<Observations, DatasetError> {
+    parse_observations(text.as_bytes(), Path::new("obs.csv"), N)
+}
+
+#[test]
+fn a_file_without_the_column_is_one_recording_and_stays_so() {
+    let text = "kind,index,value,sigma\narrival_time_s,3,0.0001,1e-6\npeak_force_n,3,400,5\n";
+    let obs = parse(text).unwrap();
+    assert!(!obs.has_recording_column());
+    assert_eq!(obs.recording_names(), [SINGLE_RECORDING]);
+    assert_eq!(obs.recording_count(), 1);
+    let groups = obs.recordings();
+    assert_eq!(groups.len(), 1);
+    assert_eq!(groups[0].rows().collect::<Vec<_>>(), [0, 1]);
+    assert_eq!(obs.recording_of(1), SINGLE_RECORDING);
+    // Written back without the column, byte for byte.
+    assert_eq!(format_observations(&obs), text);
+    // No rows: no recordings.
+    assert_eq!(
+        parse("kind,index,value,sigma\n").unwrap().recording_count(),
+        0
+    );
+}
+
+#[test]
+fn the_recording_column_groups_rows_and_keeps_repeats() {
+    let text = "recording,kind,index,value,sigma\n\
+                interface_04,arrival_time_s,4,0.0001,1e-6\n\
+                interface_04,peak_displacement_m,5,3.2e-5,1e-7\n\
+                interface_05,peak_displacement_m,5,3.1e-5,1e-7\n\
+                interface_05,arrival_time_s,5,0.00011,1e-6\n\
+                interface_04,peak_force_n,4,300,4\n";
+    let obs = parse(text).unwrap();
+    assert!(obs.has_recording_column());
+    assert_eq!(obs.len(), 5);
+    assert_eq!(obs.recording_names(), ["interface_04", "interface_05"]);
+    let groups = obs.recordings();
+    assert_eq!(groups.len(), 2);
+    assert_eq!(groups[0].name(), "interface_04");
+    assert_eq!(groups[0].rows().collect::<Vec<_>>(), [0, 1, 4]);
+    assert_eq!(groups[1].rows().collect::<Vec<_>>(), [2, 3]);
+    // Bead 5 filmed in both recordings: one observation in each.
+    let k = ObservationKind::PeakDisplacement;
+    assert_eq!(groups[0].get(k, 5).unwrap().value, 3.2e-5);
+    assert_eq!(groups[1].get(k, 5).unwrap().value, 3.1e-5);
+    assert_eq!(obs.of_kind(k).count(), 2);
+    // `get` without a recording: the first recording's.
+    assert_eq!(obs.get(k, 5).unwrap().value, 3.2e-5);
+    assert_eq!(obs.recording("interface_05").unwrap().len(), 2);
+    assert!(obs.recording("interface_06").is_none());
+    // Round trip, bit for bit.
+    let again = parse(&format_observations(&obs)).unwrap();
+    assert_eq!(again, obs);
+    assert_eq!(format_observations(&again), text);
+    // Other values for the same design keep the recordings.
+    let values: Vec<f64> = obs.iter().map(|o| o.value * 2.0).collect();
+    let doubled = obs.with_values(&values).unwrap();
+    assert_eq!(doubled.recording_of(2), "interface_05");
+    assert_eq!(doubled.as_slice()[2].value, 6.2e-5);
+    assert!(obs.with_values(&values[..2]).is_err());
+}
+
+#[test]
+fn duplicates_are_per_recording_and_names_are_checked() {
+    let e = parse(
+        "recording,kind,index,value,sigma\n\
+         a,peak_force_n,3,1,0.1\nb,peak_force_n,3,1,0.1\na,peak_force_n,3,2,0.1\n",
+    )
+    .unwrap_err();
+    match &e {
+        DatasetError::DuplicateInRecording {
+            line: 4,
+            recording,
+            first_line: 2,
+            ..
+        } if recording == "a" => {}
+        other => panic!("{other:?}"),
+    }
+    assert!(e.to_string().contains("obs.csv: line 4"), "{e}");
+    for (bad, why) in [
+        ("", "empty"),
+        ("run 1", "letters"),
+        ("a.b", "letters"),
+        (&"x".repeat(65), "at most"),
+    ] {
+        let e = parse(&format!(
+            "recording,kind,index,value,sigma\n\"{bad}\",peak_force_n,3,1,0.1\n"
+        ))
+        .unwrap_err();
+        assert!(
+            matches!(e, DatasetError::InvalidRecording { line: 2, .. }),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains(why), "{e}");
+    }
+    // A row with the old width in a file with the column.
+    let e = parse("recording,kind,index,value,sigma\npeak_force_n,3,1,0.1\n").unwrap_err();
+    assert!(
+        matches!(
+            e,
+            DatasetError::ColumnCount {
+                expected: 5,
+                found: 4,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    // In memory, the same rules.
+    let o = Observation {
+        kind: ObservationKind::ArrivalTime,
+        index: 2,
+        value: 1e-4,
+        sigma: 1e-6,
+    };
+    let twice = Observations::with_recordings(vec![("a".into(), o), ("a".into(), o)], N);
+    assert!(matches!(
+        twice,
+        Err(ObservationError::DuplicateInRecording { .. })
+    ));
+    let ok = Observations::with_recordings(vec![("a".into(), o), ("b".into(), o)], N).unwrap();
+    assert_eq!(ok.recording_count(), 2);
+    let bad = Observations::with_recordings(vec![("a,b".into(), o)], N);
+    assert!(matches!(
+        bad,
+        Err(ObservationError::InvalidRecording { .. })
+    ));
+}
+
+fn steel_setup() -> Setup {
+    let text = std::fs::read_to_string(format!(
+        "{}/data/setups/steel_chain.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
+    .replace("beads = 47", &format!("beads = {N}"))
+    .replace("duration = 2.0e-3", "duration = 1.0e-3");
+    Setup::from_toml_str(&text, "steel.toml").unwrap()
+}
+
+/// Noise-free traces of `beads` sampled at the paper's frame rate, as a file named
+/// `name` would give them.
+fn traces_of(setup: &Setup, beads: &[usize], name: &str) -> Traces {
+    let chain = setup.build_chain().unwrap();
+    let settings = beadfit::simulate::SimulationSettings {
+        output_interval: 9e-6,
+        ..setup.spec().simulation
+    };
+    let tr = simulate(&chain, &settings).unwrap();
+    let mut text = String::from("time_s");
+    for b in beads {
+        text.push_str(&format!(",bead_{b}"));
+    }
+    text.push('\n');
+    for (j, t) in tr.time.iter().enumerate() {
+        text.push_str(&format!("{t:e}"));
+        for b in beads {
+            text.push_str(&format!(",{:e}", tr.displacement[j * N + b - 1]));
+        }
+        text.push('\n');
+    }
+    parse_traces(text.as_bytes(), Path::new(name), N).unwrap()
+}
+
+fn quick() -> ReduceSettings {
+    ReduceSettings {
+        bootstrap: 20,
+        noise: Some(1e-8),
+        ..ReduceSettings::default()
+    }
+}
+
+#[test]
+fn each_traces_file_is_one_recording() {
+    let setup = steel_setup();
+    let a = traces_of(&setup, &[3, 4], "data/interface_03.csv");
+    let b = traces_of(&setup, &[4, 5], "data/interface_04.csv");
+    let set = RecordingSet::per_file(vec![a.clone(), b.clone()]).unwrap();
+    assert_eq!(set.recordings().len(), 2);
+    assert_eq!(set.recordings()[1].name, "interface_04");
+    let reduced = reduce_recordings(&set, &setup, &quick()).unwrap();
+    let obs = &reduced.observations;
+    assert!(obs.has_recording_column());
+    assert_eq!(obs.recording_names(), ["interface_03", "interface_04"]);
+    // Contact 3 from recording 1, contact 4 from recording 2, never across them; bead 4
+    // is filmed in both and gives a peak in each.
+    let r = obs.recordings();
+    let contacts = |i: usize| -> Vec<usize> {
+        r[i].iter()
+            .filter(|(_, o)| o.kind == ObservationKind::ArrivalTime)
+            .map(|(_, o)| o.index)
+            .collect()
+    };
+    assert_eq!(contacts(0), [3]);
+    assert_eq!(contacts(1), [4]);
+    let k = ObservationKind::PeakDisplacement;
+    assert!(r[0].get(k, 4).is_some() && r[1].get(k, 4).is_some());
+    // The first recording reduces as it would alone (same seed).
+    let alone = reduce(&a, &setup, &quick()).unwrap();
+    assert_eq!(r[0].len(), alone.observations.len());
+    for ((_, x), y) in r[0].iter().zip(alone.observations.iter()) {
+        assert_eq!(x, y);
+    }
+
+    // Same strike: merged, as before recordings existed.
+    let merged = RecordingSet::same_strike(vec![a, b], N).unwrap();
+    let reduced = reduce_recordings(&merged, &setup, &quick()).unwrap();
+    assert!(!reduced.observations.has_recording_column());
+    assert_eq!(reduced.observations.recording_count(), 1);
+}
+
+#[test]
+fn a_contact_mixing_recordings_is_refused_naming_both() {
+    let setup = steel_setup();
+    let a = traces_of(&setup, &[2, 3], "rec_a.csv");
+    let b = traces_of(&setup, &[4, 5], "rec_b.csv");
+    let set = RecordingSet::per_file(vec![a, b]).unwrap();
+    let settings = ReduceSettings {
+        contacts: Some(vec![2, 3, 4]),
+        ..quick()
+    };
+    let e = reduce_recordings(&set, &setup, &settings).unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(
+            &e,
+            ReduceError::Recordings(DatasetError::ContactAcrossRecordings(m))
+                if m.contact == 3 && m.left_recording == "rec_a" && m.right_recording == "rec_b"
+        ),
+        "{e:?}"
+    );
+    assert!(
+        text.contains("\"rec_a\"") && text.contains("\"rec_b\"") && text.contains("contact 3"),
+        "{text}"
+    );
+    assert!(
+        text.contains("rec_a.csv") && text.contains("rec_b.csv"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_recording_named_twice_is_refused_naming_both_files() {
+    let setup = steel_setup();
+    let a = traces_of(&setup, &[2, 3], "day1/traces.csv");
+    let b = traces_of(&setup, &[3, 4], "day2/traces.csv");
+    let e = RecordingSet::per_file(vec![a, b]).unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(&e, DatasetError::RecordingNamedTwice { name, .. } if name == "traces"),
+        "{e:?}"
+    );
+    assert!(
+        text.contains("day1/traces.csv") && text.contains("day2/traces.csv"),
+        "{text}"
+    );
+    // A stem that cannot name a recording.
+    let c = traces_of(&setup, &[2, 3], "run 1.csv");
+    let e = RecordingSet::per_file(vec![c]).unwrap_err();
+    assert!(matches!(e, DatasetError::RecordingFileName { .. }), "{e:?}");
+}
+
+#[test]
+fn a_recording_with_no_usable_pulse_is_refused_naming_it() {
+    let setup = steel_setup();
+    let a = traces_of(&setup, &[2, 3], "good.csv");
+    // Beads at rest for the whole record: no pulse, no peak.
+    let still = parse_traces(
+        b"time_s,bead_11,bead_12\n0,0,0\n9e-6,0,0\n1.8e-5,0,0\n2.7e-5,0,0\n3.6e-5,0,0\n",
+        Path::new("still.csv"),
+        N,
+    )
+    .unwrap();
+    let set = RecordingSet::per_file(vec![a, still]).unwrap();
+    let e = reduce_recordings(&set, &setup, &quick()).unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(&e, ReduceError::Recording { name, .. } if name == "still"),
+        "{e:?}"
+    );
+    assert!(
+        text.contains("still.csv") && text.contains("no pulse"),
+        "{text}"
+    );
+}
