@@ -123,19 +123,26 @@ pub enum ReduceError {
     #[error("no observation could be extracted from the traces ({0})")]
     Empty(String),
     /// A recording gave no usable pulse or peak, or failed otherwise.
-    #[error("recording {name:?} ({}): {source}", .file.display())]
+    #[error("recording {name:?}{}: {cause}", file_phrase(.file))]
     Recording {
         /// The recording.
         name: String,
-        /// Its traces file.
+        /// Its traces file (empty for traces built in memory).
         file: std::path::PathBuf,
         /// Why.
-        #[source]
-        source: Box<ReduceError>,
+        cause: Box<ReduceError>,
     },
     /// The recordings cannot be combined (a contact across recordings, a name).
     #[error(transparent)]
     Recordings(#[from] crate::dataset::DatasetError),
+}
+
+fn file_phrase(file: &std::path::Path) -> String {
+    if file.as_os_str().is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", file.display())
+    }
 }
 
 /// The reduced data.
@@ -471,7 +478,7 @@ pub fn reduce_recordings(
         let one = reduce(&rec.traces, setup, &s).map_err(|e| ReduceError::Recording {
             name: rec.name.clone(),
             file: rec.file().to_path_buf(),
-            source: Box::new(e),
+            cause: Box::new(e),
         })?;
         items.extend(one.observations.iter().map(|o| (rec.name.clone(), *o)));
         noise.extend(one.noise);
