@@ -40,9 +40,19 @@ enum Command {
         /// Seed of every random draw.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Striker-speed scatter (sd, m/s) around the setup's value; 0 keeps it fixed.
+        /// Striker-speed scatter (sd, m/s) around the setup's value, per strike; 0 keeps
+        /// it fixed.
         #[arg(long, default_value_t = 0.10)]
         velocity_sd: f64,
+        /// `same-strike` (one strike filmed at every interface; traces.csv) or
+        /// `per-interface` (the paper's protocol: one strike, speed, trigger and frame
+        /// phase per interface; interface_NN.csv).
+        #[arg(long, default_value = "same-strike")]
+        protocol: String,
+        /// Per-interface: the force of contact 1 (striker on bead 2, the sensor bead)
+        /// that triggers the camera, N; 0 = the contact instant. Default 5 N.
+        #[arg(long)]
+        trigger_force: Option<f64>,
         /// Also write the frames (PNG) into DATASET/frames/interface_NN/.
         #[arg(long)]
         frames: bool,
@@ -245,14 +255,32 @@ fn read_settings(path: &Option<PathBuf>) -> Result<SynthFile> {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn synth(
     setup_path: PathBuf,
     out: PathBuf,
     seed: u64,
     velocity_sd: f64,
+    protocol: String,
+    trigger_force: Option<f64>,
     frames: bool,
     settings: Option<PathBuf>,
 ) -> Result<()> {
+    use beadfit::synth::{PerInterfaceSettings, Protocol};
+    let protocol = match protocol.as_str() {
+        "same-strike" => {
+            anyhow::ensure!(
+                trigger_force.is_none(),
+                "--trigger-force applies to --protocol per-interface only"
+            );
+            Protocol::SameStrike
+        }
+        "per-interface" => Protocol::PerInterface(PerInterfaceSettings {
+            trigger_force: trigger_force.unwrap_or(beadfit::synth::DEFAULT_TRIGGER_FORCE),
+            ..PerInterfaceSettings::default()
+        }),
+        other => anyhow::bail!("--protocol {other:?}: expected `same-strike` or `per-interface`"),
+    };
     let setup = beadfit::setup::Setup::from_path(&setup_path)?;
     let file = read_settings(&settings)?;
     let s = beadfit::synth::SynthSettings {
@@ -262,10 +290,36 @@ fn synth(
         extraction: file.extraction,
         reduce: file.reduce,
         write_frames: frames,
+        protocol,
     };
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    if !protocol.is_same_strike() {
+        let data = beadfit::synth::synthesize_per_interface(&setup, &s)
+            .with_context(|| format!("virtual experiment of {}", setup_path.display()))?;
+        beadfit::synth::write_per_interface_dataset(&out, &setup, &data, &command)
+            .with_context(|| format!("writing {}", out.display()))?;
+        let speeds: Vec<f64> = data
+            .truth
+            .recordings
+            .iter()
+            .map(|r| r.striker_velocity)
+            .collect();
+        let (lo, hi) = speeds
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        println!(
+            "wrote {}: {} recordings (one strike each, striker {lo:.4}-{hi:.4} m/s), {} observations{}",
+            out.display(),
+            data.recordings.len(),
+            data.observations.len(),
+            if frames { " (with frames)" } else { "" }
+        );
+        return Ok(());
+    }
     let data = beadfit::synth::synthesize(&setup, &s)
         .with_context(|| format!("virtual experiment of {}", setup_path.display()))?;
-    let command = std::env::args().collect::<Vec<_>>().join(" ");
     beadfit::synth::write_dataset(&out, &setup, &data, &command)
         .with_context(|| format!("writing {}", out.display()))?;
     println!(
@@ -739,9 +793,20 @@ fn main() -> ExitCode {
             out,
             seed,
             velocity_sd,
+            protocol,
+            trigger_force,
             frames,
             settings,
-        } => synth(setup, out, seed, velocity_sd, frames, settings),
+        } => synth(
+            setup,
+            out,
+            seed,
+            velocity_sd,
+            protocol,
+            trigger_force,
+            frames,
+            settings,
+        ),
         Command::Measure {
             frames,
             interface,

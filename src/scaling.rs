@@ -590,6 +590,87 @@ impl StrikeMotion<'_> {
         Ok(Traces::new(clock, series, self.reference.n)?)
     }
 
+    /// The observables a recording of `beads` (1-based) gives, sampled at `times` (s
+    /// since impact: the recording's frame times) on the recording's clock
+    /// `times - time_origin`: exactly as [`crate::forward::ForwardModel`] computes them
+    /// for a recording that starts at impact (MODEL.md, "Observables"). The incident
+    /// pulse of every contact whose beads are both in `beads` (contact `N` needs bead
+    /// `N` only), from the elastic force times `hertz_ratio[k - 1]` (the nominal over the
+    /// true Hertz coefficient with which measured approaches become forces; 1 where
+    /// they agree); the displacement peak of every bead in `beads`; the wave speed over
+    /// `settings`' contact range from those pulses. Everything else is None.
+    ///
+    /// `times` must be uniform (frame interval `times[1] - times[0]`) and hold at least
+    /// two samples.
+    ///
+    /// # Errors
+    /// As [`StrikeMotion::displacement_series`]; [`ScalingError::Reference`] for fewer
+    /// than two times or a `hertz_ratio` of another length than the chain.
+    pub fn observables(
+        &self,
+        beads: &[usize],
+        times: &[f64],
+        time_origin: f64,
+        settings: &crate::observe::ObservableSettings,
+        hertz_ratio: &[f64],
+    ) -> Result<crate::forward::SimulatedObservables, ScalingError> {
+        use crate::observe::{
+            incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series,
+        };
+        let n = self.reference.n;
+        if times.len() < 2 || hertz_ratio.len() != n {
+            return Err(ScalingError::Reference(format!(
+                "cannot be sampled at {} times with {} Hertz ratios for {n} contacts",
+                times.len(),
+                hertz_ratio.len()
+            )));
+        }
+        let t0 = times[0] - time_origin;
+        let dt = times[1] - times[0];
+        let mut contacts = vec![None; n];
+        let mut peaks = vec![None; n];
+        for k in 1..=n {
+            let seen = if k < n {
+                beads.contains(&k) && beads.contains(&(k + 1))
+            } else {
+                beads.contains(&n)
+            };
+            if !seen {
+                continue;
+            }
+            let ratio = hertz_ratio[k - 1];
+            let f: Vec<f64> = self
+                .elastic_force_series(k, times)?
+                .into_iter()
+                .map(|x| x * ratio)
+                .collect();
+            contacts[k - 1] = incident_pulse(Series { t0, dt, values: &f }, settings).map(|p| {
+                ContactObservation {
+                    contact: k,
+                    arrival_time: p.arrival_time,
+                    peak_force: p.peak,
+                    merged: p.merged,
+                }
+            });
+        }
+        for &b in beads {
+            let u = self.displacement_series(b, times)?;
+            peaks[b - 1] = peak_parabolic(Series { t0, dt, values: &u });
+        }
+        let found: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
+        let speed = wave_speed(
+            &found,
+            &self.reference.chain.contact_position,
+            settings.wave_speed_range(n),
+        )
+        .map(|w| w.speed);
+        Ok(crate::forward::SimulatedObservables {
+            contacts,
+            peaks,
+            wave_speed: speed,
+        })
+    }
+
     /// The first time (s since impact) the total force of `contact` (1-based) reaches
     /// `threshold` N: the instant a threshold trigger on that contact's force fires
     /// (MODEL.md, "The experiment's protocol"). A threshold of 0 is the contact instant,

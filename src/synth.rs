@@ -2,6 +2,10 @@
 //! then measure it as the paper's rig would, so every step of the measurement is tested
 //! against known truth.
 //!
+//! Two protocols: one strike filmed at every interface at once (the default, below),
+//! and the paper's, one strike per interface with its own speed, trigger delay and
+//! frame phase (`--protocol per-interface`, [`synthesize_per_interface`]).
+//!
 //! 1. The striker speed is drawn from a normal distribution around the setup's nominal
 //!    value (sd `velocity_sd`, default 0.10 m/s: the paper's 1.49 +- 0.10 m/s steel,
 //!    1.29 +- 0.11 m/s PTFE) unless `velocity_sd = 0` (fixed).
@@ -35,6 +39,13 @@ use crate::reduce::{reduce, ReduceError, ReduceSettings};
 use crate::setup::{Setup, SetupError};
 use crate::simulate::{simulate_forces, SimulationError, SimulationSettings};
 
+mod per_interface;
+pub use per_interface::{
+    recording_name, synthesize_per_interface, write_per_interface_dataset, PerInterfaceDataset,
+    PerInterfaceSettings, PerInterfaceTruth, Protocol, RecordingTruth, DEFAULT_TRIGGER_FORCE,
+    SENSOR_CONTACT, STRIKE_STREAM,
+};
+
 /// Settings of a virtual experiment. Every field has a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -52,6 +63,11 @@ pub struct SynthSettings {
     pub reduce: ReduceSettings,
     /// Write the frames (PNG) into `frames/interface_NN/`. Default false.
     pub write_frames: bool,
+    /// How the interfaces are filmed: one strike for all (default, [`synthesize`]) or
+    /// one strike per interface ([`synthesize_per_interface`]). Left out of truth.json
+    /// when it is the default.
+    #[serde(skip_serializing_if = "Protocol::is_same_strike")]
+    pub protocol: Protocol,
 }
 
 impl Default for SynthSettings {
@@ -63,6 +79,7 @@ impl Default for SynthSettings {
             extraction: ExtractionSettings::default(),
             reduce: ReduceSettings::default(),
             write_frames: false,
+            protocol: Protocol::SameStrike,
         }
     }
 }
@@ -174,8 +191,16 @@ pub fn material_parameters(setup: &Setup) -> Vec<(String, f64)> {
     v
 }
 
-/// Runs a virtual experiment of `nominal` (see the module docs).
+/// Runs a virtual experiment of `nominal` (see the module docs): one strike filmed at
+/// every interface. The paper's protocol, one strike per interface, is
+/// [`synthesize_per_interface`].
 pub fn synthesize(nominal: &Setup, settings: &SynthSettings) -> Result<Dataset, SynthError> {
+    if !settings.protocol.is_same_strike() {
+        return Err(SynthError::Settings(
+            "synthesize films one strike; use synthesize_per_interface for the per-interface protocol"
+                .into(),
+        ));
+    }
     if !(settings.velocity_sd.is_finite() && settings.velocity_sd >= 0.0) {
         return Err(SynthError::Settings(format!(
             "velocity_sd = {} must be finite and >= 0",

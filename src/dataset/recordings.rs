@@ -100,6 +100,41 @@ impl RecordingSet {
         })
     }
 
+    /// Recordings named in memory (e.g. by a virtual experiment), in the order given.
+    ///
+    /// # Errors
+    /// [`DatasetError::RecordingNamedTwice`] for a name given twice,
+    /// [`DatasetError::RecordingFileName`] for a name that cannot name a recording.
+    pub fn named(list: Vec<(String, Traces)>) -> Result<RecordingSet, DatasetError> {
+        let mut recordings: Vec<Recording> = Vec::with_capacity(list.len());
+        for (name, traces) in list {
+            let files: Vec<PathBuf> = traces.path().map(Path::to_path_buf).into_iter().collect();
+            if let Some(reason) = recording_name_problem(&name) {
+                return Err(DatasetError::RecordingFileName {
+                    path: files.first().cloned().unwrap_or_default(),
+                    value: name,
+                    reason,
+                });
+            }
+            if let Some(first) = recordings.iter().find(|r| r.name == name) {
+                return Err(DatasetError::RecordingNamedTwice {
+                    name,
+                    first: first.file().to_path_buf(),
+                    second: files.first().cloned().unwrap_or_default(),
+                });
+            }
+            recordings.push(Recording {
+                name,
+                traces,
+                files,
+            });
+        }
+        Ok(RecordingSet {
+            recordings,
+            same_strike: false,
+        })
+    }
+
     /// All files one strike, merged into one recording ([`super::SINGLE_RECORDING`]):
     /// the union of their beads, each bead from the first file that has it; the files
     /// must share the time grid (the shortest is used).

@@ -1,0 +1,193 @@
+//! The paper's protocol in virtual experiments: one strike per interface, each with its
+//! own speed, trigger delay and frame phase (MODEL.md, "The experiment's protocol").
+
+use beadfit::dataset::{read_observations, read_traces, ObservationKind};
+use beadfit::setup::Setup;
+use beadfit::synth::{
+    synthesize, synthesize_per_interface, write_per_interface_dataset, PerInterfaceDataset,
+    PerInterfaceSettings, Protocol, SynthSettings,
+};
+
+const N: usize = 12;
+
+fn setup() -> Setup {
+    let text = std::fs::read_to_string(format!(
+        "{}/data/setups/steel_chain.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
+    .replace("beads = 47", &format!("beads = {N}"))
+    .replace("duration = 2.0e-3", "duration = 4.0e-4");
+    Setup::from_toml_str(&text, "steel12.toml").unwrap()
+}
+
+fn settings(seed: u64) -> SynthSettings {
+    SynthSettings {
+        seed,
+        protocol: Protocol::PerInterface(PerInterfaceSettings {
+            trigger_force: 50.0,
+            ..PerInterfaceSettings::default()
+        }),
+        ..SynthSettings::default()
+    }
+}
+
+fn run(seed: u64) -> PerInterfaceDataset {
+    synthesize_per_interface(&setup(), &settings(seed)).unwrap()
+}
+
+#[test]
+fn every_interface_is_its_own_strike() {
+    let data = run(7);
+    let fps = SynthSettings::default().camera.frame_rate_hz;
+    let truth = &data.truth;
+    assert_eq!(data.recordings.len(), N - 1);
+    assert_eq!(truth.recordings.len(), N - 1);
+    for (i, ((name, traces), r)) in data.recordings.iter().zip(&truth.recordings).enumerate() {
+        let iface = i + 1;
+        assert_eq!(name, &format!("interface_{iface:02}"));
+        assert_eq!(r.name, *name);
+        // Two beads per recording: the interface's.
+        assert_eq!(
+            traces.bead_indices().collect::<Vec<_>>(),
+            [iface, iface + 1]
+        );
+        assert_eq!(r.beads, [iface, iface + 1]);
+        // The recording's clock starts at its first frame.
+        assert_eq!(traces.time_s()[0], 0.0);
+        assert!((0.0..1.0 / fps).contains(&r.frame_phase_s), "{r:?}");
+        assert!(r.trigger_delay_s > 0.0 && r.trigger_delay_s < 5e-6, "{r:?}");
+        assert_eq!(r.time_origin_s, r.trigger_delay_s + r.frame_phase_s);
+        // Contact `iface` is observed in this recording, and only there.
+        let group = data.observations.recording(name).unwrap();
+        assert!(group.get(ObservationKind::ArrivalTime, iface).is_some());
+        for (_, o) in group.iter() {
+            match o.kind.index_kind() {
+                beadfit::dataset::IndexKind::Contact => {
+                    assert!(
+                        o.index == iface || (o.index == N && iface == N - 1),
+                        "{o:?}"
+                    )
+                }
+                beadfit::dataset::IndexKind::Bead => assert!(r.beads.contains(&o.index)),
+                beadfit::dataset::IndexKind::Chain => {}
+            }
+        }
+        // The noise-free truth on the recording's clock agrees with the measurement.
+        let measured = group.get(ObservationKind::ArrivalTime, iface).unwrap();
+        let exact = r
+            .noise_free_observations
+            .iter()
+            .find(|o| o.kind == ObservationKind::ArrivalTime && o.index == iface)
+            .unwrap();
+        let z = (measured.value - exact.value) / measured.sigma;
+        assert!(z.abs() < 6.0, "{name}: arrival off by {z} sd");
+    }
+    // Speeds differ from strike to strike, around the nominal 1.49 m/s.
+    let mut speeds: Vec<f64> = truth
+        .recordings
+        .iter()
+        .map(|r| r.striker_velocity)
+        .collect();
+    let mean = speeds.iter().sum::<f64>() / speeds.len() as f64;
+    assert!((mean - 1.49).abs() < 0.1, "mean speed {mean}");
+    speeds.sort_by(f64::total_cmp);
+    assert!(speeds.windows(2).all(|w| w[0] < w[1]), "{speeds:?}");
+    // The same threshold fires sooner on a faster strike (trigger ~ V^(-1/5) t(F V^(-6/5))).
+    let mut by_speed: Vec<(f64, f64)> = truth
+        .recordings
+        .iter()
+        .map(|r| (r.striker_velocity, r.trigger_delay_s))
+        .collect();
+    by_speed.sort_by(|a, b| a.0.total_cmp(&b.0));
+    assert!(by_speed.windows(2).all(|w| w[1].1 < w[0].1), "{by_speed:?}");
+    // The phases are spread over the frame period.
+    let phases: Vec<f64> = truth.recordings.iter().map(|r| r.frame_phase_s).collect();
+    let spread = phases.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+        - phases.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(spread > 0.5 / fps, "{phases:?}");
+}
+
+#[test]
+fn reproducible_from_the_seed_and_independent_of_threads() {
+    let a = run(11);
+    let b = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| run(11));
+    assert_eq!(a.observations, b.observations);
+    assert_eq!(
+        serde_json::to_string(&a.truth).unwrap(),
+        serde_json::to_string(&b.truth).unwrap()
+    );
+    for ((na, ta), (nb, tb)) in a.recordings.iter().zip(&b.recordings) {
+        assert_eq!((na, ta), (nb, tb));
+    }
+    let c = run(12);
+    assert_ne!(
+        a.truth.recordings[0].striker_velocity,
+        c.truth.recordings[0].striker_velocity
+    );
+}
+
+#[test]
+fn the_dataset_folder_holds_one_traces_file_per_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = run(3);
+    let out = dir.path().join("ds");
+    write_per_interface_dataset(&out, &setup(), &data, "test").unwrap();
+    for (name, traces) in &data.recordings {
+        let read = read_traces(&out.join(format!("{name}.csv")), N).unwrap();
+        assert_eq!(&read, traces);
+    }
+    assert!(!out.join("traces.csv").exists());
+    let obs = read_observations(&out.join("observations.csv"), N).unwrap();
+    assert!(obs.has_recording_column());
+    assert_eq!(obs, data.observations);
+    assert_eq!(obs.recording_count(), N - 1);
+    let text = std::fs::read_to_string(out.join("observations.csv")).unwrap();
+    assert!(text.starts_with("recording,kind,index,value,sigma\ninterface_01,"));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("truth.json")).unwrap()).unwrap();
+    assert_eq!(truth["protocol"], "per_interface");
+    assert_eq!(truth["recordings"].as_array().unwrap().len(), N - 1);
+    for key in ["striker_velocity", "trigger_delay_s", "frame_phase_s"] {
+        assert!(truth["recordings"][0][key].is_f64(), "{key}");
+    }
+    assert_eq!(
+        truth["settings"]["protocol"]["per_interface"]["trigger_force"],
+        50.0
+    );
+}
+
+#[test]
+fn same_strike_stays_the_default_and_the_protocols_do_not_mix() {
+    let s = SynthSettings::default();
+    assert!(s.protocol.is_same_strike());
+    // The same-strike truth.json has no protocol key (unchanged datasets).
+    let v = serde_json::to_value(&s).unwrap();
+    assert!(v.get("protocol").is_none(), "{v}");
+    assert!(synthesize_per_interface(&setup(), &s).is_err());
+    assert!(synthesize(&setup(), &settings(1)).is_err());
+    // A trigger force the sensor never reaches is an error naming the recording.
+    let high = SynthSettings {
+        protocol: Protocol::PerInterface(PerInterfaceSettings {
+            trigger_force: 1e9,
+            ..PerInterfaceSettings::default()
+        }),
+        ..SynthSettings::default()
+    };
+    let e = synthesize_per_interface(&setup(), &high)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("never reaches the trigger force"), "{e}");
+    let negative = SynthSettings {
+        protocol: Protocol::PerInterface(PerInterfaceSettings {
+            trigger_force: -1.0,
+            ..PerInterfaceSettings::default()
+        }),
+        ..SynthSettings::default()
+    };
+    assert!(synthesize_per_interface(&setup(), &negative).is_err());
+}
