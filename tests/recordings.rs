@@ -300,3 +300,113 @@ fn a_recording_with_no_usable_pulse_is_refused_naming_it() {
         "{text}"
     );
 }
+
+/// Every consumer predicts each row from one simulation, so a file naming two
+/// recordings of the same strike (the same observations repeated under two names)
+/// fits, samples and predicts like the single-recording file: repeats are data.
+#[test]
+fn consumers_read_a_multi_recording_file() {
+    use beadfit::calibrate::fit::run_fit;
+    use beadfit::calibrate::study::Study;
+    use beadfit::forward::{ForwardModel, Sampling};
+    use beadfit::posterior::{Likelihood, Posterior};
+    use beadfit::sample::density::LogDensity;
+
+    let dir = tempfile::tempdir().unwrap();
+    let setup = steel_setup();
+    std::fs::write(dir.path().join("setup.toml"), setup.to_toml_string()).unwrap();
+    let mut req = Vec::new();
+    for k in [3, 5, 7] {
+        for (kind, sigma) in [
+            (ObservationKind::ArrivalTime, 1e-6),
+            (ObservationKind::PeakForce, 5.0),
+        ] {
+            req.push(Observation {
+                kind,
+                index: k,
+                value: 0.0,
+                sigma,
+            });
+        }
+    }
+    let template = Observations::new(req.clone(), N).unwrap();
+    let model = ForwardModel::new(setup.clone(), vec![], &template, Sampling::default()).unwrap();
+    let values = model.predict(&[]).unwrap();
+    let truth = template.with_values(&values).unwrap();
+    let named: Vec<(String, Observation)> = ["strike_a", "strike_b"]
+        .iter()
+        .flat_map(|r| truth.iter().map(move |o| (r.to_string(), *o)))
+        .collect();
+    let obs = Observations::with_recordings(named, N).unwrap();
+    beadfit::dataset::write_observations(&dir.path().join("observations.csv"), &obs).unwrap();
+    std::fs::write(
+        dir.path().join("study.toml"),
+        r#"name = "two_recordings"
+setup = "setup.toml"
+observations = "observations.csv"
+[[parameter]]
+target = "material.chrome_steel.youngs_modulus"
+bounds = [1.0e11, 4.0e11]
+start = 2.3e11
+prior = { distribution = "uniform" }
+"#,
+    )
+    .unwrap();
+    let study = Study::from_path(dir.path().join("study.toml")).unwrap();
+    assert_eq!(study.observations.recording_count(), 2);
+    assert_eq!(study.observations.len(), 12);
+    let report = run_fit(&study).unwrap();
+    let e = report.parameters[0].estimate;
+    assert!(((e - 210e9) / 210e9).abs() < 1e-4, "E = {e}");
+    assert!(report.chi_square < 1e-3, "chi-square {}", report.chi_square);
+    let post = Posterior::new(&study, Likelihood::default()).unwrap();
+    let y = vec![0.0; post.dim()];
+    assert!(post.log_density(&y).unwrap().log_density.is_finite());
+}
+
+/// `beadfit observe a.csv b.csv`: one recording per file (the recording column);
+/// `--same-strike`: one merged recording, the four-column file.
+#[test]
+fn observe_names_recordings_by_file_unless_same_strike() {
+    let dir = tempfile::tempdir().unwrap();
+    let setup = steel_setup();
+    std::fs::write(dir.path().join("setup.toml"), setup.to_toml_string()).unwrap();
+    for (name, beads) in [("interface_03", [3, 4]), ("interface_04", [4, 5])] {
+        let t = traces_of(&setup, &beads, name);
+        beadfit::dataset::write_traces(&dir.path().join(format!("{name}.csv")), &t).unwrap();
+    }
+    let bin = env!("CARGO_BIN_EXE_beadfit");
+    let run = |extra: &[&str], out: &str| {
+        let mut args = vec!["observe", "interface_03.csv", "interface_04.csv"];
+        args.extend(extra);
+        args.extend(["--setup", "setup.toml", "--out", out]);
+        let o = std::process::Command::new(bin)
+            .args(&args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(dir.path().join(out)).unwrap()
+    };
+    let per_file = run(&[], "per_file.csv");
+    assert!(per_file.starts_with("recording,kind,index,value,sigma\ninterface_03,"));
+    assert!(per_file.contains("\ninterface_04,arrival_time_s,4,"));
+    let merged = run(&["--same-strike"], "merged.csv");
+    assert!(merged.starts_with("kind,index,value,sigma\n"));
+    // The same file twice is one recording named twice.
+    let o = std::process::Command::new(bin)
+        .args([
+            "observe",
+            "interface_03.csv",
+            "./interface_03.csv",
+            "--setup",
+            "setup.toml",
+            "--out",
+            "x.csv",
+        ])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("named twice"), "{err}");
+}
