@@ -16,6 +16,8 @@
 //! - [`simulate`]: the forward model sampled on a uniform grid;
 //! - [`observe`]: arrival times, peak forces, wave speed, peaks (shared by simulated and
 //!   measured data);
+//! - [`scaling`]: one solve serves every striker speed (the scaling symmetry), and the
+//!   camera trigger;
 //! - [`restitution`]: e(alpha) and alpha(e);
 //! - [`sweep`]: the impurity-size sweep of transient breathers (the paper's Fig. 11);
 //! - [`output`]: CSV/JSON outputs, written atomically.
