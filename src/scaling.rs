@@ -65,7 +65,9 @@
 //! contact law, so they are exactly the model's forces of that state.
 //! [`StrikeMotion::first_reaching`] locates the camera trigger (the first time a
 //! contact's force reaches a threshold) and [`StrikeMotion::traces`] samples the
-//! recorded displacements at a recording's frame times.
+//! recorded displacements at a recording's frame times. [`StrikeSet`] gives the motions
+//! of many strikes: one rescaled solve where the symmetry holds, one solve per distinct
+//! speed where it does not ([`StrikeSet::describe`] says which, for outputs).
 
 use crate::chain::Chain;
 use crate::contact::ContactLaw;
@@ -238,6 +240,11 @@ fn list(v: &[ScalingObstacle]) -> String {
 #[derive(Debug, Clone)]
 pub struct ReferenceMotion {
     chain: Chain,
+    /// Whether the symmetry holds ([`scaling_obstacles`] is empty); if not, the motion
+    /// serves its own striker speed only.
+    obstacles: Vec<ScalingObstacle>,
+    /// Initial (rest) displacements: the stored displacements are relative to them.
+    rest: Vec<f64>,
     n: usize,
     interval: f64,
     samples: usize,
@@ -252,17 +259,15 @@ impl ReferenceMotion {
     /// interval: the span and the storage step `h` of the reference; choose `h` a small
     /// fraction of the pulse width, e.g. a sixteenth of a frame).
     ///
+    /// Where the symmetry does not hold ([`scaling_obstacles`]), the reference serves
+    /// its own striker speed only ([`ReferenceMotion::at_speed`] refuses others).
+    ///
     /// # Errors
-    /// [`ScalingError::NotApplicable`] where the symmetry does not hold, else the
-    /// simulation's error.
+    /// The simulation's error, or as [`ReferenceMotion::from_trajectory`].
     pub fn simulate(
         chain: &Chain,
         settings: &SimulationSettings,
     ) -> Result<ReferenceMotion, ScalingError> {
-        let obstacles = scaling_obstacles(chain);
-        if !obstacles.is_empty() {
-            return Err(ScalingError::NotApplicable(obstacles));
-        }
         let traj = simulate(chain, settings)?;
         ReferenceMotion::from_trajectory(chain, &traj)
     }
@@ -270,17 +275,13 @@ impl ReferenceMotion {
     /// A reference from a trajectory of `chain` (as [`simulate`] returns it).
     ///
     /// # Errors
-    /// [`ScalingError::NotApplicable`] where the symmetry does not hold;
-    /// [`ScalingError::Reference`] for a trajectory of another chain size or with fewer
-    /// than two samples.
+    /// [`ScalingError::Reference`] for a trajectory of another chain size, with fewer
+    /// than two samples, or with an output interval that is not finite and > 0.
     pub fn from_trajectory(
         chain: &Chain,
         traj: &Trajectory,
     ) -> Result<ReferenceMotion, ScalingError> {
         let obstacles = scaling_obstacles(chain);
-        if !obstacles.is_empty() {
-            return Err(ScalingError::NotApplicable(obstacles));
-        }
         let n = chain.len();
         let samples = traj.len();
         if traj.n != n || samples < 2 || traj.displacement.len() != samples * n {
@@ -296,16 +297,22 @@ impl ReferenceMotion {
             )));
         }
         // Accelerations from the recorded total forces: m_i a_i = F_{i-1} - F_i, with
-        // F_0 = 0 (no precompression, checked above).
+        // F_0 the precompression (paper eq. 5).
         let mut a = Vec::with_capacity(samples * n);
         for f in traj.force.chunks_exact(n) {
             for i in 0..n {
-                let left = if i == 0 { 0.0 } else { f[i - 1] };
+                let left = if i == 0 {
+                    chain.precompression
+                } else {
+                    f[i - 1]
+                };
                 a.push((left - f[i]) * chain.inv_mass[i]);
             }
         }
         Ok(ReferenceMotion {
             chain: chain.clone(),
+            obstacles,
+            rest: chain.initial_displacement(),
             n,
             interval: traj.interval,
             samples,
@@ -335,13 +342,28 @@ impl ReferenceMotion {
         self.interval
     }
 
+    /// Whether this reference serves every striker speed (the symmetry holds).
+    pub fn is_scalable(&self) -> bool {
+        self.obstacles.is_empty()
+    }
+
+    /// What breaks the symmetry for this chain (empty: it holds).
+    pub fn obstacles(&self) -> &[ScalingObstacle] {
+        &self.obstacles
+    }
+
     /// The motion at striker speed `velocity` (m/s), by rescaling.
     ///
     /// # Errors
-    /// [`ScalingError::Speed`] unless `velocity` is finite and > 0.
+    /// [`ScalingError::Speed`] unless `velocity` is finite and > 0;
+    /// [`ScalingError::NotApplicable`] for a speed other than the reference's where the
+    /// symmetry does not hold.
     pub fn at_speed(&self, velocity: f64) -> Result<StrikeMotion<'_>, ScalingError> {
         let scale = SpeedScaling::new(velocity, self.reference_velocity())
             .ok_or(ScalingError::Speed(velocity))?;
+        if !self.is_scalable() && velocity != self.reference_velocity() {
+            return Err(ScalingError::NotApplicable(self.obstacles.clone()));
+        }
         Ok(StrikeMotion {
             reference: self,
             scale,
@@ -373,6 +395,22 @@ impl ReferenceMotion {
             u[i] = w.value(u0, v0, a0, u1, v1, a1);
             v[i] = w.slope(u0, v0, a0, u1, v1, a1);
         }
+    }
+}
+
+impl ReferenceMotion {
+    /// Force of contact `k` (0-based) in the state `(u, v)`, `u` relative to the rest
+    /// state (as stored).
+    #[inline]
+    fn contact_force(&self, k: usize, u: &[f64], v: &[f64]) -> crate::contact::ContactForce {
+        let c = &self.chain;
+        let overlap = if k + 1 < self.n {
+            (u[k] + self.rest[k]) - (u[k + 1] + self.rest[k + 1])
+        } else {
+            u[k] + self.rest[k]
+        };
+        c.law
+            .force(overlap, c.overlap(v, k), c.hertz[k], c.damping[k])
     }
 }
 
@@ -530,14 +568,8 @@ impl StrikeMotion<'_> {
     /// As [`StrikeMotion::displacement_series`].
     pub fn force_series(&self, contact: usize, times: &[f64]) -> Result<Vec<f64>, ScalingError> {
         let k = self.check("contact", contact)?;
-        let c = &self.reference.chain;
-        let scale = self.scale.force;
-        self.series(times, |u, v| {
-            scale
-                * c.law
-                    .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
-                    .total
-        })
+        let (r, scale) = (self.reference, self.scale.force);
+        self.series(times, |u, v| scale * r.contact_force(k, u, v).total)
     }
 
     /// Elastic (Hertz) force `A delta^(3/2)` (N) of contact `contact` (1-based) at each of
@@ -551,14 +583,8 @@ impl StrikeMotion<'_> {
         times: &[f64],
     ) -> Result<Vec<f64>, ScalingError> {
         let k = self.check("contact", contact)?;
-        let c = &self.reference.chain;
-        let scale = self.scale.force;
-        self.series(times, |u, v| {
-            scale
-                * c.law
-                    .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
-                    .elastic
-        })
+        let (r, scale) = (self.reference, self.scale.force);
+        self.series(times, |u, v| scale * r.contact_force(k, u, v).elastic)
     }
 
     /// The recorded displacements of `beads` (1-based) at `times` (s since impact) as
@@ -697,22 +723,16 @@ impl StrikeMotion<'_> {
             return Ok(Some(0.0));
         }
         let r = self.reference;
-        let c = &r.chain;
         let target = threshold / self.scale.force;
         let n = r.n;
         let (mut u, mut v) = (vec![0.0; n], vec![0.0; n]);
         let mut force_at = |t: f64| {
             r.state_into(t, &mut u, &mut v);
-            c.law
-                .force(c.overlap(&u, k), c.overlap(&v, k), c.hertz[k], c.damping[k])
-                .total
+            r.contact_force(k, &u, &v).total
         };
         let at_sample = |j: usize| {
             let (p, q) = (j * n, j * n + n);
-            let (u, v) = (&r.u[p..q], &r.v[p..q]);
-            c.law
-                .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
-                .total
+            r.contact_force(k, &r.u[p..q], &r.v[p..q]).total
         };
         let Some(j) = (0..r.samples).find(|&j| at_sample(j) >= target) else {
             return Ok(None);
@@ -733,6 +753,114 @@ impl StrikeMotion<'_> {
             }
         }
         Ok(Some(hi * self.scale.time))
+    }
+}
+
+/// The motions of a set of strikes of one chain: one solve rescaled to every speed
+/// where the symmetry holds, else one solve per distinct speed (MODEL.md, "Scaling
+/// symmetry").
+#[derive(Debug, Clone)]
+pub struct StrikeSet {
+    solves: Vec<ReferenceMotion>,
+}
+
+impl StrikeSet {
+    /// The motions of `chain` struck at each of `speeds` (m/s; the chain's own striker
+    /// speed is not used), each known over at least `settings.duration` after impact,
+    /// stored every `settings.output_interval` or finer.
+    ///
+    /// Where the symmetry holds, one solve at the fastest speed serves all: a slower
+    /// strike reads the reference up to `s^(1/5) < 1` times its own time, so the span
+    /// covers every strike, and the storage step in a strike's own time grows by at most
+    /// `(V_max / V_min)^(1/5)`. Otherwise one solve per distinct speed.
+    ///
+    /// # Errors
+    /// [`ScalingError::Speed`] for a speed that is not finite and > 0 (or no speeds),
+    /// else the simulation's error.
+    pub fn new(
+        chain: &Chain,
+        settings: &SimulationSettings,
+        speeds: &[f64],
+    ) -> Result<StrikeSet, ScalingError> {
+        if let Some(&bad) = speeds.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return Err(ScalingError::Speed(bad));
+        }
+        let fastest = speeds
+            .iter()
+            .copied()
+            .reduce(f64::max)
+            .ok_or(ScalingError::Speed(f64::NAN))?;
+        let at = |v: f64| {
+            let mut c = chain.clone();
+            c.striker_velocity = v;
+            ReferenceMotion::simulate(&c, settings)
+        };
+        let first = at(fastest)?;
+        if first.is_scalable() {
+            return Ok(StrikeSet {
+                solves: vec![first],
+            });
+        }
+        let mut distinct: Vec<f64> = speeds.to_vec();
+        distinct.sort_by(f64::total_cmp);
+        distinct.dedup();
+        let mut solves = vec![first];
+        for v in distinct.into_iter().filter(|&v| v != fastest) {
+            solves.push(at(v)?);
+        }
+        Ok(StrikeSet { solves })
+    }
+
+    /// Whether one solve serves every strike by rescaling.
+    pub fn is_rescaled(&self) -> bool {
+        self.solves.len() == 1 && self.solves[0].is_scalable()
+    }
+
+    /// Number of solves made.
+    pub fn solves(&self) -> usize {
+        self.solves.len()
+    }
+
+    /// What breaks the symmetry (empty where one solve serves all).
+    pub fn obstacles(&self) -> &[ScalingObstacle] {
+        self.solves[0].obstacles()
+    }
+
+    /// One sentence for outputs: how the strikes' motions were obtained.
+    pub fn describe(&self) -> String {
+        if self.solves[0].is_scalable() {
+            format!(
+                "one solve at {} m/s rescaled to every strike (striker-speed scaling symmetry)",
+                self.solves[0].reference_velocity()
+            )
+        } else {
+            format!(
+                "one solve per distinct strike speed ({} solves): the striker-speed scaling does not hold ({})",
+                self.solves.len(),
+                list(self.obstacles())
+            )
+        }
+    }
+
+    /// The motion of the strike at `velocity` (m/s): rescaled, or that speed's own
+    /// solve.
+    ///
+    /// # Errors
+    /// [`ScalingError::Speed`] for a speed that is not finite and > 0;
+    /// [`ScalingError::NotApplicable`] for a speed that was not in the set where the
+    /// symmetry does not hold.
+    pub fn motion(&self, velocity: f64) -> Result<StrikeMotion<'_>, ScalingError> {
+        if self.solves[0].is_scalable() {
+            return self.solves[0].at_speed(velocity);
+        }
+        match self
+            .solves
+            .iter()
+            .find(|r| r.reference_velocity() == velocity)
+        {
+            Some(r) => r.at_speed(velocity),
+            None => Err(ScalingError::NotApplicable(self.obstacles().to_vec())),
+        }
     }
 }
 

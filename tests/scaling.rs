@@ -1,7 +1,9 @@
 //! Metamorphic test of the striker-speed scaling symmetry (MODEL.md, "Scaling
 //! symmetry"): two independent solves at V and 2V agree after rescaling.
 
-use beadfit::scaling::{scaling_obstacles, speed_scaling_applies, ReferenceMotion, ScalingError};
+use beadfit::scaling::{
+    scaling_obstacles, speed_scaling_applies, ReferenceMotion, ScalingError, StrikeSet,
+};
 use beadfit::setup::Setup;
 use beadfit::simulate::{simulate, SimulationSettings};
 
@@ -224,14 +226,70 @@ fn rescaled_traces_carry_the_recording_clock() {
 }
 
 #[test]
-fn precompression_breaks_the_symmetry() {
+fn precompression_breaks_the_symmetry_and_falls_back_to_one_solve_per_strike() {
     let chain = mixed_chain(1.0, "precompression = 5.0")
         .build_chain()
         .unwrap();
     assert!(!speed_scaling_applies(&chain));
     let obstacles = scaling_obstacles(&chain);
     assert!(!obstacles.is_empty());
-    let err = ReferenceMotion::simulate(&chain, &settings(1e-4, 1e-7)).unwrap_err();
-    let text = err.to_string();
-    assert!(text.contains("precompression 5 N"), "{text}");
+    // A reference serves its own speed only.
+    let reference = ReferenceMotion::simulate(&chain, &settings(1e-4, 1e-7)).unwrap();
+    assert!(!reference.is_scalable());
+    let err = reference.at_speed(2.0).unwrap_err().to_string();
+    assert!(err.contains("precompression 5 N"), "{err}");
+    // Its own speed: the stored solve, forces included (rest overlaps added back).
+    let direct = simulate(&chain, &settings(1e-4, 1e-7)).unwrap();
+    let own = reference.at_speed(1.0).unwrap();
+    let f = own.force_series(3, &direct.time[..50]).unwrap();
+    for (a, b) in f.iter().zip(direct.column(&direct.force, 2)) {
+        assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
+    }
+    // A set of strikes: one solve per distinct speed, and it says so.
+    let set = StrikeSet::new(&chain, &settings(1e-4, 1e-7), &[1.0, 1.2, 1.0]).unwrap();
+    assert!(!set.is_rescaled());
+    assert_eq!(set.solves(), 2);
+    assert!(
+        set.describe()
+            .contains("one solve per distinct strike speed"),
+        "{}",
+        set.describe()
+    );
+    assert_eq!(set.motion(1.2).unwrap().velocity(), 1.2);
+    assert!(set.motion(1.1).is_err());
+}
+
+#[test]
+fn one_solve_serves_a_set_of_strikes() {
+    let chain = mixed_chain(1.0, "").build_chain().unwrap();
+    let speeds = [1.3, 1.49, 1.62, 1.41];
+    let span = 2e-4;
+    let set = StrikeSet::new(&chain, &settings(span, 1e-7), &speeds).unwrap();
+    assert!(set.is_rescaled() && set.solves() == 1);
+    assert!(set.describe().contains("rescaled"), "{}", set.describe());
+    let times: Vec<f64> = (0..200).map(|j| j as f64 * 1e-6).collect();
+    for &v in &speeds {
+        let m = set.motion(v).unwrap();
+        // Every strike is known over the whole span (the reference is the fastest).
+        assert!(
+            m.duration() >= span * (1.0 - 1e-12),
+            "{v}: {}",
+            m.duration()
+        );
+        // And agrees with its own solve.
+        let mut c = chain.clone();
+        c.striker_velocity = v;
+        let own = ReferenceMotion::simulate(&c, &settings(span, 1e-7)).unwrap();
+        let a = m.displacement_series(4, &times).unwrap();
+        let b = own
+            .at_speed(v)
+            .unwrap()
+            .displacement_series(4, &times)
+            .unwrap();
+        let scale = max_abs(b.iter().copied());
+        let d = max_abs(a.iter().zip(&b).map(|(x, y)| x - y));
+        assert!(d < 1e-9 * scale, "{v}: {d:e} of {scale:e}");
+    }
+    assert!(StrikeSet::new(&chain, &settings(span, 1e-7), &[]).is_err());
+    assert!(StrikeSet::new(&chain, &settings(span, 1e-7), &[1.0, -1.0]).is_err());
 }

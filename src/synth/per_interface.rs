@@ -210,9 +210,8 @@ struct Strike {
 ///
 /// # Errors
 /// [`SynthError::Settings`] for a protocol other than per-interface, a negative or
-/// non-finite `velocity_sd` or trigger force, a setup the interpolation cannot serve
-/// (precompression), or a strike whose sensor force never reaches the trigger force or
-/// that leaves fewer than three frames; else the camera's, extraction's, simulation's
+/// non-finite `velocity_sd` or trigger force, or a strike whose sensor force never
+/// reaches the trigger force or that leaves fewer than three frames; else the camera's, extraction's, simulation's
 /// or reduction's error.
 pub fn synthesize_per_interface(
     nominal: &Setup,
@@ -355,9 +354,8 @@ fn strike(
         ..truth.spec().simulation
     };
     let trajectory = simulate(&chain, &sim)?;
-    let reference = ReferenceMotion::from_trajectory(&chain, &trajectory).map_err(|e| {
-        SynthError::Settings(format!("{name}: the per-interface protocol needs {e}"))
-    })?;
+    let reference = ReferenceMotion::from_trajectory(&chain, &trajectory)
+        .map_err(|e| SynthError::Settings(format!("{name}: {e}")))?;
     drop(trajectory);
     let motion = reference.at_speed(velocity).map_err(settings_error)?;
     let scaling = |e: ScalingError| SynthError::Settings(format!("{name}: {e}"));
