@@ -220,6 +220,9 @@ pub enum ScalingError {
         /// Beads (= contacts) in the chain.
         n: usize,
     },
+    /// A requested observable the motion does not produce.
+    #[error("{0}")]
+    Prediction(String),
     /// A threshold that is not finite and >= 0.
     #[error("threshold force {0} N must be finite and >= 0")]
     Threshold(f64),
@@ -697,6 +700,55 @@ impl StrikeMotion<'_> {
         })
     }
 
+    /// The predicted values of one recording's observations, in its rows' order: the
+    /// motion sampled at the recording's frame times ([`FrameClock`]) on its clock, the
+    /// beads those observations need (contact `k`: beads `k` and `k + 1`; bead `i`:
+    /// itself), then [`StrikeMotion::observables`] and
+    /// [`crate::forward::pick`]. This is what a per-recording likelihood compares with
+    /// the recording's data.
+    ///
+    /// # Errors
+    /// [`ScalingError::Prediction`] for an observable the motion does not produce (no
+    /// pulse at a contact, say); as [`StrikeMotion::observables`] otherwise.
+    pub fn predict(
+        &self,
+        recording: &crate::dataset::RecordingObservations<'_>,
+        clock: &FrameClock,
+        settings: &crate::observe::ObservableSettings,
+        hertz_ratio: &[f64],
+    ) -> Result<Vec<f64>, ScalingError> {
+        use crate::dataset::IndexKind;
+        let n = self.reference.n;
+        let mut beads: Vec<usize> = Vec::new();
+        for (_, o) in recording.iter() {
+            match o.kind.index_kind() {
+                IndexKind::Contact => {
+                    beads.push(o.index);
+                    if o.index < n {
+                        beads.push(o.index + 1);
+                    }
+                }
+                IndexKind::Bead => beads.push(o.index),
+                // The wave speed reads every contact of its range.
+                IndexKind::Chain => {
+                    let [a, b] = settings.wave_speed_range(n);
+                    beads.extend(a..=(b + 1).min(n));
+                }
+            }
+        }
+        beads.sort_unstable();
+        beads.dedup();
+        let times = clock.times();
+        let sim = self.observables(&beads, &times, clock.origin_s, settings, hertz_ratio)?;
+        recording
+            .iter()
+            .map(|(_, o)| {
+                crate::forward::pick(&sim, o.kind, o.index)
+                    .map_err(|e| ScalingError::Prediction(e.to_string()))
+            })
+            .collect()
+    }
+
     /// The first time (s since impact) the total force of `contact` (1-based) reaches
     /// `threshold` N: the instant a threshold trigger on that contact's force fires
     /// (MODEL.md, "The experiment's protocol"). A threshold of 0 is the contact instant,
@@ -753,6 +805,28 @@ impl StrikeMotion<'_> {
             }
         }
         Ok(Some(hi * self.scale.time))
+    }
+}
+
+/// A recording's frame clock (MODEL.md, "The experiment's protocol"): frame `k` is
+/// exposed at `origin_s + k / frame_rate_hz` after impact and recorded at time
+/// `k / frame_rate_hz`. The origin is the trigger delay plus the frame phase.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FrameClock {
+    /// Time from impact to the first frame, s.
+    pub origin_s: f64,
+    /// Frames per second, Hz.
+    pub frame_rate_hz: f64,
+    /// Number of frames.
+    pub frames: usize,
+}
+
+impl FrameClock {
+    /// The exposure times since impact, s.
+    pub fn times(&self) -> Vec<f64> {
+        (0..self.frames)
+            .map(|k| self.origin_s + k as f64 / self.frame_rate_hz)
+            .collect()
     }
 }
 

@@ -191,3 +191,65 @@ fn same_strike_stays_the_default_and_the_protocols_do_not_mix() {
     };
     assert!(synthesize_per_interface(&setup(), &negative).is_err());
 }
+
+/// One solve rescaled to every strike, sampled on each recording's frame clock, gives
+/// the per-interface truth (made with one independent solve per strike): the
+/// prediction a per-recording likelihood needs.
+#[test]
+fn one_rescaled_solve_predicts_every_recording() {
+    use beadfit::scaling::{FrameClock, StrikeSet};
+    let data = run(5);
+    let setup = setup();
+    let chain = setup.build_chain().unwrap();
+    let fps = SynthSettings::default().camera.frame_rate_hz;
+    let speeds: Vec<f64> = data
+        .truth
+        .recordings
+        .iter()
+        .map(|r| r.striker_velocity)
+        .collect();
+    let sim = beadfit::simulate::SimulationSettings {
+        output_interval: 1.0 / (16.0 * fps),
+        ..setup.spec().simulation
+    };
+    let set = StrikeSet::new(&chain, &sim, &speeds).unwrap();
+    assert!(set.is_rescaled());
+    let ratio = vec![1.0; N];
+    let mut compared = 0;
+    for r in &data.truth.recordings {
+        if !r.spurious_observations.is_empty() {
+            continue;
+        }
+        let group = data.observations.recording(&r.name).unwrap();
+        let clock = FrameClock {
+            origin_s: r.time_origin_s,
+            frame_rate_hz: fps,
+            frames: r.frames,
+        };
+        let motion = set.motion(r.striker_velocity).unwrap();
+        // The trigger located on the rescaled solve is the truth's.
+        let trigger = motion.first_reaching(1, 50.0).unwrap().unwrap();
+        assert!(
+            (trigger - r.trigger_delay_s).abs() < 1e-6 * r.trigger_delay_s,
+            "{}: trigger {trigger:e} vs {:e}",
+            r.name,
+            r.trigger_delay_s
+        );
+        let pred = motion
+            .predict(&group, &clock, &setup.spec().observables, &ratio)
+            .unwrap();
+        assert_eq!(pred.len(), r.noise_free_observations.len());
+        for (p, o) in pred.iter().zip(&r.noise_free_observations) {
+            assert!(
+                (p - o.value).abs() <= 1e-6 * o.value.abs(),
+                "{} {} {}: {p:e} vs {:e}",
+                r.name,
+                o.kind,
+                o.index,
+                o.value
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared > 20, "{compared} observations compared");
+}
