@@ -413,6 +413,9 @@ fn observe(
 
 fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
     let study = beadfit::calibrate::study::Study::from_path(&study)?;
+    if let Some(w) = study.recordings_warning() {
+        eprintln!("warning: {w}");
+    }
     let report = beadfit::calibrate::fit::run_fit(&study)
         .with_context(|| format!("fitting {}", study.path.display()))?;
     beadfit::calibrate::fit::write_fit_dir(&out, &report)
@@ -510,6 +513,9 @@ fn reproduce(studies: PathBuf, reports: PathBuf, runs: PathBuf, quick: bool) -> 
 fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
     use std::io::IsTerminal;
     let study = beadfit::calibrate::study::Study::from_path(&study)?;
+    if let Some(w) = study.recordings_warning() {
+        eprintln!("warning: {w}");
+    }
     let bar = if std::io::stderr().is_terminal() {
         let b = indicatif::ProgressBar::new(0);
         b.set_style(

@@ -15,7 +15,8 @@
 //!    paper's optics and noise, and the edges extracted ([`crate::measure::edge`]).
 //! 4. traces.csv holds one column per bead: bead 1 from interface 1 (left bead), bead
 //!    i >= 2 from interface i - 1 (right bead) — the first recording that shows it, the
-//!    same rule `beadfit observe` uses to merge several traces files.
+//!    same rule `beadfit observe --same-strike` uses to merge several traces files of one
+//!    strike.
 //! 5. observations.csv is `beadfit observe` of traces.csv ([`crate::reduce`]).
 //!
 //! Everything is drawn from one seed: interface n's camera noise uses the ChaCha8 stream

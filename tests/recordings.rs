@@ -354,6 +354,8 @@ prior = { distribution = "uniform" }
     .unwrap();
     let study = Study::from_path(dir.path().join("study.toml")).unwrap();
     assert_eq!(study.observations.recording_count(), 2);
+    let warning = study.recordings_warning().unwrap();
+    assert!(warning.contains("2 recordings"), "{warning}");
     assert_eq!(study.observations.len(), 12);
     let report = run_fit(&study).unwrap();
     let e = report.parameters[0].estimate;

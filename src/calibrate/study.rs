@@ -319,6 +319,19 @@ pub fn resolve(base: &Path, p: &Path) -> PathBuf {
 }
 
 impl Study {
+    /// A warning for observations from several recordings (strikes): this version
+    /// predicts every row from one simulation, i.e. as one strike with one striker
+    /// speed and a clock starting at impact (MODEL.md, "The experiment's protocol").
+    /// None for a single recording.
+    pub fn recordings_warning(&self) -> Option<String> {
+        let r = self.observations.recording_count();
+        (r > 1).then(|| {
+            format!(
+                "the observations come from {r} recordings; each is predicted from one strike at the setup's striker speed, with its clock at impact (per-recording speeds, trigger delays and frame phases are not modelled yet)"
+            )
+        })
+    }
+
     /// Reads and checks a study file.
     pub fn from_path(path: impl AsRef<Path>) -> Result<Study, StudyError> {
         let path = path.as_ref().to_path_buf();
