@@ -48,7 +48,7 @@
 //! rate-dependent damping law other than Tsuji's (Kuwabara-Kono's `delta^(1/2) delta'`
 //! scales as `lambda^(3/2) / tau`, off by `lambda^(1/4)`: about 0.8 % at `s = 2`; beadfit
 //! has no such law, and [`scaling_obstacles`] destructures the
-//! [`ContactLaw`](crate::contact::ContactLaw) so that adding a law option forces a
+//! [`ContactLaw`] so that adding a law option forces a
 //! decision here). The contact threshold
 //! [`NEGLIGIBLE_OVERLAP`](crate::contact::NEGLIGIBLE_OVERLAP) (1e-100 m) is a length
 //! scale too, 90 orders of magnitude below any overlap that carries force: no observable
