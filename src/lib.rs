@@ -24,13 +24,17 @@
 //!   - [`setup`]: the setup file (TOML), validated once into a [`chain::Chain`];
 //!   - [`contact`]: Hertz + Tsuji contact law (eqs. 5-7);
 //!   - [`chain`]: the chain's equations of motion;
-//!   - [`integrate`]: DOP853, Dopri5, RKN4 and velocity Verlet behind one trait;
+//!   - [`integrate`]: DOP853, Dopri5, RKN4, RKN4(3) and velocity Verlet behind one trait;
 //!   - [`simulate`]: the forward model sampled on a uniform grid;
+//!   - [`scaling`]: one solve serves every striker speed (the scaling symmetry), and the
+//!     camera trigger;
 //!   - [`forward`]: predictions of a dataset's observations;
 //!   - [`restitution`]: e(alpha) and alpha(e);
 //!   - [`export`]: the output folder of `beadfit simulate`;
 //! - `beadfit-measure`, frames to observations ([`measure`] is the crate):
 //!   - [`measure::frames`], [`measure::edge`]: frames on disk to displacement traces;
+//!   - [`measure::cine`], [`measure::recording`]: Phantom .cine files, and frame times
+//!     from a recording's own frame numbers and stamps;
 //!   - [`measure::camera`]: the virtual camera;
 //!   - [`smooth`]: Savitzky-Golay derivatives;
 //!   - [`reduce`]: traces to observations with sigmas;
@@ -79,7 +83,9 @@ pub use beadfit_core::{dataset, observe, output, VERSION};
 pub use beadfit_infer::{calibrate, posterior, prior, sample, sbc, transform};
 pub use beadfit_measure as measure;
 pub use beadfit_measure::{reduce, smooth, synth};
-pub use beadfit_model::{chain, contact, export, forward, integrate, restitution, setup, simulate};
+pub use beadfit_model::{
+    chain, contact, export, forward, integrate, restitution, scaling, settings, setup, simulate,
+};
 pub use beadfit_report::{figure, report, sweep};
 
 pub mod bench;

@@ -41,9 +41,19 @@ enum Command {
         /// Seed of every random draw.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Striker-speed scatter (sd, m/s) around the setup's value; 0 keeps it fixed.
+        /// Striker-speed scatter (sd, m/s) around the setup's value, per strike; 0 keeps
+        /// it fixed.
         #[arg(long, default_value_t = 0.10)]
         velocity_sd: f64,
+        /// `same-strike` (one strike filmed at every interface; traces.csv) or
+        /// `per-interface` (the paper's protocol: one strike, speed, trigger and frame
+        /// phase per interface; interface_NN.csv).
+        #[arg(long, default_value = "same-strike")]
+        protocol: String,
+        /// Per-interface: the force of contact 1 (striker on bead 2, the sensor bead)
+        /// that triggers the camera, N; 0 = the contact instant. Default 5 N.
+        #[arg(long)]
+        trigger_force: Option<f64>,
         /// Also write the frames (PNG) into DATASET/frames/interface_NN/.
         #[arg(long)]
         frames: bool,
@@ -79,9 +89,14 @@ enum Command {
     },
     /// Reduce traces to observations (arrival times, peak forces, peaks, sigmas).
     Observe {
-        /// traces.csv files; a bead in several files is taken from the first.
+        /// traces.csv files, each one recording (one strike) named by its file stem,
+        /// unless --same-strike.
         #[arg(required = true)]
         traces: Vec<PathBuf>,
+        /// All files film one strike (a multi-camera rig, a full-field view): merge
+        /// them, each bead from the first file that has it.
+        #[arg(long)]
+        same_strike: bool,
         /// The setup (nominal contact coefficients).
         #[arg(long)]
         setup: PathBuf,
@@ -247,14 +262,32 @@ fn read_settings(path: &Option<PathBuf>) -> Result<SynthFile> {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn synth(
     setup_path: PathBuf,
     out: PathBuf,
     seed: u64,
     velocity_sd: f64,
+    protocol: String,
+    trigger_force: Option<f64>,
     frames: bool,
     settings: Option<PathBuf>,
 ) -> Result<()> {
+    use beadfit::synth::{PerInterfaceSettings, Protocol};
+    let protocol = match protocol.as_str() {
+        "same-strike" => {
+            anyhow::ensure!(
+                trigger_force.is_none(),
+                "--trigger-force applies to --protocol per-interface only"
+            );
+            Protocol::SameStrike
+        }
+        "per-interface" => Protocol::PerInterface(PerInterfaceSettings {
+            trigger_force: trigger_force.unwrap_or(beadfit::synth::DEFAULT_TRIGGER_FORCE),
+            ..PerInterfaceSettings::default()
+        }),
+        other => anyhow::bail!("--protocol {other:?}: expected `same-strike` or `per-interface`"),
+    };
     let setup = beadfit::setup::Setup::from_path(&setup_path)?;
     let file = read_settings(&settings)?;
     let s = beadfit::synth::SynthSettings {
@@ -264,10 +297,36 @@ fn synth(
         extraction: file.extraction,
         reduce: file.reduce,
         write_frames: frames,
+        protocol,
     };
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    if !protocol.is_same_strike() {
+        let data = beadfit::synth::synthesize_per_interface(&setup, &s)
+            .with_context(|| format!("virtual experiment of {}", setup_path.display()))?;
+        beadfit::synth::write_per_interface_dataset(&out, &setup, &data, &command)
+            .with_context(|| format!("writing {}", out.display()))?;
+        let speeds: Vec<f64> = data
+            .truth
+            .recordings
+            .iter()
+            .map(|r| r.striker_velocity)
+            .collect();
+        let (lo, hi) = speeds
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        println!(
+            "wrote {}: {} recordings (one strike each, striker {lo:.4}-{hi:.4} m/s), {} observations{}",
+            out.display(),
+            data.recordings.len(),
+            data.observations.len(),
+            if frames { " (with frames)" } else { "" }
+        );
+        return Ok(());
+    }
     let data = beadfit::synth::synthesize(&setup, &s)
         .with_context(|| format!("virtual experiment of {}", setup_path.display()))?;
-    let command = std::env::args().collect::<Vec<_>>().join(" ");
     beadfit::synth::write_dataset(&out, &setup, &data, &command)
         .with_context(|| format!("writing {}", out.display()))?;
     println!(
@@ -367,6 +426,7 @@ fn check_same_time_grid(paths: &[PathBuf], all: &[beadfit::dataset::Traces]) -> 
 
 fn observe(
     traces: Vec<PathBuf>,
+    same_strike: bool,
     setup: PathBuf,
     out: PathBuf,
     settings: Option<PathBuf>,
@@ -377,27 +437,35 @@ fn observe(
     for p in &traces {
         all.push(beadfit::dataset::read_traces(p, n)?);
     }
-    check_same_time_grid(&traces, &all)?;
-    let merged = beadfit::reduce::merge_traces(&all, n)?;
+    let set = if same_strike {
+        check_same_time_grid(&traces, &all)?;
+        beadfit::dataset::RecordingSet::same_strike(all, n)?
+    } else {
+        beadfit::dataset::RecordingSet::per_file(all)?
+    };
     let s = read_settings(&settings)?.reduce;
-    let reduced = beadfit::reduce::reduce(&merged, &setup, &s)?;
-    if reduced.rows != (0..merged.len()) {
-        let t = merged.time_s();
+    let reduced = beadfit::reduce::reduce_recordings(&set, &setup, &s)?;
+    for i in &reduced.incomplete {
         eprintln!(
-            "warning: samples are missing (dropped frames or beads recorded for part of the \
-             time); observables use rows {}..{} only (t = {:e} .. {:e} s) of {}",
-            reduced.rows.start,
-            reduced.rows.end,
-            t[reduced.rows.start],
-            t[reduced.rows.end - 1],
-            merged.len()
+            "warning: {}samples are missing (dropped frames or beads recorded for part of \
+             the time); observables use rows {}..{} only (t = {:e} .. {:e} s) of {}",
+            i.recording
+                .as_ref()
+                .map(|r| format!("recording {r}: "))
+                .unwrap_or_default(),
+            i.rows.start,
+            i.rows.end,
+            i.time_s.0,
+            i.time_s.1,
+            i.len
         );
     }
     beadfit::dataset::write_observations(&out, &reduced.observations)?;
     println!(
-        "wrote {}: {} observations{}",
+        "wrote {}: {} observations from {} recording(s){}",
         out.display(),
         reduced.observations.len(),
+        reduced.observations.recording_count(),
         if reduced.merged.is_empty() {
             String::new()
         } else {
@@ -409,6 +477,9 @@ fn observe(
 
 fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
     let study = beadfit::calibrate::study::Study::from_path(&study)?;
+    if let Some(w) = study.recordings_warning() {
+        eprintln!("warning: {w}");
+    }
     let report = beadfit::calibrate::fit::run_fit(&study)
         .with_context(|| format!("fitting {}", study.path.display()))?;
     beadfit::calibrate::fit::write_fit_dir(&out, &report)
@@ -506,6 +577,9 @@ fn reproduce(studies: PathBuf, reports: PathBuf, runs: PathBuf, quick: bool) -> 
 fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
     use std::io::IsTerminal;
     let study = beadfit::calibrate::study::Study::from_path(&study)?;
+    if let Some(w) = study.recordings_warning() {
+        eprintln!("warning: {w}");
+    }
     let bar = if std::io::stderr().is_terminal() {
         let b = indicatif::ProgressBar::new(0);
         b.set_style(
@@ -810,9 +884,20 @@ fn main() -> ExitCode {
             out,
             seed,
             velocity_sd,
+            protocol,
+            trigger_force,
             frames,
             settings,
-        } => synth(setup, out, seed, velocity_sd, frames, settings),
+        } => synth(
+            setup,
+            out,
+            seed,
+            velocity_sd,
+            protocol,
+            trigger_force,
+            frames,
+            settings,
+        ),
         Command::Measure {
             frames,
             interface,
@@ -830,10 +915,11 @@ fn main() -> ExitCode {
         }
         Command::Observe {
             traces,
+            same_strike,
             setup,
             out,
             settings,
-        } => observe(traces, setup, out, settings),
+        } => observe(traces, same_strike, setup, out, settings),
         Command::Restitution {
             alpha,
             e,

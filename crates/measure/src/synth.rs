@@ -2,6 +2,10 @@
 //! then measure it as the paper's rig would, so every step of the measurement is tested
 //! against known truth.
 //!
+//! Two protocols: one strike filmed at every interface at once (the default, below),
+//! and the paper's, one strike per interface with its own speed, trigger delay and
+//! frame phase (`--protocol per-interface`, [`synthesize_per_interface`]).
+//!
 //! 1. The striker speed is drawn from a normal distribution around the setup's nominal
 //!    value (sd `velocity_sd`, default 0.10 m/s: the paper's 1.49 +- 0.10 m/s steel,
 //!    1.29 +- 0.11 m/s PTFE) unless `velocity_sd = 0` (fixed).
@@ -11,7 +15,8 @@
 //!    paper's optics and noise, and the edges extracted ([`crate::edge`]).
 //! 4. traces.csv holds one column per bead: bead 1 from interface 1 (left bead), bead
 //!    i >= 2 from interface i - 1 (right bead) — the first recording that shows it, the
-//!    same rule `beadfit observe` uses to merge several traces files.
+//!    same rule `beadfit observe --same-strike` uses to merge several traces files of one
+//!    strike.
 //! 5. observations.csv is `beadfit observe` of traces.csv ([`crate::reduce`]).
 //!
 //! Everything is drawn from one seed: interface n's camera noise uses the ChaCha8 stream
@@ -36,6 +41,13 @@ use beadfit_model::forward::{ForwardModel, Sampling};
 use beadfit_model::setup::{Setup, SetupError};
 use beadfit_model::simulate::{simulate_forces, SimulationError, SimulationSettings};
 
+mod per_interface;
+pub use per_interface::{
+    recording_name, synthesize_per_interface, write_per_interface_dataset, PerInterfaceDataset,
+    PerInterfaceSettings, PerInterfaceTruth, Protocol, RecordingTruth, DEFAULT_TRIGGER_FORCE,
+    SENSOR_CONTACT, STRIKE_STREAM,
+};
+
 /// Settings of a virtual experiment. Every field has a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -53,6 +65,11 @@ pub struct SynthSettings {
     pub reduce: ReduceSettings,
     /// Write the frames (PNG) into `frames/interface_NN/`. Default false.
     pub write_frames: bool,
+    /// How the interfaces are filmed: one strike for all (default, [`synthesize`]) or
+    /// one strike per interface ([`synthesize_per_interface`]). Left out of truth.json
+    /// when it is the default.
+    #[serde(skip_serializing_if = "Protocol::is_same_strike")]
+    pub protocol: Protocol,
 }
 
 impl Default for SynthSettings {
@@ -64,6 +81,7 @@ impl Default for SynthSettings {
             extraction: ExtractionSettings::default(),
             reduce: ReduceSettings::default(),
             write_frames: false,
+            protocol: Protocol::SameStrike,
         }
     }
 }
@@ -223,8 +241,16 @@ fn check_frame_memory(
     Ok(())
 }
 
-/// Runs a virtual experiment of `nominal` (see the module docs).
+/// Runs a virtual experiment of `nominal` (see the module docs): one strike filmed at
+/// every interface. The paper's protocol, one strike per interface, is
+/// [`synthesize_per_interface`].
 pub fn synthesize(nominal: &Setup, settings: &SynthSettings) -> Result<Dataset, SynthError> {
+    if !settings.protocol.is_same_strike() {
+        return Err(SynthError::Settings(
+            "synthesize films one strike; use synthesize_per_interface for the per-interface protocol"
+                .into(),
+        ));
+    }
     if !(settings.velocity_sd.is_finite() && settings.velocity_sd >= 0.0) {
         return Err(SynthError::Settings(format!(
             "velocity_sd = {} must be finite and >= 0",

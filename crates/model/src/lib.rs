@@ -6,8 +6,10 @@
 //! - [`setup`]: the setup file (TOML), validated once;
 //! - [`contact`]: the Hertz + Tsuji contact law (eqs. 5-7);
 //! - [`chain`]: the validated chain built from a setup, and its equations of motion;
-//! - [`integrate`]: DOP853, Dopri5, RKN4 and velocity Verlet behind one trait;
+//! - [`integrate`]: DOP853, Dopri5, RKN4, RKN4(3) and velocity Verlet behind one trait;
 //! - [`simulate`]: the model integrated and sampled on a uniform grid;
+//! - [`scaling`]: one solve serves every striker speed (the scaling symmetry of Hertz +
+//!   Tsuji without precompression), and the camera trigger of a recording;
 //! - [`forward`]: predictions of a dataset's observations, through the shared operator
 //!   ([`beadfit_core::observe`]);
 //! - [`restitution`]: e(alpha) and alpha(e) of the contact law;
@@ -49,6 +51,7 @@ pub mod export;
 pub mod forward;
 pub mod integrate;
 pub mod restitution;
+pub mod scaling;
 pub mod settings;
 pub mod setup;
 pub mod simulate;

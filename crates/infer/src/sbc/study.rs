@@ -30,7 +30,6 @@ use crate::prior::Prior;
 use crate::sample::SampleRng;
 use crate::sbc::engine::{ModelError, Replication, SbcModel, Start};
 use crate::transform::Transform;
-use beadfit_core::dataset::{Observation, Observations};
 use beadfit_model::forward::ForwardModel;
 
 /// Most prior draws tried for one replication before it fails.
@@ -90,21 +89,22 @@ impl SbcModel for StudyModel {
 
     fn replicate(&self, rng: &mut SampleRng) -> Result<Replication<Posterior>, ModelError> {
         let (theta, pred) = self.draw_simulable(rng)?;
-        let noisy: Vec<Observation> = self
+        let noisy: Vec<f64> = self
             .study
             .observations
             .iter()
             .zip(&pred)
             .map(|(o, &f)| {
                 let e: f64 = rng.sample(StandardNormal);
-                Observation {
-                    value: f + o.sigma * e,
-                    ..*o
-                }
+                f + o.sigma * e
             })
             .collect();
         let mut study = self.study.clone();
-        study.observations = Observations::new(noisy, study.setup.n_beads())
+        // Same rows, recordings and sigmas; simulated values.
+        study.observations = self
+            .study
+            .observations
+            .with_values(&noisy)
             .map_err(|e| format!("simulated observations: {e}"))?;
         let density = Posterior::new(&study, self.settings.likelihood)?;
         let start = match self.settings.init {
