@@ -230,12 +230,18 @@ fn run(dir: &Path, args: &[&str]) -> (String, String) {
 }
 
 /// `(value, sigma)` of an observation in an observations.csv.
+/// The value and sigma of one observation, by the file's column names (observations.csv
+/// may start with a `recording` column).
 fn observation(path: &Path, kind: &str, index: usize) -> Option<(f64, f64)> {
     let text = std::fs::read_to_string(path).unwrap();
-    text.lines().skip(1).find_map(|l| {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next()?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (k, i, v, s) = (col("kind"), col("index"), col("value"), col("sigma"));
+    lines.find_map(|l| {
         let c: Vec<&str> = l.split(',').collect();
-        (c[0] == kind && c[1] == index.to_string())
-            .then(|| (c[2].parse().unwrap(), c[3].parse().unwrap()))
+        (c[k] == kind && c[i] == index.to_string())
+            .then(|| (c[v].parse().unwrap(), c[s].parse().unwrap()))
     })
 }
 
@@ -356,6 +362,8 @@ fn a_dropped_frame_should_be_a_gap_at_its_time_and_leave_later_arrivals_unchange
 
 #[test]
 fn observe_should_refuse_to_merge_traces_with_different_time_origins() {
+    // Merging (--same-strike) needs one time grid; as separate recordings (the default)
+    // each file keeps its own clock.
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let rows = |t0: f64| {
@@ -373,7 +381,14 @@ fn observe_should_refuse_to_merge_traces_with_different_time_origins() {
     );
     let out = Command::new(env!("CARGO_BIN_EXE_beadfit"))
         .args([
-            "observe", "a.csv", "b.csv", "--setup", &setup, "--out", "o.csv",
+            "observe",
+            "a.csv",
+            "b.csv",
+            "--same-strike",
+            "--setup",
+            &setup,
+            "--out",
+            "o.csv",
         ])
         .current_dir(dir)
         .output()
