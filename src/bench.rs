@@ -402,21 +402,16 @@ pub fn suite(
         let c = bench_case(name, &s, duration, ("", default_configuration(&s)), runs)?;
         push(c, &mut cases);
         if select.methods {
-            for k in [3u32, 4] {
-                let suffix = format!("rkn4_{k}_per_frame");
-                let settings = rkn4_per_frame(&default_configuration(&s), k);
-                let c = bench_case(
-                    &format!("{name}/{suffix}"),
-                    &s,
-                    duration,
-                    (&suffix, settings),
-                    runs,
-                )?;
-                push(c, &mut cases);
-            }
-            for tol in RKN43_TOLERANCES {
-                let suffix = format!("rkn43_{tol:e}");
-                let settings = rkn43_at(&default_configuration(&s), tol);
+            let base = default_configuration(&s);
+            let variants = [3u32, 4]
+                .into_iter()
+                .map(|k| (format!("rkn4_{k}_per_frame"), rkn4_per_frame(&base, k)))
+                .chain(
+                    RKN43_TOLERANCES
+                        .into_iter()
+                        .map(|tol| (format!("rkn43_{tol:e}"), rkn43_at(&base, tol))),
+                );
+            for (suffix, settings) in variants {
                 let c = bench_case(
                     &format!("{name}/{suffix}"),
                     &s,
