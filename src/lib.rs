@@ -21,6 +21,7 @@
 //!     speed), applied alike to simulated and measured series;
 //!   - [`output`]: atomic files and folders;
 //! - `beadfit-model`, the physics:
+//!   - [`settings`]: the `[simulation]` settings and the size bounds of a run;
 //!   - [`setup`]: the setup file (TOML), validated once into a [`chain::Chain`];
 //!   - [`contact`]: Hertz + Tsuji contact law (eqs. 5-7);
 //!   - [`chain`]: the chain's equations of motion;
@@ -49,7 +50,7 @@
 //!   - [`figure`]: SVG figures;
 //!   - [`report`]: study runs, reports and `reproduce`;
 //!   - [`sweep`]: the impurity-size sweep (the paper's Fig. 11);
-//! - this crate: [`bench`], the forward-model and posterior benchmarks.
+//! - this crate: [`bench`](mod@bench), the forward-model and posterior benchmarks.
 //!
 //! ```
 //! use beadfit::setup::Setup;

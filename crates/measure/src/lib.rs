@@ -2,6 +2,9 @@
 //!
 //! The measurement layer, in the order data flow through it:
 //! - [`frames`]: reads a folder of PNG/TIFF frames (8/16-bit grey);
+//! - [`cine`]: reads Phantom .cine recordings (8/16-bit and packed 10/12-bit grey);
+//! - [`recording`]: frame times from a recording's own frame numbers, trigger and stamps,
+//!   with dropped frames as gaps;
 //! - [`edge`]: the bead edges in each frame, hence the two beads' displacement traces
 //!   (paper eqs. 1-2);
 //! - [`camera`]: the virtual Phantom v7.1 that renders such frames from a simulated motion;

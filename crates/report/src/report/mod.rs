@@ -1,8 +1,8 @@
 //! Studies end to end: `beadfit study`, `beadfit report`, `beadfit reproduce`.
 //!
-//! A calibration study (a [`Study`] file) runs the least-squares fit and the posterior
-//! sampler; their raw outputs (CmdStan draws, checkpoints, fit residuals) go to
-//! `runs/<name>/`, which is not kept in the repository. What a report needs is gathered
+//! A calibration study (a [`Study`](beadfit_infer::calibrate::study::Study) file) runs
+//! the least-squares fit and the posterior sampler; their raw outputs (CmdStan draws,
+//! checkpoints, fit residuals) go to `runs/<name>/`, which is not kept in the repository. What a report needs is gathered
 //! into `reports/<name>/results.json` ([`StudyResults`]: the fit, the posterior summary,
 //! thinned draws for the corner and trace plots, the posterior-predictive quantiles of
 //! every observation), and `reports/<name>/report.md` with its SVG figures is rendered
