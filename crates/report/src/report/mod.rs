@@ -1,13 +1,14 @@
 //! Studies end to end: `beadfit study`, `beadfit report`, `beadfit reproduce`.
 //!
-//! A calibration study (a [`Study`](beadfit_infer::calibrate::study::Study) file) runs
-//! the least-squares fit and the posterior sampler; their raw outputs (CmdStan draws,
-//! checkpoints, fit residuals) go to `runs/<name>/`, which is not kept in the
-//! repository. What a report needs is gathered into `reports/<name>/results.json` ([`StudyResults`]: the fit, the posterior summary,
-//! thinned draws for the corner and trace plots, the posterior-predictive quantiles of
-//! every observation), and `reports/<name>/report.md` with its SVG figures is rendered
-//! from that file alone plus the study's inputs (setup, traces, truth, the paper's
-//! numbers) ([`render`]). `beadfit report DIR` re-renders a report from `results.json`.
+//! A calibration study (a [`Study`](beadfit_infer::calibrate::study::Study) file) runs the
+//! least-squares fit and the posterior sampler; their raw outputs (CmdStan draws,
+//! checkpoints, fit residuals) go to `runs/<name>/`, which is not kept in the repository.
+//! What a report needs is gathered into `reports/<name>/results.json` ([`StudyResults`]:
+//! the fit, the posterior summary, thinned draws for the corner and trace plots, the
+//! posterior-predictive quantiles of every observation), and `reports/<name>/report.md`
+//! with its SVG figures is rendered from that file alone plus the study's inputs (setup,
+//! traces, truth, the paper's numbers) ([`render`]). `beadfit report DIR` re-renders a
+//! report from `results.json`.
 //!
 //! A sweep study (a file with a `[sweep]` table) runs the impurity-size sweep
 //! ([`crate::sweep`]) into `reports/<name>/` and writes its report.
