@@ -85,7 +85,8 @@ pub use beadfit_infer::{calibrate, posterior, prior, sample, sbc, transform};
 pub use beadfit_measure as measure;
 pub use beadfit_measure::{reduce, smooth, synth};
 pub use beadfit_model::{
-    chain, contact, export, forward, integrate, restitution, scaling, settings, setup, simulate,
+    chain, contact, export, forward, integrate, protocol, restitution, scaling, settings, setup,
+    simulate,
 };
 pub use beadfit_report::{figure, report, sweep};
 

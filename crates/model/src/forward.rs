@@ -81,6 +81,13 @@ pub enum ForwardError {
     /// A bad sampling setting.
     #[error("frame rate {0} must be finite and > 0")]
     FrameRate(f64),
+    /// The chain breaks the striker-speed symmetry that per-recording predictions need.
+    #[error("per-recording predictions need the striker-speed scaling symmetry, which this setup breaks: {0}")]
+    NotScalable(String),
+    /// A strike's motion could not be read (bad speed, trigger never reached, record too
+    /// short).
+    #[error("{0}")]
+    Strike(String),
 }
 
 impl ForwardError {
@@ -90,7 +97,9 @@ impl ForwardError {
     pub fn is_recoverable(&self) -> bool {
         !matches!(
             self,
-            ForwardError::Dimension { .. } | ForwardError::FrameRate(_)
+            ForwardError::Dimension { .. }
+                | ForwardError::FrameRate(_)
+                | ForwardError::NotScalable(_)
         )
     }
 }

@@ -12,6 +12,8 @@
 //!   Tsuji without precompression), and the camera trigger of a recording;
 //! - [`forward`]: predictions of a dataset's observations, through the shared operator
 //!   ([`beadfit_core::observe`]);
+//! - [`protocol`]: predictions of recordings of the paper's protocol, each its own
+//!   strike with its own speed, trigger and frame phase, from one rescaled solve;
 //! - [`restitution`]: e(alpha) and alpha(e) of the contact law;
 //! - [`export`]: the output folder of `beadfit simulate`.
 //!
@@ -50,6 +52,7 @@ pub mod contact;
 pub mod export;
 pub mod forward;
 pub mod integrate;
+pub mod protocol;
 pub mod restitution;
 pub mod scaling;
 pub mod settings;

@@ -402,6 +402,44 @@ impl ReferenceMotion {
 }
 
 impl ReferenceMotion {
+    /// Displacement and velocity of the beads `beads` (0-based) at reference time `t`
+    /// into `u` and `v` (one entry per bead asked for): [`ReferenceMotion::state_into`]
+    /// restricted to a few beads, the hot path of per-recording predictions.
+    #[inline]
+    fn beads_into(&self, t: f64, beads: &[usize], u: &mut [f64], v: &mut [f64]) {
+        if t < 0.0 {
+            for (m, &i) in beads.iter().enumerate() {
+                let moving = i == 0;
+                u[m] = if moving {
+                    self.reference_velocity() * t
+                } else {
+                    0.0
+                };
+                v[m] = if moving {
+                    self.reference_velocity()
+                } else {
+                    0.0
+                };
+            }
+            return;
+        }
+        let h = self.interval;
+        let x = t / h;
+        let j = (x.floor() as usize).min(self.samples - 2);
+        let f = (x - j as f64).clamp(0.0, 1.0);
+        let w = QuinticWeights::new(f, h);
+        let (p, q) = (j * self.n, (j + 1) * self.n);
+        for (m, &i) in beads.iter().enumerate() {
+            let (u0, u1) = (self.u[p + i], self.u[q + i]);
+            let (v0, v1) = (self.v[p + i], self.v[q + i]);
+            let (a0, a1) = (self.a[p + i], self.a[q + i]);
+            u[m] = w.value(u0, v0, a0, u1, v1, a1);
+            v[m] = w.slope(u0, v0, a0, u1, v1, a1);
+        }
+    }
+}
+
+impl ReferenceMotion {
     /// Force of contact `k` (0-based) in the state `(u, v)`, `u` relative to the rest
     /// state (as stored).
     #[inline]
@@ -700,6 +738,132 @@ impl StrikeMotion<'_> {
         })
     }
 
+    /// Displacements (m) of `beads` (1-based) at the exposure times `origin + k dt`
+    /// (s since impact), `k = 0..frames`, one series per bead: what
+    /// [`StrikeMotion::displacement_series`] gives at those times, interpolating only the
+    /// beads asked for (the hot path of per-recording predictions).
+    ///
+    /// # Errors
+    /// [`ScalingError::Index`] for a bead outside the chain; [`ScalingError::OutOfRange`]
+    /// for a frame beyond [`StrikeMotion::duration`] or non-finite times.
+    pub fn frame_displacements(
+        &self,
+        beads: &[usize],
+        origin: f64,
+        dt: f64,
+        frames: usize,
+    ) -> Result<Vec<Vec<f64>>, ScalingError> {
+        let idx: Vec<usize> = beads
+            .iter()
+            .map(|&b| self.check("bead", b))
+            .collect::<Result<_, _>>()?;
+        if frames > 0 {
+            self.reference_time(origin + (frames - 1) as f64 * dt)?;
+            self.reference_time(origin)?;
+        }
+        let m = idx.len();
+        let mut out = vec![Vec::with_capacity(frames); m];
+        let (mut u, mut v) = (vec![0.0; m], vec![0.0; m]);
+        let (to_ref, length) = (1.0 / self.scale.time, self.scale.length);
+        let end = self.reference.duration();
+        for j in 0..frames {
+            let t = ((origin + j as f64 * dt) * to_ref).min(end);
+            self.reference.beads_into(t, &idx, &mut u, &mut v);
+            for (series, &x) in out.iter_mut().zip(&u) {
+                series.push(length * x);
+            }
+        }
+        Ok(out)
+    }
+
+    /// The observables of a recording of `beads` (1-based, increasing) whose frames are
+    /// exposed at `origin + k dt` (s since impact), `k = 0..frames`, on the recording's
+    /// clock `k dt`: the same operator as [`StrikeMotion::observables`] (the incident pulse
+    /// of the elastic force `hertz_ratio[k - 1] A_k delta_k^(3/2)` of every contact whose
+    /// beads are both filmed, the displacement peak of every filmed bead, the wave speed
+    /// from those pulses), computed from the filmed beads' displacements alone. Requires
+    /// the symmetry's rest state (every bead starting at zero displacement), which every
+    /// rescalable reference has.
+    ///
+    /// # Errors
+    /// As [`StrikeMotion::frame_displacements`]; [`ScalingError::Reference`] for fewer
+    /// than two frames or a `hertz_ratio` of another length than the chain.
+    pub fn frame_observables(
+        &self,
+        beads: &[usize],
+        origin: f64,
+        dt: f64,
+        frames: usize,
+        settings: &beadfit_core::observe::ObservableSettings,
+        hertz_ratio: &[f64],
+    ) -> Result<crate::forward::SimulatedObservables, ScalingError> {
+        use beadfit_core::observe::{
+            incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series,
+        };
+        let r = self.reference;
+        let n = r.n;
+        if frames < 2 || hertz_ratio.len() != n {
+            return Err(ScalingError::Reference(format!(
+                "cannot be sampled at {frames} frames with {} Hertz ratios for {n} contacts",
+                hertz_ratio.len()
+            )));
+        }
+        let series = self.frame_displacements(beads, origin, dt, frames)?;
+        let of = |b: usize| beads.iter().position(|&x| x == b).map(|m| &series[m]);
+        let mut contacts = vec![None; n];
+        let mut peaks = vec![None; n];
+        let mut force = vec![0.0; frames];
+        for k in 1..=n {
+            let (left, right) = match (of(k), if k < n { of(k + 1) } else { None }) {
+                (Some(l), Some(rt)) => (l, Some(rt)),
+                (Some(l), None) if k == n => (l, None),
+                _ => continue,
+            };
+            let a = hertz_ratio[k - 1] * r.chain.hertz[k - 1];
+            let (rest_l, rest_r) = (r.rest[k - 1], if k < n { r.rest[k] } else { 0.0 });
+            for (j, f) in force.iter_mut().enumerate() {
+                let delta = match right {
+                    Some(rt) => (left[j] + rest_l) - (rt[j] + rest_r),
+                    None => left[j] + rest_l,
+                };
+                *f = r.chain.law.force(delta, 0.0, a, 0.0).elastic;
+            }
+            contacts[k - 1] = incident_pulse(
+                Series {
+                    t0: 0.0,
+                    dt,
+                    values: &force,
+                },
+                settings,
+            )
+            .map(|p| ContactObservation {
+                contact: k,
+                arrival_time: p.arrival_time,
+                peak_force: p.peak,
+                merged: p.merged,
+            });
+        }
+        for (&b, u) in beads.iter().zip(&series) {
+            peaks[b - 1] = peak_parabolic(Series {
+                t0: 0.0,
+                dt,
+                values: u,
+            });
+        }
+        let found: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
+        let speed = wave_speed(
+            &found,
+            &r.chain.contact_position,
+            settings.wave_speed_range(n),
+        )
+        .map(|w| w.speed);
+        Ok(crate::forward::SimulatedObservables {
+            contacts,
+            peaks,
+            wave_speed: speed,
+        })
+    }
+
     /// The predicted values of one recording's observations, in its rows' order: the
     /// motion sampled at the recording's frame times ([`FrameClock`]) on its clock, the
     /// beads those observations need (contact `k`: beads `k` and `k + 1`; bead `i`:
@@ -777,10 +941,19 @@ impl StrikeMotion<'_> {
         let r = self.reference;
         let target = threshold / self.scale.force;
         let n = r.n;
-        let (mut u, mut v) = (vec![0.0; n], vec![0.0; n]);
+        // Only the contact's own beads are interpolated.
+        let pair = [k, (k + 1).min(n - 1)];
+        let beads: &[usize] = if k + 1 < n { &pair } else { &pair[..1] };
+        let (mut u, mut v) = ([0.0; 2], [0.0; 2]);
+        let c = &r.chain;
         let mut force_at = |t: f64| {
-            r.state_into(t, &mut u, &mut v);
-            r.contact_force(k, &u, &v).total
+            r.beads_into(t, beads, &mut u, &mut v);
+            let (overlap, rate) = if beads.len() == 2 {
+                ((u[0] + r.rest[k]) - (u[1] + r.rest[k + 1]), v[0] - v[1])
+            } else {
+                (u[0] + r.rest[k], v[0])
+            };
+            c.law.force(overlap, rate, c.hertz[k], c.damping[k]).total
         };
         let at_sample = |j: usize| {
             let (p, q) = (j * n, j * n + n);

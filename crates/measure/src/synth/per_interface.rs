@@ -58,7 +58,7 @@ use beadfit_model::simulate::{simulate, SimulationSettings};
 
 /// The contact whose total force triggers the camera: contact 1, the striker on bead 2
 /// (the struck bead, which carries the piezo disc).
-pub const SENSOR_CONTACT: usize = 1;
+pub use beadfit_model::protocol::SENSOR_CONTACT;
 
 /// Default trigger threshold, N: a value below the first contact's peak on every
 /// reference chain. On the reference setups at their nominal speeds, 5 N is 0.3 % of

@@ -1,0 +1,217 @@
+//! Per-recording predictions (MODEL.md, "The experiment's protocol"): the fast frame
+//! reader agrees with the general one, the trigger lookup with a direct scan, and one
+//! rescaled solve with independent solves at each strike's speed.
+
+use beadfit::dataset::{Observation, ObservationKind, Observations};
+use beadfit::forward::{ForwardModel, Sampling};
+use beadfit::protocol::{RecordingsModel, RecordingsSettings, SENSOR_CONTACT};
+use beadfit::scaling::ReferenceMotion;
+use beadfit::setup::Setup;
+use beadfit::simulate::SimulationSettings;
+
+/// Twelve PTFE beads against a steel wall, with a steel bead at n = 7 (mixed materials).
+fn chain(velocity: f64) -> Setup {
+    let toml = format!(
+        r#"
+name = "protocol_test"
+[[material]]
+name = "ptfe"
+density = 2151.0
+youngs_modulus = 856.4e6
+poisson_ratio = 0.46
+[[material]]
+name = "steel"
+density = 7780.0
+youngs_modulus = 210e9
+poisson_ratio = 0.28
+[[damping]]
+pair = ["ptfe", "ptfe"]
+alpha = 0.3
+[[damping]]
+pair = ["ptfe", "steel"]
+alpha = 0.12
+[chain]
+beads = 12
+radius = 9.525e-3
+material = "ptfe"
+[[chain.bead]]
+index = 7
+material = "steel"
+[striker]
+velocity = {velocity}
+[wall]
+material = "steel"
+[simulation]
+duration = 3.0e-3
+rtol = 1e-10
+atol = 1e-10
+forward_tolerance = 1e-10
+"#
+    );
+    Setup::from_toml_str(&toml, "protocol_test.toml").unwrap()
+}
+
+fn obs(kind: ObservationKind, index: usize) -> Observation {
+    Observation {
+        kind,
+        index,
+        value: 0.0,
+        sigma: 1.0,
+    }
+}
+
+/// One recording per interface 2, 5, 9 (beads n and n + 1), each with the arrival and
+/// peak force of its contact and both beads' displacement peaks.
+fn design(n_beads: usize) -> Observations {
+    let mut items = Vec::new();
+    for iface in [2usize, 5, 9] {
+        let name = format!("interface_{iface:02}");
+        items.push((name.clone(), obs(ObservationKind::ArrivalTime, iface)));
+        items.push((name.clone(), obs(ObservationKind::PeakForce, iface)));
+        items.push((name.clone(), obs(ObservationKind::PeakDisplacement, iface)));
+        items.push((name, obs(ObservationKind::PeakDisplacement, iface + 1)));
+    }
+    Observations::with_recordings(items, n_beads).unwrap()
+}
+
+#[test]
+fn the_fast_frame_reader_equals_the_general_one() {
+    let setup = chain(1.3);
+    let c = beadfit::chain::Chain::from_setup(&setup).unwrap();
+    let settings = SimulationSettings {
+        duration: 3.0e-3,
+        output_interval: 1.0 / (8.0 * 111_111.0),
+        ..setup.spec().simulation
+    };
+    let reference = ReferenceMotion::simulate(&c, &settings).unwrap();
+    let motion = reference.at_speed(1.6).unwrap();
+    let dt = 1.0 / 111_111.0;
+    let origin = 3.7e-6;
+    let frames = 250;
+    let times: Vec<f64> = (0..frames).map(|k| origin + k as f64 * dt).collect();
+    let beads = [5usize, 6];
+    let ratio = vec![1.0; 12];
+    let obs_settings = setup.spec().observables;
+    let fast = motion
+        .frame_observables(&beads, origin, dt, frames, &obs_settings, &ratio)
+        .unwrap();
+    let general = motion
+        .observables(&beads, &times, origin, &obs_settings, &ratio)
+        .unwrap();
+    let (f, g) = (fast.contacts[4].unwrap(), general.contacts[4].unwrap());
+    assert!(
+        (f.arrival_time - g.arrival_time).abs() < 1e-15,
+        "{f:?} {g:?}"
+    );
+    assert!((f.peak_force - g.peak_force).abs() < 1e-12 * g.peak_force);
+    for b in beads {
+        let (p, q) = (fast.peaks[b - 1].unwrap(), general.peaks[b - 1].unwrap());
+        assert!((p.0 - q.0).abs() < 1e-15 && (p.1 - q.1).abs() < 1e-15);
+    }
+    // Bead 5 alone: no contact is seen, its peak still is.
+    let one = motion
+        .frame_observables(&[5], origin, dt, frames, &obs_settings, &ratio)
+        .unwrap();
+    assert!(one.contacts.iter().all(Option::is_none));
+    assert!(one.peaks[4].is_some());
+}
+
+#[test]
+fn the_trigger_is_the_first_sample_of_a_fine_scan_to_reach_the_threshold() {
+    let setup = chain(1.3);
+    let c = beadfit::chain::Chain::from_setup(&setup).unwrap();
+    let settings = SimulationSettings {
+        duration: 1.0e-3,
+        output_interval: 1.0 / (8.0 * 111_111.0),
+        ..setup.spec().simulation
+    };
+    let reference = ReferenceMotion::simulate(&c, &settings).unwrap();
+    for (v, threshold) in [(1.3, 5.0), (0.9, 20.0), (1.7, 1.0)] {
+        let motion = reference.at_speed(v).unwrap();
+        let t = motion
+            .first_reaching(SENSOR_CONTACT, threshold)
+            .unwrap()
+            .unwrap();
+        // A direct scan of the interpolated total force every 1 ns.
+        let grid: Vec<f64> = (0..100_000).map(|j| j as f64 * 1e-9).collect();
+        let f = motion.force_series(SENSOR_CONTACT, &grid).unwrap();
+        let j = f.iter().position(|&x| x >= threshold).unwrap();
+        assert!(
+            grid[j] - 1e-9 <= t && t <= grid[j] + 1e-15,
+            "v {v}, threshold {threshold}: bisection {t}, scan {}",
+            grid[j]
+        );
+    }
+}
+
+#[test]
+fn one_rescaled_solve_predicts_every_strike_as_its_own_solve_does() {
+    let v0 = 1.3;
+    let setup = chain(v0);
+    let design = design(12);
+    let model = RecordingsModel::new(
+        setup.clone(),
+        vec![],
+        &design,
+        Sampling::default(),
+        RecordingsSettings {
+            fastest: Some(2.0 * v0),
+            ..RecordingsSettings::default()
+        },
+    )
+    .unwrap();
+    let solve = model.solve(&[]).unwrap();
+    for v in [v0, 0.8 * v0, 2.0 * v0] {
+        // An independent solve at v, sampled from impact by the same-strike model.
+        let mut at_v = setup.clone();
+        at_v.set("striker.velocity", v).unwrap();
+        for plan in model.plans() {
+            let rows: Vec<Observation> = plan.requests.iter().map(|&(k, i)| obs(k, i)).collect();
+            let single = Observations::new(rows, 12).unwrap();
+            let direct = ForwardModel::new(at_v.clone(), vec![], &single, Sampling::default())
+                .unwrap()
+                .predict(&[])
+                .unwrap();
+            let rescaled = solve.predict(plan, v, 0.0).unwrap();
+            for ((&(kind, index), d), r) in plan.requests.iter().zip(&direct).zip(&rescaled) {
+                let tol = match kind {
+                    ObservationKind::ArrivalTime => 1e-9,
+                    _ => 2e-6 * d.abs(),
+                };
+                assert!(
+                    (d - r).abs() <= tol,
+                    "v {v}, {} {index}: direct {d}, rescaled {r}",
+                    kind.as_str()
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_later_clock_shifts_recorded_times_and_the_trigger_is_sooner_for_a_faster_strike() {
+    let setup = chain(1.3);
+    let design = design(12);
+    let model = RecordingsModel::new(
+        setup,
+        vec![],
+        &design,
+        Sampling::default(),
+        RecordingsSettings::default(),
+    )
+    .unwrap();
+    let solve = model.solve(&[]).unwrap();
+    let plan = &model.plans()[1];
+    let dt = model.frame_interval();
+    // A whole number of frames later: the same samples, recorded 3 frames earlier.
+    let a = solve.predict(plan, 1.2, 0.0).unwrap();
+    let b = solve.predict(plan, 1.2, 3.0 * dt).unwrap();
+    assert!((a[0] - 3.0 * dt - b[0]).abs() < 1e-12, "{} {}", a[0], b[0]);
+    assert!((a[1] - b[1]).abs() < 1e-12 * a[1]);
+    let slow = solve.trigger_delay(1.0, 5.0).unwrap();
+    let fast = solve.trigger_delay(1.3, 5.0).unwrap();
+    assert!(fast < slow && fast > 0.0, "{fast} {slow}");
+    assert_eq!(solve.trigger_delay(1.3, 0.0).unwrap(), 0.0);
+    // A threshold above every force of the sensor is refused, not a silent zero.
+    assert!(solve.trigger_delay(1.3, 1e9).is_err());
+}
