@@ -8,6 +8,8 @@
 //!   the fit with its covariance;
 //! - [`sample`]: the ensemble MCMC sampler, its diagnostics, storage and checkpoints
 //!   (generic: it knows nothing of chains);
+//! - [`recordings`]: recordings of the paper's protocol (each its own strike): their
+//!   nuisances marginalized per recording;
 //! - [`posterior`]: a study's log posterior for the sampler, and its report;
 //! - [`sbc`]: simulation-based calibration of the whole.
 //!
@@ -16,6 +18,7 @@
 pub mod calibrate;
 pub mod posterior;
 pub mod prior;
+pub mod recordings;
 pub mod sample;
 pub mod sbc;
 pub mod transform;

@@ -35,6 +35,7 @@ use std::time::Instant;
 
 use crate::calibrate::fit::run_fit;
 use crate::calibrate::study::Study;
+use crate::recordings::PerRecording;
 use crate::sample::diagnostics::{
     run_warnings, summarize, write_summary_file, DiagnosticThresholds, SummaryRow,
 };
@@ -296,6 +297,8 @@ impl SampleSettings {
 /// The posterior density of a study in the unconstrained space.
 pub struct Posterior {
     model: ForwardModel,
+    /// In `per_recording` mode: the per-recording likelihood (module docs, "Recordings").
+    per_recording: Option<PerRecording>,
     observations: Vec<Observation>,
     priors: Vec<crate::prior::Prior>,
     transforms: Vec<Transform>,
@@ -327,6 +330,15 @@ impl Posterior {
             .filter(|(_, p)| p.target.ends_with(".alpha"))
             .map(|(i, _)| i)
             .collect();
+        let per_recording = study
+            .per_recording()
+            .map_err(|e| crate::calibrate::fit::FitError::Study(Box::new(e)))?;
+        if per_recording.is_some() && likelihood != Likelihood::Gaussian {
+            return Err(PosteriorError::Settings {
+                path: study.path.clone(),
+                message: "likelihood: per_recording mode marginalizes each recording's speed and phase under a Gaussian likelihood; a Student-t likelihood is not available there".into(),
+            });
+        }
         let observations: Vec<Observation> = study.observations.iter().copied().collect();
         let mut derived: Vec<String> = alphas
             .iter()
@@ -337,8 +349,16 @@ impl Posterior {
                 .iter()
                 .map(|o| format!("predicted.{}.{}", o.kind.as_str(), o.index)),
         );
+        if let Some(pr) = &per_recording {
+            for plan in pr.model().plans() {
+                for what in ["striker_velocity", "frame_phase", "trigger_delay"] {
+                    derived.push(format!("recording.{}.{what}", plan.name));
+                }
+            }
+        }
         Ok(Posterior {
             model,
+            per_recording,
             observations,
             priors: study.parameters.iter().map(|p| p.prior.clone()).collect(),
             transforms,
@@ -383,7 +403,7 @@ impl Posterior {
     /// `sqrt(chi^2 / n)` of the observations of `kind` at the model inputs `x` (the
     /// maximum-likelihood noise scale); 1 when none or the simulation fails.
     pub fn chi_scale(&self, x: &[f64], kind: ObservationKind) -> f64 {
-        let Ok(pred) = self.model.predict(&x[..self.n_model]) else {
+        let Ok(pred) = self.predict(&x[..self.n_model], &[]) else {
             return 1.0;
         };
         let (mut c2, mut n) = (0.0, 0usize);
@@ -397,6 +417,20 @@ impl Posterior {
             1.0
         } else {
             (c2 / n as f64).sqrt()
+        }
+    }
+
+    /// Predictions of every observation at the model inputs `x` (in `per_recording`
+    /// mode at every recording's conditional mode, with the rows' sigmas multiplied by
+    /// `sigma_scale`).
+    fn predict(
+        &self,
+        x: &[f64],
+        sigma_scale: &[f64],
+    ) -> Result<Vec<f64>, beadfit_model::forward::ForwardError> {
+        match &self.per_recording {
+            Some(pr) => Ok(pr.predictions(&pr.evaluate(x, sigma_scale)?)),
+            None => self.model.predict(x),
         }
     }
 
@@ -440,7 +474,12 @@ impl LogDensity for Posterior {
     }
 
     fn blob_len(&self) -> usize {
-        self.alphas.len() + self.observations.len()
+        self.alphas.len()
+            + self.observations.len()
+            + self
+                .per_recording
+                .as_ref()
+                .map_or(0, |pr| 3 * pr.model().plans().len())
     }
 
     fn log_density(&self, y: &[f64]) -> Result<Evaluation, LogDensityError> {
@@ -457,20 +496,46 @@ impl LogDensity for Posterior {
         if !lp.is_finite() {
             return Ok(Evaluation::outside_support());
         }
-        let pred = self
-            .model
-            .predict(&x[..self.n_model])
-            .map_err(|e| LogDensityError::recoverable(e.to_string()))?;
-        for ((o, &f), scale) in self.observations.iter().zip(&pred).zip(&self.scale_of) {
-            let s = scale.map_or(1.0, |j| x[j]);
-            let r = (f - o.value) / (o.sigma * s);
-            lp += match self.likelihood {
-                Likelihood::Gaussian => -0.5 * r * r,
-                Likelihood::StudentT { nu } => -0.5 * (nu + 1.0) * (r * r / nu).ln_1p(),
-            };
-            if scale.is_some() {
-                lp -= s.ln();
+        let recoverable =
+            |e: beadfit_model::forward::ForwardError| LogDensityError::recoverable(e.to_string());
+        let mut recording_draws = Vec::new();
+        let pred = match &self.per_recording {
+            Some(pr) => {
+                let scales: Vec<f64> = self
+                    .scale_of
+                    .iter()
+                    .map(|s| s.map_or(1.0, |j| x[j]))
+                    .collect();
+                let eval = pr
+                    .evaluate(&x[..self.n_model], &scales)
+                    .map_err(recoverable)?;
+                lp += pr.ln_likelihood(&eval);
+                // The Gaussian normalization of a scaled sigma (constant otherwise).
+                lp -= scales.iter().map(|s| s.ln()).sum::<f64>();
+                recording_draws = pr.conditional_draws(&eval, &x[..self.n_model], seed_of(y));
+                pr.predictions(&eval)
             }
+            None => {
+                let pred = self
+                    .model
+                    .predict(&x[..self.n_model])
+                    .map_err(recoverable)?;
+                for ((o, &f), scale) in self.observations.iter().zip(&pred).zip(&self.scale_of) {
+                    let s = scale.map_or(1.0, |j| x[j]);
+                    let r = (f - o.value) / (o.sigma * s);
+                    lp += match self.likelihood {
+                        Likelihood::Gaussian => -0.5 * r * r,
+                        Likelihood::StudentT { nu } => -0.5 * (nu + 1.0) * (r * r / nu).ln_1p(),
+                    };
+                    if scale.is_some() {
+                        lp -= s.ln();
+                    }
+                }
+                pred
+            }
+        };
+        if !lp.is_finite() {
+            return Ok(Evaluation::outside_support());
         }
         let mut blob: Vec<f64> = self
             .alphas
@@ -480,12 +545,26 @@ impl LogDensity for Posterior {
             })
             .collect();
         blob.extend(pred);
+        blob.extend(recording_draws.into_iter().flatten());
         Ok(Evaluation::with_blob(lp, blob))
     }
 
     fn user_values(&self, y: &[f64]) -> Vec<f64> {
         self.external(y)
     }
+}
+
+/// A seed from a point's coordinates (FNV-1a over their bits): the stream of the
+/// per-recording draws at that point, the same whichever thread evaluates it.
+fn seed_of(y: &[f64]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for v in y {
+        for b in v.to_bits().to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
 }
 
 /// posterior.json.

@@ -501,6 +501,18 @@ impl QuinticWeights {
     }
 }
 
+/// Each series minus its first sample: a camera measures every bead's displacement
+/// from where it is in the first frame (the reference image), so a bead already moving
+/// when the recording starts (the striker, in a recording triggered after contact) is
+/// measured from there, and so is a contact's overlap.
+fn relative_to_first_frame(series: &mut [Vec<f64>]) {
+    for s in series {
+        if let Some(&u0) = s.first() {
+            s.iter_mut().for_each(|x| *x -= u0);
+        }
+    }
+}
+
 /// The motion of the chain struck at another speed: a view of a [`ReferenceMotion`]
 /// through a [`SpeedScaling`]. Times are since impact (contact of beads 1 and 2), s;
 /// beads and contacts are numbered from 1 as in the data files (contact `k` joins beads
@@ -666,6 +678,9 @@ impl StrikeMotion<'_> {
     /// true Hertz coefficient with which measured approaches become forces; 1 where
     /// they agree); the displacement peak of every bead in `beads`; the wave speed over
     /// `settings`' contact range from those pulses. Everything else is None.
+    /// Displacements and overlaps are measured from the first sample, as a camera
+    /// measures them from its first frame; this matters only for a bead already moving
+    /// then (the striker, when the camera triggers after contact).
     ///
     /// `times` must be uniform (frame interval `times[1] - times[0]`) and hold at least
     /// two samples.
@@ -706,10 +721,27 @@ impl StrikeMotion<'_> {
                 continue;
             }
             let ratio = hertz_ratio[k - 1];
-            let f: Vec<f64> = self
-                .elastic_force_series(k, times)?
-                .into_iter()
-                .map(|x| x * ratio)
+            // The camera's overlap is relative to the first frame, as its displacements.
+            let left = self.displacement_series(k, times)?;
+            let right = if k < n {
+                Some(self.displacement_series(k + 1, times)?)
+            } else {
+                None
+            };
+            let (l0, r0) = (left[0], right.as_ref().map_or(0.0, |r| r[0]));
+            let c = &self.reference.chain;
+            let (rest_l, rest_r) = (
+                self.reference.rest[k - 1],
+                if k < n { self.reference.rest[k] } else { 0.0 },
+            );
+            let f: Vec<f64> = (0..times.len())
+                .map(|j| {
+                    let delta = match &right {
+                        Some(r) => (left[j] - l0 + rest_l) - (r[j] - r0 + rest_r),
+                        None => left[j] - l0 + rest_l,
+                    };
+                    ratio * c.law.force(delta, 0.0, c.hertz[k - 1], 0.0).elastic
+                })
                 .collect();
             contacts[k - 1] = incident_pulse(Series { t0, dt, values: &f }, settings).map(|p| {
                 ContactObservation {
@@ -721,7 +753,9 @@ impl StrikeMotion<'_> {
             });
         }
         for &b in beads {
-            let u = self.displacement_series(b, times)?;
+            let mut u = self.displacement_series(b, times)?;
+            let u0 = u[0];
+            u.iter_mut().for_each(|x| *x -= u0);
             peaks[b - 1] = peak_parabolic(Series { t0, dt, values: &u });
         }
         let found: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
@@ -781,7 +815,8 @@ impl StrikeMotion<'_> {
     /// clock `k dt`: the same operator as [`StrikeMotion::observables`] (the incident pulse
     /// of the elastic force `hertz_ratio[k - 1] A_k delta_k^(3/2)` of every contact whose
     /// beads are both filmed, the displacement peak of every filmed bead, the wave speed
-    /// from those pulses), computed from the filmed beads' displacements alone. Requires
+    /// from those pulses, with displacements measured from the first frame), computed
+    /// from the filmed beads' displacements alone. Requires
     /// the symmetry's rest state (every bead starting at zero displacement), which every
     /// rescalable reference has.
     ///
@@ -808,7 +843,8 @@ impl StrikeMotion<'_> {
                 hertz_ratio.len()
             )));
         }
-        let series = self.frame_displacements(beads, origin, dt, frames)?;
+        let mut series = self.frame_displacements(beads, origin, dt, frames)?;
+        relative_to_first_frame(&mut series);
         let of = |b: usize| beads.iter().position(|&x| x == b).map(|m| &series[m]);
         let mut contacts = vec![None; n];
         let mut peaks = vec![None; n];

@@ -134,6 +134,31 @@ pub struct FitReport {
     /// each start, in start order (start 0 is the study's start, the others its
     /// `[fit] seed`'s prior draws); `null` where a start failed. Empty in sequential mode.
     pub start_objectives: Vec<Option<f64>>,
+    /// In `per_recording` mode, every recording's nuisances at their conditional mode
+    /// given the fitted shared parameters (also listed in `parameters` as
+    /// `recording.<name>.striker_velocity` and `recording.<name>.frame_phase`, with
+    /// conditional sds: the shared parameters' uncertainty is not propagated into them
+    /// here; the posterior's draws carry it). Empty otherwise.
+    pub recordings: Vec<RecordingEstimate>,
+}
+
+/// One recording's nuisances at the fit (`per_recording` mode).
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingEstimate {
+    /// The recording.
+    pub name: String,
+    /// Striker speed, m/s.
+    pub striker_velocity: f64,
+    /// Its conditional sd, m/s.
+    pub striker_velocity_sd: f64,
+    /// Frame phase, s.
+    pub frame_phase: f64,
+    /// Its conditional sd, s (0 when known).
+    pub frame_phase_sd: f64,
+    /// Trigger delay after impact at this speed, s.
+    pub trigger_delay_s: f64,
+    /// The recording's data chi-square.
+    pub chi_square: f64,
 }
 
 /// Reduced chi-square above which [`FitReport::goodness_of_fit_warning`] warns: the
@@ -558,7 +583,53 @@ fn report(
         0.0
     };
     let free = at_bound.iter().filter(|a| **a == AtBound::Free).count() as i64;
-    let dof = residuals.len() as i64 - free;
+    let mut dof = residuals.len() as i64 - free;
+    let mut parameters = parameters;
+    let mut recordings = Vec::new();
+    if let (Some(pr), Some(Ok(eval))) = (obj.per_recording(), obj.recordings_at(&x)) {
+        let phase_window = pr.config().phase_window();
+        for (plan, f) in pr.model().plans().iter().zip(&eval.fits) {
+            let sd_v = f.covariance[0][0].max(0.0).sqrt();
+            let sd_p = f.covariance[1][1].max(0.0).sqrt();
+            recordings.push(RecordingEstimate {
+                name: plan.name.clone(),
+                striker_velocity: f.velocity,
+                striker_velocity_sd: sd_v,
+                frame_phase: f.phase,
+                frame_phase_sd: sd_p,
+                trigger_delay_s: f.trigger_delay,
+                chi_square: f.residuals.iter().map(|r| r * r).sum(),
+            });
+            parameters.push(ParameterEstimate {
+                target: format!("recording.{}.striker_velocity", plan.name),
+                estimate: f.velocity,
+                sd: sd_v,
+                ci95: [f.velocity - 1.96 * sd_v, f.velocity + 1.96 * sd_v],
+                at_bound: false,
+                bound: None,
+                bounds: [0.0, f64::INFINITY],
+                start: f.velocity,
+            });
+            if let Some([a, b]) = phase_window {
+                parameters.push(ParameterEstimate {
+                    target: format!("recording.{}.frame_phase", plan.name),
+                    estimate: f.phase,
+                    sd: sd_p,
+                    ci95: [
+                        (f.phase - 1.96 * sd_p).clamp(a, b),
+                        (f.phase + 1.96 * sd_p).clamp(a, b),
+                    ],
+                    at_bound: false,
+                    bound: None,
+                    bounds: [a, b],
+                    start: 0.5 * (a + b),
+                });
+            }
+        }
+        // Each recording's speed and (unknown) phase are fitted too.
+        let per = 1 + i64::from(phase_window.is_some());
+        dof -= per * recordings.len() as i64;
+    }
     let (evals, failed) = obj.evaluations();
     FitReport {
         beadfit_version: beadfit_core::VERSION,
@@ -587,6 +658,7 @@ fn report(
         wall_time_s: t0.elapsed().as_secs_f64(),
         settings: study.spec.fit.clone(),
         start_objectives: Vec::new(),
+        recordings,
     }
 }
 

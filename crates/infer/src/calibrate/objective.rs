@@ -17,6 +17,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use crate::calibrate::solver::{Bounds, EvalFailure, ResidualProblem, SolverError, Vector};
 use crate::calibrate::study::{Parameter, Study};
 use crate::prior::PriorSpec;
+use crate::recordings::{Evaluation as RecordingsEvaluation, PerRecording};
 use crate::transform::{Scaling, Transform};
 use beadfit_core::dataset::Observation;
 use beadfit_model::forward::{ForwardError, ForwardModel};
@@ -81,6 +82,9 @@ pub fn prior_residual(spec: &PriorSpec, x: f64) -> Option<f64> {
 /// observations (the sequential mode's stages).
 pub struct Objective {
     model: ForwardModel,
+    /// In `per_recording` mode: the per-recording likelihood, whose profiled residuals
+    /// replace the same-strike model's ([`crate::recordings`]).
+    per_recording: Option<PerRecording>,
     observations: Vec<Observation>,
     params: Vec<Parameter>,
     transforms: Vec<Transform>,
@@ -105,6 +109,7 @@ impl Objective {
             .collect();
         Ok(Objective {
             model,
+            per_recording: study.per_recording()?,
             observations: study.observations.iter().copied().collect(),
             free: (0..params.len()).collect(),
             rows: (0..study.observations.len()).collect(),
@@ -199,9 +204,23 @@ impl Objective {
             .count()
     }
 
-    /// Predicted values of all observations at external parameter values `x`.
+    /// Predicted values of all observations at external parameter values `x` (in
+    /// `per_recording` mode, at every recording's conditional mode).
     pub fn predict(&self, x: &[f64]) -> Result<Vec<f64>, ForwardError> {
-        self.model.predict(x)
+        match &self.per_recording {
+            Some(pr) => Ok(pr.predictions(&pr.evaluate(x, &[])?)),
+            None => self.model.predict(x),
+        }
+    }
+
+    /// The per-recording likelihood, in `per_recording` mode.
+    pub fn per_recording(&self) -> Option<&PerRecording> {
+        self.per_recording.as_ref()
+    }
+
+    /// Every recording's conditional mode at `x`, in `per_recording` mode.
+    pub fn recordings_at(&self, x: &[f64]) -> Option<Result<RecordingsEvaluation, ForwardError>> {
+        self.per_recording.as_ref().map(|pr| pr.evaluate(x, &[]))
     }
 
     /// Forward evaluations so far (and how many failed).
@@ -229,17 +248,28 @@ impl ResidualProblem for Objective {
     }
 
     fn n_residuals(&self) -> usize {
-        self.rows.len() + self.n_prior()
+        let extra = self
+            .per_recording
+            .as_ref()
+            .map_or(0, PerRecording::n_extra_rows);
+        self.rows.len() + extra + self.n_prior()
     }
 
     fn residuals(&self, y_free: &Vector) -> Result<Vector, ObjectiveError> {
         let y = self.full_internal(y_free.as_slice());
         let x = self.external(&y);
         self.evaluations.fetch_add(1, Ordering::Relaxed);
-        let pred = self.model.predict(&x).inspect_err(|_| {
+        let failed = |_: &ForwardError| {
             self.failures.fetch_add(1, Ordering::Relaxed);
-        })?;
-        let mut r = self.data_residuals(&pred);
+        };
+        let mut r = match &self.per_recording {
+            // Every row (the sequential mode, which restricts rows, is refused here).
+            Some(pr) => pr.fit_residuals(&pr.evaluate(&x, &[]).inspect_err(failed)?),
+            None => {
+                let pred = self.model.predict(&x).inspect_err(failed)?;
+                self.data_residuals(&pred)
+            }
+        };
         if self.prior_residuals {
             for &j in &self.free {
                 if let Some(v) = prior_residual(self.params[j].prior.spec(), x[j]) {

@@ -29,8 +29,9 @@ use std::path::{Path, PathBuf};
 
 use crate::calibrate::solver::SolverSettings;
 use crate::prior::{Prior, PriorError, PriorSpec};
+use crate::recordings::{PerRecording, RecordingsConfig, RecordingsError, RecordingsSpec};
 use crate::transform::Scaling;
-use beadfit_core::dataset::{read_observations, DatasetError, Observations};
+use beadfit_core::dataset::{read_observations, DatasetError, ObservationKind, Observations};
 use beadfit_model::forward::{ForwardError, ForwardModel, Sampling};
 use beadfit_model::setup::{Setup, SetupError};
 
@@ -104,6 +105,24 @@ pub enum StudyError {
         index: usize,
         /// 1-based data row of observations.csv.
         row: usize,
+        /// Why.
+        reason: String,
+    },
+    /// The `[recordings]` table or its strikes file is refused.
+    #[error("{path}: {source}")]
+    Recordings {
+        /// The study file.
+        path: PathBuf,
+        /// The cause.
+        source: RecordingsError,
+    },
+    /// A recording whose observations the model cannot produce at the start point.
+    #[error("{path}: recording {recording:?}: {reason}")]
+    Recording {
+        /// The study file.
+        path: PathBuf,
+        /// The recording.
+        recording: String,
         /// Why.
         reason: String,
     },
@@ -251,6 +270,66 @@ pub struct StudySpec {
     /// What the report shows beside the posterior (`beadfit study`).
     #[serde(default)]
     pub report: ReportTable,
+    /// How the recordings are modelled (`[recordings]`; default: one strike filmed
+    /// everywhere). See [`crate::recordings`].
+    #[serde(default)]
+    pub recordings: RecordingsSpec,
+    /// Which observations enter (`use = ["arrival_time_s", "peak_force_n",
+    /// "peak_displacement_m:22-23"]`): a kind, optionally with a 1-based index or an
+    /// inclusive index range. Default: every row of the file, except in `per_recording`
+    /// mode, where times to peak are left out ([`default_use`]).
+    #[serde(default, rename = "use", skip_serializing_if = "Option::is_none")]
+    pub use_observations: Option<Vec<String>>,
+}
+
+/// The default selection of observations: every row, but in `per_recording` mode no
+/// `time_to_peak_s`. `beadfit observe` gives a time to peak for every filmed bead whose
+/// displacement peak is significant, and that operator jumps wherever two maxima of a
+/// trace are close in height (the reflection and the incident pulse, a breather's
+/// oscillations): a step in the likelihood that no curvature-based method represents.
+/// Curated same-strike datasets keep theirs.
+pub fn default_use(per_recording: bool) -> Option<Vec<String>> {
+    per_recording.then(|| {
+        ObservationKind::ALL
+            .iter()
+            .filter(|k| **k != ObservationKind::TimeToPeak)
+            .map(|k| k.as_str().to_string())
+            .collect()
+    })
+}
+
+/// One entry of `use`: a kind and an inclusive 1-based index range.
+fn parse_use(entry: &str) -> Result<(ObservationKind, [usize; 2]), String> {
+    let (kind, range) = match entry.split_once(':') {
+        Some((k, r)) => (k, Some(r)),
+        None => (entry, None),
+    };
+    let kind: ObservationKind = kind.trim().parse().map_err(|_| {
+        format!(
+            "unknown kind {kind:?} (kinds: {})",
+            ObservationKind::ALL
+                .iter()
+                .map(|k| k.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })?;
+    let Some(range) = range else {
+        return Ok((kind, [0, usize::MAX]));
+    };
+    let num = |t: &str| {
+        t.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("index {t:?} is not a whole number"))
+    };
+    let [a, b] = match range.split_once('-') {
+        Some((a, b)) => [num(a)?, num(b)?],
+        None => [num(range)?; 2],
+    };
+    if a > b {
+        return Err(format!("range {a}-{b} is empty (need first <= last)"));
+    }
+    Ok((kind, [a, b]))
 }
 
 /// `[report]` of a study: inputs of the report that the calibration itself does not
@@ -294,8 +373,11 @@ pub struct Study {
     pub setup: Setup,
     /// The observations.
     pub observations: Observations,
-    /// The parameters.
+    /// The parameters: the `[[parameter]]`s (setup fields), then the protocol's shared
+    /// parameters in `per_recording` mode ([`crate::recordings::RecordingsConfig::shared`]).
     pub parameters: Vec<Parameter>,
+    /// The checked `[recordings]` table in `per_recording` mode.
+    pub recordings: Option<RecordingsConfig>,
 }
 
 /// `p` relative to `base` (a study file's folder), or `p` itself when absolute; every
@@ -334,9 +416,9 @@ impl Study {
     /// None for a single recording.
     pub fn recordings_warning(&self) -> Option<String> {
         let r = self.observations.recording_count();
-        (r > 1).then(|| {
+        (r > 1 && self.recordings.is_none()).then(|| {
             format!(
-                "the observations come from {r} recordings; each is predicted from one strike at the setup's striker speed, with its clock at impact (per-recording speeds, trigger delays and frame phases are not modelled yet)"
+                "the observations come from {r} recordings, modelled as one strike at the setup's striker speed with its clock at impact ([recordings] mode = \"same_strike\"); if each recording is its own strike (one camera moved between strikes), set [recordings] mode = \"per_recording\""
             )
         })
     }
@@ -383,6 +465,52 @@ impl Study {
                 "the file holds no observation",
             ));
         }
+        let per_recording = spec.recordings.mode == crate::recordings::RecordingsMode::PerRecording;
+        let observations = match spec
+            .use_observations
+            .clone()
+            .or_else(|| default_use(per_recording))
+        {
+            None => observations,
+            Some(entries) => {
+                let mut select = Vec::with_capacity(entries.len());
+                for (i, e) in entries.iter().enumerate() {
+                    select.push(parse_use(e).map_err(|reason| {
+                        invalid(format!("use[{}]", i + 1), format!("\"{e}\""), &reason)
+                    })?);
+                }
+                let keep = |o: &beadfit_core::dataset::Observation| {
+                    select
+                        .iter()
+                        .any(|(k, [a, b])| *k == o.kind && (*a..=*b).contains(&o.index))
+                };
+                let n = setup.n_beads();
+                let kept = if observations.has_recording_column() {
+                    let items = observations
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, o)| keep(o))
+                        .map(|(row, o)| (observations.recording_of(row).to_string(), *o))
+                        .collect();
+                    Observations::with_recordings(items, n)
+                } else {
+                    Observations::new(
+                        observations.iter().filter(|o| keep(o)).copied().collect(),
+                        n,
+                    )
+                };
+                let kept = kept
+                    .map_err(|e| invalid("use".into(), format!("{entries:?}"), &e.to_string()))?;
+                if kept.is_empty() {
+                    return Err(invalid(
+                        "use".into(),
+                        format!("{entries:?}"),
+                        "selects none of the file's observations",
+                    ));
+                }
+                kept
+            }
+        };
         if spec.parameters.is_empty() {
             return Err(invalid(
                 "parameter".into(),
@@ -456,6 +584,42 @@ impl Study {
                 scaling,
             });
         }
+        let recordings =
+            RecordingsConfig::new(&spec.recordings, &observations, &spec.sampling, &base).map_err(
+                |source| StudyError::Recordings {
+                    path: path.clone(),
+                    source,
+                },
+            )?;
+        if let Some(config) = &recordings {
+            if let Some(i) = parameters
+                .iter()
+                .position(|p| p.target == "striker.velocity")
+            {
+                return Err(invalid(
+                    format!("parameter[{}].target", i + 1),
+                    "\"striker.velocity\"".into(),
+                    "in per_recording mode each recording has its own striker speed ([recordings] velocity); remove this parameter",
+                ));
+            }
+            if spec.fit.mode == FitMode::Sequential {
+                return Err(invalid(
+                    "fit.mode".into(),
+                    "\"sequential\"".into(),
+                    "per_recording mode fits jointly (the recordings' nuisances are profiled per recording)",
+                ));
+            }
+            for sp in &config.shared {
+                let (lo, hi) = sp.prior.support();
+                parameters.push(Parameter {
+                    target: sp.name.to_string(),
+                    bounds: [lo, hi],
+                    start: sp.prior.median(),
+                    prior: sp.prior.clone(),
+                    scaling: Scaling::Linear,
+                });
+            }
+        }
         if spec.fit.starts == 0 {
             return Err(invalid("fit.starts".into(), "0".into(), "must be >= 1"));
         }
@@ -469,6 +633,7 @@ impl Study {
             setup,
             observations,
             parameters,
+            recordings,
         };
         study.check_producible()?;
         Ok(study)
@@ -479,9 +644,46 @@ impl Study {
         &self.spec.name
     }
 
-    /// The targets, in parameter order.
+    /// The targets, in parameter order (setup fields, then the protocol's shared
+    /// parameters).
     pub fn targets(&self) -> Vec<String> {
         self.parameters.iter().map(|p| p.target.clone()).collect()
+    }
+
+    /// The setup fields calibrated: the `[[parameter]]` targets.
+    pub fn setup_targets(&self) -> Vec<String> {
+        self.parameters[..self.n_setup_parameters()]
+            .iter()
+            .map(|p| p.target.clone())
+            .collect()
+    }
+
+    /// Number of `[[parameter]]`s (the shared protocol parameters follow them).
+    pub fn n_setup_parameters(&self) -> usize {
+        self.parameters.len() - self.recordings.as_ref().map_or(0, |c| c.shared.len())
+    }
+
+    /// The per-recording likelihood in `per_recording` mode.
+    ///
+    /// # Errors
+    /// [`StudyError::Forward`] if the model cannot be built (e.g. a setup that breaks the
+    /// striker-speed symmetry).
+    pub fn per_recording(&self) -> Result<Option<PerRecording>, StudyError> {
+        let Some(config) = &self.recordings else {
+            return Ok(None);
+        };
+        PerRecording::new(
+            self.setup.clone(),
+            self.setup_targets(),
+            &self.observations,
+            self.spec.sampling,
+            config.clone(),
+        )
+        .map(Some)
+        .map_err(|source| StudyError::Forward {
+            path: self.path.clone(),
+            source,
+        })
     }
 
     /// Start values, in parameter order.
@@ -493,7 +695,7 @@ impl Study {
     pub fn forward_model(&self) -> Result<ForwardModel, StudyError> {
         ForwardModel::new(
             self.setup.clone(),
-            self.targets(),
+            self.setup_targets(),
             &self.observations,
             self.spec.sampling,
         )
@@ -505,6 +707,32 @@ impl Study {
 
     /// Refuses observations the setup cannot produce at the start point.
     fn check_producible(&self) -> Result<(), StudyError> {
+        if let Some(pr) = self.per_recording()? {
+            let x = self.starts();
+            pr.model()
+                .solve(&x[..self.n_setup_parameters()])
+                .map_err(|source| StudyError::Forward {
+                    path: self.path.clone(),
+                    source,
+                })?;
+            return match pr.evaluate(&x, &[]) {
+                Ok(_) => Ok(()),
+                Err(e) => {
+                    // Name the recording whose prediction fails at the start.
+                    let bad = pr.model().plans().iter().find_map(|plan| {
+                        let single = pr.check_recording(&x, plan).err()?;
+                        Some((plan.name.clone(), single.to_string()))
+                    });
+                    let (recording, reason) =
+                        bad.unwrap_or_else(|| ("(all)".to_string(), e.to_string()));
+                    Err(StudyError::Recording {
+                        path: self.path.clone(),
+                        recording,
+                        reason: format!("cannot be predicted at the start point: {reason}"),
+                    })
+                }
+            };
+        }
         let model = self.forward_model()?;
         let setup = model
             .setup_at(&self.starts())

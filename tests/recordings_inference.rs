@@ -1,0 +1,378 @@
+//! Inference for recordings of the paper's protocol ([`beadfit::recordings`]): every
+//! recording its own strike, speed and frame phase, marginalized per recording.
+
+use beadfit::calibrate::fit::run_fit;
+use beadfit::calibrate::study::Study;
+use beadfit::dataset::{write_observations, Observation, ObservationKind, Observations};
+use beadfit::forward::Sampling;
+use beadfit::protocol::{RecordingsModel, RecordingsSettings};
+use beadfit::setup::Setup;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use std::path::Path;
+
+const E_TRUE: f64 = 2.0e9;
+const ALPHA_TRUE: f64 = 0.25;
+const TRIGGER_N: f64 = 2.0;
+
+/// Twelve polymer beads against a steel wall.
+fn setup_text() -> String {
+    format!(
+        r#"
+name = "polymer12"
+[[material]]
+name = "polymer"
+density = 1200.0
+youngs_modulus = {E_TRUE}
+poisson_ratio = 0.4
+[[material]]
+name = "steel"
+density = 7780.0
+youngs_modulus = 210e9
+poisson_ratio = 0.28
+[[damping]]
+pair = ["polymer", "polymer"]
+alpha = {ALPHA_TRUE}
+[[damping]]
+pair = ["polymer", "steel"]
+alpha = 0.2
+[chain]
+beads = 12
+radius = 9.525e-3
+material = "polymer"
+[striker]
+velocity = 1.3
+[wall]
+material = "steel"
+[simulation]
+duration = 2.0e-3
+rtol = 1e-9
+atol = 1e-9
+forward_tolerance = 1e-9
+"#
+    )
+}
+
+struct Strike {
+    name: String,
+    interface: usize,
+    velocity: f64,
+    phase: f64,
+}
+
+fn strikes() -> Vec<Strike> {
+    let speeds = [1.21, 1.37, 1.29, 1.18, 1.33, 1.26];
+    let phases = [1.3e-6, 6.1e-6, 3.7e-6, 8.2e-6, 0.4e-6, 4.9e-6];
+    [2usize, 3, 5, 7, 9, 10]
+        .iter()
+        .zip(speeds.iter().zip(phases))
+        .map(|(&i, (&v, p))| Strike {
+            name: format!("interface_{i:02}"),
+            interface: i,
+            velocity: v,
+            phase: p,
+        })
+        .collect()
+}
+
+/// The rows one recording of interface `n` gives, with sigmas: arrival 0.2 us, peak
+/// force 1 %, peak displacements 0.2 um.
+fn design(n_beads: usize) -> Observations {
+    let mut items = Vec::new();
+    for s in strikes() {
+        let i = s.interface;
+        let row = |kind, index, sigma| {
+            (
+                s.name.clone(),
+                Observation {
+                    kind,
+                    index,
+                    value: 1.0,
+                    sigma,
+                },
+            )
+        };
+        items.push(row(ObservationKind::ArrivalTime, i, 2e-7));
+        items.push(row(ObservationKind::PeakForce, i, 1.0));
+        items.push(row(ObservationKind::PeakDisplacement, i, 2e-7));
+        items.push(row(ObservationKind::PeakDisplacement, i + 1, 2e-7));
+    }
+    Observations::with_recordings(items, n_beads).unwrap()
+}
+
+/// The truth's observations of every recording, with Gaussian noise of the rows'
+/// sigmas when `seed` is given (peak-force sigmas: 1 % of the value).
+fn observations(setup: &Setup, seed: Option<u64>) -> Observations {
+    let template = design(setup.n_beads());
+    let model = RecordingsModel::new(
+        setup.clone(),
+        vec![],
+        &template,
+        Sampling::default(),
+        RecordingsSettings::default(),
+    )
+    .unwrap();
+    let solve = model.solve(&[]).unwrap();
+    let mut values = vec![0.0; template.len()];
+    let mut sigmas = vec![0.0; template.len()];
+    for (plan, s) in model.plans().iter().zip(strikes()) {
+        assert_eq!(plan.name, s.name);
+        let origin = solve.trigger_delay(s.velocity, TRIGGER_N).unwrap() + s.phase;
+        let pred = solve.predict(plan, s.velocity, origin).unwrap();
+        for (&row, p) in plan.rows.iter().zip(pred) {
+            let o = template.as_slice()[row];
+            values[row] = p;
+            sigmas[row] = if o.kind == ObservationKind::PeakForce {
+                0.01 * p
+            } else {
+                o.sigma
+            };
+        }
+    }
+    if let Some(seed) = seed {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for (v, s) in values.iter_mut().zip(&sigmas) {
+            *v += Normal::new(0.0, *s).unwrap().sample(&mut rng);
+        }
+    }
+    let items = template
+        .iter()
+        .enumerate()
+        .map(|(row, o)| {
+            (
+                template.recording_of(row).to_string(),
+                Observation {
+                    value: values[row],
+                    sigma: sigmas[row],
+                    ..*o
+                },
+            )
+        })
+        .collect();
+    Observations::with_recordings(items, setup.n_beads()).unwrap()
+}
+
+const PARAMETERS: &str = r#"
+[[parameter]]
+target = "material.polymer.youngs_modulus"
+bounds = [5.0e8, 1.0e10]
+prior = { distribution = "lognormal", median = 3.0e9, sigma = 1.0 }
+[[parameter]]
+target = "damping.polymer.polymer.alpha"
+bounds = [0.0, 1.0]
+prior = { distribution = "uniform" }
+"#;
+
+fn write_study(dir: &Path, obs: &Observations, recordings: &str, extra: &str) -> std::path::PathBuf {
+    std::fs::write(dir.join("setup.toml"), setup_text()).unwrap();
+    write_observations(&dir.join("observations.csv"), obs).unwrap();
+    let text = format!(
+        "name = \"per_recording\"\nsetup = \"setup.toml\"\nobservations = \"observations.csv\"\n{extra}\n{PARAMETERS}\n{recordings}\n"
+    );
+    let path = dir.join("study.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+const RECORDINGS: &str = r#"
+[recordings]
+mode = "per_recording"
+velocity = { distribution = "normal", mean = 1.28, sd = 0.1 }
+trigger_force = 2.0
+"#;
+
+#[test]
+fn noise_free_recordings_are_fitted_back_exactly_with_every_strike() {
+    let dir = tempfile::tempdir().unwrap();
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, None);
+    let study = Study::from_path(write_study(dir.path(), &obs, RECORDINGS, "")).unwrap();
+    let fit = run_fit(&study).unwrap();
+    let get = |t: &str| fit.parameters.iter().find(|p| p.target == t).unwrap();
+    let e = get("material.polymer.youngs_modulus").estimate;
+    let alpha = get("damping.polymer.polymer.alpha").estimate;
+    assert!((e / E_TRUE - 1.0).abs() < 1e-5, "E {e}");
+    assert!((alpha - ALPHA_TRUE).abs() < 1e-5, "alpha {alpha}");
+    assert!(fit.chi_square < 1e-6, "chi-square {}", fit.chi_square);
+    assert_eq!(fit.recordings.len(), 6);
+    for (r, s) in fit.recordings.iter().zip(strikes()) {
+        assert_eq!(r.name, s.name);
+        assert!((r.striker_velocity - s.velocity).abs() < 1e-5, "{} {}", r.name, r.striker_velocity);
+        assert!((r.frame_phase - s.phase).abs() < 2e-9, "{} phase {}", r.name, r.frame_phase);
+        assert!(r.trigger_delay_s > 0.0);
+        let v = get(&format!("recording.{}.striker_velocity", s.name));
+        assert_eq!(v.estimate, r.striker_velocity);
+        assert!(v.sd > 0.0);
+    }
+    // Six speeds and six phases are fitted besides E and alpha: 24 rows - 14.
+    assert_eq!(fit.dof, 24 - 14);
+}
+
+/// `ln p(y_r | theta)` by brute force: the integrand on a fine (V, phi) grid.
+fn quadrature(
+    solve: &beadfit::protocol::SharedSolve,
+    plan: &beadfit::protocol::RecordingPlan,
+    obs: &Observations,
+    prior: (f64, f64),
+    window: [f64; 2],
+) -> f64 {
+    let (mu, tau) = prior;
+    let (nv, np) = (301, 301);
+    let (v_lo, v_hi) = (mu - 6.0 * tau, mu + 6.0 * tau);
+    let mut terms = Vec::new();
+    let dv = (v_hi - v_lo) / (nv - 1) as f64;
+    let dp = (window[1] - window[0]) / (np - 1) as f64;
+    for a in 0..nv {
+        let v = v_lo + a as f64 * dv;
+        let delay = solve.trigger_delay(v, TRIGGER_N).unwrap();
+        for b in 0..np {
+            let phi = window[0] + b as f64 * dp;
+            let Ok(pred) = solve.predict(plan, v, delay + phi) else {
+                continue;
+            };
+            let mut q = ((v - mu) / tau).powi(2);
+            for (&row, p) in plan.rows.iter().zip(&pred) {
+                let o = obs.as_slice()[row];
+                q += ((p - o.value) / o.sigma).powi(2);
+            }
+            // Trapezoid weights.
+            let w = if a == 0 || a == nv - 1 { 0.5 } else { 1.0 }
+                * if b == 0 || b == np - 1 { 0.5 } else { 1.0 };
+            terms.push(-0.5 * q + w.ln());
+        }
+    }
+    let m = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let sum: f64 = terms.iter().map(|t| (t - m).exp()).sum();
+    m + (sum * dv * dp).ln() - (window[1] - window[0]).ln() - (tau * (2.0 * std::f64::consts::PI).sqrt()).ln()
+}
+
+#[test]
+fn the_laplace_marginal_of_each_recording_matches_brute_force_quadrature() {
+    let dir = tempfile::tempdir().unwrap();
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, Some(5));
+    let study = Study::from_path(write_study(dir.path(), &obs, RECORDINGS, "")).unwrap();
+    let pr = study.per_recording().unwrap().unwrap();
+    let window = [0.0, 1.0 / 111_111.0];
+    // Three points of theta: the truth and two a few posterior sds away.
+    let points = [
+        [E_TRUE, ALPHA_TRUE],
+        [E_TRUE * 1.004, ALPHA_TRUE - 0.004],
+        [E_TRUE * 0.996, ALPHA_TRUE + 0.003],
+    ];
+    let mut laplace = Vec::new();
+    let mut brute = Vec::new();
+    for x in points {
+        let eval = pr.evaluate(&x, &[]).unwrap();
+        laplace.push(eval.fits.iter().map(|f| f.ln_marginal).collect::<Vec<_>>());
+        brute.push(
+            pr.model()
+                .plans()
+                .iter()
+                .take(4)
+                .map(|plan| quadrature(&eval.solve, plan, &obs, (1.28, 0.1), window))
+                .collect::<Vec<_>>(),
+        );
+    }
+    // The normalizing constant of the data's Gaussian is left out by both; compare
+    // per recording and across theta.
+    for r in 0..4 {
+        for p in 0..3 {
+            let diff = laplace[p][r] - brute[p][r];
+            assert!(
+                diff.abs() < 0.05,
+                "recording {r}, point {p}: Laplace {} vs quadrature {}",
+                laplace[p][r],
+                brute[p][r]
+            );
+        }
+    }
+}
+
+#[test]
+fn per_recording_inputs_are_checked_with_their_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, None);
+    let err = |recordings: &str, extra: &str| {
+        let path = write_study(dir.path(), &obs, recordings, extra);
+        Study::from_path(path).unwrap_err().to_string()
+    };
+    // The striker speed as a shared parameter.
+    let with_speed = format!(
+        "{RECORDINGS}\n[[parameter]]\ntarget = \"striker.velocity\"\nprior = {{ distribution = \"normal\", mean = 1.3, sd = 0.1 }}\n"
+    )
+    .replace("[recordings]", "[recordings_placeholder]");
+    let _ = with_speed;
+    let path = dir.path().join("speed.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "name = \"x\"\nsetup = \"setup.toml\"\nobservations = \"observations.csv\"\n{PARAMETERS}\n[[parameter]]\ntarget = \"striker.velocity\"\nprior = {{ distribution = \"normal\", mean = 1.3, sd = 0.1 }}\n{RECORDINGS}"
+        ),
+    )
+    .unwrap();
+    let e = Study::from_path(&path).unwrap_err().to_string();
+    assert!(e.contains("parameter[3].target") && e.contains("striker.velocity"), "{e}");
+    // A strikes file naming an unknown recording, and one naming a recording twice.
+    std::fs::write(
+        dir.path().join("strikes.csv"),
+        "recording,velocity,sd\ninterface_02,1.2,0.01\ninterface_99,1.3,0.01\n",
+    )
+    .unwrap();
+    let e = err(&format!("{RECORDINGS}measured = \"strikes.csv\"\n"), "");
+    assert!(e.contains("strikes.csv") && e.contains("line 3") && e.contains("interface_99"), "{e}");
+    std::fs::write(
+        dir.path().join("strikes.csv"),
+        "recording,velocity,sd\ninterface_02,1.2,0.01\ninterface_02,1.3,0.01\n",
+    )
+    .unwrap();
+    let e = err(&format!("{RECORDINGS}measured = \"strikes.csv\"\n"), "");
+    assert!(e.contains("line 3") && e.contains("listed twice"), "{e}");
+    std::fs::write(
+        dir.path().join("strikes.csv"),
+        "recording,velocity,sd\ninterface_02,fast,0.01\n",
+    )
+    .unwrap();
+    let e = err(&format!("{RECORDINGS}measured = \"strikes.csv\"\n"), "");
+    assert!(e.contains("line 2") && e.contains("\"fast\""), "{e}");
+    // A speed prior that is not normal; same-strike keys in same-strike mode.
+    let e = err(
+        "[recordings]\nmode = \"per_recording\"\nvelocity = { distribution = \"half_normal\", sd = 1.0 }\n",
+        "",
+    );
+    assert!(e.contains("recordings.velocity") && e.contains("normal prior"), "{e}");
+    let e = err("[recordings]\ntrigger_force = 3.0\n", "");
+    assert!(e.contains("recordings.trigger_force") && e.contains("per_recording"), "{e}");
+    // A selection naming an unknown kind, or selecting nothing.
+    let e = err(RECORDINGS, "use = [\"arrival_time_s\", \"peak_forces\"]");
+    assert!(e.contains("use[2]") && e.contains("peak_forces"), "{e}");
+    let e = err(RECORDINGS, "use = [\"wave_speed_m_s\"]");
+    assert!(e.contains("selects none"), "{e}");
+}
+
+#[test]
+fn a_selection_keeps_the_named_kinds_and_index_ranges_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, None);
+    let path = write_study(
+        dir.path(),
+        &obs,
+        RECORDINGS,
+        "use = [\"arrival_time_s\", \"peak_displacement_m:5-8\"]",
+    );
+    let study = Study::from_path(path).unwrap();
+    let kinds: Vec<(ObservationKind, usize)> =
+        study.observations.iter().map(|o| (o.kind, o.index)).collect();
+    assert_eq!(kinds.iter().filter(|k| k.0 == ObservationKind::ArrivalTime).count(), 6);
+    let peaks: Vec<usize> = kinds
+        .iter()
+        .filter(|k| k.0 == ObservationKind::PeakDisplacement)
+        .map(|k| k.1)
+        .collect();
+    assert_eq!(peaks, vec![5, 6, 7, 8]);
+    assert!(kinds.iter().all(|k| k.0 != ObservationKind::PeakForce));
+    // Recordings survive the selection.
+    assert_eq!(study.observations.recording_count(), 6);
+}
