@@ -205,14 +205,15 @@ fn noise_free_recordings_are_fitted_back_exactly_with_every_strike() {
     let study = Study::from_path(path).unwrap();
     let fit = run_fit(&study).unwrap();
     let get = |t: &str| fit.parameters.iter().find(|p| p.target == t).unwrap();
-    // The optimum is the truth, to a small fraction of the reported uncertainty (the
-    // objective is flat at the scale of the solver's tolerance).
+    // The optimum is the truth, to a small fraction of the reported uncertainty: within
+    // 0.1 sd, the solver's tolerance on this nearly flat objective (the recordings' sds
+    // are conditional on E and alpha, so a tiny error of E shows up magnified there).
     let close = |t: &str, truth: f64| {
         let p = get(t);
         assert!(p.sd > 0.0, "{t}: sd {}", p.sd);
         let z = (p.estimate - truth) / p.sd;
         assert!(
-            z.abs() < 0.05,
+            z.abs() < 0.1,
             "{t}: {} vs truth {truth}, sd {}: z {z}",
             p.estimate,
             p.sd

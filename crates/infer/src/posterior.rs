@@ -344,11 +344,7 @@ impl Posterior {
             .iter()
             .map(|&i| format!("restitution.{}", study.parameters[i].target))
             .collect();
-        derived.extend(
-            observations
-                .iter()
-                .map(|o| format!("predicted.{}.{}", o.kind.as_str(), o.index)),
-        );
+        derived.extend((0..observations.len()).map(|row| predicted_name(&study.observations, row)));
         if let Some(pr) = &per_recording {
             for plan in pr.model().plans() {
                 for what in ["striker_velocity", "frame_phase", "trigger_delay"] {
@@ -551,6 +547,24 @@ impl LogDensity for Posterior {
 
     fn user_values(&self, y: &[f64]) -> Vec<f64> {
         self.external(y)
+    }
+}
+
+/// The draws column of row `row`'s posterior-predictive value:
+/// `predicted.<kind>.<index>`, or `predicted.<recording>.<kind>.<index>` when the
+/// observations come from several recordings (a bead filmed in two recordings has a
+/// row in each).
+pub fn predicted_name(observations: &beadfit_core::dataset::Observations, row: usize) -> String {
+    let o = observations.as_slice()[row];
+    if observations.recording_count() > 1 {
+        format!(
+            "predicted.{}.{}.{}",
+            observations.recording_of(row),
+            o.kind.as_str(),
+            o.index
+        )
+    } else {
+        format!("predicted.{}.{}", o.kind.as_str(), o.index)
     }
 }
 

@@ -910,8 +910,12 @@ impl PerRecording {
                     _ => lambda = (lambda * 10.0).max(1e-6),
                 }
             }
-            let small = step[0].abs() <= 1e-11 * pt.v && step[1].abs() <= 1e-14;
-            if !accepted || small {
+            // Converged when the step is negligible against the conditional posterior's
+            // width (its Mahalanobis length below 1e-6 sd).
+            let q_step = h[0][0] * step[0] * step[0]
+                + 2.0 * h[0][1] * step[0] * step[1]
+                + h[1][1] * step[1] * step[1];
+            if !accepted || q_step < 1e-12 {
                 break;
             }
         }

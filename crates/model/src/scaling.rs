@@ -402,6 +402,33 @@ impl ReferenceMotion {
 }
 
 impl ReferenceMotion {
+    /// Displacement of the beads `beads` (0-based) at reference time `t` into `u`: the
+    /// value half of [`ReferenceMotion::beads_into`], the hot path of per-recording
+    /// predictions.
+    #[inline]
+    fn displacements_into(&self, t: f64, beads: &[usize], u: &mut [f64]) {
+        if t < 0.0 {
+            for (m, &i) in beads.iter().enumerate() {
+                u[m] = if i == 0 { self.reference_velocity() * t } else { 0.0 };
+            }
+            return;
+        }
+        let h = self.interval;
+        let x = t / h;
+        let j = (x.floor() as usize).min(self.samples - 2);
+        let f = (x - j as f64).clamp(0.0, 1.0);
+        let w = QuinticWeights::values(f, h);
+        let (p, q) = (j * self.n, (j + 1) * self.n);
+        for (m, &i) in beads.iter().enumerate() {
+            u[m] = w[0] * self.u[p + i]
+                + w[3] * self.u[q + i]
+                + w[1] * self.v[p + i]
+                + w[4] * self.v[q + i]
+                + w[2] * self.a[p + i]
+                + w[5] * self.a[q + i];
+        }
+    }
+
     /// Displacement and velocity of the beads `beads` (0-based) at reference time `t`
     /// into `u` and `v` (one entry per bead asked for): [`ReferenceMotion::state_into`]
     /// restricted to a few beads, the hot path of per-recording predictions.
@@ -466,6 +493,22 @@ struct QuinticWeights {
 }
 
 impl QuinticWeights {
+    /// The value weights of u0, v0, a0, u1, v1, a1 (the powers of `h` included).
+    #[inline]
+    fn values(f: f64, h: f64) -> [f64; 6] {
+        let (f2, f3) = (f * f, f * f * f);
+        let (f4, f5) = (f3 * f, f3 * f2);
+        let h2 = h * h;
+        [
+            1.0 - 10.0 * f3 + 15.0 * f4 - 6.0 * f5,
+            h * (f - 6.0 * f3 + 8.0 * f4 - 3.0 * f5),
+            h2 * 0.5 * (f2 - 3.0 * f3 + 3.0 * f4 - f5),
+            10.0 * f3 - 15.0 * f4 + 6.0 * f5,
+            h * (-4.0 * f3 + 7.0 * f4 - 3.0 * f5),
+            h2 * 0.5 * (f3 - 2.0 * f4 + f5),
+        ]
+    }
+
     fn new(f: f64, h: f64) -> Self {
         let (f2, f3) = (f * f, f * f * f);
         let (f4, f5) = (f3 * f, f3 * f2);
@@ -797,12 +840,12 @@ impl StrikeMotion<'_> {
         }
         let m = idx.len();
         let mut out = vec![Vec::with_capacity(frames); m];
-        let (mut u, mut v) = (vec![0.0; m], vec![0.0; m]);
+        let mut u = vec![0.0; m];
         let (to_ref, length) = (1.0 / self.scale.time, self.scale.length);
         let end = self.reference.duration();
         for j in 0..frames {
             let t = ((origin + j as f64 * dt) * to_ref).min(end);
-            self.reference.beads_into(t, &idx, &mut u, &mut v);
+            self.reference.displacements_into(t, &idx, &mut u);
             for (series, &x) in out.iter_mut().zip(&u) {
                 series.push(length * x);
             }

@@ -231,8 +231,8 @@ impl StudyResults {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7072_6564);
         let truth_file = report_spec.truth.as_deref().map(read_truth).transpose()?;
         let mut predictive = Vec::new();
-        for o in study.observations.iter() {
-            let name = format!("predicted.{}.{}", o.kind.as_str(), o.index);
+        for (row, o) in study.observations.iter().enumerate() {
+            let name = beadfit_infer::posterior::predicted_name(&study.observations, row);
             let model = values(&name);
             let scale = values(&format!("noise_scale.{}", o.kind.as_str()));
             let reps = sorted(model.iter().enumerate().map(|(k, &m)| {
