@@ -425,3 +425,57 @@ fn a_selection_keeps_the_named_kinds_and_index_ranges_only() {
     // Recordings survive the selection.
     assert_eq!(study.observations.recording_count(), 6);
 }
+
+/// The shipped virtual experiment in the paper's protocol (data/reference/
+/// nylon_per_interface: 29 strikes filmed through the virtual camera, speed sd 0.07 m/s,
+/// a 5 N trigger, random frame phases) and its template study: E and alpha within 3 sd of
+/// the truth, every strike's speed found, from the study as shipped.
+#[test]
+fn the_paper_protocol_template_recovers_the_virtual_nylon_experiment() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let study = Study::from_path(format!("{root}/studies/templates/paper_protocol.toml")).unwrap();
+    assert_eq!(study.observations.recording_count(), 29);
+    assert!(study
+        .observations
+        .iter()
+        .all(|o| o.kind != ObservationKind::TimeToPeak));
+    let fit = run_fit(&study).unwrap();
+    let truth: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!(
+            "{root}/data/reference/nylon_per_interface/truth.json"
+        ))
+        .unwrap(),
+    )
+    .unwrap();
+    let true_value = |name: &str| {
+        truth["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p[0] == name)
+            .unwrap()[1]
+            .as_f64()
+            .unwrap()
+    };
+    for target in ["material.nylon.youngs_modulus", "damping.nylon.nylon.alpha"] {
+        let p = fit.parameters.iter().find(|p| p.target == target).unwrap();
+        let z = (p.estimate - true_value(target)) / p.sd;
+        assert!(z.abs() < 3.0, "{target}: {} sd {} z {z}", p.estimate, p.sd);
+    }
+    // Every strike's speed within 4 of its conditional sds of its truth (the errors
+    // scatter about 1.4 sds: the sigmas `observe` gives for peaks are too small on
+    // camera data, studies/observables/README.md).
+    let strikes = truth["recordings"].as_array().unwrap();
+    assert_eq!(fit.recordings.len(), strikes.len());
+    for (r, s) in fit.recordings.iter().zip(strikes) {
+        assert_eq!(r.name, s["name"].as_str().unwrap());
+        let v = s["striker_velocity"].as_f64().unwrap();
+        let z = (r.striker_velocity - v) / r.striker_velocity_sd;
+        assert!(
+            z.abs() < 4.0,
+            "{}: {} vs {v}, z {z}",
+            r.name,
+            r.striker_velocity
+        );
+    }
+}

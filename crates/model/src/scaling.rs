@@ -409,7 +409,11 @@ impl ReferenceMotion {
     fn displacements_into(&self, t: f64, beads: &[usize], u: &mut [f64]) {
         if t < 0.0 {
             for (m, &i) in beads.iter().enumerate() {
-                u[m] = if i == 0 { self.reference_velocity() * t } else { 0.0 };
+                u[m] = if i == 0 {
+                    self.reference_velocity() * t
+                } else {
+                    0.0
+                };
             }
             return;
         }
