@@ -12,7 +12,13 @@
 //! robust standard deviation of the second differences, `1.4826 MAD(d2 u) / sqrt(6)`
 //! (white noise of sd s gives second differences of sd s sqrt(6); the motion's own
 //! curvature contributes little at camera rates). A parametric bootstrap adds noise of
-//! that size to the traces `bootstrap` times (seeded) and recomputes every observable;
+//! that size to the traces `bootstrap` times (seeded) and recomputes every observable.
+//! Each replica's noise is measured from its own reference frame, as eq. 1 measures the
+//! data (`u(t) = x(t) - x(t0)`, `reference_frames` settings): the reference's noise is
+//! then an offset common to every sample of a bead, which the second differences do
+//! not see and which moves a displacement peak by its full size (on the virtual nylon
+//! experiment in the paper's protocol, peak displacements scattered 1.7 times their
+//! white-noise sigmas without it);
 //! the observation's sigma is the bootstrap standard deviation combined in quadrature
 //! with a floor per kind (the sampling and model error a noise-free trace still has).
 //!
@@ -77,6 +83,13 @@ pub struct ReduceSettings {
     pub time_floor_s: f64,
     /// Relative sigma floor of the wave speed. Default 0.001.
     pub speed_floor_rel: f64,
+    /// The traces' displacements are measured from the mean position in this many
+    /// leading frames (eq. 1's reference frame; `beadfit measure`'s
+    /// `reference_frames`, default 1: the first frame), so the reference's own noise
+    /// is a constant offset of every displacement of a bead, of sd `s / sqrt(m)`, that
+    /// second differences cannot see. The bootstrap draws it (module docs). 0: the
+    /// traces are absolute positions, with no common offset. Default 1.
+    pub reference_frames: usize,
     /// Remove the noise bias of every observable by the bootstrap (module docs).
     /// Default false: the peak estimators average noise out ([`beadfit_core::observe`]), and on
     /// the reference experiments the correction removed no bias left by them but added
@@ -105,6 +118,7 @@ impl Default for ReduceSettings {
             displacement_floor_m: 1e-7,
             time_floor_s: 1e-6,
             speed_floor_rel: 0.001,
+            reference_frames: 1,
             bias_correction: false,
         }
     }
@@ -439,7 +453,17 @@ pub fn reduce(
                 s.as_ref().map(|s| {
                     let sd = sd_of(i + 1);
                     match Normal::new(0.0, sd) {
-                        Ok(d) if sd > 0.0 => s.iter().map(|x| x + d.sample(&mut rng)).collect(),
+                        Ok(d) if sd > 0.0 => {
+                            let e: Vec<f64> = s.iter().map(|_| d.sample(&mut rng)).collect();
+                            // The reference's noise, common to every sample (eq. 1).
+                            let m = settings.reference_frames.min(e.len());
+                            let offset = if m > 0 {
+                                e[..m].iter().sum::<f64>() / m as f64
+                            } else {
+                                0.0
+                            };
+                            s.iter().zip(&e).map(|(x, n)| x + n - offset).collect()
+                        }
                         _ => s.clone(),
                     }
                 })
