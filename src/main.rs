@@ -460,6 +460,22 @@ fn observe(
             i.len
         );
     }
+    for u in &reduced.unstable {
+        eprintln!(
+            "warning: left out {} of {} {}{}: in {:.0} % of the bootstrap replicas the noise moved it to another pulse or peak, or lost it",
+            u.kind.as_str(),
+            match u.kind.index_kind() {
+                beadfit::dataset::IndexKind::Bead => "bead",
+                _ => "contact",
+            },
+            u.index,
+            u.recording
+                .as_ref()
+                .map(|r| format!(" (recording {r})"))
+                .unwrap_or_default(),
+            100.0 * u.fraction
+        );
+    }
     beadfit::dataset::write_observations(&out, &reduced.observations)?;
     println!(
         "wrote {}: {} observations from {} recording(s){}",

@@ -552,8 +552,11 @@ pub struct RecordingFit {
     pub residuals: Vec<f64>,
     /// Speed-term residuals `(V - mu) / tau` at the mode.
     pub speed_residuals: Vec<f64>,
-    /// `ln P_r`, the phase window's probability (0 with a known phase).
+    /// `ln P_r`, the phase window's probability (0 with a known phase, or one that no
+    /// observation informs).
     pub ln_window: f64,
+    /// Whether the recording's observations inform its phase (some time on its clock).
+    pub phase_informed: bool,
     /// The recording's log marginal likelihood (module docs), up to a constant.
     pub ln_marginal: f64,
 }
@@ -745,6 +748,10 @@ impl PerRecording {
                 let c = f.covariance;
                 let z: f64 = rng.sample(rand_distr::StandardNormal);
                 let (v, phi) = match self.config.phase {
+                    Ok([a, b]) if !f.phase_informed => {
+                        let u: f64 = rng.random();
+                        (f.velocity + c[0][0].max(0.0).sqrt() * z, a + u * (b - a))
+                    }
                     Ok([a, b]) => {
                         let s = c[1][1].max(0.0).sqrt();
                         let phi = if s > 0.0 {
@@ -835,7 +842,18 @@ impl PerRecording {
         let [a, b] = self.config.phase.unwrap_or([0.0, 0.0]);
         let phi0 = known_phase.unwrap_or(0.5 * (a + b));
         let mut pt = eval_at(self.config.centre_speed(r, extra), phi0)?;
-        let dim = if known_phase.is_some() { 1 } else { 2 };
+        // A recording without a time on its clock (only peaks kept) says nothing of its
+        // phase: the phase's posterior is its prior, integrated out exactly; the speed
+        // alone is searched (the phase stays at the window's centre, which the
+        // predictions of peaks do not feel but through the frame grid).
+        let clock_free = RecordingsModel::clock_sensitivity(plan)
+            .iter()
+            .all(|&c| c == 0.0);
+        let dim = if known_phase.is_some() || clock_free {
+            1
+        } else {
+            2
+        };
         // Jacobian (rows: data, speed terms; columns V, phi) at a point.
         let jacobian = |p: &Point| -> Result<Vec<[f64; 2]>, ForwardError> {
             let eps = 1e-6;
@@ -936,8 +954,14 @@ impl PerRecording {
         let two_pi = 2.0 * std::f64::consts::PI;
         let (covariance, ln_window, ln_marginal) = if dim == 1 {
             let hvv = h[0][0];
+            // With an unknown phase that nothing informs, its variance is the window's.
+            let phase_var = if known_phase.is_none() {
+                (b - a).powi(2) / 12.0
+            } else {
+                0.0
+            };
             (
-                [[1.0 / hvv, 0.0], [0.0, 0.0]],
+                [[1.0 / hvv, 0.0], [0.0, phase_var]],
                 0.0,
                 -0.5 * pt.q + 0.5 * two_pi.ln() - 0.5 * hvv.ln() - ln_norm,
             )
@@ -971,6 +995,7 @@ impl PerRecording {
             speed_residuals,
             ln_window,
             ln_marginal,
+            phase_informed: !clock_free,
         })
     }
 }

@@ -19,6 +19,9 @@
 //! not see and which moves a displacement peak by its full size (on the virtual nylon
 //! experiment in the paper's protocol, peak displacements scattered 1.7 times their
 //! white-noise sigmas without it);
+//! an observation whose replicas jump to another pulse or peak, or lose it, in more than
+//! [`UNSTABLE_FRACTION`] of them is left out and reported ([`Reduced::unstable`]), and
+//! the few jumped replicas of the others are left out of their sigma;
 //! the observation's sigma is the bootstrap standard deviation combined in quadrature
 //! with a floor per kind (the sampling and model error a noise-free trace still has).
 //!
@@ -177,6 +180,54 @@ pub struct Reduced {
     pub rows: std::ops::Range<usize>,
     /// Every record (one per recording) of which only part of the rows could be used.
     pub incomplete: Vec<IncompleteRecord>,
+    /// Observations left out because the noise changes what they measure
+    /// ([`UNSTABLE_FRACTION`]).
+    pub unstable: Vec<Unstable>,
+}
+
+/// An observation left out: in a fraction of the bootstrap replicas the operator found
+/// no value, or one far from the others (another pulse or peak taken for it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Unstable {
+    /// Its recording (`None` for traces reduced as one strike).
+    pub recording: Option<String>,
+    /// Kind.
+    pub kind: ObservationKind,
+    /// Contact or bead.
+    pub index: usize,
+    /// Fraction of the replicas that jumped or lost it.
+    pub fraction: f64,
+}
+
+/// An observation is left out when more than this fraction of its bootstrap replicas
+/// jump (lie beyond [`JUMP_MADS`] robust sds of their median) or lose it: the noise then
+/// decides which pulse or peak it measures, a step no Gaussian sigma describes. Below
+/// it, the jumped replicas are left out of the sigma (a Gaussian fit to the bulk).
+pub const UNSTABLE_FRACTION: f64 = 0.05;
+
+/// A replica beyond this many robust sds (1.4826 MAD) of the replicas' median has
+/// jumped ([`UNSTABLE_FRACTION`]).
+pub const JUMP_MADS: f64 = 8.0;
+
+/// The replicas' bulk: those within [`JUMP_MADS`] robust sds of their median, and the
+/// fraction of `total` replicas that jumped or are missing.
+fn bulk_of(r: &[f64], total: usize) -> (Vec<f64>, f64) {
+    if r.is_empty() {
+        return (Vec::new(), 1.0);
+    }
+    let med = median(r);
+    let dev: Vec<f64> = r.iter().map(|x| (x - med).abs()).collect();
+    let mad = 1.4826 * median(&dev);
+    let bulk: Vec<f64> = if mad > 0.0 {
+        r.iter()
+            .copied()
+            .filter(|x| (x - med).abs() <= JUMP_MADS * mad)
+            .collect()
+    } else {
+        r.to_vec()
+    };
+    let lost = total.saturating_sub(bulk.len());
+    (bulk, lost as f64 / total.max(1) as f64)
 }
 
 /// A record of which observables use only some rows (dropped frames, or beads recorded
@@ -485,10 +536,26 @@ pub fn reduce(
     }
     // A correction needs most replicas to have found the observable.
     let min_count = settings.bootstrap.div_ceil(2).max(2);
+    let mut unstable = Vec::new();
     let observations = items
         .iter()
         .zip(&replicas)
-        .map(|(&(kind, index, value), r)| {
+        .filter_map(|(&(kind, index, value), r)| {
+            let (bulk, fraction) = if settings.bootstrap >= 2 {
+                bulk_of(r, settings.bootstrap)
+            } else {
+                (r.clone(), 0.0)
+            };
+            if fraction > UNSTABLE_FRACTION {
+                unstable.push(Unstable {
+                    recording: None,
+                    kind,
+                    index,
+                    fraction,
+                });
+                return None;
+            }
+            let r = &bulk;
             let boot = sample_sd(r);
             let floor = match kind {
                 ObservationKind::ArrivalTime => settings.arrival_floor_s,
@@ -502,14 +569,19 @@ pub fn reduce(
             } else {
                 value
             };
-            Observation {
+            Some(Observation {
                 kind,
                 index,
                 value,
                 sigma: (boot * boot + floor * floor).sqrt().max(f64::MIN_POSITIVE),
-            }
+            })
         })
-        .collect();
+        .collect::<Vec<_>>();
+    if observations.is_empty() {
+        return Err(ReduceError::Empty(
+            "every pulse and peak found is unstable under the noise".into(),
+        ));
+    }
     let incomplete = if rows != (0..traces.len()) {
         let t = traces.time_s();
         vec![IncompleteRecord {
@@ -527,6 +599,7 @@ pub fn reduce(
         merged,
         rows,
         incomplete,
+        unstable,
     })
 }
 
@@ -590,6 +663,7 @@ pub fn reduce_recordings(
     let mut noise = Vec::new();
     let mut merged = Vec::new();
     let mut incomplete = Vec::new();
+    let mut unstable = Vec::new();
     for (r, rec) in recordings.iter().enumerate() {
         let s = ReduceSettings {
             seed: settings
@@ -608,6 +682,10 @@ pub fn reduce_recordings(
             ..i
         }));
         noise.extend(one.noise);
+        unstable.extend(one.unstable.into_iter().map(|u| Unstable {
+            recording: Some(rec.name.clone()),
+            ..u
+        }));
         for c in one.merged {
             if !merged.contains(&c) {
                 merged.push(c);
@@ -624,6 +702,7 @@ pub fn reduce_recordings(
         merged,
         rows: 0..0,
         incomplete,
+        unstable,
     })
 }
 

@@ -626,9 +626,12 @@ fn report(
                 });
             }
         }
-        // Each recording's speed and (unknown) phase are fitted too.
-        let per = 1 + i64::from(phase_window.is_some());
-        dof -= per * recordings.len() as i64;
+        // Each recording's speed and (unknown, informed) phase are fitted too.
+        dof -= eval
+            .fits
+            .iter()
+            .map(|f| 1 + i64::from(phase_window.is_some() && f.phase_informed))
+            .sum::<i64>();
     }
     let (evals, failed) = obj.evaluations();
     FitReport {
