@@ -276,26 +276,25 @@ pub struct StudySpec {
     pub recordings: RecordingsSpec,
     /// Which observations enter (`use = ["arrival_time_s", "peak_force_n",
     /// "peak_displacement_m:22-23"]`): a kind, optionally with a 1-based index or an
-    /// inclusive index range. Default: every row of the file, except in `per_recording`
-    /// mode, where times to peak are left out ([`default_use`]).
+    /// inclusive index range. Default: every row of the file but the times to peak
+    /// ([`default_use`]).
     #[serde(default, rename = "use", skip_serializing_if = "Option::is_none")]
     pub use_observations: Option<Vec<String>>,
 }
 
-/// The default selection of observations: every row, but in `per_recording` mode no
-/// `time_to_peak_s`. `beadfit observe` gives a time to peak for every filmed bead whose
-/// displacement peak is significant, and that operator jumps wherever two maxima of a
-/// trace are close in height (the reflection and the incident pulse, a breather's
-/// oscillations): a step in the likelihood that no curvature-based method represents.
-/// Curated same-strike datasets keep theirs.
-pub fn default_use(per_recording: bool) -> Option<Vec<String>> {
-    per_recording.then(|| {
-        ObservationKind::ALL
-            .iter()
-            .filter(|k| **k != ObservationKind::TimeToPeak)
-            .map(|k| k.as_str().to_string())
-            .collect()
-    })
+/// The default selection of observations: every row but the `time_to_peak_s` ones.
+/// `beadfit observe` gives a time to peak for every filmed bead whose displacement peak
+/// is significant, and that operator jumps wherever two maxima of a trace are close in
+/// height (the reflection and the incident pulse, a breather's oscillations): a step in
+/// the likelihood that no curvature-based method represents (on nylon virtual
+/// experiments, keeping them put alpha up to 84 sd from its truth). A study that wants
+/// them names them in `use`.
+pub fn default_use() -> Vec<String> {
+    ObservationKind::ALL
+        .iter()
+        .filter(|k| **k != ObservationKind::TimeToPeak)
+        .map(|k| k.as_str().to_string())
+        .collect()
 }
 
 /// One entry of `use`: a kind and an inclusive 1-based index range.
@@ -465,14 +464,9 @@ impl Study {
                 "the file holds no observation",
             ));
         }
-        let per_recording = spec.recordings.mode == crate::recordings::RecordingsMode::PerRecording;
-        let observations = match spec
-            .use_observations
-            .clone()
-            .or_else(|| default_use(per_recording))
-        {
-            None => observations,
-            Some(entries) => {
+        let observations = {
+            let entries = spec.use_observations.clone().unwrap_or_else(default_use);
+            {
                 let mut select = Vec::with_capacity(entries.len());
                 for (i, e) in entries.iter().enumerate() {
                     select.push(parse_use(e).map_err(|reason| {
