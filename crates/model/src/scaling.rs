@@ -385,10 +385,8 @@ impl ReferenceMotion {
             v[0] = self.reference_velocity();
             return;
         }
+        let (j, f) = self.locate(t);
         let h = self.interval;
-        let x = t / h;
-        let j = (x.floor() as usize).min(self.samples - 2);
-        let f = (x - j as f64).clamp(0.0, 1.0);
         let w = QuinticWeights::new(f, h);
         let (p, q) = (j * n, (j + 1) * n);
         for i in 0..n {
@@ -402,6 +400,26 @@ impl ReferenceMotion {
 }
 
 impl ReferenceMotion {
+    /// The stored interval `[t_j, t_j+1]` holding reference time `t >= 0` (the last one
+    /// beyond the span) and the fraction of it at `t`.
+    #[inline]
+    fn locate(&self, t: f64) -> (usize, f64) {
+        let x = t / self.interval;
+        let j = (x.floor() as usize).min(self.samples - 2);
+        (j, (x - j as f64).clamp(0.0, 1.0))
+    }
+
+    /// Free flight before impact (`t < 0`): bead `i` (0-based) is at `(u, v)`; only the
+    /// striker moves.
+    #[inline]
+    fn before_impact(&self, t: f64, i: usize) -> (f64, f64) {
+        if i == 0 {
+            (self.reference_velocity() * t, self.reference_velocity())
+        } else {
+            (0.0, 0.0)
+        }
+    }
+
     /// Displacement of the beads `beads` (0-based) at reference time `t` into `u`: the
     /// value half of [`ReferenceMotion::beads_into`], the hot path of per-recording
     /// predictions.
@@ -409,18 +427,12 @@ impl ReferenceMotion {
     fn displacements_into(&self, t: f64, beads: &[usize], u: &mut [f64]) {
         if t < 0.0 {
             for (m, &i) in beads.iter().enumerate() {
-                u[m] = if i == 0 {
-                    self.reference_velocity() * t
-                } else {
-                    0.0
-                };
+                u[m] = self.before_impact(t, i).0;
             }
             return;
         }
+        let (j, f) = self.locate(t);
         let h = self.interval;
-        let x = t / h;
-        let j = (x.floor() as usize).min(self.samples - 2);
-        let f = (x - j as f64).clamp(0.0, 1.0);
         let w = QuinticWeights::values(f, h);
         let (p, q) = (j * self.n, (j + 1) * self.n);
         for (m, &i) in beads.iter().enumerate() {
@@ -440,24 +452,12 @@ impl ReferenceMotion {
     fn beads_into(&self, t: f64, beads: &[usize], u: &mut [f64], v: &mut [f64]) {
         if t < 0.0 {
             for (m, &i) in beads.iter().enumerate() {
-                let moving = i == 0;
-                u[m] = if moving {
-                    self.reference_velocity() * t
-                } else {
-                    0.0
-                };
-                v[m] = if moving {
-                    self.reference_velocity()
-                } else {
-                    0.0
-                };
+                (u[m], v[m]) = self.before_impact(t, i);
             }
             return;
         }
+        let (j, f) = self.locate(t);
         let h = self.interval;
-        let x = t / h;
-        let j = (x.floor() as usize).min(self.samples - 2);
-        let f = (x - j as f64).clamp(0.0, 1.0);
         let w = QuinticWeights::new(f, h);
         let (p, q) = (j * self.n, (j + 1) * self.n);
         for (m, &i) in beads.iter().enumerate() {
