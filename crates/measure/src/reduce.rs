@@ -94,9 +94,13 @@ pub struct ReduceSettings {
     /// traces are absolute positions, with no common offset. Default 1.
     pub reference_frames: usize,
     /// Remove the noise bias of every observable by the bootstrap (module docs).
-    /// Default false: the peak estimators average noise out ([`beadfit_core::observe`]), and on
-    /// the reference experiments the correction removed no bias left by them but added
-    /// scatter.
+    /// Default true: with the replicas measured from their own reference frame, it
+    /// halves the peak forces' noise bias (mean z +0.22 to +0.10 over 1,179 peak forces of
+    /// 40 nylon virtual experiments in the paper's protocol) without adding scatter, and
+    /// the fits' mean errors over 40 virtual experiments each (in fit sds) go from
+    /// -0.35 / -0.68 to -0.08 / -0.26 (nylon E / alpha, paper's protocol), -0.54 / -0.62
+    /// to -0.39 / -0.64 (steel) and -0.43 / +0.09 to -0.12 / +0.29 (PTFE):
+    /// studies/observables/README.md and studies/protocol/README.md.
     pub bias_correction: bool,
 }
 
@@ -122,7 +126,7 @@ impl Default for ReduceSettings {
             time_floor_s: 1e-6,
             speed_floor_rel: 0.001,
             reference_frames: 1,
-            bias_correction: false,
+            bias_correction: true,
         }
     }
 }
