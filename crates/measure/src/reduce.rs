@@ -146,6 +146,10 @@ pub enum ReduceError {
     /// Nothing could be observed.
     #[error("no observation could be extracted from the traces ({0})")]
     Empty(String),
+    /// Pulses and peaks were found, but the noise decides what each measures
+    /// ([`UNSTABLE_FRACTION`]): none is left.
+    #[error("no observation could be extracted from the traces (every pulse and peak found is unstable under the noise)")]
+    AllUnstable(Vec<Unstable>),
     /// A recording gave no usable pulse or peak, or failed otherwise.
     #[error("recording {name:?}{}: {cause}", file_phrase(.file))]
     Recording {
@@ -582,9 +586,7 @@ pub fn reduce(
         })
         .collect::<Vec<_>>();
     if observations.is_empty() {
-        return Err(ReduceError::Empty(
-            "every pulse and peak found is unstable under the noise".into(),
-        ));
+        return Err(ReduceError::AllUnstable(unstable));
     }
     let incomplete = if rows != (0..traces.len()) {
         let t = traces.time_s();
@@ -645,7 +647,9 @@ fn complete_run(len: usize, series: &[(usize, &Vec<Option<f64>>)]) -> std::ops::
 /// [`ReduceError::Recordings`] for a requested contact (`settings.contacts`) whose two
 /// beads are filmed only in different recordings (naming both);
 /// [`ReduceError::Recording`] naming the recording and its file when one gives no
-/// usable pulse or peak or is not uniformly sampled.
+/// usable pulse or peak or is not uniformly sampled. A recording whose pulses and peaks
+/// are all unstable under the noise ([`UNSTABLE_FRACTION`]) is left out instead, listed
+/// in `unstable` (its beads' noise entries are NaN).
 pub fn reduce_recordings(
     set: &beadfit_core::dataset::RecordingSet,
     setup: &Setup,
@@ -675,11 +679,27 @@ pub fn reduce_recordings(
                 .wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
             ..settings.clone()
         };
-        let one = reduce(&rec.traces, setup, &s).map_err(|e| ReduceError::Recording {
-            name: rec.name.clone(),
-            file: rec.file().to_path_buf(),
-            cause: Box::new(e),
-        })?;
+        let one = match reduce(&rec.traces, setup, &s) {
+            Ok(one) => one,
+            // A recording whose pulses and peaks are all unstable is left out, and
+            // reported, rather than losing the other recordings.
+            Err(ReduceError::AllUnstable(list)) => {
+                unstable.extend(list.into_iter().map(|u| Unstable {
+                    recording: Some(rec.name.clone()),
+                    ..u
+                }));
+                // Keep `noise` one entry per filmed bead of every recording (unknown).
+                noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
+                continue;
+            }
+            Err(e) => {
+                return Err(ReduceError::Recording {
+                    name: rec.name.clone(),
+                    file: rec.file().to_path_buf(),
+                    cause: Box::new(e),
+                })
+            }
+        };
         items.extend(one.observations.iter().map(|o| (rec.name.clone(), *o)));
         incomplete.extend(one.incomplete.into_iter().map(|i| IncompleteRecord {
             recording: Some(rec.name.clone()),
