@@ -75,7 +75,8 @@ fn design(n_beads: usize) -> Observations {
 }
 
 #[test]
-fn the_fast_frame_reader_equals_the_general_one() {
+fn the_fast_frame_reader_equals_the_operator_on_the_general_interpolation() {
+    use beadfit::observe::{incident_pulse, peak_parabolic, Series};
     let setup = chain(1.3);
     let c = beadfit::chain::Chain::from_setup(&setup).unwrap();
     let settings = SimulationSettings {
@@ -95,19 +96,52 @@ fn the_fast_frame_reader_equals_the_general_one() {
     let fast = motion
         .frame_observables(&beads, origin, dt, frames, &obs_settings, &ratio)
         .unwrap();
-    let general = motion
-        .observables(&beads, &times, origin, &obs_settings, &ratio)
-        .unwrap();
-    let (f, g) = (fast.contacts[4].unwrap(), general.contacts[4].unwrap());
+    // The same operator by hand on the general (every-bead) interpolation: displacements
+    // from the first frame, the elastic Hertz force of their overlap (paper eq. 4).
+    let from_first = |b: usize| {
+        let u = motion.displacement_series(b, &times).unwrap();
+        u.iter().map(|x| x - u[0]).collect::<Vec<f64>>()
+    };
+    let (u5, u6) = (from_first(5), from_first(6));
+    let force: Vec<f64> = u5
+        .iter()
+        .zip(&u6)
+        .map(|(a, b)| {
+            let d = a - b;
+            if d > 0.0 {
+                c.hertz[4] * d * d.sqrt()
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    fn series(values: &[f64], dt: f64) -> Series<'_> {
+        Series {
+            t0: 0.0,
+            dt,
+            values,
+        }
+    }
+    let pulse = incident_pulse(series(&force, dt), &obs_settings).unwrap();
+    let f = fast.contacts[4].unwrap();
     assert!(
-        (f.arrival_time - g.arrival_time).abs() < 1e-15,
-        "{f:?} {g:?}"
+        (f.arrival_time - pulse.arrival_time).abs() < 1e-15,
+        "{f:?} {pulse:?}"
     );
-    assert!((f.peak_force - g.peak_force).abs() < 1e-12 * g.peak_force);
-    for b in beads {
-        let (p, q) = (fast.peaks[b - 1].unwrap(), general.peaks[b - 1].unwrap());
+    assert!((f.peak_force - pulse.peak).abs() < 1e-12 * pulse.peak);
+    for (b, u) in [(5, &u5), (6, &u6)] {
+        let (p, q) = (
+            fast.peaks[b - 1].unwrap(),
+            peak_parabolic(series(u, dt)).unwrap(),
+        );
         assert!((p.0 - q.0).abs() < 1e-15 && (p.1 - q.1).abs() < 1e-15);
     }
+    // On a clock starting at the trigger instead of the first frame: times shift.
+    let on_clock = motion
+        .observables(&beads, &times, 1.0e-6, &obs_settings, &ratio)
+        .unwrap();
+    let g = on_clock.contacts[4].unwrap();
+    assert!((g.arrival_time - (f.arrival_time + origin - 1.0e-6)).abs() < 1e-15);
     // Bead 5 alone: no contact is seen, its peak still is.
     let one = motion
         .frame_observables(&[5], origin, dt, frames, &obs_settings, &ratio)

@@ -808,12 +808,14 @@ impl PerRecording {
             .collect();
         let obs: Vec<f64> = plan.rows.iter().map(|&row| self.values[row].0).collect();
         let trigger = |v: f64| solve.trigger_delay(v, extra.trigger);
-        // State: (V, phi); the Gaussian part Q and everything needed for a step.
+        // State: (V, phi); its residuals (data rows, then the speed terms) and their
+        // sum of squares, the Gaussian part Q.
         struct Point {
             v: f64,
             phi: f64,
             delay: f64,
             pred: Vec<f64>,
+            e: Vec<f64>,
             q: f64,
         }
         let eval_at = |v: f64, phi: f64| -> Result<Point, ForwardError> {
@@ -824,18 +826,20 @@ impl PerRecording {
             }
             let delay = trigger(v)?;
             let pred = solve.predict(plan, v, delay + phi)?;
-            let mut q = 0.0;
-            for ((p, y), s) in pred.iter().zip(&obs).zip(&sigma) {
-                q += ((p - y) / s).powi(2);
-            }
-            for (m, t) in &terms {
-                q += ((v - m) / t).powi(2);
-            }
+            let e: Vec<f64> = pred
+                .iter()
+                .zip(&obs)
+                .zip(&sigma)
+                .map(|((f, y), s)| (f - y) / s)
+                .chain(terms.iter().map(|(m, t)| (v - m) / t))
+                .collect();
+            let q = e.iter().map(|x| x * x).sum();
             Ok(Point {
                 v,
                 phi,
                 delay,
                 pred,
+                e,
                 q,
             })
         };
@@ -846,9 +850,8 @@ impl PerRecording {
         // phase: the phase's posterior is its prior, integrated out exactly; the speed
         // alone is searched (the phase stays at the window's centre, which the
         // predictions of peaks do not feel but through the frame grid).
-        let clock_free = RecordingsModel::clock_sensitivity(plan)
-            .iter()
-            .all(|&c| c == 0.0);
+        let so = RecordingsModel::clock_sensitivity(plan);
+        let clock_free = so.iter().all(|&c| c == 0.0);
         let dim = if known_phase.is_some() || clock_free {
             1
         } else {
@@ -866,7 +869,6 @@ impl PerRecording {
             };
             let origin = p.delay + p.phi;
             let sv = RecordingsModel::speed_sensitivity(plan, &p.pred, p.v, origin);
-            let so = RecordingsModel::clock_sensitivity(plan);
             let mut j: Vec<[f64; 2]> = sv
                 .iter()
                 .zip(&so)
@@ -875,17 +877,6 @@ impl PerRecording {
                 .collect();
             j.extend(terms.iter().map(|(_, t)| [1.0 / t, 0.0]));
             Ok(j)
-        };
-        let residual_vector = |p: &Point| -> Vec<f64> {
-            let mut e: Vec<f64> = p
-                .pred
-                .iter()
-                .zip(&obs)
-                .zip(&sigma)
-                .map(|((f, y), s)| (f - y) / s)
-                .collect();
-            e.extend(terms.iter().map(|(m, t)| (p.v - m) / t));
-            e
         };
         let normal = |j: &[[f64; 2]]| -> [[f64; 2]; 2] {
             let mut h = [[0.0; 2]; 2];
@@ -901,10 +892,9 @@ impl PerRecording {
         let mut lambda = 1e-9;
         for _ in 0..GN_MAX_ITERATIONS {
             let j = jacobian(&pt)?;
-            let e = residual_vector(&pt);
             let h = normal(&j);
             let mut g = [0.0; 2];
-            for (row, ei) in j.iter().zip(&e) {
+            for (row, ei) in j.iter().zip(&pt.e) {
                 g[0] += row[0] * ei;
                 g[1] += row[1] * ei;
             }
@@ -939,14 +929,8 @@ impl PerRecording {
         }
         let j = jacobian(&pt)?;
         let h = normal(&j);
-        let residuals: Vec<f64> = pt
-            .pred
-            .iter()
-            .zip(&obs)
-            .zip(&sigma)
-            .map(|((f, y), s)| (f - y) / s)
-            .collect();
-        let speed_residuals: Vec<f64> = terms.iter().map(|(m, t)| (pt.v - m) / t).collect();
+        let mut residuals = std::mem::take(&mut pt.e);
+        let speed_residuals = residuals.split_off(obs.len());
         let ln_norm: f64 = terms
             .iter()
             .map(|(_, t)| (t * (2.0 * std::f64::consts::PI).sqrt()).ln())

@@ -145,12 +145,7 @@ impl ForwardModel {
         observations: &Observations,
         sampling: Sampling,
     ) -> Result<Self, ForwardError> {
-        if !(sampling.frame_rate.is_finite() && sampling.frame_rate > 0.0) {
-            return Err(ForwardError::FrameRate(sampling.frame_rate));
-        }
-        for t in &targets {
-            setup.check_target(t)?;
-        }
+        check_inputs(&setup, &targets, &sampling)?;
         let nominal_hertz = Chain::from_setup(&setup)?.hertz;
         Ok(ForwardModel {
             setup,
@@ -182,17 +177,7 @@ impl ForwardModel {
 
     /// The setup with the targets set to `values`.
     pub fn setup_at(&self, values: &[f64]) -> Result<Setup, ForwardError> {
-        if values.len() != self.targets.len() {
-            return Err(ForwardError::Dimension {
-                given: values.len(),
-                expected: self.targets.len(),
-            });
-        }
-        let mut s = self.setup.clone();
-        for (t, &v) in self.targets.iter().zip(values) {
-            s.set(t, v)?;
-        }
-        Ok(s)
+        setup_with(&self.setup, &self.targets, values)
     }
 
     /// The simulation settings used for predictions: the setup's, sampled at the frame
@@ -361,6 +346,78 @@ impl ForwardModel {
             .map(|&(kind, index)| pick(&sim, kind, index))
             .collect()
     }
+}
+
+/// `setup` with each of `targets` (dotted paths) set to its value in `values`.
+///
+/// # Errors
+/// [`ForwardError::Dimension`] for a wrong number of values, else the setup's.
+pub fn setup_with(
+    setup: &Setup,
+    targets: &[String],
+    values: &[f64],
+) -> Result<Setup, ForwardError> {
+    if values.len() != targets.len() {
+        return Err(ForwardError::Dimension {
+            given: values.len(),
+            expected: targets.len(),
+        });
+    }
+    let mut s = setup.clone();
+    for (t, &v) in targets.iter().zip(values) {
+        s.set(t, v)?;
+    }
+    Ok(s)
+}
+
+/// Checks a prediction's inputs: a frame rate finite and > 0, and every target a
+/// numeric field of `setup`.
+///
+/// # Errors
+/// [`ForwardError::FrameRate`] or the setup's error for the first bad target.
+pub fn check_inputs(
+    setup: &Setup,
+    targets: &[String],
+    sampling: &Sampling,
+) -> Result<(), ForwardError> {
+    if !(sampling.frame_rate.is_finite() && sampling.frame_rate > 0.0) {
+        return Err(ForwardError::FrameRate(sampling.frame_rate));
+    }
+    for t in targets {
+        setup.check_target(t)?;
+    }
+    Ok(())
+}
+
+/// The beads (1-based, increasing, distinct) whose displacements observations of
+/// `requests` read in a chain of `n` beads: contact `k` reads beads `k` and `k + 1`
+/// (the wall contact `N` bead `N` only), a bead's peak that bead, the wave speed every
+/// bead of its contact range `wave_range`.
+pub fn beads_read(
+    requests: impl IntoIterator<Item = (ObservationKind, usize)>,
+    n: usize,
+    wave_range: [usize; 2],
+) -> Vec<usize> {
+    use beadfit_core::dataset::IndexKind;
+    let mut beads = Vec::new();
+    for (kind, index) in requests {
+        match kind.index_kind() {
+            IndexKind::Contact => {
+                beads.push(index);
+                if index < n {
+                    beads.push(index + 1);
+                }
+            }
+            IndexKind::Bead => beads.push(index),
+            IndexKind::Chain => {
+                let [a, b] = wave_range;
+                beads.extend(a..=(b + 1).min(n));
+            }
+        }
+    }
+    beads.sort_unstable();
+    beads.dedup();
+    beads
 }
 
 /// The value of one observation in a simulation's observables.

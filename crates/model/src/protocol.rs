@@ -32,11 +32,11 @@
 //! the recording's clock moves by `-1` per second of origin. They neglect how the frame
 //! grid's position changes a sampled peak, a second-order effect at the camera's rate.
 
-use beadfit_core::dataset::{IndexKind, ObservationKind, Observations};
+use beadfit_core::dataset::{ObservationKind, Observations};
 use beadfit_core::observe::ObservableSettings;
 
 use crate::chain::Chain;
-use crate::forward::{pick, ForwardError, Sampling};
+use crate::forward::{beads_read, check_inputs, pick, setup_with, ForwardError, Sampling};
 use crate::scaling::{scaling_obstacles, ReferenceMotion, ScalingError};
 use crate::setup::Setup;
 use crate::simulate::SimulationSettings;
@@ -120,12 +120,7 @@ impl RecordingsModel {
         sampling: Sampling,
         settings: RecordingsSettings,
     ) -> Result<Self, ForwardError> {
-        if !(sampling.frame_rate.is_finite() && sampling.frame_rate > 0.0) {
-            return Err(ForwardError::FrameRate(sampling.frame_rate));
-        }
-        for t in &targets {
-            setup.check_target(t)?;
-        }
+        check_inputs(&setup, &targets, &sampling)?;
         let chain = Chain::from_setup(&setup)?;
         let obstacles = scaling_obstacles(&chain);
         if !obstacles.is_empty() {
@@ -143,28 +138,9 @@ impl RecordingsModel {
             .recordings()
             .iter()
             .map(|r| {
-                let mut beads = Vec::new();
-                let mut rows = Vec::new();
-                let mut requests = Vec::new();
-                for (row, o) in r.iter() {
-                    rows.push(row);
-                    requests.push((o.kind, o.index));
-                    match o.kind.index_kind() {
-                        IndexKind::Contact => {
-                            beads.push(o.index);
-                            if o.index < n {
-                                beads.push(o.index + 1);
-                            }
-                        }
-                        IndexKind::Bead => beads.push(o.index),
-                        IndexKind::Chain => {
-                            let [a, b] = wave_range;
-                            beads.extend(a..=(b + 1).min(n));
-                        }
-                    }
-                }
-                beads.sort_unstable();
-                beads.dedup();
+                let (rows, requests): (Vec<usize>, Vec<_>) =
+                    r.iter().map(|(row, o)| (row, (o.kind, o.index))).unzip();
+                let beads = beads_read(requests.iter().copied(), n, wave_range);
                 RecordingPlan {
                     name: r.name().to_string(),
                     rows,
@@ -203,17 +179,7 @@ impl RecordingsModel {
     /// # Errors
     /// [`ForwardError::Dimension`] for a wrong number of values, else the setup's.
     pub fn setup_at(&self, values: &[f64]) -> Result<Setup, ForwardError> {
-        if values.len() != self.targets.len() {
-            return Err(ForwardError::Dimension {
-                given: values.len(),
-                expected: self.targets.len(),
-            });
-        }
-        let mut s = self.setup.clone();
-        for (t, &v) in self.targets.iter().zip(values) {
-            s.set(t, v)?;
-        }
-        Ok(s)
+        setup_with(&self.setup, &self.targets, values)
     }
 
     /// The shared solve at parameter values `values` (module docs): the chain at the

@@ -730,7 +730,7 @@ impl StrikeMotion<'_> {
     /// then (the striker, when the camera triggers after contact).
     ///
     /// `times` must be uniform (frame interval `times[1] - times[0]`) and hold at least
-    /// two samples.
+    /// two samples: this is [`StrikeMotion::frame_observables`] on the recording's clock.
     ///
     /// # Errors
     /// As [`StrikeMotion::displacement_series`]; [`ScalingError::Reference`] for fewer
@@ -743,80 +743,24 @@ impl StrikeMotion<'_> {
         settings: &beadfit_core::observe::ObservableSettings,
         hertz_ratio: &[f64],
     ) -> Result<crate::forward::SimulatedObservables, ScalingError> {
-        use beadfit_core::observe::{
-            incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series,
-        };
-        let n = self.reference.n;
-        if times.len() < 2 || hertz_ratio.len() != n {
+        if times.len() < 2 {
             return Err(ScalingError::Reference(format!(
-                "cannot be sampled at {} times with {} Hertz ratios for {n} contacts",
-                times.len(),
-                hertz_ratio.len()
+                "cannot be sampled at {} times",
+                times.len()
             )));
         }
-        let t0 = times[0] - time_origin;
-        let dt = times[1] - times[0];
-        let mut contacts = vec![None; n];
-        let mut peaks = vec![None; n];
-        for k in 1..=n {
-            let seen = if k < n {
-                beads.contains(&k) && beads.contains(&(k + 1))
-            } else {
-                beads.contains(&n)
-            };
-            if !seen {
-                continue;
-            }
-            let ratio = hertz_ratio[k - 1];
-            // The camera's overlap is relative to the first frame, as its displacements.
-            let left = self.displacement_series(k, times)?;
-            let right = if k < n {
-                Some(self.displacement_series(k + 1, times)?)
-            } else {
-                None
-            };
-            let (l0, r0) = (left[0], right.as_ref().map_or(0.0, |r| r[0]));
-            let c = &self.reference.chain;
-            let (rest_l, rest_r) = (
-                self.reference.rest[k - 1],
-                if k < n { self.reference.rest[k] } else { 0.0 },
-            );
-            let f: Vec<f64> = (0..times.len())
-                .map(|j| {
-                    let delta = match &right {
-                        Some(r) => (left[j] - l0 + rest_l) - (r[j] - r0 + rest_r),
-                        None => left[j] - l0 + rest_l,
-                    };
-                    ratio * c.law.force(delta, 0.0, c.hertz[k - 1], 0.0).elastic
-                })
-                .collect();
-            contacts[k - 1] = incident_pulse(Series { t0, dt, values: &f }, settings).map(|p| {
-                ContactObservation {
-                    contact: k,
-                    arrival_time: p.arrival_time,
-                    peak_force: p.peak,
-                    merged: p.merged,
-                }
-            });
+        let (first, dt) = (times[0], times[1] - times[0]);
+        let mut sim =
+            self.frame_observables(beads, first, dt, times.len(), settings, hertz_ratio)?;
+        // frame_observables' clock starts at the first frame; this one at `time_origin`.
+        let t0 = first - time_origin;
+        for c in sim.contacts.iter_mut().flatten() {
+            c.arrival_time += t0;
         }
-        for &b in beads {
-            let mut u = self.displacement_series(b, times)?;
-            let u0 = u[0];
-            u.iter_mut().for_each(|x| *x -= u0);
-            peaks[b - 1] = peak_parabolic(Series { t0, dt, values: &u });
+        for p in sim.peaks.iter_mut().flatten() {
+            p.1 += t0;
         }
-        let found: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
-        let speed = wave_speed(
-            &found,
-            &self.reference.chain.contact_position,
-            settings.wave_speed_range(n),
-        )
-        .map(|w| w.speed);
-        Ok(crate::forward::SimulatedObservables {
-            contacts,
-            peaks,
-            wave_speed: speed,
-        })
+        Ok(sim)
     }
 
     /// Displacements (m) of `beads` (1-based) at the exposure times `origin + k dt`
@@ -964,27 +908,12 @@ impl StrikeMotion<'_> {
         settings: &beadfit_core::observe::ObservableSettings,
         hertz_ratio: &[f64],
     ) -> Result<Vec<f64>, ScalingError> {
-        use beadfit_core::dataset::IndexKind;
         let n = self.reference.n;
-        let mut beads: Vec<usize> = Vec::new();
-        for (_, o) in recording.iter() {
-            match o.kind.index_kind() {
-                IndexKind::Contact => {
-                    beads.push(o.index);
-                    if o.index < n {
-                        beads.push(o.index + 1);
-                    }
-                }
-                IndexKind::Bead => beads.push(o.index),
-                // The wave speed reads every contact of its range.
-                IndexKind::Chain => {
-                    let [a, b] = settings.wave_speed_range(n);
-                    beads.extend(a..=(b + 1).min(n));
-                }
-            }
-        }
-        beads.sort_unstable();
-        beads.dedup();
+        let beads = crate::forward::beads_read(
+            recording.iter().map(|(_, o)| (o.kind, o.index)),
+            n,
+            settings.wave_speed_range(n),
+        );
         let times = clock.times();
         let sim = self.observables(&beads, &times, clock.origin_s, settings, hertz_ratio)?;
         recording
