@@ -72,7 +72,8 @@ enum Command {
         /// traces.csv to write (`time_s,bead_n,bead_n+1`).
         #[arg(long)]
         out: PathBuf,
-        /// Edge method: `half-intensity` (paper) or `edge-fit`.
+        /// Edge method: `edge-fit` (default: removes the half-intensity crossing's
+        /// pixel-phase bias) or `half-intensity` (the paper's).
         #[arg(long, default_value = "half-intensity")]
         method: String,
         /// Frame rate of a folder's frames, frames/s (default: recording.toml beside
@@ -106,6 +107,12 @@ enum Command {
         /// Settings file (TOML) with [reduce] overrides.
         #[arg(long)]
         settings: Option<PathBuf>,
+        /// Calibrate the sigmas, correlations and bias on the model fitted to these data
+        /// (a fit's folder or its fit.json): the bootstrap's noise is added to the fitted
+        /// model's noise-free traces instead of to the data, so every observable's noise
+        /// is that of the data's level, not of twice its variance. Fit again afterwards.
+        #[arg(long)]
+        at: Option<PathBuf>,
     },
     /// Fit the study's parameters (bounded least squares); writes DIR/fit.json and DIR/fit.csv.
     Fit {
@@ -424,12 +431,95 @@ fn check_same_time_grid(paths: &[PathBuf], all: &[beadfit::dataset::Traces]) -> 
     Ok(())
 }
 
+/// A fitted point for `observe --at`: the setup at the fit's estimates, and each
+/// recording's striker speed and time origin (trigger delay plus frame phase) when the
+/// fit was per recording.
+struct FitPoint {
+    setup: beadfit::setup::Setup,
+    /// Per recording: (name, striker speed m/s, time origin s).
+    recordings: Vec<(String, f64, f64)>,
+}
+
+impl FitPoint {
+    fn read(path: &std::path::Path, nominal: &beadfit::setup::Setup) -> Result<FitPoint> {
+        let file = if path.is_dir() {
+            path.join("fit.json")
+        } else {
+            path.to_path_buf()
+        };
+        let text = std::fs::read_to_string(&file)
+            .with_context(|| format!("reading {}", file.display()))?;
+        let json: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a fit.json", file.display()))?;
+        let bad = |what: &str| anyhow::anyhow!("{}: {what}", file.display());
+        let params = json["parameters"]
+            .as_array()
+            .ok_or_else(|| bad("no parameters array"))?;
+        let mut setup = nominal.clone();
+        for p in params {
+            let (Some(target), Some(value)) = (p["target"].as_str(), p["estimate"].as_f64()) else {
+                return Err(bad("a parameter without target and estimate"));
+            };
+            if target.starts_with("recording.") || target.starts_with("recordings.") {
+                continue;
+            }
+            setup
+                .set(target, value)
+                .with_context(|| format!("{}: parameter {target} = {value}", file.display()))?;
+        }
+        let mut recordings = Vec::new();
+        for r in json["recordings"].as_array().into_iter().flatten() {
+            let f = |key: &str| {
+                r[key]
+                    .as_f64()
+                    .ok_or_else(|| bad(&format!("a recording without {key}")))
+            };
+            let name = r["name"]
+                .as_str()
+                .ok_or_else(|| bad("a recording without a name"))?;
+            recordings.push((
+                name.to_string(),
+                f("striker_velocity")?,
+                f("trigger_delay_s")? + f("frame_phase")?,
+            ));
+        }
+        Ok(FitPoint { setup, recordings })
+    }
+
+    /// The fitted model's noise-free traces of `rec`: at its own speed and origin when
+    /// the fit was per recording (its clock starts at the first frame), else the
+    /// fitted setup's strike with the clock at impact.
+    fn model_traces(
+        &self,
+        rec: &beadfit::dataset::Recording,
+    ) -> Result<beadfit::dataset::Traces, beadfit::reduce::ReduceError> {
+        match self.recordings.iter().find(|(n, _, _)| *n == rec.name) {
+            Some((_, v, origin)) => {
+                let mut setup = self.setup.clone();
+                setup
+                    .set("striker.velocity", *v)
+                    .map_err(|e| beadfit::reduce::ReduceError::Model(e.to_string()))?;
+                let t0 = rec.traces.time_s().first().copied().unwrap_or(0.0);
+                beadfit::reduce::model_traces(&setup, &rec.traces, origin - t0)
+            }
+            None if self.recordings.is_empty() => {
+                beadfit::reduce::model_traces(&self.setup, &rec.traces, 0.0)
+            }
+            None => Err(beadfit::reduce::ReduceError::Model(format!(
+                "the fit has no recording {:?}",
+                rec.name
+            ))),
+        }
+    }
+}
+
 fn observe(
     traces: Vec<PathBuf>,
     same_strike: bool,
     setup: PathBuf,
     out: PathBuf,
     settings: Option<PathBuf>,
+    at: Option<PathBuf>,
 ) -> Result<()> {
     let setup = beadfit::setup::Setup::from_path(&setup)?;
     let n = setup.n_beads();
@@ -444,7 +534,14 @@ fn observe(
         beadfit::dataset::RecordingSet::per_file(all)?
     };
     let s = read_settings(&settings)?.reduce;
-    let reduced = beadfit::reduce::reduce_recordings(&set, &setup, &s)?;
+    let reduced = match &at {
+        None => beadfit::reduce::reduce_recordings(&set, &setup, &s)?,
+        Some(at) => {
+            let point = FitPoint::read(at, &setup)?;
+            let model = |rec: &beadfit::dataset::Recording| point.model_traces(rec);
+            beadfit::reduce::reduce_recordings_at_model(&set, &setup, &s, &model)?
+        }
+    };
     for i in &reduced.incomplete {
         eprintln!(
             "warning: {}samples are missing (dropped frames or beads recorded for part of \
@@ -476,7 +573,8 @@ fn observe(
             100.0 * u.fraction
         );
     }
-    beadfit::dataset::write_observations(&out, &reduced.observations)?;
+    let companion =
+        beadfit::dataset::write_observations_with_correlations(&out, &reduced.observations)?;
     println!(
         "wrote {}: {} observations from {} recording(s){}",
         out.display(),
@@ -488,6 +586,13 @@ fn observe(
             format!(" (left out merged pulses at contacts {:?})", reduced.merged)
         }
     );
+    if let Some(c) = companion {
+        println!(
+            "wrote {}: {} correlated pairs (observations that share a bead's trace)",
+            c.display(),
+            reduced.observations.correlations().len()
+        );
+    }
     Ok(())
 }
 
@@ -495,6 +600,13 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
     let study = beadfit::calibrate::study::Study::from_path(&study)?;
     if let Some(w) = study.recordings_warning() {
         eprintln!("warning: {w}");
+    }
+    if let Some(c) = &study.correlations_file {
+        println!(
+            "correlations: {} ({} correlated pairs)",
+            c.display(),
+            study.observations.correlations().len()
+        );
     }
     let report = beadfit::calibrate::fit::run_fit(&study)
         .with_context(|| format!("fitting {}", study.path.display()))?;
@@ -935,7 +1047,8 @@ fn main() -> ExitCode {
             setup,
             out,
             settings,
-        } => observe(traces, same_strike, setup, out, settings),
+            at,
+        } => observe(traces, same_strike, setup, out, settings, at),
         Command::Restitution {
             alpha,
             e,

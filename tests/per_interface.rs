@@ -142,8 +142,13 @@ fn the_dataset_folder_holds_one_traces_file_per_recording() {
         assert_eq!(&read, traces);
     }
     assert!(!out.join("traces.csv").exists());
-    let obs = read_observations(&out.join("observations.csv"), N).unwrap();
+    let path = out.join("observations.csv");
+    let obs = read_observations(&path, N).unwrap();
     assert!(obs.has_recording_column());
+    // With the correlations written beside them, the observations read back whole.
+    let companion = beadfit::dataset::correlations_path_for(&path);
+    let obs = beadfit::dataset::read_correlations(&companion, obs, &path).unwrap();
+    assert!(!obs.correlations().is_empty());
     assert_eq!(obs, data.observations);
     assert_eq!(obs.recording_count(), N - 1);
     let text = std::fs::read_to_string(out.join("observations.csv")).unwrap();

@@ -1,6 +1,7 @@
 """Coverage, mean error and scatter of sigmas.sh's fits, in units of each fit's sd.
 
-usage: python3 studies/observables/zscores.py OUT CONFIG (standard library only)
+usage: python3 studies/observables/zscores.py OUT PREFIX [VARIANT ...] (standard library
+only); fits are OUT/PREFIX-*/fit_VARIANT/fit.json, variants plain and bc by default.
 """
 import glob
 import json
@@ -8,7 +9,7 @@ import statistics as st
 import sys
 
 out,config=sys.argv[1],sys.argv[2]
-for v in ['plain','bc']:
+for v in (sys.argv[3:] or ['plain','bc']):
     z={};cov={};chi=[]
     for f in sorted(glob.glob(f'{out}/{config}-*/fit_{v}/fit.json')):
         fit=json.load(open(f)); truth=json.load(open(f.rsplit('/',2)[0]+'/truth.json'))

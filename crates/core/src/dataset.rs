@@ -345,6 +345,27 @@ pub enum DatasetError {
         /// The second.
         second: PathBuf,
     },
+    /// A row of `correlations.csv` that breaks a rule (see [`correlations`]).
+    #[error("{}: line {line}: {value:?}: {reason}", .path.display())]
+    InvalidCorrelation {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: u64,
+        /// The offending cell or cells.
+        value: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The correlations of a file, valid row by row, that break a rule together (a
+    /// matrix that is not positive definite).
+    #[error("{}: {message}", .path.display())]
+    Correlations {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
     /// A traces file whose stem cannot name a recording.
     #[error("{}: the file stem {value:?} cannot name a recording: {reason}", .path.display())]
     RecordingFileName {
@@ -489,6 +510,23 @@ pub enum ObservationError {
         name: String,
         /// What is wrong with it.
         reason: String,
+    },
+    /// A pair of correlated observations that breaks a rule
+    /// ([`Observations::with_correlations`]).
+    #[error("correlation of {first} and {second}: {reason}")]
+    Correlation {
+        /// The first observation (kind, index, recording).
+        first: String,
+        /// The second.
+        second: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A recording whose correlation matrix is not positive definite.
+    #[error("the correlations of recording {recording:?} do not form a positive-definite matrix")]
+    NotPositiveDefinite {
+        /// The recording.
+        recording: String,
     },
     /// Replacement values of another length than the observations.
     #[error("{given} values for {expected} observations")]
@@ -807,6 +845,8 @@ pub struct Observations {
     recordings: Vec<String>,
     /// Whether the recordings are named (written with a `recording` column).
     named: bool,
+    /// Correlated pairs of rows (sorted, `a < b`; see [`correlations`]).
+    correlations: Vec<Correlation>,
 }
 
 /// The observations of one recording (see [`Observations::recordings`]).
@@ -915,6 +955,7 @@ impl Observations {
             items,
             n_beads,
             lookup,
+            correlations: Vec::new(),
         })
     }
 
@@ -961,6 +1002,7 @@ impl Observations {
             recording_of,
             recordings,
             named: true,
+            correlations: Vec::new(),
         })
     }
 
@@ -989,6 +1031,83 @@ impl Observations {
             o.value = v;
         }
         Ok(out)
+    }
+
+    /// The same observations with the correlations `list` between their errors
+    /// (replacing any; see [`correlations`]).
+    ///
+    /// # Errors
+    /// [`ObservationError::Correlation`] for a pair out of range, of a row with itself,
+    /// spanning two recordings, given twice or with a coefficient outside (-1, 1);
+    /// [`ObservationError::NotPositiveDefinite`] naming a recording whose matrix is not.
+    pub fn with_correlations(mut self, list: Vec<Correlation>) -> Result<Self, ObservationError> {
+        self.correlations = correlations::check(&self, list)?;
+        Ok(self)
+    }
+
+    /// The correlated pairs of rows, sorted by `(a, b)` (none: independent errors).
+    pub fn correlations(&self) -> &[Correlation] {
+        &self.correlations
+    }
+
+    /// The observations of `rows` (0-based, increasing, each once), with their
+    /// recordings and the correlations among them: a subset keeps its meaning.
+    ///
+    /// # Panics
+    /// If a row is out of range.
+    pub fn select(&self, rows: &[usize]) -> Observations {
+        let mut position = vec![usize::MAX; self.items.len()];
+        for (i, &r) in rows.iter().enumerate() {
+            position[r] = i;
+        }
+        let items: Vec<Observation> = rows.iter().map(|&r| self.items[r]).collect();
+        let old_recording: Vec<usize> = rows.iter().map(|&r| self.recording_of[r]).collect();
+        // Recordings renumbered in order of first appearance among the kept rows.
+        let mut recordings: Vec<String> = Vec::new();
+        let mut recording_of = Vec::with_capacity(rows.len());
+        for &r in &old_recording {
+            let name = &self.recordings[r];
+            let k = match recordings.iter().position(|x| x == name) {
+                Some(k) => k,
+                None => {
+                    recordings.push(name.clone());
+                    recordings.len() - 1
+                }
+            };
+            recording_of.push(k);
+        }
+        if recordings.is_empty() {
+            recordings = self.recordings.iter().take(1).cloned().collect();
+        }
+        let lookup = items
+            .iter()
+            .zip(&recording_of)
+            .enumerate()
+            .map(|(i, (o, &r))| ((o.kind, o.index, r), i))
+            .collect();
+        let correlations = self
+            .correlations
+            .iter()
+            .filter_map(|c| {
+                let (a, b) = (position[c.a], position[c.b]);
+                (a != usize::MAX && b != usize::MAX).then(|| Correlation {
+                    a: a.min(b),
+                    b: a.max(b),
+                    rho: c.rho,
+                })
+            })
+            .collect::<Vec<_>>();
+        let mut correlations = correlations;
+        correlations.sort_by_key(|c| (c.a, c.b));
+        Observations {
+            items,
+            n_beads: self.n_beads,
+            lookup,
+            recording_of,
+            recordings,
+            named: self.named,
+            correlations,
+        }
     }
 
     /// Beads in the chain the observations were validated for.
@@ -1244,6 +1363,7 @@ pub fn parse_observations(
         recording_of,
         recordings,
         named,
+        correlations: Vec::new(),
     })
 }
 
@@ -1843,6 +1963,12 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
     })
 }
 
+mod correlations;
+pub use correlations::{
+    correlations_path_for, format_correlations, parse_correlations, read_correlations,
+    write_correlations, write_observations_with_correlations, Correlation, Whitener,
+    CORRELATIONS_HEADER, RECORDING_CORRELATIONS_HEADER,
+};
 mod recordings;
 pub use recordings::{merge_same_strike, recording_name_of, Recording, RecordingSet};
 

@@ -300,6 +300,8 @@ pub struct Posterior {
     /// In `per_recording` mode: the per-recording likelihood (module docs, "Recordings").
     per_recording: Option<PerRecording>,
     observations: Vec<Observation>,
+    /// Whitening of the standardized residuals by the observations' correlations.
+    whitener: beadfit_core::dataset::Whitener,
     priors: Vec<crate::prior::Prior>,
     transforms: Vec<Transform>,
     alphas: Vec<usize>,
@@ -339,7 +341,25 @@ impl Posterior {
                 message: "likelihood: per_recording mode marginalizes each recording's speed and phase under a Gaussian likelihood; a Student-t likelihood is not available there".into(),
             });
         }
+        if !study.observations.correlations().is_empty()
+            && matches!(likelihood, Likelihood::StudentT { .. })
+        {
+            return Err(PosteriorError::Settings {
+                path: study.path.clone(),
+                message: format!(
+                    "likelihood: a Student-t likelihood treats the observations as independent, but {} correlates them; set correlations = false in the study to use it",
+                    study
+                        .correlations_file
+                        .as_ref()
+                        .map_or("the study".into(), |p| p.display().to_string())
+                ),
+            });
+        }
         let observations: Vec<Observation> = study.observations.iter().copied().collect();
+        let whitener = beadfit_core::dataset::Whitener::new(
+            &study.observations,
+            &(0..observations.len()).collect::<Vec<_>>(),
+        );
         let mut derived: Vec<String> = alphas
             .iter()
             .map(|&i| format!("restitution.{}", study.parameters[i].target))
@@ -356,6 +376,7 @@ impl Posterior {
             model,
             per_recording,
             observations,
+            whitener,
             priors: study.parameters.iter().map(|p| p.prior.clone()).collect(),
             transforms,
             alphas,
@@ -516,16 +537,21 @@ impl LogDensity for Posterior {
                     .model
                     .predict(&x[..self.n_model])
                     .map_err(recoverable)?;
+                let mut z = Vec::with_capacity(pred.len());
                 for ((o, &f), scale) in self.observations.iter().zip(&pred).zip(&self.scale_of) {
                     let s = scale.map_or(1.0, |j| x[j]);
-                    let r = (f - o.value) / (o.sigma * s);
+                    z.push((f - o.value) / (o.sigma * s));
+                    if scale.is_some() {
+                        lp -= s.ln();
+                    }
+                }
+                // Correlated errors: -1/2 z^T R^-1 z (Student-t is refused with them).
+                self.whitener.whiten(&mut z);
+                for r in z {
                     lp += match self.likelihood {
                         Likelihood::Gaussian => -0.5 * r * r,
                         Likelihood::StudentT { nu } => -0.5 * (nu + 1.0) * (r * r / nu).ln_1p(),
                     };
-                    if scale.is_some() {
-                        lp -= s.ln();
-                    }
                 }
                 pred
             }

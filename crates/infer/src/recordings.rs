@@ -74,7 +74,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use crate::prior::{Prior, PriorSpec};
-use beadfit_core::dataset::Observations;
+use beadfit_core::dataset::{Observations, Whitener};
 use beadfit_model::forward::{ForwardError, Sampling};
 use beadfit_model::protocol::{RecordingPlan, RecordingsModel, RecordingsSettings, SharedSolve};
 use beadfit_model::setup::Setup;
@@ -548,7 +548,8 @@ pub struct RecordingFit {
     pub covariance: [[f64; 2]; 2],
     /// Predictions of the recording's rows at the mode.
     pub predictions: Vec<f64>,
-    /// Data residuals `(f - y) / sigma` at the mode.
+    /// Data residuals `(f - y) / sigma` at the mode, whitened by the recording's
+    /// correlations ([`Whitener`]).
     pub residuals: Vec<f64>,
     /// Speed-term residuals `(V - mu) / tau` at the mode.
     pub speed_residuals: Vec<f64>,
@@ -568,6 +569,9 @@ pub struct PerRecording {
     config: RecordingsConfig,
     /// Observed value and sigma per row.
     values: Vec<(f64, f64)>,
+    /// Per recording (plan), the whitening of its rows' residuals by their
+    /// correlations (the identity without).
+    whiteners: Vec<Whitener>,
     /// Number of the study's setup parameters (the model's inputs).
     n_setup: usize,
 }
@@ -604,8 +608,14 @@ impl PerRecording {
             sampling,
             config.model_settings(),
         )?;
+        let whiteners = model
+            .plans()
+            .iter()
+            .map(|plan| Whitener::new(observations, &plan.rows))
+            .collect();
         Ok(PerRecording {
             model,
+            whiteners,
             values: observations.iter().map(|o| (o.value, o.sigma)).collect(),
             config,
             n_setup,
@@ -800,6 +810,7 @@ impl PerRecording {
         sigma_scale: &[f64],
     ) -> Result<RecordingFit, ForwardError> {
         let terms = self.config.speed_terms(r, extra);
+        let whitener = &self.whiteners[r];
         let known_phase = self.config.phase.err();
         let sigma: Vec<f64> = plan
             .rows
@@ -826,13 +837,14 @@ impl PerRecording {
             }
             let delay = trigger(v)?;
             let pred = solve.predict(plan, v, delay + phi)?;
-            let e: Vec<f64> = pred
+            let mut e: Vec<f64> = pred
                 .iter()
                 .zip(&obs)
                 .zip(&sigma)
                 .map(|((f, y), s)| (f - y) / s)
-                .chain(terms.iter().map(|(m, t)| (v - m) / t))
                 .collect();
+            whitener.whiten(&mut e);
+            e.extend(terms.iter().map(|(m, t)| (v - m) / t));
             let q = e.iter().map(|x| x * x).sum();
             Ok(Point {
                 v,
@@ -869,12 +881,15 @@ impl PerRecording {
             };
             let origin = p.delay + p.phi;
             let sv = RecordingsModel::speed_sensitivity(plan, &p.pred, p.v, origin);
-            let mut j: Vec<[f64; 2]> = sv
+            let (mut c0, mut c1): (Vec<f64>, Vec<f64>) = sv
                 .iter()
                 .zip(&so)
                 .zip(&sigma)
-                .map(|((dv, dox), s)| [(dv + dox * slope) / s, dox / s])
-                .collect();
+                .map(|((dv, dox), s)| ((dv + dox * slope) / s, dox / s))
+                .unzip();
+            whitener.whiten(&mut c0);
+            whitener.whiten(&mut c1);
+            let mut j: Vec<[f64; 2]> = c0.into_iter().zip(c1).map(|(a, b)| [a, b]).collect();
             j.extend(terms.iter().map(|(_, t)| [1.0 / t, 0.0]));
             Ok(j)
         };

@@ -36,6 +36,39 @@
 //! correction. The correction removes the bias to first order in the noise variance; a
 //! bias linear in the noise sd is removed in part (about 40 %).
 //! The sigma is the bootstrap sd of the replicas.
+//!
+//! **Correlations.** Observations computed from the same bead's trace share its noise:
+//! contact `k`'s approach `u_k - u_{k+1}` and contact `k + 1`'s both contain bead
+//! `k + 1`, with opposite signs, and a contact's arrival and peak use the same samples.
+//! The replicas carry this (each draws one noise series per bead for every
+//! observable), so the correlation of every pair that shares a bead is their Pearson
+//! correlation over the replicas in which both lie in their bulk, referred to the
+//! sigmas (the floors are independent); pairs without a common bead are independent
+//! by construction and left out. A matrix that sampling noise makes indefinite is
+//! shrunk toward the identity ([`CORRELATION_SHRINK`]). They are written to the
+//! observations' companion file ([`beadfit_core::dataset::correlations_path_for`]),
+//! which a study reads by default. On 20 PTFE virtual experiments (0.17 um noise) the
+//! bootstrap's mean correlations of neighbouring peak forces, of neighbouring arrivals
+//! and of a contact's arrival with its peak (-0.33, -0.03, +0.09) matched the
+//! correlations of the observations' actual errors over the experiments (-0.39, -0.02,
+//! +0.08), and E's errors, which scattered by 0.47 of its reported sd when the
+//! observations were treated as independent, scattered by 0.77 with them (its sd 30-40 %
+//! smaller).
+//!
+//! **Calibration on a model.** The bootstrap perturbs data that already carry the noise,
+//! so its replicas have twice the data's noise variance: `2 value - median` removes a
+//! bias quadratic in the noise sd, a sd measured there is that of the doubled variance,
+//! and a bias of another shape is not removed at all (the FWHM arrivals far down a PTFE
+//! chain, late by +0.25 of their sigma at 0.17 um of white noise, whose bias is not even
+//! monotone in the noise: +0.25, +0.17, -0.15 sigma at 0.085, 0.17 and 0.34 um).
+//! [`reduce_at_model`] instead adds the noise to the noise-free traces of a model of the
+//! data (the fitted one: [`model_traces`], `beadfit observe --at FIT`): each observable's
+//! bias is `mean(replicas) - op(model)` at the data's own noise level, subtracted from
+//! the data's value, and its sigma and correlations are the replicas' there. This is the
+//! synthetic likelihood of Wood (2010, *Nature* 466:1102) with its mean shift and
+//! covariance frozen at the fitted point (they change slowly with the parameters). The
+//! noise model stays the white Gaussian one estimated from the data: noise of another
+//! structure (a camera's) is calibrated only as far as it is white.
 
 use beadfit_model::chain::Chain;
 use rand::SeedableRng;
@@ -43,7 +76,8 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use beadfit_core::dataset::{
-    Observation, ObservationError, ObservationKind, Observations, SamplingError, Traces,
+    Correlation, Observation, ObservationError, ObservationKind, Observations, SamplingError,
+    Traces,
 };
 use beadfit_core::observe::{
     incident_pulse_with, peak_interior, wave_speed, ContactObservation, Series,
@@ -102,6 +136,10 @@ pub struct ReduceSettings {
     /// to -0.39 / -0.64 (steel) and -0.43 / +0.09 to -0.12 / +0.29 (PTFE):
     /// studies/observables/README.md and studies/protocol/README.md.
     pub bias_correction: bool,
+    /// Estimate the correlations between observations that share a bead's trace from
+    /// the bootstrap replicas (module docs, "Correlations"), written to
+    /// `correlations.csv`. Default true.
+    pub correlations: bool,
 }
 
 impl Default for ReduceSettings {
@@ -127,6 +165,7 @@ impl Default for ReduceSettings {
             speed_floor_rel: 0.001,
             reference_frames: 1,
             bias_correction: true,
+            correlations: true,
         }
     }
 }
@@ -150,6 +189,9 @@ pub enum ReduceError {
     /// ([`UNSTABLE_FRACTION`]): none is left.
     #[error("no observation could be extracted from the traces (every pulse and peak found is unstable under the noise)")]
     AllUnstable(Vec<Unstable>),
+    /// The model's traces given for the calibration do not fit the data's.
+    #[error("the model's traces: {0}")]
+    Model(String),
     /// A recording gave no usable pulse or peak, or failed otherwise.
     #[error("recording {name:?}{}: {cause}", file_phrase(.file))]
     Recording {
@@ -387,9 +429,103 @@ fn extract(u: &[Option<Vec<f64>>], t0: f64, dt: f64, g: &Geometry, floors: &[f64
     }
 }
 
+/// Simulation steps stored per sample interval of the data for [`model_traces`].
+pub const MODEL_STEPS_PER_SAMPLE: usize = 8;
+
+/// The noise-free traces of `like`'s beads, at `like`'s sample times, of `setup` (its
+/// parameters and striker speed; a fitted setup for [`reduce_at_model`]): the displacement
+/// at `time_origin + t` since impact for each sample time `t` (0 when the recording's
+/// clock starts at impact), measured from the first sample as a camera measures from its
+/// first frame (eq. 1). Simulated with the setup's integrator at its forward-model
+/// tolerance, stored at [`MODEL_STEPS_PER_SAMPLE`] steps per sample and interpolated.
+///
+/// # Errors
+/// [`ReduceError::Model`] for a simulation that fails or times before impact or beyond
+/// what the setup can simulate; the sampling error of `like`.
+pub fn model_traces(setup: &Setup, like: &Traces, time_origin: f64) -> Result<Traces, ReduceError> {
+    let dt = like.sample_interval(beadfit_core::dataset::DEFAULT_SAMPLING_REL_TOL)?;
+    let times: Vec<f64> = like.time_s().iter().map(|t| t + time_origin).collect();
+    let last = times.last().copied().unwrap_or(0.0);
+    let chain = Chain::from_setup(setup)?;
+    let base = setup.spec().simulation;
+    let settings = beadfit_model::settings::SimulationSettings {
+        duration: last.max(dt) + 2.0 * dt,
+        output_interval: dt / MODEL_STEPS_PER_SAMPLE as f64,
+        rtol: base.forward_tolerance,
+        atol: base.forward_tolerance,
+        ..base
+    };
+    let model = |e: &dyn std::fmt::Display| ReduceError::Model(e.to_string());
+    let reference = beadfit_model::scaling::ReferenceMotion::simulate(&chain, &settings)
+        .map_err(|e| model(&e))?;
+    let motion = reference
+        .at_speed(chain.striker_velocity)
+        .map_err(|e| model(&e))?;
+    let beads: Vec<usize> = like.bead_indices().collect();
+    let raw = motion
+        .traces(&beads, &times, time_origin)
+        .map_err(|e| model(&e))?;
+    // Measured from the first sample (eq. 1), with the data's empty cells kept empty.
+    let series = raw
+        .beads()
+        .iter()
+        .map(|(b, cells)| {
+            let first = cells.first().copied().flatten().unwrap_or(0.0);
+            let data = like.bead(*b).unwrap_or(&[]);
+            let out = cells
+                .iter()
+                .zip(data)
+                .map(|(c, d)| d.and(c.map(|x| x - first)))
+                .collect();
+            (*b, out)
+        })
+        .collect();
+    Traces::new(like.time_s().to_vec(), series, setup.n_beads())
+        .map_err(|e| ReduceError::Model(e.to_string()))
+}
+
+/// The observable `(kind, index)` of extracted features.
+fn pick(e: &Extracted, kind: ObservationKind, index: usize) -> Option<f64> {
+    match kind {
+        ObservationKind::ArrivalTime => e.contacts[index - 1].map(|c| c.arrival_time),
+        ObservationKind::PeakForce => e.contacts[index - 1].map(|c| c.peak_force),
+        ObservationKind::PeakDisplacement => e.peaks[index - 1].map(|p| p.0),
+        ObservationKind::TimeToPeak => e.peaks[index - 1].map(|p| p.1),
+        ObservationKind::WaveSpeed => e.speed,
+    }
+}
+
 /// Reduces traces to observations (see the module docs).
 pub fn reduce(
     traces: &Traces,
+    setup: &Setup,
+    settings: &ReduceSettings,
+) -> Result<Reduced, ReduceError> {
+    reduce_with_model(traces, None, setup, settings)
+}
+
+/// Reduces traces to observations with the noise calibrated on a model of them (module
+/// docs, "Calibration on a model"): `model` holds the noise-free traces of the same
+/// beads at the same sample times (the fitted model's, [`model_traces`]). The bootstrap
+/// adds its noise to them instead of to the data, so each observation's bias
+/// `mean(replicas) - op(model)` and its scatter and correlations are those of the data's
+/// noise level, and the value reported is `op(data) - bias`.
+///
+/// # Errors
+/// As [`reduce`]; [`ReduceError::Model`] when the model's traces do not match the
+/// data's beads and times, or the operator misses on them an observable the data have.
+pub fn reduce_at_model(
+    traces: &Traces,
+    model: &Traces,
+    setup: &Setup,
+    settings: &ReduceSettings,
+) -> Result<Reduced, ReduceError> {
+    reduce_with_model(traces, Some(model), setup, settings)
+}
+
+fn reduce_with_model(
+    traces: &Traces,
+    model: Option<&Traces>,
     setup: &Setup,
     settings: &ReduceSettings,
 ) -> Result<Reduced, ReduceError> {
@@ -457,6 +593,37 @@ pub fn reduce(
         settings: setup.spec().observables,
     };
     let base = extract(&u, t0, dt, &g, &floors);
+    // The series the bootstrap perturbs: the data's, or the model's on the same rows.
+    let (source, model_base) = match model {
+        None => (u.clone(), None),
+        Some(m) => {
+            let mismatch = |what: String| ReduceError::Model(what);
+            if m.len() != traces.len()
+                || m.time_s()
+                    .iter()
+                    .zip(traces.time_s())
+                    .any(|(a, b)| (a - b).abs() > 1e-9 * dt.max(f64::MIN_POSITIVE) + 1e-12)
+            {
+                return Err(mismatch(format!(
+                    "the model's traces have {} samples where the data have {}, or other times",
+                    m.len(),
+                    traces.len()
+                )));
+            }
+            let mut mu: Vec<Option<Vec<f64>>> = vec![None; n];
+            for (bead, _) in &used {
+                let cells = m
+                    .bead(*bead)
+                    .ok_or_else(|| mismatch(format!("the model's traces lack bead {bead}")))?;
+                let series: Option<Vec<f64>> = cells[rows.clone()].iter().copied().collect();
+                mu[bead - 1] = Some(series.ok_or_else(|| {
+                    mismatch(format!("the model's trace of bead {bead} has empty cells"))
+                })?);
+            }
+            let mb = extract(&mu, t0, dt, &g, &floors);
+            (mu, Some(mb))
+        }
+    };
 
     // The observations to report, from the unperturbed data.
     let want = |k: ObservationKind| settings.kinds.contains(&k);
@@ -503,9 +670,12 @@ pub fn reduce(
 
     // Parametric bootstrap: every replica's value of every item.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
-    let mut replicas = vec![Vec::with_capacity(settings.bootstrap); items.len()];
+    // Aligned by replica (None where a replica lost the observable), for the
+    // correlations.
+    let mut aligned: Vec<Vec<Option<f64>>> =
+        vec![Vec::with_capacity(settings.bootstrap); items.len()];
     for _ in 0..settings.bootstrap {
-        let perturbed: Vec<Option<Vec<f64>>> = u
+        let perturbed: Vec<Option<Vec<f64>>> = source
             .iter()
             .enumerate()
             .map(|(i, s)| {
@@ -529,26 +699,24 @@ pub fn reduce(
             })
             .collect();
         let e = extract(&perturbed, t0, dt, &g, &floors);
-        for (slot, &(kind, index, _)) in replicas.iter_mut().zip(&items) {
-            let v = match kind {
-                ObservationKind::ArrivalTime => e.contacts[index - 1].map(|c| c.arrival_time),
-                ObservationKind::PeakForce => e.contacts[index - 1].map(|c| c.peak_force),
-                ObservationKind::PeakDisplacement => e.peaks[index - 1].map(|p| p.0),
-                ObservationKind::TimeToPeak => e.peaks[index - 1].map(|p| p.1),
-                ObservationKind::WaveSpeed => e.speed,
-            };
-            if let Some(v) = v {
-                slot.push(v);
-            }
+        for (slot, &(kind, index, _)) in aligned.iter_mut().zip(&items) {
+            slot.push(pick(&e, kind, index));
         }
     }
+    let replicas: Vec<Vec<f64>> = aligned
+        .iter()
+        .map(|r| r.iter().flatten().copied().collect())
+        .collect();
     // A correction needs most replicas to have found the observable.
     let min_count = settings.bootstrap.div_ceil(2).max(2);
     let mut unstable = Vec::new();
+    // Per kept observation: its item, the bulk's range and bootstrap sd.
+    let mut kept: Vec<(usize, [f64; 2], f64)> = Vec::new();
     let observations = items
         .iter()
         .zip(&replicas)
-        .filter_map(|(&(kind, index, value), r)| {
+        .enumerate()
+        .filter_map(|(item, (&(kind, index, value), r))| {
             let (bulk, fraction) = if settings.bootstrap >= 2 {
                 bulk_of(r, settings.bootstrap)
             } else {
@@ -563,6 +731,19 @@ pub fn reduce(
                 });
                 return None;
             }
+            // With a model: the operator's value on it (the observation is left out,
+            // as unstable, where the model shows no such pulse or peak).
+            let model_value = model_base.as_ref().map(|mb| pick(mb, kind, index));
+            if let Some(None) = model_value {
+                unstable.push(Unstable {
+                    recording: None,
+                    kind,
+                    index,
+                    fraction: 1.0,
+                });
+                return None;
+            }
+            let model_value = model_value.flatten();
             let r = &bulk;
             let boot = sample_sd(r);
             let floor = match kind {
@@ -572,10 +753,17 @@ pub fn reduce(
                 ObservationKind::TimeToPeak => settings.time_floor_s,
                 ObservationKind::WaveSpeed => settings.speed_floor_rel * value.abs(),
             };
-            let value = if settings.bias_correction && r.len() >= min_count {
-                2.0 * value - median(r)
-            } else {
-                value
+            let range = r
+                .iter()
+                .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], &x| {
+                    [lo.min(x), hi.max(x)]
+                });
+            kept.push((item, range, boot));
+            let value = match &model_base {
+                // The bias of the operator at the data's noise level, on the model.
+                Some(_) => value - (r.iter().sum::<f64>() / r.len() as f64 - model_value?),
+                None if settings.bias_correction && r.len() >= min_count => 2.0 * value - median(r),
+                None => value,
             };
             Some(Observation {
                 kind,
@@ -587,6 +775,11 @@ pub fn reduce(
         .collect::<Vec<_>>();
     if observations.is_empty() {
         return Err(ReduceError::AllUnstable(unstable));
+    }
+    let mut observations = Observations::new(observations, n)?;
+    if settings.correlations && settings.bootstrap >= 3 {
+        let list = bootstrap_correlations(&items, &aligned, &kept, &observations, n);
+        observations = observations.with_correlations(list)?;
     }
     let incomplete = if rows != (0..traces.len()) {
         let t = traces.time_s();
@@ -600,13 +793,101 @@ pub fn reduce(
         Vec::new()
     };
     Ok(Reduced {
-        observations: Observations::new(observations, n)?,
+        observations,
         noise,
         merged,
         rows,
         incomplete,
         unstable,
     })
+}
+
+/// The beads (an inclusive range) whose traces an observation is computed from: contact
+/// `c`'s approach uses beads `c` and `c + 1` (the wall contact `N` bead `N` alone, eq. 3),
+/// a bead's peak its own trace, the wave speed every contact.
+fn beads_of(kind: ObservationKind, index: usize, n: usize) -> (usize, usize) {
+    match kind {
+        ObservationKind::ArrivalTime | ObservationKind::PeakForce => (index, (index + 1).min(n)),
+        ObservationKind::PeakDisplacement | ObservationKind::TimeToPeak => (index, index),
+        ObservationKind::WaveSpeed => (1, n),
+    }
+}
+
+/// Each off-diagonal entry of a correlation matrix that is not positive definite is
+/// multiplied by this until it is (shrinkage toward independence).
+const CORRELATION_SHRINK: f64 = 0.95;
+
+/// The correlations of the kept observations (module docs, "Correlations"): for every
+/// pair that shares a bead's trace, the Pearson correlation over the replicas in which
+/// both lie in their bulk, referred to the sigmas (the floors are independent). Pairs
+/// without a common bead are independent by construction (each bead's noise is its
+/// own) and left at 0, which also keeps the estimate free of the sampling noise of
+/// thousands of null pairs. Shrunk toward 0 until positive definite.
+fn bootstrap_correlations(
+    items: &[(ObservationKind, usize, f64)],
+    aligned: &[Vec<Option<f64>>],
+    kept: &[(usize, [f64; 2], f64)],
+    observations: &Observations,
+    n: usize,
+) -> Vec<Correlation> {
+    let rows = observations.as_slice();
+    let mut list = Vec::new();
+    for a in 0..kept.len() {
+        let (ia, ra, sa) = kept[a];
+        let (lo_a, hi_a) = beads_of(items[ia].0, items[ia].1, n);
+        for b in a + 1..kept.len() {
+            let (ib, rb, sb) = kept[b];
+            let (lo_b, hi_b) = beads_of(items[ib].0, items[ib].1, n);
+            if hi_a < lo_b || hi_b < lo_a || sa <= 0.0 || sb <= 0.0 {
+                continue;
+            }
+            let inside = |x: f64, r: [f64; 2]| x >= r[0] && x <= r[1];
+            let pairs: Vec<(f64, f64)> = aligned[ia]
+                .iter()
+                .zip(&aligned[ib])
+                .filter_map(|(x, y)| match (x, y) {
+                    (Some(x), Some(y)) if inside(*x, ra) && inside(*y, rb) => Some((*x, *y)),
+                    _ => None,
+                })
+                .collect();
+            let Some(rho) = pearson(&pairs) else { continue };
+            let rho = rho * sa * sb / (rows[a].sigma * rows[b].sigma);
+            if rho != 0.0 && rho.is_finite() {
+                list.push(Correlation {
+                    a,
+                    b,
+                    rho: rho.clamp(-0.999, 0.999),
+                });
+            }
+        }
+    }
+    for _ in 0..200 {
+        if observations.clone().with_correlations(list.clone()).is_ok() {
+            return list;
+        }
+        for c in &mut list {
+            c.rho *= CORRELATION_SHRINK;
+        }
+    }
+    Vec::new()
+}
+
+/// Pearson correlation of pairs (None for fewer than 3 or a constant coordinate).
+fn pearson(pairs: &[(f64, f64)]) -> Option<f64> {
+    if pairs.len() < 3 {
+        return None;
+    }
+    let k = pairs.len() as f64;
+    let (mx, my) = pairs
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x / k, b + y / k));
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    for (x, y) in pairs {
+        sxx += (x - mx) * (x - mx);
+        syy += (y - my) * (y - my);
+        sxy += (x - mx) * (y - my);
+    }
+    (sxx > 0.0 && syy > 0.0).then(|| sxy / (sxx * syy).sqrt())
 }
 
 /// The longest run of rows `0..len` in which every series has a sample (the first
@@ -655,23 +936,55 @@ pub fn reduce_recordings(
     setup: &Setup,
     settings: &ReduceSettings,
 ) -> Result<Reduced, ReduceError> {
+    reduce_recordings_with(set, setup, settings, None)
+}
+
+/// The model traces of a recording, for [`reduce_recordings_at_model`].
+pub type ModelOf<'a> =
+    &'a (dyn Fn(&beadfit_core::dataset::Recording) -> Result<Traces, ReduceError> + Sync);
+
+/// [`reduce_recordings`] with the noise calibrated on a model of each recording
+/// ([`reduce_at_model`]): `model` gives the noise-free traces of a recording (the fitted
+/// model's, e.g. by [`model_traces`] at its striker speed and time origin).
+///
+/// # Errors
+/// As [`reduce_recordings`] and [`reduce_at_model`], naming the recording.
+pub fn reduce_recordings_at_model(
+    set: &beadfit_core::dataset::RecordingSet,
+    setup: &Setup,
+    settings: &ReduceSettings,
+    model: ModelOf<'_>,
+) -> Result<Reduced, ReduceError> {
+    reduce_recordings_with(set, setup, settings, Some(model))
+}
+
+fn reduce_recordings_with(
+    set: &beadfit_core::dataset::RecordingSet,
+    setup: &Setup,
+    settings: &ReduceSettings,
+    model: Option<ModelOf<'_>>,
+) -> Result<Reduced, ReduceError> {
     let n = setup.n_beads();
     if let Some(contacts) = &settings.contacts {
         set.check_contacts(contacts, n)?;
     }
     let recordings = set.recordings();
+    let one_of = |rec: &beadfit_core::dataset::Recording, s: &ReduceSettings| match model {
+        None => reduce(&rec.traces, setup, s),
+        Some(m) => reduce_at_model(&rec.traces, &m(rec)?, setup, s),
+    };
     if set.is_same_strike() {
-        let traces = &recordings
+        let rec = recordings
             .first()
-            .ok_or_else(|| ReduceError::Empty("no traces".into()))?
-            .traces;
-        return reduce(traces, setup, settings);
+            .ok_or_else(|| ReduceError::Empty("no traces".into()))?;
+        return one_of(rec, settings);
     }
     let mut items = Vec::new();
     let mut noise = Vec::new();
     let mut merged = Vec::new();
     let mut incomplete = Vec::new();
     let mut unstable = Vec::new();
+    let mut correlations = Vec::new();
     for (r, rec) in recordings.iter().enumerate() {
         let s = ReduceSettings {
             seed: settings
@@ -679,7 +992,7 @@ pub fn reduce_recordings(
                 .wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
             ..settings.clone()
         };
-        let one = match reduce(&rec.traces, setup, &s) {
+        let one = match one_of(rec, &s) {
             Ok(one) => one,
             // A recording whose pulses and peaks are all unstable is left out, and
             // reported, rather than losing the other recordings.
@@ -700,6 +1013,12 @@ pub fn reduce_recordings(
                 })
             }
         };
+        let offset = items.len();
+        correlations.extend(one.observations.correlations().iter().map(|c| Correlation {
+            a: c.a + offset,
+            b: c.b + offset,
+            rho: c.rho,
+        }));
         items.extend(one.observations.iter().map(|o| (rec.name.clone(), *o)));
         incomplete.extend(one.incomplete.into_iter().map(|i| IncompleteRecord {
             recording: Some(rec.name.clone()),
@@ -721,7 +1040,7 @@ pub fn reduce_recordings(
     }
     merged.sort_unstable();
     Ok(Reduced {
-        observations: Observations::with_recordings(items, n)?,
+        observations: Observations::with_recordings(items, n)?.with_correlations(correlations)?,
         noise,
         merged,
         rows: 0..0,

@@ -34,7 +34,8 @@ use crate::{
     EdgeError, ExtractionSettings, FrameFileFormat, FrameIoError, InterfaceGeometry,
 };
 use beadfit_core::dataset::{
-    write_observations, write_traces, DatasetError, Observation, Traces, TracesError,
+    write_observations_with_correlations, write_traces, DatasetError, Observation, Traces,
+    TracesError,
 };
 use beadfit_core::output::{write_file_atomic, write_json_atomic, AtomicDir, OutputError};
 use beadfit_model::forward::{ForwardModel, Sampling};
@@ -406,7 +407,7 @@ pub fn write_dataset(
         },
     )?;
     write_traces(&out.path("traces.csv"), &data.traces)?;
-    write_observations(&out.path("observations.csv"), &data.observations)?;
+    write_observations_with_correlations(&out.path("observations.csv"), &data.observations)?;
     if !data.frames.is_empty() {
         let frames_dir = out.path("frames");
         std::fs::create_dir_all(&frames_dir).map_err(|source| OutputError::Io {

@@ -110,7 +110,8 @@ pub struct FitReport {
     pub correlation: Vec<Vec<f64>>,
     /// Restitution coefficients of fitted alphas.
     pub restitution: Vec<RestitutionEstimate>,
-    /// Data chi-square sum ((fitted - observed)/sigma)^2.
+    /// Data chi-square `z^T R^{-1} z` with `z = (fitted - observed)/sigma` and `R` the
+    /// observations' correlations (`sum z^2` without).
     pub chi_square: f64,
     /// Prior part of the objective (0 without prior residuals).
     pub prior_chi_square: f64,
@@ -570,7 +571,8 @@ fn report(
             residual: (f - o.value) / o.sigma,
         })
         .collect();
-    let chi_square: f64 = residuals.iter().map(|r| r.residual * r.residual).sum();
+    // With correlated observations, the whitened residuals' sum of squares.
+    let chi_square: f64 = obj.chi_square_of(&pred);
     let prior_chi_square = if study.spec.fit.prior_residuals {
         study
             .parameters

@@ -19,7 +19,7 @@ use crate::calibrate::study::{Parameter, Study};
 use crate::prior::PriorSpec;
 use crate::recordings::{Evaluation as RecordingsEvaluation, PerRecording};
 use crate::transform::{Scaling, Transform};
-use beadfit_core::dataset::Observation;
+use beadfit_core::dataset::{Observation, Observations, Whitener};
 use beadfit_model::forward::{ForwardError, ForwardModel};
 
 /// A failed evaluation of the objective.
@@ -91,6 +91,10 @@ pub struct Objective {
     prior_residuals: bool,
     free: Vec<usize>,
     rows: Vec<usize>,
+    /// The observations with their correlations (for the whitening of a subset).
+    all: Observations,
+    /// Whitening of the selected rows' standardized residuals.
+    whitener: Whitener,
     fixed: Vec<f64>,
     evaluations: AtomicU64,
     failures: AtomicU64,
@@ -113,6 +117,11 @@ impl Objective {
             observations: study.observations.iter().copied().collect(),
             free: (0..params.len()).collect(),
             rows: (0..study.observations.len()).collect(),
+            all: study.observations.clone(),
+            whitener: Whitener::new(
+                &study.observations,
+                &(0..study.observations.len()).collect::<Vec<_>>(),
+            ),
             params,
             transforms,
             prior_residuals: study.spec.fit.prior_residuals,
@@ -126,6 +135,7 @@ impl Objective {
     /// parameters stay at the internal values `fixed` (all parameters, internal space).
     pub fn restrict(&mut self, free: Vec<usize>, rows: Vec<usize>, fixed: Vec<f64>) {
         self.free = free;
+        self.whitener = Whitener::new(&self.all, &rows);
         self.rows = rows;
         self.fixed = fixed;
     }
@@ -231,12 +241,28 @@ impl Objective {
         )
     }
 
-    /// Data residuals `(pred - obs) / sigma` of the selected rows from predictions.
+    /// Data residuals of the selected rows from predictions: `(pred - obs) / sigma`,
+    /// whitened by the rows' correlations ([`Whitener`]; unchanged without).
     pub fn data_residuals(&self, pred: &[f64]) -> Vec<f64> {
-        self.rows
+        let mut z: Vec<f64> = self
+            .rows
             .iter()
             .map(|&i| (pred[i] - self.observations[i].value) / self.observations[i].sigma)
-            .collect()
+            .collect();
+        self.whitener.whiten(&mut z);
+        z
+    }
+
+    /// The data chi-square of predictions of every row: the sum of squares of the
+    /// whitened residuals (`z^T R^{-1} z`).
+    pub fn chi_square_of(&self, pred: &[f64]) -> f64 {
+        let rows: Vec<usize> = (0..self.observations.len()).collect();
+        let mut z: Vec<f64> = rows
+            .iter()
+            .map(|&i| (pred[i] - self.observations[i].value) / self.observations[i].sigma)
+            .collect();
+        Whitener::new(&self.all, &rows).whiten(&mut z);
+        z.iter().map(|r| r * r).sum()
     }
 }
 

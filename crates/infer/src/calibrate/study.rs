@@ -31,7 +31,10 @@ use crate::calibrate::solver::SolverSettings;
 use crate::prior::{Prior, PriorError, PriorSpec};
 use crate::recordings::{PerRecording, RecordingsConfig, RecordingsError, RecordingsSpec};
 use crate::transform::Scaling;
-use beadfit_core::dataset::{read_observations, DatasetError, ObservationKind, Observations};
+use beadfit_core::dataset::{
+    correlations_path_for, read_correlations, read_observations, DatasetError, ObservationKind,
+    Observations,
+};
 use beadfit_model::forward::{ForwardError, ForwardModel, Sampling};
 use beadfit_model::setup::{Setup, SetupError};
 
@@ -280,6 +283,23 @@ pub struct StudySpec {
     /// ([`default_use`]).
     #[serde(default, rename = "use", skip_serializing_if = "Option::is_none")]
     pub use_observations: Option<Vec<String>>,
+    /// The correlations between the observations' errors
+    /// ([`beadfit_core::dataset::read_correlations`]): `true` or absent (default) reads
+    /// the observations' companion file ([`correlations_path_for`]) when it exists, a
+    /// path (relative to the study file) reads that file and requires it, `false`
+    /// treats the observations as independent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correlations: Option<CorrelationsChoice>,
+}
+
+/// The study's `correlations` key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum CorrelationsChoice {
+    /// `true`: the companion file if present; `false`: none.
+    Use(bool),
+    /// This file.
+    File(PathBuf),
 }
 
 /// The default selection of observations: every row but the `time_to_peak_s` ones.
@@ -377,6 +397,8 @@ pub struct Study {
     pub parameters: Vec<Parameter>,
     /// The checked `[recordings]` table in `per_recording` mode.
     pub recordings: Option<RecordingsConfig>,
+    /// The correlations file read (None: the observations are independent).
+    pub correlations_file: Option<PathBuf>,
 }
 
 /// `p` relative to `base` (a study file's folder), or `p` itself when absolute; every
@@ -464,6 +486,22 @@ impl Study {
                 "the file holds no observation",
             ));
         }
+        let correlations_file = match &spec.correlations {
+            None | Some(CorrelationsChoice::Use(true)) => {
+                Some(correlations_path_for(&obs_path)).filter(|p| p.is_file())
+            }
+            Some(CorrelationsChoice::Use(false)) => None,
+            Some(CorrelationsChoice::File(p)) => Some(resolve(&base, p)),
+        };
+        let observations = match &correlations_file {
+            Some(file) => read_correlations(file, observations, &obs_path).map_err(|source| {
+                StudyError::Observations {
+                    study: path.clone(),
+                    source,
+                }
+            })?,
+            None => observations,
+        };
         let observations = {
             let entries = spec.use_observations.clone().unwrap_or_else(default_use);
             {
@@ -478,23 +516,14 @@ impl Study {
                         .iter()
                         .any(|(k, [a, b])| *k == o.kind && (*a..=*b).contains(&o.index))
                 };
-                let n = setup.n_beads();
-                let kept = if observations.has_recording_column() {
-                    let items = observations
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, o)| keep(o))
-                        .map(|(row, o)| (observations.recording_of(row).to_string(), *o))
-                        .collect();
-                    Observations::with_recordings(items, n)
-                } else {
-                    Observations::new(
-                        observations.iter().filter(|o| keep(o)).copied().collect(),
-                        n,
-                    )
-                };
-                let kept = kept
-                    .map_err(|e| invalid("use".into(), format!("{entries:?}"), &e.to_string()))?;
+                let rows: Vec<usize> = observations
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, o)| keep(o))
+                    .map(|(row, _)| row)
+                    .collect();
+                // A subset keeps its recordings and the correlations among its rows.
+                let kept = observations.select(&rows);
                 if kept.is_empty() {
                     return Err(invalid(
                         "use".into(),
@@ -628,6 +657,7 @@ impl Study {
             observations,
             parameters,
             recordings,
+            correlations_file,
         };
         study.check_producible()?;
         Ok(study)

@@ -5,7 +5,8 @@
 //! A [`StudyModel`] turns a study into a generative model: `theta` is drawn from the
 //! study's priors (truncated to its bounds), the forward model predicts every observation
 //! of the study at `theta` (noise-free), and Gaussian noise with each observation's sigma
-//! (as in the study's observations file) is added. The posterior of those observations is
+//! (as in the study's observations file) and their correlations (its correlations file,
+//! if any) is added. The posterior of those observations is
 //! the study's [`Posterior`] with the study's likelihood, and its ensembles start as the
 //! study's `[sample] init` says: from prior draws, or from draws of the Laplace
 //! approximation at the least-squares fit of the simulated data, as a study starts (the fit
@@ -42,6 +43,8 @@ pub struct StudyModel {
     priors: Vec<Prior>,
     transforms: Vec<Transform>,
     settings: SampleSettings,
+    /// The observations' correlations, to draw correlated noise.
+    coloring: beadfit_core::dataset::Whitener,
 }
 
 impl StudyModel {
@@ -58,6 +61,10 @@ impl StudyModel {
             model,
             priors: study.parameters.iter().map(|p| p.prior.clone()).collect(),
             transforms: post.transforms().to_vec(),
+            coloring: beadfit_core::dataset::Whitener::new(
+                &study.observations,
+                &(0..study.observations.len()).collect::<Vec<_>>(),
+            ),
             settings,
         })
     }
@@ -89,15 +96,18 @@ impl SbcModel for StudyModel {
 
     fn replicate(&self, rng: &mut SampleRng) -> Result<Replication<Posterior>, ModelError> {
         let (theta, pred) = self.draw_simulable(rng)?;
+        // Noise with the observations' correlations: sigma * (L e), e standard normal.
+        let mut e: Vec<f64> = (0..pred.len())
+            .map(|_| rng.sample::<f64, _>(StandardNormal))
+            .collect();
+        self.coloring.color(&mut e);
         let noisy: Vec<f64> = self
             .study
             .observations
             .iter()
             .zip(&pred)
-            .map(|(o, &f)| {
-                let e: f64 = rng.sample(StandardNormal);
-                f + o.sigma * e
-            })
+            .zip(&e)
+            .map(|((o, &f), &e)| f + o.sigma * e)
             .collect();
         let mut study = self.study.clone();
         // Same rows, recordings and sigmas; simulated values.

@@ -49,7 +49,9 @@ use crate::{
     extract_displacements, write_frames, Camera, DisplacementTraces, ExtractionSettings, Frame,
     FrameFileFormat, InterfaceGeometry,
 };
-use beadfit_core::dataset::{write_observations, write_traces, Observation, RecordingSet, Traces};
+use beadfit_core::dataset::{
+    write_observations_with_correlations, write_traces, Observation, RecordingSet, Traces,
+};
 use beadfit_core::output::{write_file_atomic, write_json_atomic, AtomicDir, OutputError};
 use beadfit_model::forward::SimulatedObservables;
 use beadfit_model::scaling::{ReferenceMotion, ScalingError};
@@ -481,7 +483,7 @@ pub fn write_per_interface_dataset(
     for (name, traces) in &data.recordings {
         write_traces(&out.path(&format!("{name}.csv")), traces)?;
     }
-    write_observations(&out.path("observations.csv"), &data.observations)?;
+    write_observations_with_correlations(&out.path("observations.csv"), &data.observations)?;
     if !data.frames.is_empty() {
         let frames_dir = out.path("frames");
         std::fs::create_dir_all(&frames_dir).map_err(|source| OutputError::Io {
