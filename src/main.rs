@@ -74,7 +74,7 @@ enum Command {
         out: PathBuf,
         /// Edge method: `edge-fit` (default: removes the half-intensity crossing's
         /// pixel-phase bias) or `half-intensity` (the paper's).
-        #[arg(long, default_value = "half-intensity")]
+        #[arg(long, default_value = "edge-fit")]
         method: String,
         /// Frame rate of a folder's frames, frames/s (default: recording.toml beside
         /// the frames, else 111,111). A .cine file gives its own.

@@ -325,11 +325,21 @@ fn a_dropped_frame_should_be_a_gap_at_its_time_and_leave_later_arrivals_unchange
     let gap_time: f64 = gl[gap_row].split(',').next().unwrap().parse().unwrap();
     assert!((gap_time - dropped as f64 / 111_111.0).abs() < 1e-12);
     assert!(gl[gap_row].ends_with(",,"), "{}", gl[gap_row]);
+    // The edge fit starts each frame from the previous one's blur and levels, so a
+    // frame after the gap may converge to another point within the fit's tolerance:
+    // the same to 1e-10 m (2e-6 px).
     for (i, (a, b)) in fl.iter().zip(&gl).enumerate() {
-        if i != gap_row {
-            assert_eq!(a, b, "row {i}");
+        if i == gap_row || i == 0 {
+            continue;
+        }
+        let cells = |l: &str| -> Vec<f64> { l.split(',').map(|c| c.parse().unwrap()).collect() };
+        let (x, y) = (cells(a), cells(b));
+        assert_eq!(x[0], y[0], "row {i}: times");
+        for (p, q) in x.iter().zip(&y).skip(1) {
+            assert!((p - q).abs() <= 1e-10, "row {i}: {a} vs {b}");
         }
     }
+    assert_eq!(fl[0], gl[0]);
     let side = std::fs::read_to_string(metadata_path(&dir.join("gapped.csv"))).unwrap();
     let side: serde_json::Value = serde_json::from_str(&side).unwrap();
     assert_eq!(side["gaps"][0]["index"], dropped as i64);
