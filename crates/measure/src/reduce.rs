@@ -110,9 +110,16 @@ pub struct ReduceSettings {
     /// Keep pulses whose force does not fall to half the peak before the next rise
     /// (their FWHM is measured above the plateau, see [`beadfit_core::observe`]). Default true.
     pub keep_merged: bool,
-    /// Sigma floor of arrival times, s. Default 1e-7.
+    /// Sigma floor of arrival times, s. Default 1e-8: the forward model's stated
+    /// accuracy (arrivals within 10 ns, `beadfit bench`). The floors stand for the error a
+    /// noise-free trace still has against the model; a larger one (it was 1e-7, and 0.5 %
+    /// for forces) dominated the bootstrap sigma of early contacts and left steel's alpha
+    /// intervals 1.6 times too wide over 40 virtual experiments (errors scattering by 0.64
+    /// of their sd; 0.72 with these floors). A lab that knows its model error is larger
+    /// says so here or samples a noise scale.
     pub arrival_floor_s: f64,
-    /// Relative sigma floor of peak forces. Default 0.005.
+    /// Relative sigma floor of peak forces. Default 1e-4: the forward model's stated
+    /// accuracy (see `arrival_floor_s`).
     pub force_floor_rel: f64,
     /// Sigma floor of peak displacements, m. Default 1e-7.
     pub displacement_floor_m: f64,
@@ -158,8 +165,8 @@ impl Default for ReduceSettings {
             noise: None,
             noise_floor_sigmas: 5.0,
             keep_merged: true,
-            arrival_floor_s: 1e-7,
-            force_floor_rel: 0.005,
+            arrival_floor_s: 1e-8,
+            force_floor_rel: 1e-4,
             displacement_floor_m: 1e-7,
             time_floor_s: 1e-6,
             speed_floor_rel: 0.001,
