@@ -390,6 +390,9 @@ pub struct EdgeTracks {
     pub edges: Vec<Vec<RowEdges>>,
     /// Levels used for the half-intensity crossing.
     pub levels: IntensityLevels,
+    /// Rows (frame x row) whose edge fit failed and which kept their half-intensity
+    /// crossings ([`ExtractionMethod::EdgeFit`] only).
+    pub fit_fallbacks: usize,
 }
 
 impl EdgeTracks {
@@ -464,6 +467,7 @@ pub fn track_edges(
     let mut scratch = SplineScratch::new(first.width());
     // Each row's last fit seeds its next one (blur and levels change little).
     let mut warm: Vec<Option<[f64; NP]>> = vec![None; rows.len()];
+    let mut fit_fallbacks = 0;
     for (index, frame) in frames.iter().enumerate() {
         let mut this = Vec::with_capacity(rows.len());
         for (slot, row) in rows.clone().enumerate() {
@@ -475,9 +479,10 @@ pub fn track_edges(
             for (p, &v) in profile.iter_mut().zip(samples) {
                 *p = f64::from(v);
             }
-            let found = locator
+            let (found, fell_back) = locator
                 .locate(&profile, &mut scratch, &mut warm[slot])
                 .map_err(|failure| failure.into_error(index, row))?;
+            fit_fallbacks += usize::from(fell_back);
             this.push(found);
         }
         edges.push(this);
@@ -486,6 +491,7 @@ pub fn track_edges(
         rows: rows.collect(),
         edges,
         levels,
+        fit_fallbacks,
     })
 }
 
@@ -603,14 +609,15 @@ impl RowLocator {
         }
     }
 
-    /// Both edges of the row profile `y`. For the edge fit, `warm` holds the row's
-    /// previous fit (its blur and levels seed this one) and receives this fit.
+    /// Both edges of the row profile `y`, and whether the edge fit fell back to the
+    /// half-intensity crossings. For the edge fit, `warm` holds the row's previous fit
+    /// (its blur and levels seed this one) and receives this fit.
     fn locate(
         &self,
         y: &[f64],
         scratch: &mut SplineScratch,
         warm: &mut Option<[f64; NP]>,
-    ) -> Result<RowEdges, RowFailure> {
+    ) -> Result<(RowEdges, bool), RowFailure> {
         let (rise_k, fall_k) = self.brackets(y)?;
         if self.interpolant == Interpolant::NaturalSpline {
             scratch.natural_spline(y);
@@ -618,9 +625,22 @@ impl RowLocator {
         let cubic = |k: usize| self.interval_cubic(y, &scratch.second, k);
         let rising = rise_k as f64 + 0.5 + cubic_root(&cubic(rise_k), self.threshold);
         let falling = fall_k as f64 + 0.5 + cubic_root(&cubic(fall_k), self.threshold);
+        let crossing = RowEdges { rising, falling };
         match self.method {
-            ExtractionMethod::HalfIntensity => Ok(RowEdges { rising, falling }),
-            ExtractionMethod::EdgeFit => self.fit_row(y, rising, falling, warm),
+            ExtractionMethod::HalfIntensity => Ok((crossing, false)),
+            // A row whose fit fails (a gap too narrow for the two-edge model where it
+            // closes near the contact) keeps its half-intensity crossings: its share
+            // of eq. 2's average then carries the crossing's pixel-phase error (up to
+            // 0.04 px in one row, 1/32 of it in the average). Counted in
+            // [`EdgeTracks::fit_fallbacks`].
+            ExtractionMethod::EdgeFit => match self.fit_row(y, rising, falling, warm) {
+                Ok(e) => Ok((e, false)),
+                Err(RowFailure::Fit(..)) => {
+                    *warm = None;
+                    Ok((crossing, true))
+                }
+                Err(e) => Err(e),
+            },
         }
     }
 
@@ -715,7 +735,19 @@ impl RowLocator {
                 hi_v,
             ],
         };
+        // A fit that stalls from the previous frame's blur and levels (a gap closing
+        // fast near the contact) is retried once from the cold start with a longer
+        // budget before the row fails.
+        let cold = [
+            rising,
+            falling,
+            INITIAL_SIGMA_PX,
+            INITIAL_SIGMA_PX,
+            lo_v,
+            hi_v,
+        ];
         let fit = levenberg_marquardt(&model, start, self.max_iterations)
+            .or_else(|_| levenberg_marquardt(&model, cold, COLD_RETRY_FACTOR * self.max_iterations))
             .map_err(|f| RowFailure::Fit(EdgeKind::Rising, f))?;
         let [a, b, _, _, d, bright] = fit;
         if bright.is_nan() || d.is_nan() || bright <= d {
@@ -738,6 +770,10 @@ impl RowLocator {
 
 /// Starting blur width of the edge fit, pixels.
 const INITIAL_SIGMA_PX: f64 = 0.7;
+
+/// Iteration budget, in units of `fit_max_iterations`, of the edge fit's retry from the
+/// cold start.
+const COLD_RETRY_FACTOR: usize = 4;
 /// Smallest blur width the edge fit may take, pixels.
 const MIN_SIGMA_PX: f64 = 0.05;
 /// Number of parameters of the row model.
@@ -1045,14 +1081,46 @@ mod tests {
             .collect();
         let loc = RowLocator::new(&settings(ExtractionMethod::EdgeFit), 110.0, 64);
         let mut s = SplineScratch::new(64);
-        let e = loc.locate(&y, &mut s, &mut None).expect("edges");
+        let (e, fell_back) = loc.locate(&y, &mut s, &mut None).expect("edges");
+        assert!(!fell_back);
         assert_abs_diff_eq!(e.rising, a, epsilon = 1e-6);
         assert_abs_diff_eq!(e.falling, b, epsilon = 1e-6);
         // The half-intensity crossing is close but biased.
         let loc = RowLocator::new(&settings(ExtractionMethod::HalfIntensity), 110.0, 64);
-        let h = loc.locate(&y, &mut s, &mut None).expect("edges");
+        let (h, _) = loc.locate(&y, &mut s, &mut None).expect("edges");
         assert_abs_diff_eq!(h.rising, a, epsilon = 0.05);
         assert_abs_diff_eq!(h.falling, b, epsilon = 0.05);
+    }
+
+    #[test]
+    fn a_row_the_edge_fit_cannot_fit_keeps_its_half_intensity_crossings() {
+        let sigma = 0.6;
+        let (a, b) = (30.3, 33.6);
+        let y: Vec<f64> = (0..64)
+            .map(|i| {
+                let x = i as f64 + 0.5;
+                10.0 + 200.0 * (edge_fraction(a - x, sigma) - edge_fraction(b - x, sigma))
+            })
+            .collect();
+        // A window of 1 px beyond each edge holds too few pixels for the 6-parameter fit.
+        let narrow = ExtractionSettings {
+            fit_half_width_px: 1.0,
+            ..settings(ExtractionMethod::EdgeFit)
+        };
+        let mut s = SplineScratch::new(64);
+        let (e, fell_back) = RowLocator::new(&narrow, 110.0, 64)
+            .locate(&y, &mut s, &mut None)
+            .expect("edges");
+        let (h, _) = RowLocator::new(&settings(ExtractionMethod::HalfIntensity), 110.0, 64)
+            .locate(&y, &mut s, &mut None)
+            .expect("edges");
+        assert!(fell_back);
+        assert_eq!(e, h);
+        // With the default window the same row is fitted.
+        let (_, fell_back) = RowLocator::new(&settings(ExtractionMethod::EdgeFit), 110.0, 64)
+            .locate(&y, &mut s, &mut None)
+            .expect("edges");
+        assert!(!fell_back);
     }
 
     #[test]
