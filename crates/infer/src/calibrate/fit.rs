@@ -457,7 +457,28 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
             }
         }
     };
-    let cov = gauss_newton_covariance(&jac, &at_bound, fs.solver.covariance_rcond);
+    let mut cov = gauss_newton_covariance(&jac, &at_bound, fs.solver.covariance_rcond);
+    if fs.covariance_step_sds > 0.0 {
+        // The curvature over the covariance's own width (FitSettings::covariance_step_sds).
+        let steps = crate::calibrate::solver::curvature_steps(
+            &obj,
+            &yv,
+            &cov.standard_errors(),
+            fs.covariance_step_sds,
+            fs.solver.effective_relative_step(),
+        );
+        let je = crate::calibrate::solver::jacobian_with_steps(
+            &obj,
+            &yv,
+            &r0,
+            &bounds,
+            crate::calibrate::solver::FiniteDifference::Central,
+            &steps,
+        );
+        if let Ok(j) = je.result {
+            cov = gauss_newton_covariance(&j, &at_bound, fs.solver.covariance_rcond);
+        }
+    }
     Ok(report(
         study,
         &obj,

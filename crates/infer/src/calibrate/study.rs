@@ -223,7 +223,20 @@ pub struct FitSettings {
     /// the parameters) and sampled observables are piecewise smooth; a step of sqrt(eps)
     /// would differentiate that noise.
     pub solver: SolverSettings,
+    /// The covariance's Jacobian is evaluated again at the optimum by central
+    /// differences with steps of this many of each parameter's standard errors (from the
+    /// LM's last Jacobian; at least `relative_step` in internal units): the Laplace
+    /// covariance is the objective's curvature over the width it describes, not at the
+    /// scale of the integrator's tolerance noise and of the sampled operator's kinks.
+    /// On data from an independent model the forward-difference Jacobian at
+    /// `relative_step = 1e-4` gave striker-speed sds 0.31 to 1.4 times those of central
+    /// steps (one error of -7.7 sd over 60 fits). 0 keeps the LM's last Jacobian.
+    /// Default [`DEFAULT_COVARIANCE_STEP_SDS`].
+    pub covariance_step_sds: f64,
 }
+
+/// Default [`FitSettings::covariance_step_sds`].
+pub const DEFAULT_COVARIANCE_STEP_SDS: f64 = 0.1;
 
 /// The default solver settings of a study (see [`FitSettings::solver`]).
 pub fn default_study_solver() -> SolverSettings {
@@ -244,6 +257,7 @@ impl Default for FitSettings {
             sequential_tolerance: 0.01,
             prior_residuals: true,
             solver: default_study_solver(),
+            covariance_step_sds: DEFAULT_COVARIANCE_STEP_SDS,
         }
     }
 }
@@ -645,6 +659,14 @@ impl Study {
         }
         if spec.fit.starts == 0 {
             return Err(invalid("fit.starts".into(), "0".into(), "must be >= 1"));
+        }
+        let c = spec.fit.covariance_step_sds;
+        if !(c.is_finite() && c >= 0.0) {
+            return Err(invalid(
+                "fit.covariance_step_sds".into(),
+                format!("{c}"),
+                "must be a finite number >= 0",
+            ));
         }
         spec.fit
             .solver

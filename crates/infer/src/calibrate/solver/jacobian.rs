@@ -140,6 +140,53 @@ pub fn finite_difference_jacobian<P: ResidualProblem + ?Sized>(
         }
         steps.push(relative_step * x[j].abs().max(typical));
     }
+    jacobian_with_steps(problem, x, r0, bounds, kind, &steps)
+}
+
+/// Finite-difference Jacobian of `problem` at `x` (`r0 = r(x)`) with the absolute step
+/// `steps[j]` for parameter `j` (steps must be finite and > 0; a step that would cross a
+/// bound is taken on the other side, as in [`finite_difference_jacobian`]).
+///
+/// For a covariance, choose the steps from the width the covariance describes
+/// ([`curvature_steps`]): a step far below it resolves the integrator's tolerance noise
+/// and the kinks of a sampled operator instead of the objective's curvature over the
+/// posterior's width.
+pub fn jacobian_with_steps<P: ResidualProblem + ?Sized>(
+    problem: &P,
+    x: &Vector,
+    r0: &Vector,
+    bounds: &Bounds,
+    kind: FiniteDifference,
+    steps: &[f64],
+) -> JacobianEvaluation {
+    let fail = |e: JacobianError| JacobianEvaluation {
+        result: Err(e),
+        evaluations: 0,
+        failed_evaluations: 0,
+    };
+    let n = problem.n_params();
+    let m = problem.n_residuals();
+    for (what, got, expected) in [
+        ("x", x.len(), n),
+        ("bounds", bounds.len(), n),
+        ("r(x)", r0.len(), m),
+        ("steps", steps.len(), n),
+    ] {
+        if got != expected {
+            return fail(JacobianError::DimensionMismatch {
+                what,
+                expected,
+                got,
+            });
+        }
+    }
+    if let Some((index, &value)) = steps
+        .iter()
+        .enumerate()
+        .find(|(_, h)| !(h.is_finite() && **h > 0.0))
+    {
+        return fail(JacobianError::InvalidTypicalMagnitude { index, value });
+    }
 
     let columns: Vec<Column> = (0..n)
         .into_par_iter()
@@ -193,6 +240,28 @@ pub fn finite_difference_jacobian<P: ResidualProblem + ?Sized>(
         evaluations,
         failed_evaluations,
     }
+}
+
+/// Steps for a covariance's Jacobian: `fraction` of each parameter's standard error
+/// `sd[j]` (from a first covariance), but at least `min_relative * max(|x_j|, typical_j)`.
+pub fn curvature_steps<P: ResidualProblem + ?Sized>(
+    problem: &P,
+    x: &Vector,
+    sd: &[f64],
+    fraction: f64,
+    min_relative: f64,
+) -> Vec<f64> {
+    (0..x.len())
+        .map(|j| {
+            let floor = min_relative * x[j].abs().max(problem.typical_magnitude(j));
+            let h = fraction * sd.get(j).copied().unwrap_or(0.0);
+            if h.is_finite() && h > floor {
+                h
+            } else {
+                floor
+            }
+        })
+        .collect()
 }
 
 /// The working data of one column.

@@ -70,7 +70,10 @@ mod tests;
 
 pub use covariance::{gauss_newton_covariance, Covariance, CovarianceStatus};
 pub use error::SolverError;
-pub use jacobian::{finite_difference_jacobian, JacobianError, JacobianEvaluation};
+pub use jacobian::{
+    curvature_steps, finite_difference_jacobian, jacobian_with_steps, JacobianError,
+    JacobianEvaluation,
+};
 pub use lm::{BoundedLevenbergMarquardt, FitCounters, FitStatus, LmState, RESIDUAL_COUNT};
 pub use multistart::{multi_start, uniform_starts, MultiStartOutcome};
 pub use neldermead::{nelder_mead_bounded, NelderMeadOutcome};

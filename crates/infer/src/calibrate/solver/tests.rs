@@ -1102,3 +1102,60 @@ fn out_of_range_setting_should_name_the_field() {
     let problem = Rosenbrock::new(Region::Everywhere);
     assert!(fit_bounded(&problem, &[0.0, 0.0], &unbounded(2), &s).is_err());
 }
+
+/// A linear problem whose residuals carry a tiny, fast "tolerance noise" (as an adaptive
+/// integrator's output does): `r = A x - b + 1e-8 sin(1e7 x_0 + i)`.
+struct Jagged(Linear);
+
+impl ResidualProblem for Jagged {
+    type Error = EvalError;
+    fn n_params(&self) -> usize {
+        self.0.n_params()
+    }
+    fn n_residuals(&self) -> usize {
+        self.0.n_residuals()
+    }
+    fn residuals(&self, x: &Vector) -> Result<Vector, EvalError> {
+        let mut r = self.0.residuals(x)?;
+        for (i, v) in r.iter_mut().enumerate() {
+            *v += 1e-8 * (1e7 * x[0] + i as f64).sin();
+        }
+        Ok(r)
+    }
+}
+
+/// With steps of a tenth of the standard errors, central differences give the exact
+/// covariance `(A^T A)^-1` of a linear problem through noise that ruins a Jacobian at
+/// sqrt(eps) steps.
+#[test]
+fn curvature_steps_see_through_tolerance_noise() {
+    let p = Jagged(polynomial_design());
+    let (x, exact) = p.0.normal_equations();
+    let bounds = Bounds::unbounded(3);
+    let r0 = p.residuals(&x).unwrap();
+    let fine = finite_difference_jacobian(
+        &p,
+        &x,
+        &r0,
+        &bounds,
+        FiniteDifference::Forward,
+        FiniteDifference::Forward.default_relative_step(),
+    )
+    .result
+    .unwrap();
+    let free = vec![AtBound::Free; 3];
+    let noisy = gauss_newton_covariance(&fine, &free, None);
+    let sd: Vec<f64> = noisy.standard_errors();
+    let steps = curvature_steps(&p, &x, &sd, 0.1, 1e-4);
+    let j = jacobian_with_steps(&p, &x, &r0, &bounds, FiniteDifference::Central, &steps)
+        .result
+        .unwrap();
+    let cov = gauss_newton_covariance(&j, &free, None);
+    let rel = |c: &Covariance, k: usize| (c.matrix[(k, k)] / exact[(k, k)]).sqrt() - 1.0;
+    // The sqrt(eps) Jacobian differentiates the noise (its x_0 column is off by ~1e-8 *
+    // 1e7 = 0.1 per row); the curvature steps average it out.
+    assert!(rel(&noisy, 0).abs() > 0.01, "{}", rel(&noisy, 0));
+    for k in 0..3 {
+        assert!(rel(&cov, k).abs() < 1e-3, "parameter {k}: {}", rel(&cov, k));
+    }
+}
