@@ -1,6 +1,6 @@
 """Coverage of the per-recording fits of studies/protocol/run.sh (standard library only).
 
-usage: python3 studies/protocol/coverage.py OUT CONFIG
+usage: python3 studies/protocol/coverage.py OUT CONFIG [FIT_DIR]   (FIT_DIR: fit, the default, or fit_model)
 
 Per parameter (E, alpha) and pooled over every strike's speed: how often the fit's 95 %
 interval contains the truth, the mean error in units of the fit's sd (with its standard
@@ -15,6 +15,7 @@ import statistics as st
 import sys
 
 out, config = sys.argv[1], sys.argv[2]
+fit_dir = sys.argv[3] if len(sys.argv) > 3 else "fit"
 rows = {}
 speeds = []
 chi = []
@@ -23,7 +24,7 @@ for d in sorted(glob.glob(os.path.join(out, config + "-*"))):
     if not os.path.isdir(d):
         continue
     try:
-        fit = json.load(open(os.path.join(d, "fit", "fit.json")))
+        fit = json.load(open(os.path.join(d, fit_dir, "fit.json")))
     except FileNotFoundError:
         failed += 1
         continue

@@ -1,7 +1,8 @@
 #!/bin/bash
 # Virtual experiments in the paper's protocol (one strike per interface), each reduced and
-# fitted with a minimal per-recording study, so that the fitted E, alpha and every
-# strike's speed can be compared with the truth (README.md in this folder).
+# fitted with a minimal per-recording study, then reduced again with the noise calibrated
+# on that fit (`observe --at`) and fitted again (fit_model), so that the fitted E, alpha
+# and every strike's speed can be compared with the truth (README.md in this folder).
 #
 # usage: studies/protocol/run.sh CONFIG FIRST_SEED COUNT OUT
 #   CONFIG  steel_chain, ptfe_chain or nylon_chain (data/reference/synth_setups/CONFIG.toml)
@@ -43,8 +44,14 @@ mode = "per_recording"
 velocity = { distribution = "normal", mean = $v, sd = $sd }
 trigger_force = 5.0
 TOML
-  "$bin" fit "$d/study.toml" --out "$d/fit" > "$d/fit.log" 2>&1 || echo "fit failed: $d" >&2
+  "$bin" fit "$d/study.toml" --out "$d/fit" > "$d/fit.log" 2>&1 || { echo "fit failed: $d" >&2; return; }
+  # Second pass: the noise calibrated on the fitted model (observe --at), fitted again.
+  "$bin" observe "$d"/interface_*.csv --setup "$d/setup.toml" --out "$d/obs_model.csv" \
+    --at "$d/fit" > "$d/obs_model.log" 2>&1 || { echo "observe --at failed: $d" >&2; return; }
+  sed -e 's#^observations = .*#observations = "obs_model.csv"#' "$d/study.toml" > "$d/study_model.toml"
+  "$bin" fit "$d/study_model.toml" --out "$d/fit_model" > "$d/fit_model.log" 2>&1 || echo "fit failed: $d (model)" >&2
 }
 export -f one; export out config sd material e0 lo hi bin root
 seq "$first" $((first + count - 1)) | xargs -P2 -I{} bash -c 'one {}'
 python3 "$root/studies/protocol/coverage.py" "$out" "$config"
+python3 "$root/studies/protocol/coverage.py" "$out" "$config" fit_model
