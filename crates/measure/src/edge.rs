@@ -724,20 +724,6 @@ impl RowLocator {
         let lo_v = ys.iter().copied().fold(f64::INFINITY, f64::min);
         let hi_v = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let model = RowModel { xs: &xs, ys };
-        let start = match *warm {
-            Some([_, _, sa, sb, d, b]) => [rising, falling, sa, sb, d, b],
-            None => [
-                rising,
-                falling,
-                INITIAL_SIGMA_PX,
-                INITIAL_SIGMA_PX,
-                lo_v,
-                hi_v,
-            ],
-        };
-        // A fit that stalls from the previous frame's blur and levels (a gap closing
-        // fast near the contact) is retried once from the cold start with a longer
-        // budget before the row fails.
         let cold = [
             rising,
             falling,
@@ -746,6 +732,13 @@ impl RowLocator {
             lo_v,
             hi_v,
         ];
+        let start = match *warm {
+            Some([_, _, sa, sb, d, b]) => [rising, falling, sa, sb, d, b],
+            None => cold,
+        };
+        // A fit that stalls from the previous frame's blur and levels (a gap closing
+        // fast near the contact) is retried once from the cold start with a longer
+        // budget before the row fails.
         let fit = levenberg_marquardt(&model, start, self.max_iterations)
             .or_else(|_| levenberg_marquardt(&model, cold, COLD_RETRY_FACTOR * self.max_iterations))
             .map_err(|f| RowFailure::Fit(EdgeKind::Rising, f))?;

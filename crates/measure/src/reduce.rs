@@ -601,8 +601,8 @@ fn reduce_with_model(
     };
     let base = extract(&u, t0, dt, &g, &floors);
     // The series the bootstrap perturbs: the data's, or the model's on the same rows.
-    let (source, model_base) = match model {
-        None => (u.clone(), None),
+    let (model_series, model_base) = match model {
+        None => (None, None),
         Some(m) => {
             let mismatch = |what: String| ReduceError::Model(what);
             if m.len() != traces.len()
@@ -628,9 +628,10 @@ fn reduce_with_model(
                 })?);
             }
             let mb = extract(&mu, t0, dt, &g, &floors);
-            (mu, Some(mb))
+            (Some(mu), Some(mb))
         }
     };
+    let source: &[Option<Vec<f64>>] = model_series.as_deref().unwrap_or(&u);
 
     // The observations to report, from the unperturbed data.
     let want = |k: ObservationKind| settings.kinds.contains(&k);

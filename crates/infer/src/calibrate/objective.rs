@@ -33,6 +33,11 @@ impl EvalFailure for ObjectiveError {
     }
 }
 
+/// `(f - y) / sigma` of observation `o` at prediction `f`.
+fn standardized(o: &Observation, f: f64) -> f64 {
+    (f - o.value) / o.sigma
+}
+
 /// The internal-space transform of a parameter for the least-squares fit.
 pub fn fit_transform(p: &Parameter) -> Transform {
     match p.scaling {
@@ -85,7 +90,6 @@ pub struct Objective {
     /// In `per_recording` mode: the per-recording likelihood, whose profiled residuals
     /// replace the same-strike model's ([`crate::recordings`]).
     per_recording: Option<PerRecording>,
-    observations: Vec<Observation>,
     params: Vec<Parameter>,
     transforms: Vec<Transform>,
     prior_residuals: bool,
@@ -114,7 +118,6 @@ impl Objective {
         Ok(Objective {
             model,
             per_recording: study.per_recording()?,
-            observations: study.observations.iter().copied().collect(),
             free: (0..params.len()).collect(),
             rows: (0..study.observations.len()).collect(),
             all: study.observations.clone(),
@@ -152,7 +155,7 @@ impl Objective {
 
     /// The observations.
     pub fn observations(&self) -> &[Observation] {
-        &self.observations
+        self.all.as_slice()
     }
 
     /// The forward model.
@@ -247,7 +250,7 @@ impl Objective {
         let mut z: Vec<f64> = self
             .rows
             .iter()
-            .map(|&i| (pred[i] - self.observations[i].value) / self.observations[i].sigma)
+            .map(|&i| standardized(&self.all.as_slice()[i], pred[i]))
             .collect();
         self.whitener.whiten(&mut z);
         z
@@ -256,10 +259,12 @@ impl Objective {
     /// The data chi-square of predictions of every row: the sum of squares of the
     /// whitened residuals (`z^T R^{-1} z`).
     pub fn chi_square_of(&self, pred: &[f64]) -> f64 {
-        let rows: Vec<usize> = (0..self.observations.len()).collect();
-        let mut z: Vec<f64> = rows
+        let rows: Vec<usize> = (0..self.all.len()).collect();
+        let mut z: Vec<f64> = self
+            .all
             .iter()
-            .map(|&i| (pred[i] - self.observations[i].value) / self.observations[i].sigma)
+            .zip(pred)
+            .map(|(o, &f)| standardized(o, f))
             .collect();
         Whitener::new(&self.all, &rows).whiten(&mut z);
         z.iter().map(|r| r * r).sum()

@@ -109,6 +109,17 @@ pub enum SolverError {
         value: f64,
     },
 
+    /// A finite-difference step given was not positive and finite.
+    #[error(
+        "finite-difference step of parameter {index} must be positive and finite, got {value}"
+    )]
+    InvalidStep {
+        /// Parameter index.
+        index: usize,
+        /// The step given.
+        value: f64,
+    },
+
     /// A setting outside its valid range.
     #[error("invalid setting `{name}` = {value}: {requirement}")]
     InvalidSetting {

@@ -66,6 +66,15 @@ pub enum JacobianError {
         value: f64,
     },
     /// `x`, `r(x)` or the bounds do not match the problem's dimensions.
+    #[error(
+        "finite-difference step of parameter {index} must be positive and finite, got {value}"
+    )]
+    InvalidStep {
+        /// Parameter index.
+        index: usize,
+        /// The step given.
+        value: f64,
+    },
     #[error("dimension mismatch for {what}: expected {expected}, got {got}")]
     DimensionMismatch {
         /// Which quantity.
@@ -109,36 +118,22 @@ pub fn finite_difference_jacobian<P: ResidualProblem + ?Sized>(
     kind: FiniteDifference,
     relative_step: f64,
 ) -> JacobianEvaluation {
-    let fail = |e: JacobianError| JacobianEvaluation {
-        result: Err(e),
-        evaluations: 0,
-        failed_evaluations: 0,
-    };
-    let n = problem.n_params();
-    let m = problem.n_residuals();
-    for (what, got, expected) in [
-        ("x", x.len(), n),
-        ("bounds", bounds.len(), n),
-        ("r(x)", r0.len(), m),
-    ] {
-        if got != expected {
-            return fail(JacobianError::DimensionMismatch {
-                what,
-                expected,
-                got,
-            });
-        }
-    }
-    let mut steps = Vec::with_capacity(n);
-    for j in 0..n {
+    // Dimensions are checked by `jacobian_with_steps`; a short `x` gives short steps,
+    // which it reports as the mismatch of `x`.
+    let mut steps = Vec::with_capacity(x.len());
+    for (j, xj) in x.iter().enumerate().take(problem.n_params()) {
         let typical = problem.typical_magnitude(j);
         if !(typical.is_finite() && typical > 0.0) {
-            return fail(JacobianError::InvalidTypicalMagnitude {
-                index: j,
-                value: typical,
-            });
+            return JacobianEvaluation {
+                result: Err(JacobianError::InvalidTypicalMagnitude {
+                    index: j,
+                    value: typical,
+                }),
+                evaluations: 0,
+                failed_evaluations: 0,
+            };
         }
-        steps.push(relative_step * x[j].abs().max(typical));
+        steps.push(relative_step * xj.abs().max(typical));
     }
     jacobian_with_steps(problem, x, r0, bounds, kind, &steps)
 }
@@ -185,7 +180,7 @@ pub fn jacobian_with_steps<P: ResidualProblem + ?Sized>(
         .enumerate()
         .find(|(_, h)| !(h.is_finite() && **h > 0.0))
     {
-        return fail(JacobianError::InvalidTypicalMagnitude { index, value });
+        return fail(JacobianError::InvalidStep { index, value });
     }
 
     let columns: Vec<Column> = (0..n)
@@ -415,6 +410,9 @@ impl From<JacobianError> for SolverError {
             }
             JacobianError::InvalidTypicalMagnitude { index, value } => {
                 SolverError::InvalidTypicalMagnitude { index, value }
+            }
+            JacobianError::InvalidStep { index, value } => {
+                SolverError::InvalidStep { index, value }
             }
             JacobianError::DimensionMismatch {
                 what,
