@@ -388,6 +388,16 @@ fn measure(
             list.join(", ")
         );
     }
+    let count = m.metadata.edge_fit;
+    if count.fit_fallbacks > 0 {
+        eprintln!(
+            "warning: the edge fit failed in {} of {} rows of {} ({:.2} %), which kept their half-intensity crossings (pixel-phase error up to about 0.04 px); check the frames there or use --method half-intensity throughout",
+            count.fit_fallbacks,
+            count.rows_located,
+            frames.display(),
+            100.0 * count.fit_fallbacks as f64 / count.rows_located.max(1) as f64
+        );
+    }
     println!(
         "wrote {} and {} ({} frames, {:.6} frames/s, first frame at {:e} s from the trigger, beads {} and {})",
         out.display(),

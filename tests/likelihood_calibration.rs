@@ -344,3 +344,56 @@ fn calibration_on_the_model_removes_the_noise_bias_and_matches_the_scatter() {
         assert!((0.85..=1.15).contains(&sdm), "{kind}: sd of z {sdm}");
     }
 }
+
+/// The likelihood inverts the correlation matrix estimated from the replicas, so its
+/// sampling error shows as an excess whitened chi-square at the truth (strongly
+/// anticorrelated neighbouring forces leave smooth sums of them nearly singular). With
+/// the default replica count, over 20 realizations of white noise on the 47-bead PTFE
+/// chain calibrated on the truth, the whitened chi-square of the observations against
+/// the operator on the noise-free traces has its expected mean: reduced 1 within 0.1
+/// (the mean of 20 has a standard error of about 0.033).
+#[test]
+fn the_whitened_chi_square_at_the_truth_has_its_expected_mean_with_the_default_replicas() {
+    const BEADS: usize = 47;
+    let s = chain_setup(BEADS, 9e-3);
+    let (time, u) = noise_free(&s);
+    let sd = 1.7e-7;
+    let settings = ReduceSettings {
+        kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
+        noise: Some(sd),
+        arrival_floor_s: 0.0,
+        force_floor_rel: 0.0,
+        ..ReduceSettings::default()
+    };
+    let model = noisy(&time, &u, 0.0, 0);
+    let exact = reduce(
+        &model,
+        &s,
+        &ReduceSettings {
+            bootstrap: 0,
+            bias_correction: false,
+            ..settings.clone()
+        },
+    )
+    .unwrap()
+    .observations;
+    let mut reduced = Vec::new();
+    for seed in 200..220 {
+        let data = noisy(&time, &u, sd, seed);
+        let at = beadfit::reduce::reduce_at_model(&data, &model, &s, &settings)
+            .unwrap()
+            .observations;
+        let z: Vec<f64> = at
+            .iter()
+            .map(|o| (o.value - exact.get(o.kind, o.index).unwrap().value) / o.sigma)
+            .collect();
+        assert!(!at.correlations().is_empty());
+        reduced.push(quadratic_form(&at, &z) / z.len() as f64);
+    }
+    let mean = reduced.iter().sum::<f64>() / reduced.len() as f64;
+    println!("mean reduced whitened chi-square at the truth: {mean:.3}");
+    assert!(
+        (0.9..=1.1).contains(&mean),
+        "mean reduced chi-square {mean}"
+    );
+}

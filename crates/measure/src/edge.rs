@@ -502,18 +502,46 @@ pub fn extract_displacements(
     frames: &[Frame],
     settings: &ExtractionSettings,
 ) -> Result<DisplacementTraces, EdgeError> {
+    extract_displacements_counted(frames, settings).map(|(traces, _)| traces)
+}
+
+/// How the edges of a sequence were located: of `rows_located` rows (frames x
+/// selected rows), `fit_fallbacks` kept their half-intensity crossings because the
+/// edge fit failed there ([`ExtractionMethod::EdgeFit`] only; the crossings carry the
+/// pixel-phase error the fit removes, so a large share of them biases the traces).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct EdgeFitCount {
+    /// Rows located, frames x selected rows.
+    pub rows_located: usize,
+    /// Of them, rows whose edge fit failed and which kept their crossings.
+    pub fit_fallbacks: usize,
+}
+
+/// [`extract_displacements`], with how many rows fell back from the edge fit to the
+/// crossings ([`EdgeFitCount`]).
+pub fn extract_displacements_counted(
+    frames: &[Frame],
+    settings: &ExtractionSettings,
+) -> Result<(DisplacementTraces, EdgeFitCount), EdgeError> {
     let tracks = track_edges(frames, settings)?;
+    let count = EdgeFitCount {
+        rows_located: tracks.rows.len() * tracks.edges.len(),
+        fit_fallbacks: tracks.fit_fallbacks,
+    };
     let (left, right) = tracks.row_displacements_px(settings.reference_frames);
     let px = settings.pixel_size_m;
     let mean = |rows: &Vec<f64>| rows.iter().sum::<f64>() / rows.len().max(1) as f64;
     let time_s = (0..frames.len())
         .map(|k| settings.start_time_s + k as f64 / settings.frame_rate_hz)
         .collect();
-    Ok(DisplacementTraces {
-        time_s,
-        u_left: left.iter().map(|r| mean(r) * px).collect(),
-        u_right: right.iter().map(|r| mean(r) * px).collect(),
-    })
+    Ok((
+        DisplacementTraces {
+            time_s,
+            u_left: left.iter().map(|r| mean(r) * px).collect(),
+            u_right: right.iter().map(|r| mean(r) * px).collect(),
+        },
+        count,
+    ))
 }
 
 /// Why one row failed, before the frame and row are known.

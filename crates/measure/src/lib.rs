@@ -62,8 +62,9 @@ pub use camera::{
     Recording,
 };
 pub use edge::{
-    extract_displacements, track_edges, EdgeError, EdgeKind, EdgeTracks, ExtractionMethod,
-    ExtractionSettings, FitFailure, IntensityLevels, Interpolant, RowEdges, RowSelection,
+    extract_displacements, extract_displacements_counted, track_edges, EdgeError, EdgeFitCount,
+    EdgeKind, EdgeTracks, ExtractionMethod, ExtractionSettings, FitFailure, IntensityLevels,
+    Interpolant, RowEdges, RowSelection,
 };
 pub use frames::{
     read_frames, read_frames_with_paths, write_frames, FrameFileFormat, FrameIoError,

@@ -31,7 +31,7 @@
 
 use super::cine::{CineError, CineFile};
 use super::frames::{list_frame_files, read_frame, FrameIoError};
-use super::{extract_displacements, EdgeError, ExtractionSettings, Frame};
+use super::{extract_displacements_counted, EdgeError, EdgeFitCount, ExtractionSettings, Frame};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -185,6 +185,9 @@ pub struct RecordingMetadata {
     pub gaps: Vec<Gap>,
     /// Cine only: what the file's header says.
     pub cine: Option<CineMetadata>,
+    /// Rows whose edge fit failed and kept their half-intensity crossings
+    /// ([`EdgeFitCount`]).
+    pub edge_fit: EdgeFitCount,
 }
 
 /// The cine file's own time information.
@@ -449,7 +452,7 @@ fn measure_folder(
     let paths: Vec<PathBuf> = frames.iter().map(|(_, p, _)| p.clone()).collect();
     let index: Vec<i64> = frames.iter().map(|(i, _, _)| *i).collect();
     let frames: Vec<Frame> = frames.into_iter().map(|(_, _, f)| f).collect();
-    let t = extract_displacements(&frames, settings).map_err(|source| {
+    let (t, edge_fit) = extract_displacements_counted(&frames, settings).map_err(|source| {
         let path = source
             .frame()
             .and_then(|k| paths.get(k))
@@ -475,6 +478,7 @@ fn measure_folder(
         frames: index.len(),
         gaps,
         cine: None,
+        edge_fit,
     };
     Ok(Measured {
         index,
@@ -575,10 +579,11 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
         line: time_at,
         stamp_residual_max_s: resid,
     } = cine_frame_times(&cine)?;
-    let t = extract_displacements(&frames, settings).map_err(|error| RecordingError::Edge {
-        path: path.to_path_buf(),
-        error,
-    })?;
+    let (t, edge_fit) =
+        extract_displacements_counted(&frames, settings).map_err(|error| RecordingError::Edge {
+            path: path.to_path_buf(),
+            error,
+        })?;
     let h = cine.header().clone();
     let (ts, tf) = h.trigger_time;
     let metadata = RecordingMetadata {
@@ -603,6 +608,7 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
             first_stamp_minus_trigger_s: cine.stamp_times_s().and_then(|s| s.first().copied()),
             stamp_residual_max_s: resid,
         }),
+        edge_fit,
     };
     Ok(Measured {
         index,

@@ -98,7 +98,19 @@ pub struct ReduceSettings {
     pub beads: Option<Vec<usize>>,
     /// Contacts whose arrival and peak force are reported; default: every measurable one.
     pub contacts: Option<Vec<usize>>,
-    /// Bootstrap replicas for the sigmas. Default 200.
+    /// Bootstrap replicas for the sigmas, bias and correlations. Default 1000. The
+    /// correlations are estimated from them and the likelihood inverts their matrix,
+    /// whose sampling error inflates the chi-square and shrinks the intervals where
+    /// strong correlations nearly cancel (neighbouring peak forces share a bead with
+    /// opposite signs, so a smooth sum of them is known far better than each): on 40
+    /// PTFE virtual experiments at one truth (0.17 um of noise, `observe --at` the
+    /// truth), 200 replicas gave a mean reduced chi-square of 1.13 and errors of E,
+    /// alpha and V scattering by 1.34, 1.35 and 1.27 of their sds; 1000 gave 1.04 and
+    /// 1.07, 1.25, 1.24, and 2000 or 8000 no better (1.04, 1.03); white Gaussian noise
+    /// on the same noise-free traces gave 1.00 with 1000 and 1.07 with 200. Over the
+    /// 480 intervals of the acceptance (studies/observables/README.md) 200 covered the
+    /// truth 436 times (pooled scatter 1.15), 1000 449 times (1.07). A 47-bead record
+    /// takes about 1 s at 1000.
     pub bootstrap: usize,
     /// Seed of the bootstrap. Default 1.
     pub seed: u64,
@@ -160,7 +172,7 @@ impl Default for ReduceSettings {
             ],
             beads: None,
             contacts: None,
-            bootstrap: 200,
+            bootstrap: 1000,
             seed: 1,
             noise: None,
             noise_floor_sigmas: 5.0,
