@@ -397,3 +397,36 @@ fn the_whitened_chi_square_at_the_truth_has_its_expected_mean_with_the_default_r
         "mean reduced chi-square {mean}"
     );
 }
+
+/// Calibrated on a model, each bead's noise comes from the second differences of the
+/// data minus the model, which the motion's curvature does not reach: on a steel chain,
+/// whose pulses are a few frames wide, the data's own second differences overestimate
+/// it, and the residuals' give the true sd (mean over the beads within 4 %: each bead's
+/// robust estimate from about 220 samples has a relative sd near 6 %, their mean over
+/// 24 beads about 1.3 %).
+#[test]
+fn calibrated_on_the_model_the_noise_is_measured_on_the_residuals() {
+    let text = common::reference_text("steel_chain").replace("beads = 47", "beads = 24");
+    let s = Setup::from_toml_str(&text, "steel.toml").unwrap();
+    let (time, u) = noise_free(&s);
+    let sd = 1.7e-7;
+    let settings = ReduceSettings {
+        kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
+        bootstrap: 10,
+        ..ReduceSettings::default()
+    };
+    let model = noisy(&time, &u, 0.0, 0);
+    let data = noisy(&time, &u, sd, 7);
+    let mean_sd = |noise: &[(usize, f64)]| {
+        noise.iter().map(|(_, s)| s).sum::<f64>() / noise.len() as f64 / sd
+    };
+    let plain = mean_sd(&reduce(&data, &s, &settings).unwrap().noise);
+    let at = mean_sd(
+        &beadfit::reduce::reduce_at_model(&data, &model, &s, &settings)
+            .unwrap()
+            .noise,
+    );
+    println!("noise / truth: from the data {plain:.3}, from data - model {at:.3}");
+    assert!((at - 1.0).abs() < 0.04, "from data - model: {at}");
+    assert!(plain > at, "from the data {plain}, from data - model {at}");
+}

@@ -66,9 +66,14 @@
 //! bias is `mean(replicas) - op(model)` at the data's own noise level, subtracted from
 //! the data's value, and its sigma and correlations are the replicas' there. This is the
 //! synthetic likelihood of Wood (2010, *Nature* 466:1102) with its mean shift and
-//! covariance frozen at the fitted point (they change slowly with the parameters). The
-//! noise model stays the white Gaussian one estimated from the data: noise of another
-//! structure (a camera's) is calibrated only as far as it is white.
+//! covariance frozen at the fitted point (they change slowly with the parameters). Each
+//! bead's noise is then estimated from the second differences of the data minus the
+//! model, which the motion's curvature does not inflate (from the data alone it came
+//! out about 8 % high on steel's pulses, a few frames wide). The noise model stays white
+//! and Gaussian: the virtual camera's edge noise is (lag-1 and lag-2 autocorrelations
+//! within 0.015, the same sd at rest and at a pulse's peak, kurtosis 3.0-3.1,
+//! independent between neighbouring beads, a flat spectrum), and noise of another
+//! structure is calibrated only as far as it is white.
 
 use beadfit_model::chain::Chain;
 use rand::SeedableRng;
@@ -577,12 +582,53 @@ fn reduce_with_model(
                 .collect(),
         );
     }
+    // The series the bootstrap perturbs: the data's, or the model's on the same rows.
+    let model_series: Option<Vec<Option<Vec<f64>>>> = match model {
+        None => None,
+        Some(m) => {
+            let mismatch = |what: String| ReduceError::Model(what);
+            if m.len() != traces.len()
+                || m.time_s()
+                    .iter()
+                    .zip(traces.time_s())
+                    .any(|(a, b)| (a - b).abs() > 1e-9 * dt.max(f64::MIN_POSITIVE) + 1e-12)
+            {
+                return Err(mismatch(format!(
+                    "the model's traces have {} samples where the data have {}, or other times",
+                    m.len(),
+                    traces.len()
+                )));
+            }
+            let mut mu: Vec<Option<Vec<f64>>> = vec![None; n];
+            for (bead, _) in &used {
+                let cells = m
+                    .bead(*bead)
+                    .ok_or_else(|| mismatch(format!("the model's traces lack bead {bead}")))?;
+                let series: Option<Vec<f64>> = cells[rows.clone()].iter().copied().collect();
+                mu[bead - 1] = Some(series.ok_or_else(|| {
+                    mismatch(format!("the model's trace of bead {bead} has empty cells"))
+                })?);
+            }
+            Some(mu)
+        }
+    };
+    // Each bead's noise from its second differences: of the data, or, calibrated on a
+    // model, of the data minus the model, which the motion's own curvature (about 8 %
+    // of the estimate on steel's short pulses) does not reach.
     let noise: Vec<(usize, f64)> = u
         .iter()
         .enumerate()
         .filter_map(|(i, s)| {
-            s.as_ref()
-                .map(|s| (i + 1, settings.noise.unwrap_or_else(|| noise_sd(s))))
+            s.as_ref().map(|s| {
+                let estimate = || match model_series.as_ref().and_then(|mu| mu[i].as_ref()) {
+                    Some(m) => {
+                        let r: Vec<f64> = s.iter().zip(m).map(|(x, y)| x - y).collect();
+                        noise_sd(&r)
+                    }
+                    None => noise_sd(s),
+                };
+                (i + 1, settings.noise.unwrap_or_else(estimate))
+            })
         })
         .collect();
     let sd_of = |bead: usize| noise.iter().find(|(b, _)| *b == bead).map_or(0.0, |x| x.1);
@@ -612,37 +658,9 @@ fn reduce_with_model(
         settings: setup.spec().observables,
     };
     let base = extract(&u, t0, dt, &g, &floors);
-    // The series the bootstrap perturbs: the data's, or the model's on the same rows.
-    let (model_series, model_base) = match model {
-        None => (None, None),
-        Some(m) => {
-            let mismatch = |what: String| ReduceError::Model(what);
-            if m.len() != traces.len()
-                || m.time_s()
-                    .iter()
-                    .zip(traces.time_s())
-                    .any(|(a, b)| (a - b).abs() > 1e-9 * dt.max(f64::MIN_POSITIVE) + 1e-12)
-            {
-                return Err(mismatch(format!(
-                    "the model's traces have {} samples where the data have {}, or other times",
-                    m.len(),
-                    traces.len()
-                )));
-            }
-            let mut mu: Vec<Option<Vec<f64>>> = vec![None; n];
-            for (bead, _) in &used {
-                let cells = m
-                    .bead(*bead)
-                    .ok_or_else(|| mismatch(format!("the model's traces lack bead {bead}")))?;
-                let series: Option<Vec<f64>> = cells[rows.clone()].iter().copied().collect();
-                mu[bead - 1] = Some(series.ok_or_else(|| {
-                    mismatch(format!("the model's trace of bead {bead} has empty cells"))
-                })?);
-            }
-            let mb = extract(&mu, t0, dt, &g, &floors);
-            (Some(mu), Some(mb))
-        }
-    };
+    let model_base = model_series
+        .as_ref()
+        .map(|mu| extract(mu, t0, dt, &g, &floors));
     let source: &[Option<Vec<f64>>] = model_series.as_deref().unwrap_or(&u);
 
     // The observations to report, from the unperturbed data.
