@@ -45,6 +45,8 @@
 //!   - [`calibrate`]: study files and the bounded least-squares fit;
 //!   - [`sample`]: the ensemble MCMC sampler and its diagnostics;
 //!   - [`posterior`]: a study's posterior;
+//!   - [`recordings`]: recordings of the paper's protocol, each strike's speed and phase
+//!     marginalized by Laplace's method;
 //!   - [`sbc`]: simulation-based calibration;
 //! - `beadfit-report`, what a user reads:
 //!   - [`figure`]: SVG figures;
@@ -81,7 +83,7 @@
 //! ```
 
 pub use beadfit_core::{dataset, observe, output, VERSION};
-pub use beadfit_infer::{calibrate, posterior, prior, sample, sbc, transform};
+pub use beadfit_infer::{calibrate, posterior, prior, recordings, sample, sbc, transform};
 pub use beadfit_measure as measure;
 pub use beadfit_measure::{reduce, smooth, synth};
 pub use beadfit_model::{

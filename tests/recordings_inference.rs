@@ -5,10 +5,17 @@ use beadfit::calibrate::fit::run_fit;
 use beadfit::calibrate::study::Study;
 use beadfit::dataset::{write_observations, Observation, ObservationKind, Observations};
 use beadfit::forward::Sampling;
+use beadfit::posterior::run_sample;
 use beadfit::protocol::{RecordingsModel, RecordingsSettings};
+use beadfit::sample::diagnostics::ess_mean;
+use beadfit::sample::{
+    ColumnNames, Evaluation, Initialization, LogDensity, LogDensityError, MemoryStorage, Move,
+    RunConfig, RunStatus, Sampler, SummaryRow,
+};
 use beadfit::setup::Setup;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
+use std::ops::ControlFlow;
 use std::path::Path;
 
 const E_TRUE: f64 = 2.0e9;
@@ -478,4 +485,245 @@ fn the_paper_protocol_template_recovers_the_virtual_nylon_experiment() {
             r.striker_velocity
         );
     }
+}
+
+/// The joint posterior of E, alpha and every recording's (V_r, phi_r), for
+/// `the_per_recording_posterior_matches_brute_force_joint_sampling`, with the exact
+/// likelihood. Coordinates: E in GPa, alpha, then per recording its speed (m/s) and its
+/// phase in frame periods, so that no coordinate is 1e9 times another (the ensemble's
+/// moves are affine invariant, so the scaling matters for the starting ball and the
+/// rounding only, not for the mixing).
+struct JointPosterior {
+    model: RecordingsModel,
+    /// Observed value and sigma per row.
+    data: Vec<(f64, f64)>,
+    /// The phase window, s.
+    window: [f64; 2],
+}
+
+impl JointPosterior {
+    /// The point's user values `(E in Pa, alpha, [(V_r, phi_r in s)])`.
+    fn unpack(&self, x: &[f64]) -> (f64, f64, Vec<(f64, f64)>) {
+        let [a, b] = self.window;
+        let nuisances = x[2..]
+            .chunks(2)
+            .map(|c| (c[0], a + c[1] * (b - a)))
+            .collect();
+        (x[0] * 1e9, x[1], nuisances)
+    }
+}
+
+impl LogDensity for JointPosterior {
+    fn dim(&self) -> usize {
+        2 + 2 * self.model.plans().len()
+    }
+
+    fn log_density(&self, x: &[f64]) -> Result<Evaluation, LogDensityError> {
+        let (e, alpha, nuisances) = self.unpack(x);
+        // The supports: the study's bounds, positive speeds, phases within the window.
+        let inside = (5.0e8..=1.0e10).contains(&e)
+            && (0.0..=1.0).contains(&alpha)
+            && x[2..]
+                .chunks(2)
+                .all(|c| c[0] > 0.0 && (0.0..=1.0).contains(&c[1]));
+        if !inside {
+            return Ok(Evaluation::outside_support());
+        }
+        // Priors, as densities in these coordinates (the linear maps to them add
+        // constants only): lognormal E (median 3 GPa, sigma 1), uniform alpha and phases,
+        // each speed N(1.28, 0.1).
+        let mut lp = -e.ln() - 0.5 * (e / 3.0e9).ln().powi(2);
+        let recoverable =
+            |err: beadfit::forward::ForwardError| LogDensityError::recoverable(err.to_string());
+        // One shared solve per theta serves every recording.
+        let solve = self.model.solve(&[e, alpha]).map_err(recoverable)?;
+        for (plan, &(v, phi)) in self.model.plans().iter().zip(&nuisances) {
+            let delay = solve.trigger_delay(v, TRIGGER_N).map_err(recoverable)?;
+            let pred = solve.predict(plan, v, delay + phi).map_err(recoverable)?;
+            let mut q = ((v - 1.28) / 0.1).powi(2);
+            for (&row, p) in plan.rows.iter().zip(&pred) {
+                let (y, sigma) = self.data[row];
+                q += ((p - y) / sigma).powi(2);
+            }
+            lp -= 0.5 * q;
+        }
+        Ok(Evaluation::new(lp))
+    }
+}
+
+/// Per-recording inference against brute force: the posterior of E and alpha that
+/// `run_sample` gives with every recording's speed and phase marginalized by Laplace's
+/// method (2 sampled dimensions) matches, in mean and sd, the posterior of joint sampling
+/// of all 10 dimensions (E, alpha and each recording's (V_r, phi_r), one shared solve per
+/// point) with the exact likelihood, on the first 4 recordings with noise. Where the
+/// quadrature test checks each recording's marginal at fixed theta, this checks what the
+/// marginals add up to over the posterior. Run it with
+/// `cargo test --release --test recordings_inference -- --ignored brute_force_joint`.
+#[test]
+#[ignore = "slow: about 150 s in release mode on 2 shared cores (a 2-D and a 10-D ensemble run, 80,000 solves)"]
+fn the_per_recording_posterior_matches_brute_force_joint_sampling() {
+    let t0 = std::time::Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let all = observations(&setup, Some(5));
+    let first: Vec<String> = strikes().iter().take(4).map(|s| s.name.clone()).collect();
+    let items = all
+        .iter()
+        .enumerate()
+        .filter(|(row, _)| first.iter().any(|n| n == all.recording_of(*row)))
+        .map(|(row, o)| (all.recording_of(row).to_string(), *o))
+        .collect();
+    let obs = Observations::with_recordings(items, setup.n_beads()).unwrap();
+    assert_eq!(obs.recording_count(), 4);
+    let sample = "[sample]\nchains = 4\nwarmup = 100\nsteps = 250\nseed = 11\nmoves = [{ kind = \"differential_evolution\", weight = 0.8 }, { kind = \"stretch\", weight = 0.2 }]\n";
+    let path = write_study(dir.path(), &obs, &format!("{RECORDINGS}\n{sample}"), "");
+    let study = Study::from_path(path).unwrap();
+
+    // Laplace: the library's sampler over theta = (E, alpha) only.
+    let report = run_sample(&study, &dir.path().join("laplace"), false, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let t_laplace = t0.elapsed().as_secs_f64();
+    let row = |name: &str| {
+        report
+            .summary
+            .iter()
+            .find(|r| r.name == name)
+            .unwrap()
+            .clone()
+    };
+    let laplace = [
+        row("material.polymer.youngs_modulus"),
+        row("damping.polymer.polymer.alpha"),
+    ];
+
+    // Brute force: the library's sampler over all 10 dimensions.
+    let pr = study.per_recording().unwrap().unwrap();
+    let window = pr.config().phase_window().unwrap();
+    let joint = JointPosterior {
+        model: pr.model().clone(),
+        data: study
+            .observations
+            .iter()
+            .map(|o| (o.value, o.sigma))
+            .collect(),
+        window,
+    };
+    // A ball around the truth, about the posterior's sds wide in E, alpha and the speeds
+    // (0.15 %, 0.003, 0.005 m/s) and narrower in the phases (0.02 of a frame period
+    // against 0.07-0.24): the warmup spreads the ensemble over the posterior.
+    let period = window[1] - window[0];
+    let mut center = vec![E_TRUE / 1e9, ALPHA_TRUE];
+    let mut scale = vec![0.003, 0.002];
+    for (plan, s) in joint.model.plans().iter().zip(strikes()) {
+        assert_eq!(plan.name, s.name);
+        center.extend([s.velocity, (s.phase - window[0]) / period]);
+        scale.extend([0.005, 0.02]);
+    }
+    let config = RunConfig {
+        chains: 4,
+        warmup: 200,
+        steps: 450,
+        seed: 7,
+        moves: vec![
+            Move::differential_evolution().with_weight(0.8),
+            Move::stretch(2.0).with_weight(0.2),
+        ],
+        ..RunConfig::default()
+    };
+    let mut names = vec!["E_GPa".to_string(), "alpha".to_string()];
+    for plan in joint.model.plans() {
+        names.push(format!("{}.velocity", plan.name));
+        names.push(format!("{}.phase_frames", plan.name));
+    }
+    let mut storage = MemoryStorage::new(ColumnNames::new(names, Vec::<String>::new()));
+    let init = Initialization::Ball { center, scale };
+    let mut sampler = Sampler::new(&joint, config, &init).unwrap();
+    let run = sampler
+        .run(&mut storage, |_| ControlFlow::Continue(()))
+        .unwrap();
+    assert_eq!(run.status, RunStatus::Completed);
+    let t_joint = t0.elapsed().as_secs_f64() - t_laplace;
+    let draws = storage.draws().unwrap();
+    let summary = |name: &str, unit: f64| {
+        let series = draws.series(draws.column(name).unwrap());
+        let row = SummaryRow::compute(name, &series);
+        (
+            row.mean * unit,
+            row.sd * unit,
+            row.ess_bulk,
+            ess_mean(&series),
+            row.rhat,
+        )
+    };
+    let brute = [summary("E_GPa", 1e9), summary("alpha", 1.0)];
+    let failures: u64 = run
+        .chains
+        .iter()
+        .map(|c| c.warmup.rejected_failures + c.sampling.rejected_failures)
+        .sum();
+    println!(
+        "Laplace run {t_laplace:.1} s ({} evaluations, its start's fit {:.1} s), joint run {t_joint:.1} s ({} evaluations, {failures} failed solves)",
+        report.evaluations,
+        report.fit_time_s,
+        run.chains
+            .iter()
+            .map(|c| c.warmup.iterations + c.sampling.iterations)
+            .sum::<u64>()
+            * sampler.walkers() as u64
+    );
+    for (l, &(mean, sd, ess, ess_of_mean, rhat)) in laplace.iter().zip(&brute) {
+        println!(
+            "{}: Laplace mean {:.6e} sd {:.4e} (ESS bulk {:.0}, R-hat {:.3}); joint mean {mean:.6e} sd {sd:.4e} (ESS bulk {ess:.0}, ESS mean {ess_of_mean:.0}, R-hat {rhat:.3})",
+            l.name, l.mean, l.sd, l.ess_bulk, l.rhat
+        );
+    }
+    for name in draws.names().iter().skip(3) {
+        let s = SummaryRow::compute(name, &draws.series(draws.column(name).unwrap()));
+        println!(
+            "  joint {name}: mean {:.6} sd {:.3e} ESS {:.0} R-hat {:.3}",
+            s.mean, s.sd, s.ess_bulk, s.rhat
+        );
+    }
+    // The bounds against the Monte Carlo error of both runs: a posterior mean from an
+    // ESS of n errs by sd / sqrt(n), and a posterior sd by about sd / sqrt(2 n) (a
+    // near-Gaussian posterior), so the difference of the means has an MC sd of
+    // sqrt(1/n_L + 1/n_J) posterior sds and the sd ratio one of
+    // sqrt(1/(2 n_L) + 1/(2 n_J)). These runs give n_L ~ 1700-2200 and n_J ~ 1000
+    // (MC sds about 0.04 and 0.03): 0.2 sd and +-15 % are 5 MC sds, which a correct
+    // method passes at any seeds (the Laplace approximation's own error, below 0.05 in
+    // each recording's log marginal, moves neither by a visible amount), while a
+    // marginalization that shifts the posterior by a fifth of its sd or scales its
+    // width by 15 % fails. The ESS and R-hat floors keep the bounds wide in MC sds (at
+    // n = 500 in both runs: 3.2 and 3.4 MC sds).
+    for (l, &(mean, sd, ess, _, rhat)) in laplace.iter().zip(&brute) {
+        assert!(
+            l.ess_bulk > 500.0 && ess > 500.0,
+            "{}: ESS {} (Laplace) and {ess} (joint) are too few for the bounds",
+            l.name,
+            l.ess_bulk
+        );
+        assert!(
+            l.rhat < 1.02 && rhat < 1.02,
+            "{}: R-hat {} (Laplace) and {rhat} (joint)",
+            l.name,
+            l.rhat
+        );
+        let z = (l.mean - mean) / sd;
+        let ratio = l.sd / sd;
+        let mc_mean = (1.0 / l.ess_bulk + 1.0 / ess).sqrt();
+        let mc_ratio = (0.5 / l.ess_bulk + 0.5 / ess).sqrt();
+        println!(
+            "{}: mean difference {z:.3} sd (MC sd {mc_mean:.3}), sd ratio {ratio:.3} (MC sd {mc_ratio:.3})",
+            l.name
+        );
+        assert!(z.abs() < 0.2, "{}: mean difference {z} sd", l.name);
+        assert!(
+            (0.85..=1.15).contains(&ratio),
+            "{}: sd ratio {ratio}",
+            l.name
+        );
+    }
+    println!("total {:.1} s", t0.elapsed().as_secs_f64());
 }
