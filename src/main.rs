@@ -642,6 +642,20 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
             r.target, r.e, r.ci95[0], r.ci95[1]
         );
     }
+    for s in &report.systematics {
+        let each: Vec<String> = s
+            .each
+            .iter()
+            .map(|(t, share)| format!("{t} {:.0} %", 100.0 * share))
+            .collect();
+        println!(
+            "systematics carry {:.0} % of the variance of {} ({}): without them its interval would be {:.2} as wide",
+            100.0 * s.share,
+            s.target,
+            each.join(", "),
+            (1.0 - s.share).max(0.0).sqrt()
+        );
+    }
     println!(
         "chi-square {:.3} for {} dof (reduced {:.3}); {} forward runs ({} failed); status {}",
         report.chi_square,

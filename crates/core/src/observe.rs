@@ -72,6 +72,33 @@ pub struct ObservableSettings {
     /// interpolation between the two samples that bracket the crossing, the paper's
     /// operator. Default 3 ([`DEFAULT_CROSSING_FIT_HALF_WIDTH`]).
     pub crossing_fit_half_width: f64,
+    /// Measured displacements are this factor times the true ones: the pixel size's
+    /// relative error (eq. 2 converts pixels with the calibrated pixel size). The
+    /// predictions of what a camera measures scale with it ([`scale_measured`]). Default 1.
+    /// No dataset can reveal it: a factor `c` is exactly equivalent to a striker `c`
+    /// times faster and an `E` divided by `sqrt(c)` (displacements scale as
+    /// `V^(4/5) A^(-2/5)`, times as `V^(-1/5) A^(-2/5)`; MODEL.md, "The scaling
+    /// symmetry"), so a study gives it a prior (`observables.displacement_scale`, a
+    /// systematic parameter) and the fit reports its share of each interval.
+    pub displacement_scale: f64,
+}
+
+/// A camera-measured observable of a motion whose displacements are measured `scale`
+/// times their true size ([`ObservableSettings::displacement_scale`]): a peak force,
+/// `A_nom delta^(3/2)` of the measured approach (eq. 4), by `scale^(3/2)`, a peak
+/// displacement by `scale`; times (arrivals, times to peak) and the wave speed are
+/// unchanged (a FWHM centre and an argmax do not move when a series is scaled, and the
+/// operator's thresholds are relative).
+pub fn scale_measured(kind: crate::dataset::ObservationKind, value: f64, scale: f64) -> f64 {
+    use crate::dataset::ObservationKind as K;
+    if scale == 1.0 {
+        return value;
+    }
+    match kind {
+        K::PeakForce => value * scale * scale.sqrt(),
+        K::PeakDisplacement => value * scale,
+        K::ArrivalTime | K::TimeToPeak | K::WaveSpeed => value,
+    }
 }
 
 /// Default of [`ObservableSettings::peak_fit_level`], also used for peak displacements.
@@ -96,6 +123,7 @@ impl Default for ObservableSettings {
             prominence: 0.2,
             peak_fit_level: DEFAULT_PEAK_FIT_LEVEL,
             crossing_fit_half_width: DEFAULT_CROSSING_FIT_HALF_WIDTH,
+            displacement_scale: 1.0,
         }
     }
 }
@@ -117,6 +145,14 @@ impl ObservableSettings {
                 "peak_fit_level".into(),
                 format!("{}", self.peak_fit_level),
                 "must lie in (0, 1]".into(),
+            ));
+        }
+        let c = self.displacement_scale;
+        if !(c.is_finite() && c > 0.5 && c < 2.0) {
+            return Err((
+                "displacement_scale".into(),
+                format!("{c}"),
+                "must lie in (0.5, 2): a factor on measured displacements near 1".into(),
             ));
         }
         let h = self.crossing_fit_half_width;

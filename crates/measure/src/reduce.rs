@@ -489,7 +489,9 @@ pub fn model_traces(setup: &Setup, like: &Traces, time_origin: f64) -> Result<Tr
     let raw = motion
         .traces(&beads, &times, time_origin)
         .map_err(|e| model(&e))?;
-    // Measured from the first sample (eq. 1), with the data's empty cells kept empty.
+    // Measured from the first sample (eq. 1), with the data's empty cells kept empty,
+    // and scaled as the camera measures them (`observables.displacement_scale`).
+    let scale = setup.spec().observables.displacement_scale;
     let series = raw
         .beads()
         .iter()
@@ -499,7 +501,7 @@ pub fn model_traces(setup: &Setup, like: &Traces, time_origin: f64) -> Result<Tr
             let out = cells
                 .iter()
                 .zip(data)
-                .map(|(c, d)| d.and(c.map(|x| x - first)))
+                .map(|(c, d)| d.and(c.map(|x| scale * (x - first))))
                 .collect();
             (*b, out)
         })

@@ -341,9 +341,13 @@ impl ForwardModel {
         let setup = self.setup_at(values)?;
         let wanted = self.wanted(&setup);
         let sim = self.observables_for(&setup, true, Some(&wanted))?;
+        let scale = setup.spec().observables.displacement_scale;
         self.requests
             .iter()
-            .map(|&(kind, index)| pick(&sim, kind, index))
+            .map(|&(kind, index)| {
+                pick(&sim, kind, index)
+                    .map(|v| beadfit_core::observe::scale_measured(kind, v, scale))
+            })
             .collect()
     }
 }

@@ -320,9 +320,13 @@ impl SharedSolve {
                 &self.hertz_ratio,
             )
             .map_err(scaling_error)?;
+        let scale = self.observables.displacement_scale;
         plan.requests
             .iter()
-            .map(|&(kind, index)| pick(&sim, kind, index))
+            .map(|&(kind, index)| {
+                pick(&sim, kind, index)
+                    .map(|v| beadfit_core::observe::scale_measured(kind, v, scale))
+            })
             .collect()
     }
 }

@@ -920,6 +920,13 @@ impl StrikeMotion<'_> {
             .iter()
             .map(|(_, o)| {
                 crate::forward::pick(&sim, o.kind, o.index)
+                    .map(|v| {
+                        beadfit_core::observe::scale_measured(
+                            o.kind,
+                            v,
+                            settings.displacement_scale,
+                        )
+                    })
                     .map_err(|e| ScalingError::Prediction(e.to_string()))
             })
             .collect()

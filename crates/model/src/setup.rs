@@ -30,7 +30,8 @@
 //! `material.<name>.{density,youngs_modulus,poisson_ratio}`,
 //! `damping.<a>.<b>.alpha` (order-free), `chain.radius`, `chain.precompression`,
 //! `chain.bead.<index>.radius`, `striker.velocity`, `wall.youngs_modulus`,
-//! `wall.poisson_ratio`, `wall.alpha`.
+//! `wall.poisson_ratio`, `wall.alpha`, `observables.displacement_scale` (the pixel
+//! size's relative error, a systematic: [`beadfit_core::observe::ObservableSettings`]).
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -675,6 +676,9 @@ fn slot<'a>(spec: &'a mut SetupSpec, target: &str) -> Result<Slot<'a>, String> {
                 .find(|b| b.index == i)
                 .ok_or_else(|| format!("bead {i} has no [[chain.bead]] override"))?;
             Slot::Optional(&mut b.radius)
+        }
+        ["observables", "displacement_scale"] => {
+            Slot::Required(&mut spec.observables.displacement_scale)
         }
         ["striker", "velocity"] => Slot::Required(&mut spec.striker.velocity),
         ["wall", "youngs_modulus"] => Slot::Optional(&mut spec.wall.youngs_modulus),

@@ -57,6 +57,63 @@ pub struct ParameterEstimate {
     pub start: f64,
 }
 
+/// How much of a parameter's variance the systematics carry, in the fit's Gaussian
+/// approximation (covariance `C`): `1 - (C_ii - C_iS C_SS^-1 C_Si) / C_ii` for all of
+/// them `S` together, the variance that knowing them exactly would remove, and for each
+/// one alone `C_ij^2 / (C_ii C_jj)`, its squared correlation with the parameter (shares
+/// of correlated systematics need not add up). The interval's width without the
+/// systematics is `sqrt(1 - share)` of the reported one.
+#[derive(Debug, Clone, Serialize)]
+pub struct SystematicShare {
+    /// The parameter's target.
+    pub target: String,
+    /// Share of its variance carried by all the systematics together, in [0, 1].
+    pub share: f64,
+    /// Each systematic's own share: (its target, share).
+    pub each: Vec<(String, f64)>,
+}
+
+/// [`SystematicShare`]s of the parameters that are not systematics (`systematic[i]`).
+pub fn systematic_shares(
+    targets: &[String],
+    systematic: &[bool],
+    cov: &[Vec<f64>],
+) -> Vec<SystematicShare> {
+    let s: Vec<usize> = (0..targets.len()).filter(|&j| systematic[j]).collect();
+    if s.is_empty() {
+        return Vec::new();
+    }
+    let css = nalgebra::DMatrix::from_fn(s.len(), s.len(), |a, b| cov[s[a]][s[b]]);
+    let inv = css
+        .clone()
+        .pseudo_inverse(1e-12 * css.norm().max(f64::MIN_POSITIVE))
+        .ok();
+    (0..targets.len())
+        .filter(|&i| !systematic[i] && cov[i][i] > 0.0)
+        .map(|i| {
+            let cis = nalgebra::DVector::from_fn(s.len(), |a, _| cov[i][s[a]]);
+            let explained = inv
+                .as_ref()
+                .map_or(0.0, |m| (cis.transpose() * m * &cis)[(0, 0)]);
+            SystematicShare {
+                target: targets[i].clone(),
+                share: (explained / cov[i][i]).clamp(0.0, 1.0),
+                each: s
+                    .iter()
+                    .map(|&j| {
+                        let share = if cov[j][j] > 0.0 {
+                            (cov[i][j] * cov[i][j] / (cov[i][i] * cov[j][j])).clamp(0.0, 1.0)
+                        } else {
+                            0.0
+                        };
+                        (targets[j].clone(), share)
+                    })
+                    .collect(),
+            }
+        })
+        .collect()
+}
+
 /// The restitution coefficient equivalent to a fitted alpha.
 #[derive(Debug, Clone, Serialize)]
 pub struct RestitutionEstimate {
@@ -110,6 +167,9 @@ pub struct FitReport {
     pub correlation: Vec<Vec<f64>>,
     /// Restitution coefficients of fitted alphas.
     pub restitution: Vec<RestitutionEstimate>,
+    /// For every parameter that is not a systematic, the share of its variance that the
+    /// study's systematics carry ([`SystematicShare`]); empty without systematics.
+    pub systematics: Vec<SystematicShare>,
     /// Data chi-square `z^T R^{-1} z` with `z = (fitted - observed)/sigma` and `R` the
     /// observations' correlations (`sum z^2` without).
     pub chi_square: f64,
@@ -657,6 +717,25 @@ fn report(
             .sum::<i64>();
     }
     let (evals, failed) = obj.evaluations();
+    let systematics = {
+        // The covariance's parameters: the study's (the recordings' nuisances listed
+        // after them have conditional sds only).
+        let targets: Vec<String> = parameters
+            .iter()
+            .take(cov.len())
+            .map(|p| p.target.clone())
+            .collect();
+        let flags: Vec<bool> = targets
+            .iter()
+            .map(|t| {
+                study
+                    .parameters
+                    .iter()
+                    .any(|p| p.target == *t && p.systematic)
+            })
+            .collect();
+        systematic_shares(&targets, &flags, &cov)
+    };
     FitReport {
         beadfit_version: beadfit_core::VERSION,
         study: study.name().to_string(),
@@ -666,6 +745,7 @@ fn report(
         converged,
         any_at_bound: parameters.iter().any(|p| p.at_bound),
         parameters,
+        systematics,
         covariance: cov,
         correlation,
         restitution,

@@ -157,6 +157,13 @@ pub struct ParameterSpec {
     /// for lognormal priors, linear otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scale: Option<ScaleChoice>,
+    /// A systematic: a quantity the data cannot reveal (the pixel size's error
+    /// `observables.displacement_scale`, a bead's radius or density, the wall's modulus,
+    /// the sensor bead's material), known only through its prior. The fit reports the
+    /// share of every other parameter's variance it carries ([`crate::calibrate::fit::SystematicShare`]).
+    /// Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub systematic: bool,
 }
 
 /// Internal scaling of a parameter.
@@ -393,6 +400,8 @@ pub struct Parameter {
     pub prior: Prior,
     /// Internal scaling.
     pub scaling: Scaling,
+    /// A systematic ([`ParameterSpec::systematic`]).
+    pub systematic: bool,
 }
 
 /// A checked study.
@@ -619,6 +628,7 @@ impl Study {
                 start,
                 prior,
                 scaling,
+                systematic: p.systematic,
             });
         }
         let recordings =
@@ -654,6 +664,7 @@ impl Study {
                     start: sp.prior.median(),
                     prior: sp.prior.clone(),
                     scaling: Scaling::Linear,
+                    systematic: false,
                 });
             }
         }
