@@ -79,8 +79,14 @@ pub struct ObservableSettings {
     /// times faster and an `E` divided by `sqrt(c)` (displacements scale as
     /// `V^(4/5) A^(-2/5)`, times as `V^(-1/5) A^(-2/5)`; MODEL.md, "The scaling
     /// symmetry"), so a study gives it a prior (`observables.displacement_scale`, a
-    /// systematic parameter) and the fit reports its share of each interval.
+    /// systematic parameter) and the fit reports its share of each interval. Written to
+    /// a setup file only when it is not 1.
+    #[serde(skip_serializing_if = "is_unit")]
     pub displacement_scale: f64,
+}
+
+fn is_unit(x: &f64) -> bool {
+    *x == 1.0
 }
 
 /// A camera-measured observable of a motion whose displacements are measured `scale`
