@@ -515,8 +515,8 @@ impl FitPoint {
             None if self.recordings.is_empty() => {
                 beadfit::reduce::model_traces(&self.setup, &rec.traces, 0.0)
             }
-            None => Err(beadfit::reduce::ReduceError::Model(format!(
-                "the fit has no recording {:?}",
+            None => Err(beadfit::reduce::ReduceError::NoModel(format!(
+                "the fit has no recording {:?}: its data had no observation of it",
                 rec.name
             ))),
         }
@@ -552,6 +552,9 @@ fn observe(
             beadfit::reduce::reduce_recordings_at_model(&set, &setup, &s, &model)?
         }
     };
+    for (name, why) in &reduced.unmodelled {
+        eprintln!("warning: left out recording {name}: {why}");
+    }
     for i in &reduced.incomplete {
         eprintln!(
             "warning: {}samples are missing (dropped frames or beads recorded for part of \

@@ -412,3 +412,40 @@ fn observe_names_recordings_by_file_unless_same_strike() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("named twice"), "{err}");
 }
+
+/// Calibrated on a model (`observe --at`), a recording the model has no point for (a
+/// fit whose data had no observation of it) is left out and named; the others are
+/// reduced on their model. Any other failure of the model still names its recording.
+#[test]
+fn a_recording_the_model_does_not_know_is_left_out_and_named() {
+    let setup = steel_setup();
+    let a = traces_of(&setup, &[3, 4], "data/interface_03.csv");
+    let b = traces_of(&setup, &[4, 5], "data/interface_04.csv");
+    let set = RecordingSet::per_file(vec![a.clone(), b]).unwrap();
+    let model = |rec: &beadfit::dataset::Recording| {
+        if rec.name == "interface_03" {
+            Ok(rec.traces.clone())
+        } else {
+            Err(beadfit::reduce::ReduceError::NoModel(format!(
+                "no point for {}",
+                rec.name
+            )))
+        }
+    };
+    let reduced =
+        beadfit::reduce::reduce_recordings_at_model(&set, &setup, &quick(), &model).unwrap();
+    assert_eq!(reduced.observations.recording_names(), ["interface_03"]);
+    assert_eq!(
+        reduced.unmodelled,
+        [(
+            "interface_04".to_string(),
+            "no point for interface_04".to_string()
+        )]
+    );
+    let broken =
+        |_: &beadfit::dataset::Recording| Err(beadfit::reduce::ReduceError::Model("bad".into()));
+    let err = beadfit::reduce::reduce_recordings_at_model(&set, &setup, &quick(), &broken)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("interface_03"), "{err}");
+}

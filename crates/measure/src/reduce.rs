@@ -216,6 +216,11 @@ pub enum ReduceError {
     /// The model's traces given for the calibration do not fit the data's.
     #[error("the model's traces: {0}")]
     Model(String),
+    /// The model has no point for this recording (a fit whose data had no observation
+    /// of it): [`reduce_recordings_at_model`] leaves the recording out
+    /// ([`Reduced::unmodelled`]).
+    #[error("the model has no point for this recording ({0})")]
+    NoModel(String),
     /// A recording gave no usable pulse or peak, or failed otherwise.
     #[error("recording {name:?}{}: {cause}", file_phrase(.file))]
     Recording {
@@ -257,6 +262,9 @@ pub struct Reduced {
     /// Observations left out because the noise changes what they measure
     /// ([`UNSTABLE_FRACTION`]).
     pub unstable: Vec<Unstable>,
+    /// Recordings left out of a calibration on a model because the model has no point
+    /// for them ([`ReduceError::NoModel`]), with the reason.
+    pub unmodelled: Vec<(String, String)>,
 }
 
 /// An observation left out: in a fraction of the bootstrap replicas the operator found
@@ -839,6 +847,7 @@ fn reduce_with_model(
         rows,
         incomplete,
         unstable,
+        unmodelled: Vec::new(),
     })
 }
 
@@ -1024,6 +1033,7 @@ fn reduce_recordings_with(
     let mut merged = Vec::new();
     let mut incomplete = Vec::new();
     let mut unstable = Vec::new();
+    let mut unmodelled = Vec::new();
     let mut correlations = Vec::new();
     for (r, rec) in recordings.iter().enumerate() {
         let s = ReduceSettings {
@@ -1042,6 +1052,12 @@ fn reduce_recordings_with(
                     ..u
                 }));
                 // Keep `noise` one entry per filmed bead of every recording (unknown).
+                noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
+                continue;
+            }
+            // A recording the model has no point for (it gave the fit no observation).
+            Err(ReduceError::NoModel(why)) => {
+                unmodelled.push((rec.name.clone(), why));
                 noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
                 continue;
             }
@@ -1086,6 +1102,7 @@ fn reduce_recordings_with(
         rows: 0..0,
         incomplete,
         unstable,
+        unmodelled,
     })
 }
 
