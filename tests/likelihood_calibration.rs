@@ -268,6 +268,57 @@ fn a_student_t_likelihood_is_refused_with_correlations() {
     .is_ok());
 }
 
+/// The 47-bead PTFE chain's calibration case: noise-free traces, arrivals and peak
+/// forces without floors at a known noise of 0.17 um, the model's (noise-free) traces
+/// and the operator's exact values on them; `bootstrap` replicas (default if `None`).
+struct PtfeCase {
+    s: Setup,
+    time: Vec<f64>,
+    u: Vec<f64>,
+    sd: f64,
+    settings: ReduceSettings,
+    model: Traces,
+    exact: Observations,
+}
+
+impl PtfeCase {
+    fn new(beads: usize, bootstrap: Option<usize>) -> PtfeCase {
+        let s = chain_setup(beads, 9e-3);
+        let (time, u) = noise_free(&s);
+        let sd = 1.7e-7;
+        let defaults = ReduceSettings::default();
+        let settings = ReduceSettings {
+            kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
+            bootstrap: bootstrap.unwrap_or(defaults.bootstrap),
+            noise: Some(sd),
+            arrival_floor_s: 0.0,
+            force_floor_rel: 0.0,
+            ..defaults
+        };
+        let model = noisy(&time, &u, 0.0, 0);
+        let exact = reduce(
+            &model,
+            &s,
+            &ReduceSettings {
+                bootstrap: 0,
+                bias_correction: false,
+                ..settings.clone()
+            },
+        )
+        .unwrap()
+        .observations;
+        PtfeCase {
+            s,
+            time,
+            u,
+            sd,
+            settings,
+            model,
+            exact,
+        }
+    }
+}
+
 /// Mean and sd of `(value - exact) / sigma` of one kind over contacts 2..N-1.
 fn z_stats(z: &[f64]) -> (f64, f64) {
     let n = z.len() as f64;
@@ -286,29 +337,15 @@ fn z_stats(z: &[f64]) -> (f64, f64) {
 #[test]
 fn calibration_on_the_model_removes_the_noise_bias_and_matches_the_scatter() {
     const BEADS: usize = 47;
-    let s = chain_setup(BEADS, 9e-3);
-    let (time, u) = noise_free(&s);
-    let sd = 1.7e-7;
-    let settings = ReduceSettings {
-        kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
-        bootstrap: 100,
-        noise: Some(sd),
-        arrival_floor_s: 0.0,
-        force_floor_rel: 0.0,
-        ..ReduceSettings::default()
-    };
-    let model = noisy(&time, &u, 0.0, 0);
-    let exact = reduce(
-        &model,
-        &s,
-        &ReduceSettings {
-            bootstrap: 0,
-            bias_correction: false,
-            ..settings.clone()
-        },
-    )
-    .unwrap()
-    .observations;
+    let PtfeCase {
+        s,
+        time,
+        u,
+        sd,
+        settings,
+        model,
+        exact,
+    } = PtfeCase::new(BEADS, Some(100));
     let kinds = [ObservationKind::ArrivalTime, ObservationKind::PeakForce];
     let mut z_data: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut z_model: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
@@ -354,29 +391,15 @@ fn calibration_on_the_model_removes_the_noise_bias_and_matches_the_scatter() {
 /// (the mean of 20 has a standard error of about 0.033).
 #[test]
 fn the_whitened_chi_square_at_the_truth_has_its_expected_mean_with_the_default_replicas() {
-    const BEADS: usize = 47;
-    let s = chain_setup(BEADS, 9e-3);
-    let (time, u) = noise_free(&s);
-    let sd = 1.7e-7;
-    let settings = ReduceSettings {
-        kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
-        noise: Some(sd),
-        arrival_floor_s: 0.0,
-        force_floor_rel: 0.0,
-        ..ReduceSettings::default()
-    };
-    let model = noisy(&time, &u, 0.0, 0);
-    let exact = reduce(
-        &model,
-        &s,
-        &ReduceSettings {
-            bootstrap: 0,
-            bias_correction: false,
-            ..settings.clone()
-        },
-    )
-    .unwrap()
-    .observations;
+    let PtfeCase {
+        s,
+        time,
+        u,
+        sd,
+        settings,
+        model,
+        exact,
+    } = PtfeCase::new(47, None);
     let mut reduced = Vec::new();
     for seed in 200..220 {
         let data = noisy(&time, &u, sd, seed);

@@ -344,10 +344,7 @@ impl ForwardModel {
         let scale = setup.spec().observables.displacement_scale;
         self.requests
             .iter()
-            .map(|&(kind, index)| {
-                pick(&sim, kind, index)
-                    .map(|v| beadfit_core::observe::scale_measured(kind, v, scale))
-            })
+            .map(|&(kind, index)| pick_measured(&sim, kind, index, scale))
             .collect()
     }
 }
@@ -422,6 +419,18 @@ pub fn beads_read(
     beads.sort_unstable();
     beads.dedup();
     beads
+}
+
+/// [`pick`] as a camera whose displacements are `scale` times the true ones measures it
+/// ([`beadfit_core::observe::scale_measured`]; `observables.displacement_scale`): what
+/// every prediction compares with the data.
+pub fn pick_measured(
+    sim: &SimulatedObservables,
+    kind: ObservationKind,
+    index: usize,
+    scale: f64,
+) -> Result<f64, ForwardError> {
+    pick(sim, kind, index).map(|v| beadfit_core::observe::scale_measured(kind, v, scale))
 }
 
 /// The value of one observation in a simulation's observables.

@@ -36,7 +36,7 @@ use beadfit_core::dataset::{ObservationKind, Observations};
 use beadfit_core::observe::ObservableSettings;
 
 use crate::chain::Chain;
-use crate::forward::{beads_read, check_inputs, pick, setup_with, ForwardError, Sampling};
+use crate::forward::{beads_read, check_inputs, pick_measured, setup_with, ForwardError, Sampling};
 use crate::scaling::{scaling_obstacles, ReferenceMotion, ScalingError};
 use crate::setup::Setup;
 use crate::simulate::SimulationSettings;
@@ -323,10 +323,7 @@ impl SharedSolve {
         let scale = self.observables.displacement_scale;
         plan.requests
             .iter()
-            .map(|&(kind, index)| {
-                pick(&sim, kind, index)
-                    .map(|v| beadfit_core::observe::scale_measured(kind, v, scale))
-            })
+            .map(|&(kind, index)| pick_measured(&sim, kind, index, scale))
             .collect()
     }
 }

@@ -895,7 +895,7 @@ impl StrikeMotion<'_> {
     /// motion sampled at the recording's frame times ([`FrameClock`]) on its clock, the
     /// beads those observations need (contact `k`: beads `k` and `k + 1`; bead `i`:
     /// itself), then [`StrikeMotion::observables`] and
-    /// [`crate::forward::pick`]. This is what a per-recording likelihood compares with
+    /// [`crate::forward::pick_measured`]. This is what a per-recording likelihood compares with
     /// the recording's data.
     ///
     /// # Errors
@@ -919,14 +919,7 @@ impl StrikeMotion<'_> {
         recording
             .iter()
             .map(|(_, o)| {
-                crate::forward::pick(&sim, o.kind, o.index)
-                    .map(|v| {
-                        beadfit_core::observe::scale_measured(
-                            o.kind,
-                            v,
-                            settings.displacement_scale,
-                        )
-                    })
+                crate::forward::pick_measured(&sim, o.kind, o.index, settings.displacement_scale)
                     .map_err(|e| ScalingError::Prediction(e.to_string()))
             })
             .collect()
