@@ -329,6 +329,47 @@ fn the_laplace_marginal_of_each_recording_matches_brute_force_quadrature() {
 }
 
 #[test]
+fn the_sampler_s_warm_started_search_gives_the_full_search_s_marginals() {
+    let dir = tempfile::tempdir().unwrap();
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, Some(7));
+    let study = Study::from_path(write_study(dir.path(), &obs, RECORDINGS, "")).unwrap();
+    let full = study.per_recording().unwrap().unwrap();
+    let mut warm = full.clone();
+    warm.sample_near(&[E_TRUE, ALPHA_TRUE]);
+    // Points a sampler visits: the warm starts' own point and a few posterior sds
+    // away (E's sd is about 0.1 %, alpha's about 1 %). Ten sds away (E 1 % high) the
+    // two searches' log marginals differ by 0.008: both stop where the speed scaling's
+    // derivatives stop pointing downhill, and a density of e^-50 there is never drawn.
+    let points = [
+        [E_TRUE, ALPHA_TRUE],
+        [E_TRUE * 1.003, ALPHA_TRUE - 0.006],
+        [E_TRUE * 0.996, ALPHA_TRUE + 0.008],
+        [E_TRUE * 0.998, ALPHA_TRUE - 0.01],
+    ];
+    for x in points {
+        let (a, b) = (
+            full.evaluate(&x, &[]).unwrap(),
+            warm.evaluate(&x, &[]).unwrap(),
+        );
+        let (la, lb) = (full.ln_likelihood(&a), warm.ln_likelihood(&b));
+        assert!(
+            (la - lb).abs() < 1e-4,
+            "at {x:?}: ln likelihood {la} (full search) vs {lb} (warm)"
+        );
+        for (fa, fb) in a.fits.iter().zip(&b.fits) {
+            let sd = fa.covariance[0][0].sqrt();
+            assert!(
+                (fa.velocity - fb.velocity).abs() < 0.01 * sd,
+                "at {x:?}: speed {} vs {} (sd {sd})",
+                fa.velocity,
+                fb.velocity
+            );
+        }
+    }
+}
+
+#[test]
 fn per_recording_inputs_are_checked_with_their_names() {
     let dir = tempfile::tempdir().unwrap();
     let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();

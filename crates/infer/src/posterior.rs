@@ -479,6 +479,18 @@ impl Posterior {
             .collect()
     }
 
+    /// In `per_recording` mode, prepares every recording's inner search for sampling
+    /// near `x` (a fitted point; [`PerRecording::sample_near`]): warm starts at its
+    /// modes there, and a search that ends at the derivatives' noise floor.
+    pub fn start_recordings_at(&mut self, x: &[f64]) {
+        let n = self.n_model;
+        if let Some(pr) = self.per_recording.as_mut() {
+            if x.len() >= n {
+                pr.sample_near(&x[..n]);
+            }
+        }
+    }
+
     /// The transforms.
     pub fn transforms(&self) -> &[Transform] {
         &self.transforms
@@ -680,13 +692,21 @@ pub(crate) fn laplace_start(
     study: &Study,
     noise_scale: &[NoiseScale],
 ) -> (Vec<f64>, nalgebra::DMatrix<f64>) {
-    let mut x: Vec<f64> = fit.parameters.iter().map(|p| p.estimate).collect();
-    let n_model = x.len();
+    // The study's parameters only: in per_recording mode the fit also lists every
+    // recording's nuisances after them, which the posterior integrates out.
+    let n_model = post.n_model().min(fit.parameters.len());
+    let mut x: Vec<f64> = fit.parameters[..n_model]
+        .iter()
+        .map(|p| p.estimate)
+        .collect();
     let widen = noise_scale
         .iter()
         .map(|s| post.chi_scale(&x, s.kind))
         .fold(1.0_f64, f64::max);
-    let mut sds: Vec<f64> = fit.parameters.iter().map(|p| widen * p.sd).collect();
+    let mut sds: Vec<f64> = fit.parameters[..n_model]
+        .iter()
+        .map(|p| widen * p.sd)
+        .collect();
     for s in noise_scale {
         let value = post.chi_scale(&x, s.kind);
         let n = post.count(s.kind).max(1) as f64;
@@ -769,7 +789,7 @@ pub fn run_sample(
 ) -> Result<PosteriorReport, PosteriorError> {
     let t0 = Instant::now();
     let settings = SampleSettings::from_study(study)?;
-    let post =
+    let mut post =
         Posterior::new(study, settings.likelihood)?.with_noise_scales(&settings.noise_scale)?;
     std::fs::create_dir_all(dir).map_err(|source| beadfit_core::output::OutputError::Io {
         path: dir.to_path_buf(),
@@ -789,6 +809,7 @@ pub fn run_sample(
                 let fit = run_fit(study)?;
                 fit_time_s = t0.elapsed().as_secs_f64();
                 let (mean, factor) = laplace_start(&fit, &post, study, &settings.noise_scale);
+                post.start_recordings_at(&post.external(&mean));
                 draw_fit = gaussian_draw(mean, factor);
                 Initialization::Draw(&draw_fit)
             }

@@ -574,6 +574,17 @@ pub struct PerRecording {
     whiteners: Vec<Whitener>,
     /// Number of the study's setup parameters (the model's inputs).
     n_setup: usize,
+    /// Per recording, where its Gauss-Newton search starts: `None` (the default) at
+    /// the speed terms' centre and the phase window's centre; after
+    /// [`PerRecording::sample_near`], at its mode at a fitted point. The mode found does
+    /// not depend on the start (to the search's tolerance, [`GN_TOLERANCE`]), so this
+    /// changes only how many steps it takes.
+    starts: Vec<Option<(f64, f64)>>,
+    /// Where a rejected step ends the search (a full Gauss-Newton step's predicted
+    /// decrease of `Q` below it): 0 by default, so the search runs to
+    /// [`GN_TOLERANCE`], as the fit's finite differences in the shared parameters need;
+    /// [`GN_STALL`] after [`PerRecording::sample_near`].
+    stall: f64,
 }
 
 /// Everything one parameter point gives.
@@ -586,6 +597,18 @@ pub struct Evaluation {
 }
 
 const GN_MAX_ITERATIONS: usize = 60;
+
+/// The per-recording search's tolerance on `Q` (a chi-square): it stops when a step,
+/// or the full Gauss-Newton step's predicted decrease, is below it, so the mode is
+/// found to `sqrt(1e-10) = 1e-5` of its conditional sd and the log marginal to about
+/// `1e-10`. (A tighter tolerance met the predictions' rounding: near the mode, about
+/// 13 of every 14 predictions went to rejected trial steps.)
+const GN_TOLERANCE: f64 = 1e-10;
+
+/// Where the search stops at a rejected step: when the full Gauss-Newton step would
+/// lower `Q` by less than this (the mode within `sqrt(1e-6) = 1e-3` of its sd, the
+/// log marginal within about 1e-6), the derivatives' own error dominates.
+const GN_STALL: f64 = 1e-6;
 
 impl PerRecording {
     /// The per-recording likelihood of `observations` of `setup`, calibrating `targets`
@@ -619,7 +642,42 @@ impl PerRecording {
             values: observations.iter().map(|o| (o.value, o.sigma)).collect(),
             config,
             n_setup,
+            starts: Vec::new(),
+            stall: 0.0,
         })
+    }
+
+    /// Prepares the searches for a sampler that spends its time near `x` (a fitted
+    /// point): every recording's search starts at its mode at `x` instead of at the
+    /// speed terms' and the phase window's centres, and a rejected step within
+    /// [`GN_STALL`] of the mode ends it. Near `x` a search then takes 2-3 predictions
+    /// instead of about 14 (13 of them rejected trial steps at the derivatives' noise
+    /// floor); the log marginal changes by about 1e-6, far below what a sampler feels.
+    /// (The fit keeps the full search: its finite differences in the shared parameters
+    /// need the modes to [`GN_TOLERANCE`].) A recording whose search fails at `x`
+    /// starts at the centres.
+    pub fn sample_near(&mut self, x: &[f64]) {
+        if x.len() != self.n_params() {
+            return;
+        }
+        let extra = self.extras(x);
+        let Ok(solve) = self.model.solve(&x[..self.n_setup]) else {
+            return;
+        };
+        self.starts.clear();
+        let starts = self
+            .model
+            .plans()
+            .iter()
+            .enumerate()
+            .map(|(r, plan)| {
+                self.fit_recording(&solve, r, plan, &extra, &[])
+                    .ok()
+                    .map(|f| (f.velocity, f.phase))
+            })
+            .collect();
+        self.starts = starts;
+        self.stall = GN_STALL;
     }
 
     /// The model.
@@ -857,7 +915,14 @@ impl PerRecording {
         };
         let [a, b] = self.config.phase.unwrap_or([0.0, 0.0]);
         let phi0 = known_phase.unwrap_or(0.5 * (a + b));
-        let mut pt = eval_at(self.config.centre_speed(r, extra), phi0)?;
+        let centre = (self.config.centre_speed(r, extra), phi0);
+        let mut pt = match self.starts.get(r).copied().flatten() {
+            // A warm start (PerRecording::sample_near); the phase stays put when known.
+            Some((v, phi)) => {
+                eval_at(v, known_phase.unwrap_or(phi)).or_else(|_| eval_at(centre.0, centre.1))?
+            }
+            None => eval_at(centre.0, centre.1)?,
+        };
         // A recording without a time on its clock (only peaks kept) says nothing of its
         // phase: the phase's posterior is its prior, integrated out exactly; the speed
         // alone is searched (the phase stays at the window's centre, which the
@@ -913,6 +978,15 @@ impl PerRecording {
                 g[0] += row[0] * ei;
                 g[1] += row[1] * ei;
             }
+            // Converged when the full Gauss-Newton step would lower Q by less than
+            // GN_TOLERANCE (the mode then lies within sqrt(GN_TOLERANCE) of its sd):
+            // trying it anyway would only meet the predictions' rounding, which
+            // rejects step after step.
+            let full_decrease = solve_damped(&h, &g, 0.0, dim)
+                .map_or(f64::INFINITY, |full| -(g[0] * full[0] + g[1] * full[1]));
+            if full_decrease < GN_TOLERANCE {
+                break;
+            }
             let mut accepted = false;
             let mut step = [0.0; 2];
             for _ in 0..30 {
@@ -921,6 +995,10 @@ impl PerRecording {
                     lambda *= 10.0;
                     continue;
                 };
+                if -(g[0] * d[0] + g[1] * d[1]) < GN_TOLERANCE {
+                    // Damped to below the tolerance: nothing left to gain.
+                    break;
+                }
                 let trial = eval_at(pt.v + d[0], pt.phi + d[1]);
                 match trial {
                     Ok(t) if t.q <= pt.q => {
@@ -930,15 +1008,19 @@ impl PerRecording {
                         lambda = (lambda * 0.1).max(1e-12);
                         break;
                     }
+                    // Within GN_STALL of the mode, a rejected step means the
+                    // derivatives (the speed scaling's, which do not see the frame
+                    // grid's effect on sampled peaks) no longer point downhill: stop.
+                    _ if full_decrease < self.stall => break,
                     _ => lambda = (lambda * 10.0).max(1e-6),
                 }
             }
             // Converged when the step is negligible against the conditional posterior's
-            // width (its Mahalanobis length below 1e-6 sd).
+            // width (its squared Mahalanobis length below GN_TOLERANCE).
             let q_step = h[0][0] * step[0] * step[0]
                 + 2.0 * h[0][1] * step[0] * step[1]
                 + h[1][1] * step[1] * step[1];
-            if !accepted || q_step < 1e-12 {
+            if !accepted || q_step < GN_TOLERANCE {
                 break;
             }
         }

@@ -251,10 +251,11 @@ pub struct ReferenceMotion {
     n: usize,
     interval: f64,
     samples: usize,
-    /// Sample-major (`[j * n + i]`) displacement, velocity and acceleration.
-    u: Vec<f64>,
-    v: Vec<f64>,
-    a: Vec<f64>,
+    /// Bead-major displacement, velocity and acceleration: `[u, v, a]` of bead `i` at
+    /// `t_j` is `uva[i * samples + j]`. A recording films two beads, so its predictions
+    /// read two contiguous runs (a few hundred kB) instead of striding through every
+    /// bead's row at every frame; this layout made them several times faster.
+    uva: Vec<[f64; 3]>,
 }
 
 impl ReferenceMotion {
@@ -301,15 +302,19 @@ impl ReferenceMotion {
         }
         // Accelerations from the recorded total forces: m_i a_i = F_{i-1} - F_i, with
         // F_0 the precompression (paper eq. 5).
-        let mut a = Vec::with_capacity(samples * n);
-        for f in traj.force.chunks_exact(n) {
+        let mut uva = vec![[0.0; 3]; samples * n];
+        for (j, f) in traj.force.chunks_exact(n).enumerate() {
             for i in 0..n {
                 let left = if i == 0 {
                     chain.precompression
                 } else {
                     f[i - 1]
                 };
-                a.push((left - f[i]) * chain.inv_mass[i]);
+                uva[i * samples + j] = [
+                    traj.displacement[j * n + i],
+                    traj.velocity[j * n + i],
+                    (left - f[i]) * chain.inv_mass[i],
+                ];
             }
         }
         Ok(ReferenceMotion {
@@ -319,9 +324,7 @@ impl ReferenceMotion {
             n,
             interval: traj.interval,
             samples,
-            u: traj.displacement.clone(),
-            v: traj.velocity.clone(),
-            a,
+            uva,
         })
     }
 
@@ -388,11 +391,8 @@ impl ReferenceMotion {
         let (j, f) = self.locate(t);
         let h = self.interval;
         let w = QuinticWeights::new(f, h);
-        let (p, q) = (j * n, (j + 1) * n);
         for i in 0..n {
-            let (u0, u1) = (self.u[p + i], self.u[q + i]);
-            let (v0, v1) = (self.v[p + i], self.v[q + i]);
-            let (a0, a1) = (self.a[p + i], self.a[q + i]);
+            let ([u0, v0, a0], [u1, v1, a1]) = self.pair(i, j);
             u[i] = w.value(u0, v0, a0, u1, v1, a1);
             v[i] = w.slope(u0, v0, a0, u1, v1, a1);
         }
@@ -407,6 +407,13 @@ impl ReferenceMotion {
         let x = t / self.interval;
         let j = (x.floor() as usize).min(self.samples - 2);
         (j, (x - j as f64).clamp(0.0, 1.0))
+    }
+
+    /// Bead `i`'s stored `[u, v, a]` at `t_j` and `t_(j+1)` (0-based, `j + 1 < samples`).
+    #[inline]
+    fn pair(&self, i: usize, j: usize) -> ([f64; 3], [f64; 3]) {
+        let p = i * self.samples + j;
+        (self.uva[p], self.uva[p + 1])
     }
 
     /// Free flight before impact (`t < 0`): bead `i` (0-based) is at `(u, v)`; only the
@@ -434,14 +441,9 @@ impl ReferenceMotion {
         let (j, f) = self.locate(t);
         let h = self.interval;
         let w = QuinticWeights::values(f, h);
-        let (p, q) = (j * self.n, (j + 1) * self.n);
         for (m, &i) in beads.iter().enumerate() {
-            u[m] = w[0] * self.u[p + i]
-                + w[3] * self.u[q + i]
-                + w[1] * self.v[p + i]
-                + w[4] * self.v[q + i]
-                + w[2] * self.a[p + i]
-                + w[5] * self.a[q + i];
+            let ([u0, v0, a0], [u1, v1, a1]) = self.pair(i, j);
+            u[m] = w[0] * u0 + w[3] * u1 + w[1] * v0 + w[4] * v1 + w[2] * a0 + w[5] * a1;
         }
     }
 
@@ -459,11 +461,8 @@ impl ReferenceMotion {
         let (j, f) = self.locate(t);
         let h = self.interval;
         let w = QuinticWeights::new(f, h);
-        let (p, q) = (j * self.n, (j + 1) * self.n);
         for (m, &i) in beads.iter().enumerate() {
-            let (u0, u1) = (self.u[p + i], self.u[q + i]);
-            let (v0, v1) = (self.v[p + i], self.v[q + i]);
-            let (a0, a1) = (self.a[p + i], self.a[q + i]);
+            let ([u0, v0, a0], [u1, v1, a1]) = self.pair(i, j);
             u[m] = w.value(u0, v0, a0, u1, v1, a1);
             v[m] = w.slope(u0, v0, a0, u1, v1, a1);
         }
@@ -967,9 +966,17 @@ impl StrikeMotion<'_> {
             };
             c.law.force(overlap, rate, c.hertz[k], c.damping[k]).total
         };
+        // The stored samples' forces (the same law as `force_at`, read without
+        // interpolation).
         let at_sample = |j: usize| {
-            let (p, q) = (j * n, j * n + n);
-            r.contact_force(k, &r.u[p..q], &r.v[p..q]).total
+            let [u0, v0, _] = r.uva[k * r.samples + j];
+            let (overlap, rate) = if beads.len() == 2 {
+                let [u1, v1, _] = r.uva[(k + 1) * r.samples + j];
+                ((u0 + r.rest[k]) - (u1 + r.rest[k + 1]), v0 - v1)
+            } else {
+                (u0 + r.rest[k], v0)
+            };
+            c.law.force(overlap, rate, c.hertz[k], c.damping[k]).total
         };
         let Some(j) = (0..r.samples).find(|&j| at_sample(j) >= target) else {
             return Ok(None);
