@@ -31,7 +31,9 @@
 //! --posterior`): a full run of the study's sampler (its fit, walkers, moves and seed) with
 //! [`POSTERIOR_WARMUP`] and [`POSTERIOR_STEPS`] iterations, timed by the wall clock on every
 //! core rayon uses; the smallest bulk ESS of the study's parameters and noise scales over
-//! the wall time, fit included.
+//! the wall time, fit included. And the paper's protocol: the PTFE study of 46 recordings
+//! (`studies/ptfe_per_interface.toml`) run with its own `[sample]` settings to its stop
+//! rule (bulk ESS 1000 of E and alpha, R-hat <= 1.01): the wall time to get there.
 
 use serde::Serialize;
 use std::path::Path;
@@ -586,8 +588,11 @@ pub struct PosteriorBench {
     pub threads: usize,
     /// Warmup iterations.
     pub warmup: u64,
-    /// Stored sampling iterations.
+    /// Sampling iterations made (with a stop rule: up to where it stopped).
     pub steps: u64,
+    /// With the study's stop rule: whether its target (bulk ESS, R-hat) was met before
+    /// its largest `steps`; `None` for a fixed length.
+    pub target_met: Option<bool>,
     /// Log-density evaluations (forward simulations) of the sampler.
     pub evaluations: u64,
     /// Wall time of the least-squares fit that starts the walkers, s.
@@ -606,20 +611,23 @@ pub struct PosteriorBench {
     pub max_rhat: f64,
 }
 
-/// Runs the sampler of the study at `study_path` as `beadfit sample` would, with `warmup`
-/// and `steps` iterations instead of the study's, into a temporary folder that is removed
-/// afterwards, and times it by the wall clock.
+/// Runs the sampler of the study at `study_path` as `beadfit sample` would, into a
+/// temporary folder that is removed afterwards, and times it by the wall clock: with
+/// `Some((warmup, steps))`, that many iterations instead of the study's (a fixed length);
+/// with `None`, the study's own `[sample]` settings, its stop rule included (the time to
+/// its target ESS and R-hat).
 pub fn posterior_case(
     study_path: &Path,
-    warmup: u64,
-    steps: u64,
+    length: Option<(u64, u64)>,
 ) -> Result<PosteriorBench, BenchError> {
     let err = |message: String| study_error(study_path, message);
     let mut study = load_study(study_path)?;
-    let to_int = |v: u64| toml::Value::Integer(i64::try_from(v).unwrap_or(i64::MAX));
-    study.spec.sample.insert("warmup".into(), to_int(warmup));
-    study.spec.sample.insert("steps".into(), to_int(steps));
-    study.spec.sample.insert("thin".into(), to_int(1));
+    if let Some((warmup, steps)) = length {
+        let to_int = |v: u64| toml::Value::Integer(i64::try_from(v).unwrap_or(i64::MAX));
+        study.spec.sample.insert("warmup".into(), to_int(warmup));
+        study.spec.sample.insert("steps".into(), to_int(steps));
+        study.spec.sample.insert("thin".into(), to_int(1));
+    }
     let dir = std::env::temp_dir().join(format!(
         "beadfit-bench-posterior-{}-{}",
         std::process::id(),
@@ -648,6 +656,11 @@ pub fn posterior_case(
         |a, b| if b.0 < a.0 { b } else { a },
     );
     let max_rhat = rows().map(|r| r.rhat).fold(f64::NEG_INFINITY, f64::max);
+    let settings = &report.settings.run;
+    let (warmup, steps) = match &report.stop_check {
+        Some(check) => (settings.warmup, check.stored_steps * settings.thin),
+        None => (settings.warmup, settings.steps),
+    };
     Ok(PosteriorBench {
         name: format!(
             "{}_study/posterior",
@@ -656,6 +669,7 @@ pub fn posterior_case(
         threads: rayon::current_num_threads(),
         warmup,
         steps,
+        target_met: report.stop_check.as_ref().map(|c| c.met),
         evaluations: report.evaluations,
         fit_s: report.fit_time_s,
         wall_s,

@@ -203,9 +203,14 @@ enum Command {
         #[arg(long)]
         json: bool,
         /// Also run the study's sampler (its fit, walkers and moves; 50 warmup and 450
-        /// stored iterations) and report effective samples per second of wall time.
+        /// stored iterations) and report effective samples per second of wall time; and
+        /// the paper's-protocol study's (--protocol-study) to its own stop rule.
         #[arg(long)]
         posterior: bool,
+        /// Per-recording study that --posterior runs to its stop rule (bulk ESS 1000,
+        /// R-hat <= 1.01); "none" skips it.
+        #[arg(long, default_value = "studies/ptfe_per_interface.toml")]
+        protocol_study: PathBuf,
     },
     /// Convert between Tsuji's alpha and the coefficient of restitution e.
     Restitution {
@@ -884,6 +889,7 @@ fn bench(
     quick: bool,
     json: bool,
     posterior: bool,
+    protocol_study: PathBuf,
 ) -> Result<()> {
     let select = beadfit::bench::SuiteSelection {
         methods: !quick,
@@ -922,39 +928,51 @@ fn bench(
             );
         }
     }
-    let post = if posterior {
-        let p = beadfit::bench::posterior_case(
-            &study,
-            beadfit::bench::POSTERIOR_WARMUP,
-            beadfit::bench::POSTERIOR_STEPS,
-        )
-        .with_context(|| format!("posterior benchmark of {}", study.display()))?;
-        if !json {
-            println!(
-                "{}: {} threads, {} + {} iterations, {} evaluations ({:.0}/s): fit {:.1} s, \
-                 total {:.1} s; min bulk ESS {:.0} ({}), {:.1} ESS/s, max R-hat {:.4}",
-                p.name,
-                p.threads,
-                p.warmup,
-                p.steps,
-                p.evaluations,
-                p.evaluations_per_s,
-                p.fit_s,
-                p.wall_s,
-                p.min_ess_bulk,
-                p.min_ess_parameter,
-                p.ess_bulk_per_s,
-                p.max_rhat
-            );
+    let mut post = Vec::new();
+    if posterior {
+        let mut runs = vec![(
+            study.clone(),
+            Some((
+                beadfit::bench::POSTERIOR_WARMUP,
+                beadfit::bench::POSTERIOR_STEPS,
+            )),
+        )];
+        if protocol_study.as_os_str() != "none" {
+            runs.push((protocol_study.clone(), None));
         }
-        Some(p)
-    } else {
-        None
-    };
+        for (path, length) in runs {
+            let p = beadfit::bench::posterior_case(&path, length)
+                .with_context(|| format!("posterior benchmark of {}", path.display()))?;
+            if !json {
+                println!(
+                    "{}: {} threads, {} + {} iterations{}, {} evaluations ({:.0}/s): fit {:.1} s, \
+                     total {:.1} s; min bulk ESS {:.0} ({}), {:.1} ESS/s, max R-hat {:.4}",
+                    p.name,
+                    p.threads,
+                    p.warmup,
+                    p.steps,
+                    match p.target_met {
+                        Some(true) => " (stopped at its target)",
+                        Some(false) => " (its target NOT met)",
+                        None => "",
+                    },
+                    p.evaluations,
+                    p.evaluations_per_s,
+                    p.fit_s,
+                    p.wall_s,
+                    p.min_ess_bulk,
+                    p.min_ess_parameter,
+                    p.ess_bulk_per_s,
+                    p.max_rhat
+                );
+            }
+            post.push(p);
+        }
+    }
     if json {
         let mut out = serde_json::json!({ "cases": cases });
-        if let Some(p) = post {
-            out["posterior"] = serde_json::to_value(p)?;
+        if !post.is_empty() {
+            out["posterior"] = serde_json::to_value(&post)?;
         }
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
@@ -1018,7 +1036,8 @@ fn main() -> ExitCode {
             quick,
             json,
             posterior,
-        } => bench(setups, study, runs, quick, json, posterior),
+            protocol_study,
+        } => bench(setups, study, runs, quick, json, posterior, protocol_study),
         Command::Fit { study, out } => fit(study, out),
         Command::Sample { study, out, resume } => sample(study, out, resume),
         Command::Study {

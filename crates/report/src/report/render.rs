@@ -302,6 +302,36 @@ struct Fig {
     caption: String,
 }
 
+/// One recording's strike speed: its posterior summary and its truth, if known.
+struct StrikeSpeed<'a> {
+    row: &'a beadfit_infer::sample::SummaryRow,
+    truth: Option<f64>,
+}
+
+impl StrikeSpeed<'_> {
+    fn covered(&self) -> Option<bool> {
+        self.truth.map(|t| t >= self.row.q5 && t <= self.row.q95)
+    }
+}
+
+/// Every recording's speed of a `per_recording` study, in the observations' order
+/// (None for a same-strike study, or if a recording has no posterior summary).
+fn strike_speeds(r: &StudyResults) -> Option<Vec<StrikeSpeed<'_>>> {
+    if r.recordings.is_empty() {
+        return None;
+    }
+    r.recordings
+        .iter()
+        .map(|rec| {
+            r.row(&format!("recording.{}.striker_velocity", rec.name))
+                .map(|row| StrikeSpeed {
+                    row,
+                    truth: rec.striker_velocity,
+                })
+        })
+        .collect()
+}
+
 fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, ReportError> {
     let fdir = dir.join("figures");
     std::fs::create_dir_all(&fdir).map_err(|source| beadfit_core::output::OutputError::Io {
@@ -632,6 +662,55 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
                   looks like."
             .into(),
     });
+    if let Some(speeds) = strike_speeds(r) {
+        let file = "figures/strike_speeds.svg".to_string();
+        let x: Vec<f64> = (1..=speeds.len()).map(|i| i as f64).collect();
+        let data = BandFigure {
+            observed: speeds.iter().all(|s| s.truth.is_some()).then(|| FigPoints {
+                label: "truth".into(),
+                x: x.clone(),
+                y: speeds.iter().map(|s| s.truth.unwrap_or(f64::NAN)).collect(),
+                sigma: None,
+            }),
+            model: Some(Curve {
+                label: "posterior median".into(),
+                x: x.clone(),
+                y: speeds.iter().map(|s| s.row.q50).collect(),
+            }),
+            band: Some(Band {
+                label: "90 % posterior interval".into(),
+                x: x.clone(),
+                lower: speeds.iter().map(|s| s.row.q5).collect(),
+                upper: speeds.iter().map(|s| s.row.q95).collect(),
+            }),
+            truth: None,
+        };
+        figure::points_with_band(
+            &dir.join(&file),
+            "Every strike's speed",
+            &Axis::new("Recording (in the observations' order)", Unit::None),
+            &Axis::new("Striker speed", Unit::MetrePerSecond),
+            &data,
+        )?;
+        let covered = speeds.iter().filter(|s| s.covered() == Some(true)).count();
+        out.push(Fig {
+            file,
+            caption: format!(
+                "Every recording's striker speed: the posterior median (red) and its 90 % \
+                 interval (band){}. Each recording is its own strike, its speed \
+                 marginalized given the material's parameters and drawn with them.",
+                if data.observed.is_some() {
+                    format!(
+                        ", and the virtual experiment's truth (blue): {covered} of {} \
+                         inside their interval",
+                        speeds.len()
+                    )
+                } else {
+                    String::new()
+                }
+            ),
+        });
+    }
     Ok(out)
 }
 
@@ -872,6 +951,60 @@ fn paper_table(md: &mut String, rows: &[Compared]) {
     }
 }
 
+/// The recordings of a `per_recording` study: every strike's speed, trigger delay and
+/// frame phase, posterior against truth (nothing for a same-strike study).
+fn recordings_section(md: &mut String, r: &StudyResults) {
+    let Some(speeds) = strike_speeds(r) else {
+        return;
+    };
+    let us = |x: f64| fmt(x * 1e6);
+    md.push_str("## Recordings\n\n");
+    let with_truth: Vec<bool> = speeds.iter().filter_map(|s| s.covered()).collect();
+    let _ = writeln!(
+        md,
+        "{} recordings, each its own strike (MODEL.md, \"The experiment's protocol\"): its \
+         speed and frame phase are marginalized per recording given the material's \
+         parameters, and drawn with every posterior draw.{}\n",
+        speeds.len(),
+        if with_truth.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " {} of {} strike speeds lie inside their 90 % posterior interval.",
+                with_truth.iter().filter(|&&c| c).count(),
+                with_truth.len()
+            )
+        }
+    );
+    md.push_str(
+        "| recording | speed (m/s): posterior mean ± sd | 90 % interval | truth | trigger delay (us): posterior median | truth | frame phase (us): posterior mean ± sd | truth |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for (rec, s) in r.recordings.iter().zip(&speeds) {
+        let row = |what: &str| r.row(&format!("recording.{}.{what}", rec.name));
+        let delay = row("trigger_delay");
+        let phase = row("frame_phase");
+        let _ = writeln!(
+            md,
+            "| {} | {} ± {} | [{}, {}] | {} | {} | {} | {} | {} |",
+            rec.name,
+            fmt(s.row.mean),
+            fmt(s.row.sd),
+            fmt(s.row.q5),
+            fmt(s.row.q95),
+            match (s.truth, s.covered()) {
+                (Some(t), Some(false)) => format!("**{}**", fmt(t)),
+                (Some(t), _) => fmt(t),
+                _ => "–".into(),
+            },
+            delay.map_or("–".into(), |d| us(d.q50)),
+            rec.trigger_delay_s.map_or("–".into(), us),
+            phase.map_or("–".into(), |p| format!("{} ± {}", us(p.mean), us(p.sd))),
+            rec.frame_phase_s.map_or("–".into(), us),
+        );
+    }
+    md.push('\n');
+}
+
 /// Writes `dir/report.md` and `dir/figures/*.svg` from `r`.
 pub fn render(dir: &Path, r: &StudyResults) -> Result<(), ReportError> {
     let ctx = context(r)?;
@@ -983,6 +1116,7 @@ pub fn render(dir: &Path, r: &StudyResults) -> Result<(), ReportError> {
         }
         md.push('\n');
     }
+    recordings_section(&mut md, r);
     md.push_str("## Diagnostics\n\n");
     if r.warnings.is_empty() {
         md.push_str("No warnings: R-hat <= 1.01, ESS >= 400 and runs of at least 50 autocorrelation times for every parameter.\n\n");

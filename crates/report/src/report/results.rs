@@ -159,12 +159,46 @@ pub struct StudyResults {
     pub truth: Option<Vec<f64>>,
     /// Wall time of the whole study, s.
     pub wall_time_s: f64,
+    /// Per recording of a `per_recording` study, in the observations' order: its
+    /// strike's truth where the virtual experiment's truth gives it (empty for a
+    /// same-strike study).
+    #[serde(default)]
+    pub recordings: Vec<RecordingTruth>,
+}
+
+/// One recording of a `per_recording` study (its posterior is in
+/// [`StudyResults::summary`] as `recording.<name>.striker_velocity`, `.frame_phase` and
+/// `.trigger_delay`) with its truth, if known.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingTruth {
+    /// The recording's name.
+    pub name: String,
+    /// The strike's speed, m/s.
+    pub striker_velocity: Option<f64>,
+    /// The camera's trigger delay after impact, s.
+    pub trigger_delay_s: Option<f64>,
+    /// The frame phase after the trigger, s.
+    pub frame_phase_s: Option<f64>,
 }
 
 /// The truth of a virtual experiment: `truth.json` of `beadfit synth`.
 #[derive(Debug, Clone, Deserialize)]
 pub(crate) struct TruthFile {
     pub parameters: Vec<(String, f64)>,
+    pub noise_free_observations: Vec<beadfit_core::dataset::Observation>,
+    /// Per recording (`--protocol per-interface`); empty for one strike.
+    #[serde(default)]
+    pub recordings: Vec<TruthRecording>,
+}
+
+/// One recording of a per-interface virtual experiment's truth.
+#[derive(Debug, Clone, Deserialize)]
+pub(crate) struct TruthRecording {
+    pub name: String,
+    pub striker_velocity: f64,
+    pub trigger_delay_s: f64,
+    pub frame_phase_s: f64,
+    #[serde(default)]
     pub noise_free_observations: Vec<beadfit_core::dataset::Observation>,
 }
 
@@ -240,8 +274,11 @@ impl StudyResults {
                 let z: f64 = StandardNormal.sample(&mut rng);
                 m + s * o.sigma * z
             }));
+            // A per-interface truth lists each recording's own noise-free observations.
             let truth = truth_file.as_ref().and_then(|t| {
-                t.noise_free_observations
+                let recording = study.observations.recording_of(row);
+                let own = t.recordings.iter().find(|r| r.name == recording);
+                own.map_or(&t.noise_free_observations, |r| &r.noise_free_observations)
                     .iter()
                     .find(|x| x.kind == o.kind && x.index == o.index)
                     .map(|x| x.value)
@@ -301,6 +338,30 @@ impl StudyResults {
                 })
                 .collect()
         });
+        let per_recording = names
+            .iter()
+            .any(|n| n.starts_with("recording.") && n.ends_with(".striker_velocity"));
+        let recordings = if per_recording {
+            study
+                .observations
+                .recordings()
+                .iter()
+                .map(|rec| {
+                    let name = rec.name();
+                    let t = truth_file
+                        .as_ref()
+                        .and_then(|t| t.recordings.iter().find(|r| r.name == name));
+                    RecordingTruth {
+                        name: name.to_string(),
+                        striker_velocity: t.map(|t| t.striker_velocity),
+                        trigger_delay_s: t.map(|t| t.trigger_delay_s),
+                        frame_phase_s: t.map(|t| t.frame_phase_s),
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         let summary: Vec<SummaryRow> = post
             .summary
             .iter()
@@ -356,6 +417,7 @@ impl StudyResults {
             trace_draws,
             truth,
             wall_time_s,
+            recordings,
         })
     }
 
