@@ -42,6 +42,9 @@ fn quick_reproduce_writes_every_report_with_its_figures_and_report_rerenders_the
         "ptfe_chain",
         "steel_chain",
         "steel_ptfe_impurity",
+        "ptfe_per_interface",
+        "steel_per_interface",
+        "steel_ptfe_impurity_per_interface",
     ] {
         assert!(
             index.contains(&format!("[{name}]({name}/report.md)")),
@@ -86,6 +89,35 @@ fn quick_reproduce_writes_every_report_with_its_figures_and_report_rerenders_the
         imp.contains("| localized_energy | steel_ptfe_impurity |"),
         "{imp}"
     );
+
+    // The paper's protocol: every strike's speed, trigger delay and phase against the
+    // truth, and the strike-speed figure; the paper table stays.
+    for name in [
+        "ptfe_per_interface",
+        "steel_per_interface",
+        "steel_ptfe_impurity_per_interface",
+    ] {
+        let md = std::fs::read_to_string(reports.join(format!("{name}/report.md"))).unwrap();
+        assert!(md.contains("## Recordings"), "{name}: {md}");
+        assert!(md.contains("figures/strike_speeds.svg"), "{name}");
+        assert!(md.contains("strike speeds lie inside their 90 % posterior interval"));
+        assert!(md.contains("## Paper vs beadfit"), "{name}");
+        let truth: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(root.join(format!("data/reference/{name}/truth.json")))
+                .unwrap(),
+        )
+        .unwrap();
+        let recordings = truth["recordings"].as_array().unwrap();
+        assert_eq!(recordings.len(), 46);
+        for r in recordings {
+            let row = format!("| {} | ", r["name"].as_str().unwrap());
+            let line = md.lines().find(|l| l.starts_with(&row)).unwrap_or_else(|| {
+                panic!("{name}: no row for {row}");
+            });
+            // Posterior columns and the three truths are all filled in.
+            assert_eq!(line.matches(" – ").count(), 0, "{name}: {line}");
+        }
+    }
 
     // `beadfit report` re-renders the same report from results.json alone.
     let dir = reports.join("ptfe_chain");

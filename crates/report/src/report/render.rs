@@ -1132,10 +1132,18 @@ pub fn render(dir: &Path, r: &StudyResults) -> Result<(), ReportError> {
         md.push_str(
             "Every number of data/published/exp_mech_2014.csv that this study can produce. \
              The data are a virtual experiment made from the paper's parameters, not the \
-             paper's measurements: quantities measured on the data differ from the paper's \
-             where this one strike differs from the paper's (striker speed drawn from the \
-             paper's scatter), and the model columns show what the calibrated model gives.\n\n",
+             paper's measurements: ",
         );
+        md.push_str(if r.recordings.is_empty() {
+            "quantities measured on the data differ from the paper's where this one strike \
+             differs from the paper's (striker speed drawn from the paper's scatter), and \
+             the model columns show what the calibrated model gives.\n\n"
+        } else {
+            "quantities measured on the data are read off every recording on its own clock \
+             (from its first frame, which follows impact by the trigger delay and the frame \
+             phase) across strikes of different speeds, as the paper's were, and the model columns show what the \
+             calibrated model gives.\n\n"
+        });
         paper_table(&mut md, &compared);
         md.push('\n');
     }
