@@ -3,6 +3,7 @@
 mod common;
 use common::write_case;
 
+use std::path::Path;
 use std::process::Command;
 
 /// A cheap chain: 8 steel beads, 0.25 ms.
@@ -82,11 +83,39 @@ fn sampling_a_small_chain_writes_cmdstan_draws_summary_and_posterior() {
 fn resume_after_sigkill_gives_the_same_draws() {
     let sample = "[sample]\nchains = 2\nwarmup = 20\nsteps = 200\nseed = 9\ninit = \"prior\"\ncheckpoint_every = 10";
     let dir = study_dir(sample);
+    kill_and_resume(dir.path(), "study.toml", 2);
+}
+
+/// The paper's protocol: the resumed run's per-recording searches start where the
+/// killed run's did (recordings_start.json), so its draws are the same.
+#[test]
+fn a_resumed_per_recording_run_gives_the_same_draws() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let data = root.join("data/reference/nylon_per_interface");
+    let text = std::fs::read_to_string(root.join("studies/templates/paper_protocol.toml"))
+        .unwrap()
+        .replace(
+            "../../data/reference/nylon_per_interface",
+            &data.display().to_string(),
+        );
+    let head = text.split("[sample]").next().unwrap();
+    let study = format!(
+        "{head}[sample]\nchains = 2\nwalkers = 8\nwarmup = 10\nsteps = 60\nseed = 4\ncheckpoint_every = 10\n"
+    );
+    std::fs::write(dir.path().join("study.toml"), study).unwrap();
+    kill_and_resume(dir.path(), "study.toml", 2);
+    assert!(dir.path().join("killed/recordings_start.json").exists());
+}
+
+/// Runs `study` in `dir` uninterrupted (`full/`) and killed part-way then resumed
+/// (`killed/`), and asserts the draws of every chain are the same.
+fn kill_and_resume(dir: &Path, study: &str, chains: usize) {
     let bin = env!("CARGO_BIN_EXE_beadfit");
     // Uninterrupted reference run.
     let out = Command::new(bin)
-        .args(["sample", "study.toml", "--out", "full"])
-        .current_dir(dir.path())
+        .args(["sample", study, "--out", "full"])
+        .current_dir(dir)
         .output()
         .unwrap();
     assert!(
@@ -96,13 +125,13 @@ fn resume_after_sigkill_gives_the_same_draws() {
     );
     // A run killed with SIGKILL part-way, then resumed.
     let mut child = Command::new(bin)
-        .args(["sample", "study.toml", "--out", "killed"])
-        .current_dir(dir.path())
+        .args(["sample", study, "--out", "killed"])
+        .current_dir(dir)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let cp = dir.path().join("killed/checkpoint.json");
+    let cp = dir.join("killed/checkpoint.json");
     let t0 = std::time::Instant::now();
     while !cp.exists() && t0.elapsed().as_secs() < 60 {
         std::thread::sleep(std::time::Duration::from_millis(20));
@@ -112,12 +141,12 @@ fn resume_after_sigkill_gives_the_same_draws() {
     child.wait().unwrap();
     assert!(cp.exists(), "no checkpoint was written before the kill");
     assert!(
-        !dir.path().join("killed/posterior.json").exists(),
+        !dir.join("killed/posterior.json").exists(),
         "the run finished before it was killed"
     );
     let out = Command::new(bin)
-        .args(["sample", "study.toml", "--out", "killed", "--resume"])
-        .current_dir(dir.path())
+        .args(["sample", study, "--out", "killed", "--resume"])
+        .current_dir(dir)
         .output()
         .unwrap();
     assert!(
@@ -125,9 +154,9 @@ fn resume_after_sigkill_gives_the_same_draws() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    for c in 0..2 {
+    for c in 0..chains {
         let body = |d: &str| -> Vec<String> {
-            std::fs::read_to_string(dir.path().join(d).join(format!("draws_chain_{c}.csv")))
+            std::fs::read_to_string(dir.join(d).join(format!("draws_chain_{c}.csv")))
                 .unwrap()
                 .lines()
                 .filter(|l| !l.starts_with('#'))

@@ -482,7 +482,7 @@ impl Posterior {
     /// In `per_recording` mode, prepares every recording's inner search for sampling
     /// near `x` (a fitted point; [`PerRecording::sample_near`]): warm starts at its
     /// modes there, and a search that ends at the derivatives' noise floor.
-    pub fn start_recordings_at(&mut self, x: &[f64]) {
+    pub fn sample_near(&mut self, x: &[f64]) {
         let n = self.n_model;
         if let Some(pr) = self.per_recording.as_mut() {
             if x.len() >= n {
@@ -796,6 +796,19 @@ pub fn run_sample(
         source,
     })?;
     let checkpoint_path = dir.join("checkpoint.json");
+    // The point the per-recording searches start from (PerRecording::sample_near):
+    // saved with the run, so that a resumed run evaluates the same log density.
+    let near_path = dir.join("recordings_start.json");
+    if resume && post.per_recording.is_some() {
+        if let Ok(text) = std::fs::read_to_string(&near_path) {
+            let x: Vec<f64> =
+                serde_json::from_str(&text).map_err(|e| PosteriorError::Settings {
+                    path: near_path.clone(),
+                    message: e.to_string(),
+                })?;
+            post.sample_near(&x);
+        }
+    }
     let mut storage = CmdStanCsv::new(dir, "draws_chain", study.name(), post.names().clone())?;
     let mut fit_time_s = 0.0;
     let report: RunReport = if resume {
@@ -809,7 +822,11 @@ pub fn run_sample(
                 let fit = run_fit(study)?;
                 fit_time_s = t0.elapsed().as_secs_f64();
                 let (mean, factor) = laplace_start(&fit, &post, study, &settings.noise_scale);
-                post.start_recordings_at(&post.external(&mean));
+                if post.per_recording.is_some() {
+                    let near = post.external(&mean);
+                    beadfit_core::output::write_json_atomic(&near_path, &near)?;
+                    post.sample_near(&near);
+                }
                 draw_fit = gaussian_draw(mean, factor);
                 Initialization::Draw(&draw_fit)
             }
