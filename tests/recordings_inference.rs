@@ -208,9 +208,40 @@ fn noise_free_recordings_are_fitted_back_exactly_with_every_strike() {
         "{ distribution = \"lognormal\", median = 3.0e9, sigma = 1.0 }",
         "{ distribution = \"uniform\" }",
     );
-    std::fs::write(&path, text).unwrap();
+    std::fs::write(&path, &text).unwrap();
+    // By default the fit reports the log marginal's mode and curvature. With six
+    // recordings and a vague speed prior, E is told only by the phase windows: the
+    // marginal is flat-topped in E, tilted by the recordings' Laplace normalizations,
+    // so its mode lies off the truth, but within the interval it reports; the
+    // least-squares point it started from is the truth.
+    let marginal = run_fit(&Study::from_path(&path).unwrap()).unwrap();
+    let summary = marginal
+        .marginal
+        .as_ref()
+        .expect("per_recording fits report it");
+    assert!(summary.error.is_none(), "{:?}", summary.error);
+    for (i, truth) in [E_TRUE, ALPHA_TRUE].into_iter().enumerate() {
+        let p = &marginal.parameters[i];
+        let z_ls = (summary.least_squares[i] - truth) / summary.least_squares_sd[i];
+        assert!(z_ls.abs() < 0.1, "{}: least squares z {z_ls}", p.target);
+        let z = (p.estimate - truth) / p.sd;
+        assert!(z.abs() < 1.96, "{}: marginal mode z {z}", p.target);
+        assert!(
+            p.ci95[0] < truth && truth < p.ci95[1],
+            "{}: {:?}",
+            p.target,
+            p.ci95
+        );
+    }
+    // The least-squares fit, every recording's nuisances with it.
+    std::fs::write(
+        &path,
+        text.replace("[fit.solver]", "[fit]\nmarginal_mode = false\n[fit.solver]"),
+    )
+    .unwrap();
     let study = Study::from_path(path).unwrap();
     let fit = run_fit(&study).unwrap();
+    assert!(fit.marginal.is_none());
     let get = |t: &str| fit.parameters.iter().find(|p| p.target == t).unwrap();
     // The optimum is the truth, to a small fraction of the reported uncertainty: within
     // 0.1 sd, the solver's tolerance on this nearly flat objective (the recordings' sds
@@ -325,6 +356,110 @@ fn the_laplace_marginal_of_each_recording_matches_brute_force_quadrature() {
                 brute[p][r]
             );
         }
+    }
+}
+
+/// The posterior's mean and sd of two parameters by quadrature of
+/// `exp(sum_r ln p(y_r | theta))` (flat priors) on a grid of +-5 `sd` around `centre`,
+/// spaced 0.5 `sd`: an integration of the marginal likelihood independent of the
+/// fit's Newton iteration.
+fn grid_moments(
+    pr: &beadfit::recordings::PerRecording,
+    centre: [f64; 2],
+    sd: [f64; 2],
+) -> [(f64, f64); 2] {
+    use rayon::prelude::*;
+    let k = 10;
+    let grid: Vec<[f64; 2]> = (-k..=k)
+        .flat_map(|i| (-k..=k).map(move |j| (i, j)))
+        .map(|(i, j)| {
+            [
+                centre[0] + 0.5 * f64::from(i) * sd[0],
+                centre[1] + 0.5 * f64::from(j) * sd[1],
+            ]
+        })
+        .collect();
+    let ln: Vec<f64> = grid
+        .par_iter()
+        .map(|x| pr.ln_likelihood(&pr.evaluate(x, &[]).unwrap()))
+        .collect();
+    let top = ln.iter().copied().fold(f64::MIN, f64::max);
+    let (mut w, mut m, mut s2) = (0.0, [0.0; 2], [0.0; 2]);
+    for (x, l) in grid.iter().zip(&ln) {
+        let p = (l - top).exp();
+        w += p;
+        for c in 0..2 {
+            m[c] += p * x[c];
+            s2[c] += p * x[c] * x[c];
+        }
+    }
+    [0, 1].map(|c| {
+        let mean = m[c] / w;
+        (mean, (s2[c] / w - mean * mean).sqrt())
+    })
+}
+
+#[test]
+fn the_fit_gives_the_marginal_posterior_s_mean_and_sd() {
+    // The fit of a per_recording study reports the log marginal's mode and curvature
+    // (calibrate::marginal: Newton's method on finite differences, the curvature over
+    // the width it describes), against the posterior by quadrature ([grid_moments]).
+    // On the PTFE reference in the paper's protocol (46 recordings) they agree within
+    // Laplace's accuracy (a 10 % bound on the sds; measured: E's fit sd 0.95 of the
+    // grid's, whose tails the local curvature does not see); the least-squares fit's sd
+    // of E was 1.7 times the posterior's there.
+    let root = env!("CARGO_MANIFEST_DIR");
+    let study = Study::from_path(format!("{root}/studies/ptfe_per_interface.toml")).unwrap();
+    let fit = run_fit(&study).unwrap();
+    let mut pr = study.per_recording().unwrap().unwrap();
+    let x = [fit.parameters[0].estimate, fit.parameters[1].estimate];
+    pr.sample_near(&x);
+    let sd = [fit.parameters[0].sd, fit.parameters[1].sd];
+    // The study's priors: E lognormal with sigma 1 (flat to 1e-6 over the grid), alpha
+    // uniform.
+    for (c, (mean, post_sd)) in grid_moments(&pr, x, sd).into_iter().enumerate() {
+        let p = &fit.parameters[c];
+        let ls = fit.marginal.as_ref().unwrap().least_squares_sd[c];
+        assert!(
+            ((p.estimate - mean) / post_sd).abs() < 0.1,
+            "{}: fit {} vs posterior mean {mean} (sd {post_sd})",
+            p.target,
+            p.estimate
+        );
+        assert!(
+            (p.sd / post_sd - 1.0).abs() < 0.1,
+            "{}: fit sd {} vs posterior sd {post_sd} (least squares {ls})",
+            p.target,
+            p.sd
+        );
+    }
+    // Six recordings of a 12-bead chain: E is told mostly by the phase windows, and the
+    // marginal is flat-topped in E. Laplace's method cannot describe that; the fit's
+    // width rule keeps its interval conservative (an sd between the posterior's and
+    // twice it here) and around the posterior's mean. The sampler describes it.
+    let dir = tempfile::tempdir().unwrap();
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let path = write_study(dir.path(), &observations(&setup, Some(5)), RECORDINGS, "");
+    let study = Study::from_path(&path).unwrap();
+    let fit = run_fit(&study).unwrap();
+    let pr = study.per_recording().unwrap().unwrap();
+    let x = [fit.parameters[0].estimate, fit.parameters[1].estimate];
+    let sd = [fit.parameters[0].sd, fit.parameters[1].sd];
+    for (c, (mean, post_sd)) in grid_moments(&pr, x, sd).into_iter().enumerate() {
+        let p = &fit.parameters[c];
+        assert!(
+            p.ci95[0] < mean && mean < p.ci95[1],
+            "{}: posterior mean {mean} outside the fit's {:?}",
+            p.target,
+            p.ci95
+        );
+        let ratio = p.sd / post_sd;
+        assert!(
+            (0.95..2.5).contains(&ratio),
+            "{}: fit sd {} vs posterior sd {post_sd}",
+            p.target,
+            p.sd
+        );
     }
 }
 

@@ -60,7 +60,11 @@
 //! uses the residuals `r_i(nu*)`, the speed terms at `nu*` and `sqrt(-2 ln P_r)` per
 //! recording, a variable-projection fit (Golub & Pereyra 1973, *SIAM J. Numer. Anal.*
 //! 10:413) that never forms a Jacobian in the nuisances' directions beyond each
-//! recording's own 2 columns.
+//! recording's own 2 columns. From there it takes Newton steps on the log marginal
+//! likelihood itself and reports its curvature ([`crate::calibrate::marginal`]): the
+//! window rows' Gauss-Newton curvature is too small where a window cuts into a phase's
+//! normal, so the least-squares covariance alone overstated E's sd (1.7 times the
+//! posterior's on the PTFE reference).
 //!
 //! **Per-recording posteriors.** Each draw of `theta` carries one draw of every
 //! recording's `(V_r, phi_r)` from its conditional Laplace approximation (the phase

@@ -201,6 +201,28 @@ pub struct FitReport {
     /// conditional sds: the shared parameters' uncertainty is not propagated into them
     /// here; the posterior's draws carry it). Empty otherwise.
     pub recordings: Vec<RecordingEstimate>,
+    /// In `per_recording` mode, how the estimates and covariance were moved from the
+    /// least-squares fit to the log marginal's mode and curvature
+    /// ([`crate::calibrate::marginal`]); `null` otherwise.
+    pub marginal: Option<MarginalSummary>,
+}
+
+/// The step from the least-squares fit to the log marginal's mode (`per_recording`
+/// mode; [`crate::calibrate::marginal`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct MarginalSummary {
+    /// Newton steps taken.
+    pub newton_steps: usize,
+    /// Whether the predicted decrease fell below the tolerance.
+    pub converged: bool,
+    /// The least-squares fit's estimates of the study's parameters (user units).
+    pub least_squares: Vec<f64>,
+    /// Their sds (user units), for comparison with the reported ones.
+    pub least_squares_sd: Vec<f64>,
+    /// How far each parameter moved from the least-squares fit, in its reported sds.
+    pub moved_sds: Vec<f64>,
+    /// Why the mode was not found, if it was not (the least-squares fit is reported).
+    pub error: Option<String>,
 }
 
 /// One recording's nuisances at the fit (`per_recording` mode).
@@ -539,7 +561,73 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
             cov = gauss_newton_covariance(&j, &at_bound, fs.solver.covariance_rcond);
         }
     }
-    Ok(report(
+    // In per_recording mode: the log marginal's mode and curvature
+    // (crate::calibrate::marginal), from the least-squares fit.
+    let mut y_final = y_final;
+    let y_ls = y_final.clone();
+    let mut marginal = None;
+    if obj.per_recording().is_some() && fs.marginal_mode {
+        let ls_sd: Vec<f64> = {
+            let sd = cov.standard_errors();
+            obj.transforms()
+                .iter()
+                .zip(&y_final)
+                .zip(&sd)
+                .map(|((t, &v), s)| t.dx_dy(v).abs() * s)
+                .collect()
+        };
+        marginal = Some(
+            match crate::calibrate::marginal::marginal_mode(
+                &obj,
+                &y_final,
+                &cov.matrix,
+                &at_bound,
+                &bounds,
+            ) {
+                Ok(Some(m)) => {
+                    let sd_m: Vec<f64> = (0..n)
+                        .map(|j| m.covariance[(j, j)].max(0.0).sqrt())
+                        .collect();
+                    let moved = (0..n)
+                        .map(|j| {
+                            if sd_m[j] > 0.0 {
+                                (m.y[j] - y_final[j]) / sd_m[j]
+                            } else {
+                                0.0
+                            }
+                        })
+                        .collect();
+                    y_final.clone_from(&m.y);
+                    cov.matrix = m.covariance;
+                    MarginalSummary {
+                        newton_steps: m.steps,
+                        converged: m.converged,
+                        least_squares: obj.external(&y_ls),
+                        least_squares_sd: ls_sd.clone(),
+                        moved_sds: moved,
+                        error: None,
+                    }
+                }
+                Ok(None) => MarginalSummary {
+                    newton_steps: 0,
+                    converged: false,
+                    least_squares: obj.external(&y_ls),
+                    least_squares_sd: ls_sd.clone(),
+                    moved_sds: vec![0.0; n],
+                    error: Some("no free parameter".into()),
+                },
+                Err(e) => MarginalSummary {
+                    newton_steps: 0,
+                    converged: false,
+                    least_squares: obj.external(&y_ls),
+                    least_squares_sd: ls_sd.clone(),
+                    moved_sds: vec![0.0; n],
+                    error: Some(e.to_string()),
+                },
+            },
+        );
+    }
+    let mut out = report(
         study,
         &obj,
         &y_final,
@@ -550,7 +638,9 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
         iterations,
         t0,
     )
-    .with_start_objectives(start_objectives))
+    .with_start_objectives(start_objectives);
+    out.marginal = marginal;
+    Ok(out)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -765,6 +855,7 @@ fn report(
         settings: study.spec.fit.clone(),
         start_objectives: Vec::new(),
         recordings,
+        marginal: None,
     }
 }
 

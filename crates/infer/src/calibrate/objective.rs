@@ -226,6 +226,11 @@ impl Objective {
         }
     }
 
+    /// Whether informative priors are residuals ([`crate::calibrate::study::FitSettings::prior_residuals`]).
+    pub fn prior_residuals(&self) -> bool {
+        self.prior_residuals
+    }
+
     /// The per-recording likelihood, in `per_recording` mode.
     pub fn per_recording(&self) -> Option<&PerRecording> {
         self.per_recording.as_ref()

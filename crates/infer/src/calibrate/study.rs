@@ -240,6 +240,13 @@ pub struct FitSettings {
     /// steps (one error of -7.7 sd over 60 fits). 0 keeps the LM's last Jacobian.
     /// Default [`DEFAULT_COVARIANCE_STEP_SDS`].
     pub covariance_step_sds: f64,
+    /// In `per_recording` mode, move the least-squares fit to the log marginal
+    /// likelihood's mode and report that function's curvature
+    /// ([`crate::calibrate::marginal`]): the Laplace approximation of the posterior the
+    /// sampler draws from. Default true; false reports the least-squares fit (its point
+    /// fits noise-free data back exactly; its curvature of the phase windows' rows is
+    /// too small, up to twice the posterior's sd of E on the PTFE reference).
+    pub marginal_mode: bool,
 }
 
 /// Default [`FitSettings::covariance_step_sds`].
@@ -265,6 +272,7 @@ impl Default for FitSettings {
             prior_residuals: true,
             solver: default_study_solver(),
             covariance_step_sds: DEFAULT_COVARIANCE_STEP_SDS,
+            marginal_mode: true,
         }
     }
 }
