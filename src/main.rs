@@ -796,7 +796,7 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
     for r in report
         .summary
         .iter()
-        .filter(|r| !r.name.starts_with("predicted."))
+        .filter(|r| !r.name.starts_with("predicted.") && !r.name.starts_with("log_lik."))
     {
         println!(
             "{:<44} {:>13.6e} {:>12.4e} {:>13.6e} {:>13.6e} {:>7.4} {:>8.0}",
@@ -810,6 +810,22 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
         "{} evaluations ({} failed simulations rejected), {:.1} s, min bulk ESS/s {:.2}",
         report.evaluations, report.rejected_failures, report.wall_time_s, report.min_ess_bulk_per_s
     );
+    if let Some(l) = &report.loo {
+        println!(
+            "leave one recording out (PSIS-LOO, {} recordings): elpd_loo {:.2} ± {:.2}, \
+             p_loo {:.2}; Pareto k above {:.2}: {}",
+            l.recordings.len(),
+            l.loo.elpd,
+            l.loo.se,
+            l.loo.p_loo,
+            l.loo.good_k,
+            if l.high_k.is_empty() {
+                "none".to_string()
+            } else {
+                l.high_k.join(", ")
+            }
+        );
+    }
     if let Some(c) = &report.stop_check {
         if c.met {
             println!(

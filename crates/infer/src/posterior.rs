@@ -371,6 +371,7 @@ impl Posterior {
                     derived.push(format!("recording.{}.{what}", plan.name));
                 }
             }
+            derived.extend((1..=pr.model().plans().len()).map(log_lik_name));
         }
         Ok(Posterior {
             model,
@@ -508,7 +509,7 @@ impl LogDensity for Posterior {
             + self
                 .per_recording
                 .as_ref()
-                .map_or(0, |pr| 3 * pr.model().plans().len())
+                .map_or(0, |pr| 4 * pr.model().plans().len())
     }
 
     fn log_density(&self, y: &[f64]) -> Result<Evaluation, LogDensityError> {
@@ -528,6 +529,7 @@ impl LogDensity for Posterior {
         let recoverable =
             |e: beadfit_model::forward::ForwardError| LogDensityError::recoverable(e.to_string());
         let mut recording_draws = Vec::new();
+        let mut log_lik = Vec::new();
         let pred = match &self.per_recording {
             Some(pr) => {
                 let scales: Vec<f64> = self
@@ -542,6 +544,7 @@ impl LogDensity for Posterior {
                 // The Gaussian normalization of a scaled sigma (constant otherwise).
                 lp -= scales.iter().map(|s| s.ln()).sum::<f64>();
                 recording_draws = pr.conditional_draws(&eval, &x[..self.n_model], seed_of(y));
+                log_lik = pr.pointwise_log_likelihood(&eval, &scales);
                 pr.predictions(&eval)
             }
             None => {
@@ -580,12 +583,22 @@ impl LogDensity for Posterior {
             .collect();
         blob.extend(pred);
         blob.extend(recording_draws.into_iter().flatten());
+        blob.extend(log_lik);
         Ok(Evaluation::with_blob(lp, blob))
     }
 
     fn user_values(&self, y: &[f64]) -> Vec<f64> {
         self.external(y)
     }
+}
+
+/// The draws column of recording `r`'s log likelihood (1-based, in the observations'
+/// order of recordings): `log_lik.<r>`, CmdStan's name of a vector's element, so that
+/// ArviZ's `from_cmdstan(..., log_likelihood="log_lik")` reads them as one variable
+/// ([`PerRecording::pointwise_log_likelihood`]; posterior.json's `loo` names the
+/// recordings).
+pub fn log_lik_name(r: usize) -> String {
+    format!("log_lik.{r}")
 }
 
 /// The draws column of row `row`'s posterior-predictive value:
@@ -656,6 +669,63 @@ pub struct PosteriorReport {
     /// The stop rule's last check (with `[sample] target_ess`, the default): where the
     /// run stopped and the ESS, R-hat and autocorrelation time it saw there.
     pub stop_check: Option<crate::sample::StopCheck>,
+    /// In `per_recording` mode, leave-one-recording-out cross-validation of the draws
+    /// (PSIS-LOO, [`crate::loo`]); its pointwise values are also in loo.csv. `null`
+    /// otherwise.
+    pub loo: Option<RecordingsLoo>,
+}
+
+/// PSIS-LOO over a study's recordings.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingsLoo {
+    /// The recordings, in the order of `pointwise` and of the draws' `log_lik.<r>`.
+    pub recordings: Vec<String>,
+    /// The recordings whose Pareto shape is above `good_k`: their estimates need an
+    /// exact refit without them.
+    pub high_k: Vec<String>,
+    /// The estimate. `reff` is the mean over the sampled parameters of their ESS (the
+    /// mean's) over the number of draws.
+    #[serde(flatten)]
+    pub loo: crate::loo::Loo,
+}
+
+/// PSIS-LOO of the draws' `log_lik.<r>` columns, or None without them.
+fn recordings_loo(
+    draws: &crate::sample::diagnostics::Draws,
+    post: &Posterior,
+    parameters: &[String],
+) -> Option<RecordingsLoo> {
+    let pr = post.per_recording.as_ref()?;
+    let names = draws.names();
+    let column = |n: &str| names.iter().position(|m| m == n);
+    let log_lik: Vec<Vec<f64>> = (1..=pr.model().plans().len())
+        .map(|r| column(&log_lik_name(r)).map(|c| draws.series(c).values().to_vec()))
+        .collect::<Option<_>>()?;
+    let total = log_lik.first()?.len();
+    let ess: Vec<f64> = parameters
+        .iter()
+        .filter_map(|p| column(p))
+        .map(|c| crate::sample::diagnostics::ess_mean(&draws.series(c)))
+        .filter(|e| e.is_finite() && *e > 0.0)
+        .collect();
+    let reff = if ess.is_empty() || total == 0 {
+        1.0
+    } else {
+        ess.iter().sum::<f64>() / ess.len() as f64 / total as f64
+    };
+    let loo = crate::loo::psis_loo(&log_lik, reff);
+    let recordings: Vec<String> = pr.model().plans().iter().map(|p| p.name.clone()).collect();
+    let high_k = recordings
+        .iter()
+        .zip(&loo.pointwise)
+        .filter(|(_, p)| p.pareto_k.is_nan() || p.pareto_k > loo.good_k)
+        .map(|(n, _)| n.clone())
+        .collect();
+    Some(RecordingsLoo {
+        recordings,
+        high_k,
+        loo,
+    })
 }
 
 /// One column of the draws files.
@@ -866,9 +936,10 @@ pub fn run_sample(
     let mut summary = summarize(&run.draws, &thresholds);
     // Diagnostics warn about the sampled parameters and the restitution coefficients;
     // a predicted observation that the data pin is not something to act on.
-    summary
-        .warnings
-        .retain(|w| w.quantity().is_none_or(|q| !q.starts_with("predicted.")));
+    summary.warnings.retain(|w| {
+        w.quantity()
+            .is_none_or(|q| !q.starts_with("predicted.") && !q.starts_with("log_lik."))
+    });
     summary
         .warnings
         .extend(run_warnings(&report.chains, &thresholds));
@@ -904,6 +975,14 @@ pub fn run_sample(
         .flat_map(|c| c.failures.iter().map(|f| post.external(&f.point)))
         .take(100)
         .collect();
+    let loo = recordings_loo(&run.draws, &post, &parameter_names);
+    if let Some(l) = &loo {
+        let mut csv = String::from("recording,elpd_loo,p_loo,pareto_k\n");
+        for (name, p) in l.recordings.iter().zip(&l.loo.pointwise) {
+            csv.push_str(&format!("{name},{},{},{}\n", p.elpd, p.p, p.pareto_k));
+        }
+        beadfit_core::output::write_file_atomic(&dir.join("loo.csv"), csv.as_bytes())?;
+    }
     let wall = t0.elapsed().as_secs_f64();
     let min_ess = summary
         .rows
@@ -939,6 +1018,7 @@ pub fn run_sample(
             })
             .collect(),
         stop_check: report.stop_check.clone(),
+        loo,
     };
     beadfit_core::output::write_json_atomic(&dir.join("posterior.json"), &out)?;
     Ok(out)

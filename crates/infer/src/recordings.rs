@@ -808,6 +808,33 @@ impl PerRecording {
         eval.fits.iter().map(|f| f.ln_marginal).sum()
     }
 
+    /// Every recording's log likelihood `ln p(y_r | theta)`, normalized: its log
+    /// marginal (module docs) plus the data's Gaussian normalization
+    /// `-sum_i ln(sigma_i s_i sqrt(2 pi)) - ln det R_r / 2` (`s_i` the rows' noise
+    /// scales, `R_r` their correlations), in the observations' order of recordings.
+    /// The pointwise log likelihood of leave-one-recording-out cross-validation
+    /// ([`crate::loo`]): with it, `elpd_loo` is a proper log predictive density of the
+    /// recordings' observations.
+    pub fn pointwise_log_likelihood(&self, eval: &Evaluation, sigma_scale: &[f64]) -> Vec<f64> {
+        let half_ln_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+        eval.fits
+            .iter()
+            .zip(self.model.plans())
+            .zip(&self.whiteners)
+            .map(|((f, plan), w)| {
+                let norm: f64 = plan
+                    .rows
+                    .iter()
+                    .map(|&row| {
+                        let s = sigma_scale.get(row).copied().unwrap_or(1.0);
+                        (self.values[row].1 * s).ln() + half_ln_2pi
+                    })
+                    .sum();
+                f.ln_marginal - norm - 0.5 * w.ln_det()
+            })
+            .collect()
+    }
+
     /// One draw of every recording's `(V_r, phi_r, trigger delay)` from its conditional
     /// Laplace approximation, from a stream seeded by `seed` (module docs).
     pub fn conditional_draws(&self, eval: &Evaluation, x: &[f64], seed: u64) -> Vec<[f64; 3]> {

@@ -62,15 +62,23 @@ pub fn format_value(v: f64) -> String {
 }
 
 /// The CmdStan column name of a beadfit name: the dotted segments joined by `__`, any
-/// character outside `[A-Za-z0-9_]` replaced by `_` (CmdStan reads a dot as an array index).
+/// character outside `[A-Za-z0-9_]` replaced by `_` (CmdStan reads a dot as an array index),
+/// except the pointwise log likelihood `log_lik.<r>`, which is such an array.
 ///
 /// ```
 /// use beadfit_infer::sample::cmdstan::cmdstan_column;
 /// assert_eq!(cmdstan_column("material.ptfe.youngs_modulus"), "material__ptfe__youngs_modulus");
 /// assert_eq!(cmdstan_column("predicted.arrival_time_s.3"), "predicted__arrival_time_s__3");
 /// assert_eq!(cmdstan_column("material.steel-304.density"), "material__steel_304__density");
+/// assert_eq!(cmdstan_column("log_lik.3"), "log_lik.3");
 /// ```
 pub fn cmdstan_column(name: &str) -> String {
+    // A vector's element keeps CmdStan's own form (`log_lik.3`).
+    if let Some(index) = name.strip_prefix("log_lik.") {
+        if !index.is_empty() && index.bytes().all(|b| b.is_ascii_digit()) {
+            return name.to_string();
+        }
+    }
     name.split('.')
         .map(|seg| {
             seg.chars()

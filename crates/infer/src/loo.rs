@@ -1,0 +1,276 @@
+//! Leave-one-out cross-validation by Pareto-smoothed importance sampling (PSIS-LOO;
+//! Vehtari, Gelman & Gabry 2017, *Statistics and Computing* 27:1413, and Vehtari et al.
+//! 2024, *JMLR* 25:72, "Pareto smoothed importance sampling").
+//!
+//! For each left-out unit `i` (a recording, in `per_recording` studies) and posterior
+//! draws `theta_s` (s = 1..S), the importance ratios of the leave-one-out posterior are
+//! `r_s = 1 / p(y_i | theta_s)`. Their largest `M = ceil(min(S / 5, 3 sqrt(S / r_eff)))`
+//! values are replaced by the expected order statistics of a generalized Pareto
+//! distribution fitted to them (the empirical-Bayes estimate of Zhang & Stephens 2009,
+//! *Technometrics* 51:316, with the weakly informative prior on its shape of Vehtari et
+//! al.), truncated at the largest raw ratio; then
+//!
+//! ```text
+//! elpd_loo,i = ln( sum_s w_s p(y_i | theta_s) / sum_s w_s ),   elpd_loo = sum_i elpd_loo,i,
+//! se = sqrt(n var_i(elpd_loo,i)),   p_loo = sum_i ln(mean_s p(y_i | theta_s)) - elpd_loo.
+//! ```
+//!
+//! The fitted shape `k` of unit `i` says whether its estimate can be trusted: above
+//! [`good_k`] (0.7 for S >= 2200) the importance sampling is unreliable and the unit needs
+//! an exact refit without it. The algorithm follows ArviZ's `psislw` and `loo` (0.23)
+//! step for step, so that `az.loo` on the exported log likelihood, with the same
+//! `reff`, reproduces these numbers (tests/python).
+
+use serde::Serialize;
+
+/// A unit's PSIS-LOO estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LooPoint {
+    /// `elpd_loo,i`.
+    pub elpd: f64,
+    /// Its effective number of parameters, `ln mean_s p(y_i | theta_s) - elpd_loo,i`.
+    pub p: f64,
+    /// The fitted Pareto shape (infinite when the tail has 4 draws or fewer).
+    pub pareto_k: f64,
+}
+
+/// PSIS-LOO over every unit.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Loo {
+    /// `elpd_loo`, the sum over the units.
+    pub elpd: f64,
+    /// Its standard error.
+    pub se: f64,
+    /// The effective number of parameters.
+    pub p_loo: f64,
+    /// Number of draws.
+    pub draws: usize,
+    /// The relative efficiency used for the tail length.
+    pub reff: f64,
+    /// Shapes above this are unreliable ([`good_k`]).
+    pub good_k: f64,
+    /// Per unit.
+    pub pointwise: Vec<LooPoint>,
+}
+
+/// The Pareto shape above which importance sampling is unreliable for `draws` draws:
+/// `min(1 - 1 / log10(S), 0.7)` (Vehtari et al. 2024, section 3.2.4).
+pub fn good_k(draws: usize) -> f64 {
+    (1.0 - 1.0 / (draws as f64).log10()).min(0.7)
+}
+
+fn log_sum_exp(x: &[f64]) -> f64 {
+    let m = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
+        return m;
+    }
+    m + x.iter().map(|v| (v - m).exp()).sum::<f64>().ln()
+}
+
+/// Zhang & Stephens' empirical-Bayes fit of a generalized Pareto distribution to the
+/// sorted positive exceedances `x`, with Vehtari et al.'s prior on the shape: `(k, sigma)`.
+pub fn gpd_fit(x: &[f64]) -> (f64, f64) {
+    let n = x.len();
+    let prior_bs = 3.0;
+    let prior_k = 10.0;
+    let m = 30 + (n as f64).sqrt() as usize;
+    let quartile = x[((n as f64) / 4.0 + 0.5) as usize - 1];
+    let last = x[n - 1];
+    let b: Vec<f64> = (1..=m)
+        .map(|j| (1.0 - (m as f64 / (j as f64 - 0.5)).sqrt()) / (prior_bs * quartile) + 1.0 / last)
+        .collect();
+    let k_of = |bj: f64| x.iter().map(|&v| (-bj * v).ln_1p()).sum::<f64>() / n as f64;
+    let ks: Vec<f64> = b.iter().map(|&bj| k_of(bj)).collect();
+    let len_scale: Vec<f64> = b
+        .iter()
+        .zip(&ks)
+        .map(|(&bj, &kj)| n as f64 * ((-(bj / kj)).ln() - kj - 1.0))
+        .collect();
+    // weights_j = 1 / sum_l exp(L_l - L_j)
+    let mut w: Vec<f64> = len_scale
+        .iter()
+        .map(|&lj| 1.0 / len_scale.iter().map(|&ll| (ll - lj).exp()).sum::<f64>())
+        .collect();
+    let keep: Vec<bool> = w.iter().map(|&v| v >= 10.0 * f64::EPSILON).collect();
+    let (mut bs, mut ws) = (Vec::new(), Vec::new());
+    for ((bj, wj), k) in b.iter().zip(&w).zip(&keep) {
+        if *k {
+            bs.push(*bj);
+            ws.push(*wj);
+        }
+    }
+    let total: f64 = ws.iter().sum();
+    w = ws.iter().map(|v| v / total).collect();
+    let b_post: f64 = bs.iter().zip(&w).map(|(bj, wj)| bj * wj).sum();
+    let k_post = k_of(b_post);
+    let sigma = -k_post / b_post;
+    let k = (n as f64 * k_post + prior_k * 0.5) / (n as f64 + prior_k);
+    (k, sigma)
+}
+
+/// The generalized Pareto distribution's quantile at `p` in (0, 1).
+fn gpd_quantile(p: f64, k: f64, sigma: f64) -> f64 {
+    if k.abs() < f64::EPSILON {
+        -sigma * (-p).ln_1p()
+    } else {
+        sigma * (-k * (-p).ln_1p()).exp_m1() / k
+    }
+}
+
+/// Pareto-smoothed log weights of one unit from its raw log ratios (module docs), not
+/// normalized, and the fitted shape.
+pub fn psis_log_weights(log_ratios: &[f64], reff: f64) -> (Vec<f64>, f64) {
+    let s = log_ratios.len();
+    let max = log_ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut x: Vec<f64> = log_ratios.iter().map(|v| v - max).collect();
+    let tail = ((s as f64 / 5.0).min(3.0 * (s as f64 / reff).sqrt())).ceil() as usize;
+    let mut order: Vec<usize> = (0..s).collect();
+    order.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+    // The cutoff is the (tail + 1)-th largest value (ArviZ's x[sort[-tail - 1]]).
+    let cutoff = if tail < s {
+        x[order[s - tail - 1]]
+    } else {
+        f64::NEG_INFINITY
+    }
+    .max(f64::MIN_POSITIVE.ln());
+    let exp_cutoff = cutoff.exp();
+    let mut tail_idx: Vec<usize> = (0..s).filter(|&i| x[i] > cutoff).collect();
+    let k = if tail_idx.len() <= 4 {
+        f64::INFINITY
+    } else {
+        tail_idx.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+        let exceed: Vec<f64> = tail_idx.iter().map(|&i| x[i].exp() - exp_cutoff).collect();
+        let (k, sigma) = gpd_fit(&exceed);
+        if k.is_finite() && sigma > 0.0 {
+            let m = tail_idx.len() as f64;
+            for (j, &i) in tail_idx.iter().enumerate() {
+                let p = (j as f64 + 0.5) / m;
+                x[i] = (gpd_quantile(p, k, sigma) + exp_cutoff).ln().min(0.0);
+            }
+        }
+        k
+    };
+    for v in &mut x {
+        *v += max;
+    }
+    (x, k)
+}
+
+/// PSIS-LOO of `log_lik[i][s] = ln p(y_i | theta_s)` (module docs) with relative
+/// efficiency `reff` (the draws' effective sample size over their number; 1 for
+/// independent draws).
+pub fn psis_loo(log_lik: &[Vec<f64>], reff: f64) -> Loo {
+    let draws = log_lik.first().map_or(0, Vec::len);
+    let mut pointwise = Vec::with_capacity(log_lik.len());
+    for ll in log_lik {
+        let neg: Vec<f64> = ll.iter().map(|v| -v).collect();
+        let (mut lw, k) = psis_log_weights(&neg, reff);
+        let norm = log_sum_exp(&lw);
+        for (w, l) in lw.iter_mut().zip(ll) {
+            *w += l - norm;
+        }
+        let elpd = log_sum_exp(&lw);
+        let lpd = log_sum_exp(ll) - (ll.len() as f64).ln();
+        pointwise.push(LooPoint {
+            elpd,
+            p: lpd - elpd,
+            pareto_k: k,
+        });
+    }
+    let n = pointwise.len() as f64;
+    let elpd: f64 = pointwise.iter().map(|p| p.elpd).sum();
+    let mean = elpd / n;
+    let var = pointwise
+        .iter()
+        .map(|p| (p.elpd - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    Loo {
+        elpd,
+        se: (n * var).sqrt(),
+        p_loo: pointwise.iter().map(|p| p.p).sum(),
+        draws,
+        reff,
+        good_k: good_k(draws),
+        pointwise,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn loo_of_a_normal_mean_matches_its_exact_leave_one_out_predictive() {
+        // y_i ~ N(mu, 1), flat prior: mu | y ~ N(ybar, 1/n), and leaving y_i out,
+        // y_i | y_-i ~ N(ybar_-i, 1 + 1/(n - 1)) exactly.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let n = 20;
+        let y: Vec<f64> = (0..n)
+            .map(|_| Normal::new(0.3, 1.0).unwrap().sample(&mut rng))
+            .collect();
+        let ybar = y.iter().sum::<f64>() / n as f64;
+        let post = Normal::new(ybar, (1.0 / n as f64).sqrt()).unwrap();
+        let mus: Vec<f64> = (0..4000).map(|_| post.sample(&mut rng)).collect();
+        let ln_n = |x: f64, m: f64, v: f64| {
+            -0.5 * (x - m).powi(2) / v - 0.5 * (2.0 * std::f64::consts::PI * v).ln()
+        };
+        let log_lik: Vec<Vec<f64>> = y
+            .iter()
+            .map(|&yi| mus.iter().map(|&m| ln_n(yi, m, 1.0)).collect())
+            .collect();
+        let loo = psis_loo(&log_lik, 1.0);
+        let exact: Vec<f64> = y
+            .iter()
+            .map(|&yi| {
+                let m = (ybar * n as f64 - yi) / (n as f64 - 1.0);
+                ln_n(yi, m, 1.0 + 1.0 / (n as f64 - 1.0))
+            })
+            .collect();
+        let total: f64 = exact.iter().sum();
+        // Monte Carlo error of 4000 draws: about 0.01 per point here.
+        for (p, e) in loo.pointwise.iter().zip(&exact) {
+            assert!((p.elpd - e).abs() < 0.03, "{} vs exact {e}", p.elpd);
+            assert!(p.pareto_k < 0.5, "k {}", p.pareto_k);
+        }
+        assert!((loo.elpd - total).abs() < 0.1, "{} vs {total}", loo.elpd);
+        // One parameter: p_loo about 1.
+        assert!((loo.p_loo - 1.0).abs() < 0.25, "p_loo {}", loo.p_loo);
+    }
+
+    #[test]
+    fn the_ratios_tail_shape_is_recovered_through_the_smoothing() {
+        // Importance ratios drawn from a generalized Pareto with shape k: the tail that
+        // psis_log_weights selects and fits has that shape (with the prior's pull
+        // towards 0.5 of weight 10 / (M + 10), M = 190 draws here).
+        let u = rand_distr::Uniform::new(0.0, 1.0).unwrap();
+        for (k_true, seed) in [(0.2, 1), (0.9, 2)] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let log_ratios: Vec<f64> = (0..4000)
+                .map(|_| (1.0 + gpd_quantile(u.sample(&mut rng), k_true, 1.0)).ln())
+                .collect();
+            let (lw, k) = psis_log_weights(&log_ratios, 1.0);
+            assert!((k - k_true).abs() < 0.15, "k {k} for {k_true}");
+            // Smoothed weights never exceed the largest raw one.
+            let max = log_ratios.iter().copied().fold(f64::MIN, f64::max);
+            assert!(lw.iter().all(|&w| w <= max + 1e-12));
+            assert_eq!(k > good_k(4000), k_true > 0.7);
+        }
+    }
+
+    #[test]
+    fn the_gpd_fit_recovers_a_known_shape() {
+        // 4000 draws of a generalized Pareto with k = 0.3, sigma = 2 by inversion.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let u = rand_distr::Uniform::new(0.0, 1.0).unwrap();
+        let mut x: Vec<f64> = (0..4000)
+            .map(|_| gpd_quantile(u.sample(&mut rng), 0.3, 2.0))
+            .collect();
+        x.sort_by(f64::total_cmp);
+        let (k, sigma) = gpd_fit(&x);
+        assert!((k - 0.3).abs() < 0.06, "k {k}");
+        assert!((sigma / 2.0 - 1.0).abs() < 0.08, "sigma {sigma}");
+    }
+}
