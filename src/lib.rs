@@ -83,7 +83,9 @@
 //! ```
 
 pub use beadfit_core::{dataset, observe, output, VERSION};
-pub use beadfit_infer::{calibrate, posterior, prior, recordings, sample, sbc, transform};
+pub use beadfit_infer::{
+    calibrate, loo, posterior, ppc, prior, recordings, sample, sbc, transform,
+};
 pub use beadfit_measure as measure;
 pub use beadfit_measure::{reduce, smooth, synth};
 pub use beadfit_model::{

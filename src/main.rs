@@ -826,6 +826,9 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
             }
         );
     }
+    if let Some(c) = &report.ppc {
+        println!("{}", c.summary_line());
+    }
     if let Some(c) = &report.stop_check {
         if c.met {
             println!(

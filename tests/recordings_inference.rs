@@ -903,3 +903,61 @@ fn the_per_recording_posterior_matches_brute_force_joint_sampling() {
     }
     println!("total {:.1} s", t0.elapsed().as_secs_f64());
 }
+
+/// Posterior predictive checks ([`beadfit::ppc`]) of a per-recording posterior: data
+/// the model made pass, with every prediction drawn at its recording's own strike; the
+/// same data with peak forces 4 % high and peak displacements 3 % low (4 sigma each,
+/// and in opposite directions, which no strike speed or modulus makes) are flagged as a
+/// misfit. (Peak forces 4 % high alone were absorbed: each recording's speed rose by
+/// about 3 %, within its prior, and only the displacements showed the strain, at
+/// p = 0.012, below the flag's 0.0025.)
+#[test]
+fn the_predictive_checks_pass_the_model_s_data_and_flag_a_misfit() {
+    const SAMPLE: &str =
+        "[sample]\nchains = 2\nwalkers = 8\nwarmup = 100\nsteps = 200\ntarget_ess = 0\nseed = 3\n";
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let good = observations(&setup, Some(5));
+    let items = good
+        .iter()
+        .enumerate()
+        .map(|(row, o)| {
+            let value = match o.kind {
+                ObservationKind::PeakForce => 1.04 * o.value,
+                ObservationKind::PeakDisplacement => 0.97 * o.value,
+                _ => o.value,
+            };
+            (
+                good.recording_of(row).to_string(),
+                Observation { value, ..*o },
+            )
+        })
+        .collect();
+    let bad = Observations::with_recordings(items, setup.n_beads()).unwrap();
+    let mut checks = Vec::new();
+    for (tag, obs) in [("good", &good), ("bad", &bad)] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write_study(dir.path(), obs, &format!("{RECORDINGS}\n{SAMPLE}"), "");
+        let study = Study::from_path(&path).unwrap();
+        let out = dir.path().join("post");
+        let report = run_sample(&study, &out, false, &mut |_| ControlFlow::Continue(())).unwrap();
+        let c = report
+            .ppc
+            .expect("a per-recording posterior has predictive checks");
+        let csv = std::fs::read_to_string(out.join("ppc.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 1 + obs.len(), "{tag}");
+        assert_eq!(c.observations.len(), obs.len());
+        assert_eq!(c.recordings.len(), strikes().len());
+        assert!(c
+            .observations
+            .iter()
+            .all(|o| o.predictive_sd > 0.0 && o.predictive_q5 < o.predictive_q95));
+        checks.push(c);
+    }
+    let (good, bad) = (&checks[0], &checks[1]);
+    assert!(!good.misfit, "{}", good.summary_line());
+    assert!(good.all.p_value > 0.01, "{}", good.summary_line());
+    assert!(bad.misfit, "{}", bad.summary_line());
+    assert!(bad.all.flagged, "{}", bad.summary_line());
+    assert!(bad.all.p_value < 0.01 * good.all.p_value);
+    assert!(bad.flagged_observations > good.flagged_observations);
+}

@@ -18,6 +18,7 @@
 pub mod calibrate;
 pub mod loo;
 pub mod posterior;
+pub mod ppc;
 pub mod prior;
 pub mod recordings;
 pub mod sample;

@@ -22,7 +22,10 @@
 //!
 //! **Derived quantities** stored with every draw: the restitution coefficient e(alpha)
 //! of every calibrated alpha (`restitution.<target>`), then the posterior-predictive value
-//! of every observation (`predicted.<kind>.<index>`), which the report uses for its bands.
+//! of every observation (`predicted.<kind>.<index>`; in `per_recording` mode at the
+//! draw's own speed, phase and trigger delay of each recording, so that it is a draw of
+//! the prediction from the joint posterior), which the posterior predictive checks
+//! ([`crate::ppc`], ppc.csv) and the report's bands use.
 //!
 //! **Start.** From draws of the Laplace approximation at the least-squares optimum (the
 //! fit's covariance, widened by the noise scales; see [`laplace_start`]), or from prior
@@ -545,7 +548,7 @@ impl LogDensity for Posterior {
                 lp -= scales.iter().map(|s| s.ln()).sum::<f64>();
                 recording_draws = pr.conditional_draws(&eval, &x[..self.n_model], seed_of(y));
                 log_lik = pr.pointwise_log_likelihood(&eval, &scales);
-                pr.predictions(&eval)
+                pr.predictions_at(&eval, &recording_draws)
             }
             None => {
                 let pred = self
@@ -673,6 +676,10 @@ pub struct PosteriorReport {
     /// (PSIS-LOO, [`crate::loo`]); its pointwise values are also in loo.csv. `null`
     /// otherwise.
     pub loo: Option<RecordingsLoo>,
+    /// Posterior predictive checks of every observation, kind and recording
+    /// ([`crate::ppc`]); every observation's also in ppc.csv. `null` when the draws
+    /// carry no predictions.
+    pub ppc: Option<crate::ppc::PredictiveChecks>,
 }
 
 /// PSIS-LOO over a study's recordings.
@@ -687,6 +694,57 @@ pub struct RecordingsLoo {
     /// mean's) over the number of draws.
     #[serde(flatten)]
     pub loo: crate::loo::Loo,
+}
+
+/// Posterior predictive checks of the draws' `predicted.*` columns ([`crate::ppc`]), or
+/// None without them.
+fn predictive_checks(
+    draws: &crate::sample::diagnostics::Draws,
+    post: &Posterior,
+    seed: u64,
+) -> Option<crate::ppc::PredictiveChecks> {
+    let names = draws.names();
+    let column = |n: &str| names.iter().position(|m| m == n);
+    let observations = &post.observations;
+    let predicted: Vec<&[f64]> = (0..observations.len())
+        .map(|row| {
+            let name = post.names.derived.get(post.alphas.len() + row)?;
+            column(name).map(|c| draws.series(c).values())
+        })
+        .collect::<Option<_>>()?;
+    let scale: Vec<Option<&[f64]>> = post
+        .scale_of
+        .iter()
+        .map(|s| {
+            s.and_then(|j| column(&post.names.parameters[j]).map(|c| draws.series(c).values()))
+        })
+        .collect();
+    let all: Vec<usize> = (0..observations.len()).collect();
+    let groups: Vec<crate::ppc::CheckGroup<'_>> = match &post.per_recording {
+        Some(pr) => pr
+            .model()
+            .plans()
+            .iter()
+            .enumerate()
+            .map(|(r, plan)| crate::ppc::CheckGroup {
+                recording: &plan.name,
+                rows: &plan.rows,
+                whitener: pr.whitener(r),
+            })
+            .collect(),
+        None => vec![crate::ppc::CheckGroup {
+            recording: "",
+            rows: &all,
+            whitener: &post.whitener,
+        }],
+    };
+    Some(crate::ppc::predictive_checks(
+        observations,
+        &groups,
+        &predicted,
+        &scale,
+        seed,
+    ))
 }
 
 /// PSIS-LOO of the draws' `log_lik.<r>` columns, or None without them.
@@ -983,6 +1041,10 @@ pub fn run_sample(
         }
         beadfit_core::output::write_file_atomic(&dir.join("loo.csv"), csv.as_bytes())?;
     }
+    let ppc = predictive_checks(&run.draws, &post, settings.run.seed);
+    if let Some(c) = &ppc {
+        beadfit_core::output::write_file_atomic(&dir.join("ppc.csv"), c.csv().as_bytes())?;
+    }
     let wall = t0.elapsed().as_secs_f64();
     let min_ess = summary
         .rows
@@ -1019,6 +1081,7 @@ pub fn run_sample(
             .collect(),
         stop_check: report.stop_check.clone(),
         loo,
+        ppc,
     };
     beadfit_core::output::write_json_atomic(&dir.join("posterior.json"), &out)?;
     Ok(out)

@@ -835,6 +835,32 @@ impl PerRecording {
             .collect()
     }
 
+    /// Recording `r`'s whitening of its rows' residuals (in its plan's order of rows).
+    pub fn whitener(&self, r: usize) -> &Whitener {
+        &self.whiteners[r]
+    }
+
+    /// Predictions of every row, in row order, with each recording at its own
+    /// `(V_r, phi_r, trigger delay)` of `draws` ([`PerRecording::conditional_draws`]):
+    /// a draw of the model's prediction from the joint posterior, as posterior
+    /// predictive checks need it ([`crate::ppc`]). A recording whose draw cannot be
+    /// simulated keeps its predictions at the conditional mode.
+    pub fn predictions_at(&self, eval: &Evaluation, draws: &[[f64; 3]]) -> Vec<f64> {
+        let mut out = vec![f64::NAN; self.values.len()];
+        for ((plan, fit), d) in self.model.plans().iter().zip(&eval.fits).zip(draws) {
+            let pred = eval
+                .solve
+                .predict(plan, d[0], d[2] + d[1])
+                .ok()
+                .filter(|p| p.iter().all(|x| x.is_finite()))
+                .unwrap_or_else(|| fit.predictions.clone());
+            for (&row, &p) in plan.rows.iter().zip(&pred) {
+                out[row] = p;
+            }
+        }
+        out
+    }
+
     /// One draw of every recording's `(V_r, phi_r, trigger delay)` from its conditional
     /// Laplace approximation, from a stream seeded by `seed` (module docs).
     pub fn conditional_draws(&self, eval: &Evaluation, x: &[f64], seed: u64) -> Vec<[f64; 3]> {

@@ -332,6 +332,86 @@ fn strike_speeds(r: &StudyResults) -> Option<Vec<StrikeSpeed<'_>>> {
         .collect()
 }
 
+/// The posterior predictive checks (`beadfit_infer::ppc`): one row per kind and for all
+/// the data, the recordings and observations flagged.
+fn checks_section(md: &mut String, r: &StudyResults) {
+    let Some(c) = &r.checks else { return };
+    md.push_str("## Posterior predictive checks\n\n");
+    let _ = writeln!(
+        md,
+        "Does the fitted model reproduce the data within the likelihood's noise? For each \
+         group, the discrepancy is the posterior mean of the whitened residuals' sum of \
+         squares (a correct model's replicate has mean = observations) and p its \
+         posterior predictive p-value, exact per draw ({} draws); a group is flagged below \
+         {} divided by the number of tests ({}).\n",
+        c.draws,
+        c.level,
+        c.kinds.len() + 1
+    );
+    md.push_str("| group | observations | discrepancy | p | flagged |\n|---|---|---|---|---|\n");
+    for g in c.kinds.iter().chain(std::iter::once(&c.all)) {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.1} | {:.3} | {} |",
+            g.name,
+            g.observations,
+            g.discrepancy,
+            g.p_value,
+            if g.flagged { "**misfit**" } else { "no" }
+        );
+    }
+    let recordings: Vec<String> = c
+        .recordings
+        .iter()
+        .filter(|g| g.flagged)
+        .map(|g| format!("{} (p = {:.2e})", g.name, g.p_value))
+        .collect();
+    let observations: Vec<String> = r
+        .predictive
+        .iter()
+        .filter(|p| p.flagged)
+        .map(|p| {
+            let at = if p.recording.is_empty() {
+                String::new()
+            } else {
+                format!("{} ", p.recording)
+            };
+            format!("{at}{} {} (p = {:.2e})", p.kind, p.index, p.p_value)
+        })
+        .collect();
+    let _ = writeln!(
+        md,
+        "\n{}.{} Observations outside their 99 % predictive interval: {} of {} ({:.1} \
+         expected by chance){}.\n",
+        if c.misfit {
+            "**The model does not reproduce these data**"
+        } else {
+            "No misfit flagged"
+        },
+        if c.recordings.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " Recordings flagged (each below {:.1e}): {}.",
+                c.level / c.recordings.len() as f64,
+                if recordings.is_empty() {
+                    "none".to_string()
+                } else {
+                    recordings.join(", ")
+                }
+            )
+        },
+        c.flagged_observations,
+        r.predictive.len(),
+        c.expected_flagged,
+        if observations.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", observations.join(", "))
+        }
+    );
+}
+
 fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, ReportError> {
     let fdir = dir.join("figures");
     std::fs::create_dir_all(&fdir).map_err(|source| beadfit_core::output::OutputError::Io {
@@ -421,15 +501,57 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
             });
         }
     }
-    // Arrival times and peak forces with the posterior-predictive band.
+    // Every kind of observation with its posterior-predictive band and checks.
     for (kind, label, unit, paper) in [
         ("arrival_time_s", "Arrival time", Unit::Millisecond, "6a/8a"),
         ("peak_force_n", "Peak force", Unit::Newton, "6b/8b"),
+        (
+            "peak_displacement_m",
+            "Peak displacement",
+            Unit::Micrometre,
+            "",
+        ),
+        (
+            "time_to_peak_s",
+            "Time to peak displacement",
+            Unit::Millisecond,
+            "",
+        ),
     ] {
         let rows: Vec<_> = r.predictive.iter().filter(|p| p.kind == kind).collect();
         if rows.is_empty() {
             continue;
         }
+        let (at, index_label) = if kind.starts_with("arrival") || kind.starts_with("peak_force") {
+            ("each contact", "Contact k")
+        } else {
+            ("each bead", "Bead n")
+        };
+        let flagged = rows.iter().filter(|p| p.flagged).count();
+        let check = r
+            .checks
+            .as_ref()
+            .and_then(|c| c.kinds.iter().find(|k| k.name == kind))
+            .map_or(String::new(), |k| {
+                format!(
+                    " Predictive check of the kind: discrepancy {:.1} on {} observations, \
+                     p = {:.3}{}; {flagged} observations outside their 99 % predictive \
+                     interval (two-sided p < 0.01).",
+                    k.discrepancy,
+                    k.observations,
+                    k.p_value,
+                    if k.flagged {
+                        ", flagged as a misfit"
+                    } else {
+                        ""
+                    }
+                )
+            });
+        let cf = if paper.is_empty() {
+            String::new()
+        } else {
+            format!(" Cf. the paper's Fig. {paper}.")
+        };
         let x: Vec<f64> = rows.iter().map(|p| p.index as f64).collect();
         let data = BandFigure {
             observed: Some(FigPoints {
@@ -458,8 +580,8 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
         let file = format!("figures/{kind}.svg");
         figure::points_with_band(
             &dir.join(&file),
-            &format!("{label} against contact number"),
-            &Axis::new("Contact k", Unit::None),
+            &format!("{label} against {}", index_label.to_lowercase()),
+            &Axis::new(index_label, Unit::None),
             &Axis::new(label, unit),
             &data,
         )?;
@@ -470,10 +592,10 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
         out.push(Fig {
             file,
             caption: format!(
-                "{label} of the incident pulse at each contact: observations with ±sigma \
-                 bars (blue), the posterior-median model (red) and its 90 % posterior \
-                 predictive band (model plus noise of the sampled scale){}; {inside} of {} \
-                 observations inside the band. Cf. the paper's Fig. {paper}.",
+                "{label} at {at}: observations with ±sigma bars (blue), the \
+                 posterior-median model (red) and its 90 % posterior predictive band \
+                 (model plus noise of the sampled scale){}; {inside} of {} observations \
+                 inside the band.{check}{cf}",
                 if data.truth.is_some() {
                     ", and the noise-free truth of the virtual experiment (black dashed)"
                 } else {
@@ -513,8 +635,8 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
         let file = format!("figures/{kind}_residuals.svg");
         figure::points_with_band(
             &dir.join(&file),
-            &format!("{label} residuals against contact number"),
-            &Axis::new("Contact k", Unit::None),
+            &format!("{label} residuals against {}", index_label.to_lowercase()),
+            &Axis::new(index_label, Unit::None),
             &Axis::new("(observed - model) / sigma", Unit::None),
             &residuals,
         )?;
@@ -1117,6 +1239,7 @@ pub fn render(dir: &Path, r: &StudyResults) -> Result<(), ReportError> {
         md.push('\n');
     }
     recordings_section(&mut md, r);
+    checks_section(&mut md, r);
     md.push_str("## Diagnostics\n\n");
     if r.warnings.is_empty() {
         md.push_str("No warnings: R-hat <= 1.01, ESS >= 400 and runs of at least 50 autocorrelation times for every parameter.\n\n");

@@ -1,14 +1,13 @@
 //! `results.json`: everything a calibration report shows, gathered once from the fit and
 //! the sampler's outputs.
 
-use rand::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use beadfit_infer::calibrate::fit::FitReport;
 use beadfit_infer::calibrate::study::{resolve, ReportTable, Study};
 use beadfit_infer::posterior::PosteriorReport;
+use beadfit_infer::ppc::PredictiveChecks;
 use beadfit_infer::sample::diagnostics::SummaryRow;
 use beadfit_infer::sample::read_cmdstan_csv;
 
@@ -78,6 +77,15 @@ pub struct PredictiveRow {
     pub predictive_q95: f64,
     /// The noise-free value of the virtual experiment, when its truth is known.
     pub truth: Option<f64>,
+    /// Its recording (empty without recordings).
+    #[serde(default)]
+    pub recording: String,
+    /// Its two-sided posterior predictive p-value ([`beadfit_infer::ppc`]).
+    #[serde(default)]
+    pub p_value: f64,
+    /// Whether the p-value is below the checks' level.
+    #[serde(default)]
+    pub flagged: bool,
 }
 
 /// A parameter estimate of the least-squares fit.
@@ -148,6 +156,10 @@ pub struct StudyResults {
     pub posterior_median: Vec<f64>,
     /// Posterior-predictive rows, one per observation.
     pub predictive: Vec<PredictiveRow>,
+    /// The posterior predictive checks of kinds, recordings and all the data (their
+    /// `observations` are in `predictive`, so empty here); `None` without predictions.
+    #[serde(default)]
+    pub checks: Option<PredictiveChecks>,
     /// Thinned draws per sampled parameter and restitution coefficient (same order as
     /// `corner_names`).
     pub corner_draws: Vec<Vec<f64>>,
@@ -260,39 +272,44 @@ impl StudyResults {
         let median_of = |name: &str| quantile(&sorted(values(name)), 0.5);
         let posterior_median: Vec<f64> = targets.iter().map(|t| median_of(t)).collect();
 
-        // Posterior predictive: model draw plus noise of sd scale * sigma.
-        let seed = post.settings.run.seed;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7072_6564);
+        // Posterior predictive: the sampler's checks (model draw plus noise of sd
+        // scale * sigma, beadfit_infer::ppc), with the virtual experiment's truth.
         let truth_file = report_spec.truth.as_deref().map(read_truth).transpose()?;
-        let mut predictive = Vec::new();
-        for (row, o) in study.observations.iter().enumerate() {
-            let name = beadfit_infer::posterior::predicted_name(&study.observations, row);
-            let model = values(&name);
-            let scale = values(&format!("noise_scale.{}", o.kind.as_str()));
-            let reps = sorted(model.iter().enumerate().map(|(k, &m)| {
-                let s = scale.get(k).copied().unwrap_or(1.0);
-                let z: f64 = StandardNormal.sample(&mut rng);
-                m + s * o.sigma * z
-            }));
-            // A per-interface truth lists each recording's own noise-free observations.
-            let truth = truth_file.as_ref().and_then(|t| {
-                let recording = study.observations.recording_of(row);
-                let own = t.recordings.iter().find(|r| r.name == recording);
-                own.map_or(&t.noise_free_observations, |r| &r.noise_free_observations)
-                    .iter()
-                    .find(|x| x.kind == o.kind && x.index == o.index)
-                    .map(|x| x.value)
-            });
-            predictive.push(PredictiveRow {
-                kind: o.kind.as_str().to_string(),
-                index: o.index,
-                value: o.value,
-                sigma: o.sigma,
-                model_median: quantile(&sorted(model), 0.5),
-                predictive_q5: quantile(&reps, 0.05),
-                predictive_q95: quantile(&reps, 0.95),
-                truth,
-            });
+        let mut checks = post.ppc.clone();
+        let predictive: Vec<PredictiveRow> = checks
+            .as_ref()
+            .map(|c| c.observations.as_slice())
+            .unwrap_or_default()
+            .iter()
+            .map(|c| {
+                let o = &study.observations.as_slice()[c.row];
+                // A per-interface truth lists each recording's own noise-free
+                // observations.
+                let truth = truth_file.as_ref().and_then(|t| {
+                    let recording = study.observations.recording_of(c.row);
+                    let own = t.recordings.iter().find(|r| r.name == recording);
+                    own.map_or(&t.noise_free_observations, |r| &r.noise_free_observations)
+                        .iter()
+                        .find(|x| x.kind == o.kind && x.index == o.index)
+                        .map(|x| x.value)
+                });
+                PredictiveRow {
+                    kind: c.kind.clone(),
+                    index: c.index,
+                    value: c.value,
+                    sigma: c.sigma,
+                    model_median: c.model_median,
+                    predictive_q5: c.predictive_q5,
+                    predictive_q95: c.predictive_q95,
+                    truth,
+                    recording: c.recording.clone(),
+                    p_value: c.p_value,
+                    flagged: c.flagged,
+                }
+            })
+            .collect();
+        if let Some(c) = checks.as_mut() {
+            c.observations.clear();
         }
 
         // Thinned draws for the corner and trace plots.
@@ -412,6 +429,7 @@ impl StudyResults {
             min_ess_bulk_per_s: post.min_ess_bulk_per_s,
             posterior_median,
             predictive,
+            checks,
             corner_draws,
             corner_names,
             trace_draws,
