@@ -434,14 +434,23 @@ fn the_fit_gives_the_marginal_posterior_s_mean_and_sd() {
         );
     }
     // Six recordings of a 12-bead chain: E is told mostly by the phase windows, and the
-    // marginal is flat-topped in E. Laplace's method cannot describe that; the fit's
-    // width rule keeps its interval conservative (an sd between the posterior's and
-    // twice it here) and around the posterior's mean. The sampler describes it.
+    // marginal is flat-topped in E. Laplace's method cannot describe that: Newton's
+    // method stalls (the differences over one sd see a slope that no step along it
+    // confirms), the fit says so in a warning, and its sd is the width rule's fixed
+    // point, near the posterior's but not equal (measured: E 0.86 of the posterior's;
+    // before the widths' iteration was damped it oscillated, did not converge, and
+    // stopped at 0.95-2.5 times). The sampler describes it.
     let dir = tempfile::tempdir().unwrap();
     let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
     let path = write_study(dir.path(), &observations(&setup, Some(5)), RECORDINGS, "");
     let study = Study::from_path(&path).unwrap();
     let fit = run_fit(&study).unwrap();
+    assert!(fit.marginal.as_ref().unwrap().stalled);
+    assert!(
+        fit.warnings().iter().any(|w| w.contains("not quadratic")),
+        "{:?}",
+        fit.warnings()
+    );
     let pr = study.per_recording().unwrap().unwrap();
     let x = [fit.parameters[0].estimate, fit.parameters[1].estimate];
     let sd = [fit.parameters[0].sd, fit.parameters[1].sd];
@@ -454,8 +463,9 @@ fn the_fit_gives_the_marginal_posterior_s_mean_and_sd() {
             p.ci95
         );
         let ratio = p.sd / post_sd;
+        eprintln!("{}: fit sd / posterior sd {ratio:.3}", p.target);
         assert!(
-            (0.95..2.5).contains(&ratio),
+            (0.8..1.25).contains(&ratio),
             "{}: fit sd {} vs posterior sd {post_sd}",
             p.target,
             p.sd

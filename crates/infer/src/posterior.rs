@@ -303,6 +303,8 @@ pub struct Posterior {
     /// In `per_recording` mode: the per-recording likelihood (module docs, "Recordings").
     per_recording: Option<PerRecording>,
     observations: Vec<Observation>,
+    /// The validated observations (recordings and correlations), for the checks.
+    dataset: beadfit_core::dataset::Observations,
     /// Whitening of the standardized residuals by the observations' correlations.
     whitener: beadfit_core::dataset::Whitener,
     priors: Vec<crate::prior::Prior>,
@@ -380,6 +382,7 @@ impl Posterior {
             model,
             per_recording,
             observations,
+            dataset: study.observations.clone(),
             whitener,
             priors: study.parameters.iter().map(|p| p.prior.clone()).collect(),
             transforms,
@@ -712,37 +715,25 @@ fn predictive_checks(
             column(name).map(|c| draws.series(c).values())
         })
         .collect::<Option<_>>()?;
+    // A sampled noise scale whose column is missing leaves the checks undone, as a
+    // missing prediction does.
     let scale: Vec<Option<&[f64]>> = post
         .scale_of
         .iter()
-        .map(|s| {
-            s.and_then(|j| column(&post.names.parameters[j]).map(|c| draws.series(c).values()))
+        .map(|s| match s {
+            None => Some(None),
+            Some(j) => column(&post.names.parameters[*j]).map(|c| Some(draws.series(c).values())),
         })
-        .collect();
-    let all: Vec<usize> = (0..observations.len()).collect();
-    let groups: Vec<crate::ppc::CheckGroup<'_>> = match &post.per_recording {
-        Some(pr) => pr
-            .model()
-            .plans()
-            .iter()
-            .enumerate()
-            .map(|(r, plan)| crate::ppc::CheckGroup {
-                recording: &plan.name,
-                rows: &plan.rows,
-                whitener: pr.whitener(r),
-            })
-            .collect(),
-        None => vec![crate::ppc::CheckGroup {
-            recording: "",
-            rows: &all,
-            whitener: &post.whitener,
-        }],
+        .collect::<Option<_>>()?;
+    let noise = match post.likelihood {
+        Likelihood::Gaussian => crate::ppc::Noise::Gaussian,
+        Likelihood::StudentT { nu } => crate::ppc::Noise::StudentT { nu },
     };
     Some(crate::ppc::predictive_checks(
-        observations,
-        &groups,
+        &post.dataset,
         &predicted,
         &scale,
+        noise,
         seed,
     ))
 }

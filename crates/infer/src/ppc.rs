@@ -20,8 +20,11 @@
 //! `w = L^-1 (y - f(theta)) / (s sigma)` (`R = L L^T` the recording's correlations,
 //! [`Whitener`]), whose replicate is exactly chi-square with as many degrees of freedom
 //! as observations, so that `p = P(T(y_rep, theta) >= T(y, theta) | y) =
-//! mean_s Q_chi2(n; T(y, theta_s))` needs no simulation. A kind's components are the
-//! whitened components of its rows (each independent `N(0, 1)` under the model). These
+//! mean_s Q_chi2(n; T(y, theta_s))` needs no simulation. A kind's rows are whitened
+//! within each recording by their own correlations, so a kind is scored by its own
+//! residuals (a shifted arrival time is not blamed on a correlated peak force). Under a
+//! Student-t likelihood each residual enters as `Phi^-1(F_nu(r))`, standard normal
+//! under the model (the sampler refuses Student-t with correlations). These
 //! p-values are conservative (the data helped choose `theta`), so a flag is strong
 //! evidence: a kind, or all the data, is flagged below [`CHECK_LEVEL`] divided by the
 //! number of such tests (kinds plus one; Bonferroni), and the study then reports a
@@ -35,9 +38,9 @@
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
-use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
+use statrs::distribution::{ChiSquared, ContinuousCDF, Normal, StudentsT};
 
-use beadfit_core::dataset::{Observation, Whitener};
+use beadfit_core::dataset::{Observations, Whitener};
 
 /// Level of every check (module docs): an observation below it is flagged; a group
 /// below it divided by the number of tests of its family.
@@ -186,46 +189,73 @@ impl PredictiveChecks {
     }
 }
 
-/// The observations of one recording (or of a dataset without recordings) and the
-/// whitening of their residuals.
-#[derive(Debug, Clone, Copy)]
-pub struct CheckGroup<'a> {
-    /// The recording's name (empty without recordings).
-    pub recording: &'a str,
-    /// Its rows, in the whitener's order.
-    pub rows: &'a [usize],
-    /// The whitening of those rows' residuals.
-    pub whitener: &'a Whitener,
+/// The noise of the likelihood the draws were made under.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Noise {
+    /// Gaussian with the rows' (scaled) sigmas and the observations' correlations.
+    Gaussian,
+    /// Independent Student-t with `nu` degrees of freedom and scale sigma (the sampler
+    /// refuses it with correlations). A residual `r` enters the groups' discrepancy as
+    /// `Phi^-1(F_nu(r))`, a standard normal under the model, so the chi-square tails hold.
+    StudentT {
+        /// Degrees of freedom.
+        nu: f64,
+    },
 }
 
 /// The checks of `observations` (module docs): `predicted[row]` and `scale[row]` (the
 /// noise scale of the row's kind, `None` when not sampled) are the rows' draws, in one
-/// common order; `groups` partition the rows. `seed` seeds the replicates of the
-/// quantiles.
+/// common order. The recordings are the observations' own (one group without any);
+/// residuals are whitened within a recording, and a kind's within the recording by its
+/// own rows' correlations, so that a kind is scored by its own residuals. `seed` seeds
+/// the replicates of the quantiles.
 pub fn predictive_checks(
-    observations: &[Observation],
-    groups: &[CheckGroup<'_>],
+    observations: &Observations,
     predicted: &[&[f64]],
     scale: &[Option<&[f64]>],
+    noise: Noise,
     seed: u64,
 ) -> PredictiveChecks {
+    let rows = observations.as_slice();
     let total = predicted.iter().map(|p| p.len()).min().unwrap_or(0);
-    let step = total.div_ceil(CHECK_DRAWS).max(1);
-    let draws: Vec<usize> = (0..total).step_by(step).collect();
+    // Evenly spaced draws, at most CHECK_DRAWS.
+    let m_draws = total.min(CHECK_DRAWS);
+    let draws: Vec<usize> = (0..m_draws).map(|i| i * total / m_draws).collect();
     let m = draws.len().max(1) as f64;
     let unit = Normal::standard();
+    let student = match noise {
+        Noise::StudentT { nu } => StudentsT::new(0.0, 1.0, nu).ok(),
+        Noise::Gaussian => None,
+    };
+    let student_draw = match noise {
+        Noise::StudentT { nu } => rand_distr::StudentT::new(nu).ok(),
+        Noise::Gaussian => None,
+    };
+    // The noise's CDF at a standardized residual, and its variance.
+    let cdf = |r: f64| student.as_ref().map_or_else(|| unit.cdf(r), |t| t.cdf(r));
+    let noise_var = match noise {
+        Noise::StudentT { nu } if nu > 2.0 => nu / (nu - 2.0),
+        Noise::StudentT { .. } => f64::INFINITY,
+        Noise::Gaussian => 1.0,
+    };
+    // A standardized residual as a standard normal deviate.
+    let gaussian = |r: f64| match &student {
+        None => r,
+        Some(t) => unit.inverse_cdf(t.cdf(r).clamp(1e-300, 1.0 - 1e-16)),
+    };
     let s_of = |row: usize, d: usize| scale[row].map_or(1.0, |s| s[d]);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7070_6300);
-    let with_recordings = groups.len() > 1 || groups.iter().any(|g| !g.recording.is_empty());
-    let mut recording_of = vec![""; observations.len()];
-    for g in groups {
-        for &row in g.rows {
-            recording_of[row] = g.recording;
+    // Without a recording column every row is one recording, named "" here.
+    let recording_of = |row: usize| {
+        if observations.has_recording_column() {
+            observations.recording_of(row).to_string()
+        } else {
+            String::new()
         }
-    }
+    };
 
     // One observation at a time.
-    let checks: Vec<ObservationCheck> = observations
+    let checks: Vec<ObservationCheck> = rows
         .iter()
         .enumerate()
         .map(|(row, o)| {
@@ -234,10 +264,13 @@ pub fn predictive_checks(
             let mut reps = Vec::with_capacity(draws.len());
             for (&d, &fd) in draws.iter().zip(&f) {
                 let sd = s_of(row, d) * o.sigma;
-                u += unit.cdf((o.value - fd) / sd);
+                u += cdf((o.value - fd) / sd);
                 mean += fd;
-                second += fd * fd + sd * sd;
-                let z: f64 = StandardNormal.sample(&mut rng);
+                second += fd * fd + sd * sd * noise_var;
+                let z: f64 = match &student_draw {
+                    None => StandardNormal.sample(&mut rng),
+                    Some(t) => t.sample(&mut rng),
+                };
                 reps.push(fd + sd * z);
             }
             let (u, mean) = (u / m, mean / m);
@@ -245,7 +278,7 @@ pub fn predictive_checks(
             let p = (2.0 * u.min(1.0 - u)).clamp(0.0, 1.0);
             ObservationCheck {
                 row,
-                recording: recording_of[row].to_string(),
+                recording: recording_of(row),
                 kind: o.kind.as_str().to_string(),
                 index: o.index,
                 value: o.value,
@@ -261,14 +294,15 @@ pub fn predictive_checks(
         })
         .collect();
 
-    // Whitened residuals of every row, per draw: w[draw][row].
+    // The recordings (groups of rows) and, within each, the rows of each kind, with
+    // their whitenings.
     let mut kinds: Vec<&str> = Vec::new();
-    for o in observations {
+    for o in rows {
         if !kinds.contains(&o.kind.as_str()) {
             kinds.push(o.kind.as_str());
         }
     }
-    let kind_of: Vec<usize> = observations
+    let kind_of: Vec<usize> = rows
         .iter()
         .map(|o| {
             kinds
@@ -277,13 +311,45 @@ pub fn predictive_checks(
                 .unwrap_or(0)
         })
         .collect();
-    // Sums of T over the draws and of Q_chi2, per kind, per group and for all.
-    let mut t_kind = vec![0.0; kinds.len()];
-    let mut t_group = vec![0.0; groups.len()];
-    let mut t_all = 0.0;
-    let mut p_kind = vec![0.0; kinds.len()];
-    let mut p_group = vec![0.0; groups.len()];
-    let mut p_all = 0.0;
+    let mut names: Vec<String> = Vec::new();
+    let mut members: Vec<Vec<usize>> = Vec::new();
+    for row in 0..rows.len() {
+        let name = recording_of(row);
+        match names.iter().position(|n| *n == name) {
+            Some(g) => members[g].push(row),
+            None => {
+                names.push(name);
+                members.push(vec![row]);
+            }
+        }
+    }
+    struct Block {
+        kind: usize,
+        rows: Vec<usize>,
+        whitener: Whitener,
+    }
+    let group_whiteners: Vec<Whitener> = members
+        .iter()
+        .map(|m| Whitener::new(observations, m))
+        .collect();
+    let kind_of_ref = &kind_of;
+    let blocks: Vec<Block> = members
+        .iter()
+        .flat_map(|m| {
+            (0..kinds.len()).filter_map(move |k| {
+                let r: Vec<usize> = m
+                    .iter()
+                    .copied()
+                    .filter(|&row| kind_of_ref[row] == k)
+                    .collect();
+                (!r.is_empty()).then(|| Block {
+                    kind: k,
+                    whitener: Whitener::new(observations, &r),
+                    rows: r,
+                })
+            })
+        })
+        .collect();
     let n_kind: Vec<usize> = (0..kinds.len())
         .map(|k| kind_of.iter().filter(|&&x| x == k).count())
         .collect();
@@ -293,26 +359,32 @@ pub fn predictive_checks(
         }
         ChiSquared::new(n as f64).map_or(f64::NAN, |c| c.sf(t))
     };
+    let residuals = |rows_in: &[usize], w: &Whitener, d: usize| -> f64 {
+        let mut z: Vec<f64> = rows_in
+            .iter()
+            .map(|&row| {
+                let o = &rows[row];
+                gaussian((o.value - predicted[row][d]) / (s_of(row, d) * o.sigma))
+            })
+            .collect();
+        w.whiten(&mut z);
+        z.iter().map(|x| x * x).sum()
+    };
+    // Sums over the draws of T and of its chi-square tail, per kind, per recording and
+    // for all.
+    let (mut t_kind, mut p_kind) = (vec![0.0; kinds.len()], vec![0.0; kinds.len()]);
+    let (mut t_group, mut p_group) = (vec![0.0; names.len()], vec![0.0; names.len()]);
+    let (mut t_all, mut p_all) = (0.0, 0.0);
     for &d in &draws {
         let mut per_kind = vec![0.0; kinds.len()];
+        for b in &blocks {
+            per_kind[b.kind] += residuals(&b.rows, &b.whitener, d);
+        }
         let mut all = 0.0;
-        for (gi, g) in groups.iter().enumerate() {
-            let mut w: Vec<f64> = g
-                .rows
-                .iter()
-                .map(|&row| {
-                    let o = &observations[row];
-                    (o.value - predicted[row][d]) / (s_of(row, d) * o.sigma)
-                })
-                .collect();
-            g.whitener.whiten(&mut w);
-            let mut t = 0.0;
-            for (&row, x) in g.rows.iter().zip(&w) {
-                per_kind[kind_of[row]] += x * x;
-                t += x * x;
-            }
-            t_group[gi] += t;
-            p_group[gi] += upper(g.rows.len(), t);
+        for (g, m) in members.iter().enumerate() {
+            let t = residuals(m, &group_whiteners[g], d);
+            t_group[g] += t;
+            p_group[g] += upper(m.len(), t);
             all += t;
         }
         for k in 0..kinds.len() {
@@ -320,7 +392,7 @@ pub fn predictive_checks(
             p_kind[k] += upper(n_kind[k], per_kind[k]);
         }
         t_all += all;
-        p_all += upper(observations.len(), all);
+        p_all += upper(rows.len(), all);
     }
     let family = (kinds.len() + 1) as f64;
     let group = |name: &str, n: usize, t: f64, p: f64, level: f64| {
@@ -338,19 +410,14 @@ pub fn predictive_checks(
         .enumerate()
         .map(|(k, name)| group(name, n_kind[k], t_kind[k], p_kind[k], CHECK_LEVEL / family))
         .collect();
-    let all = group(
-        "all",
-        observations.len(),
-        t_all,
-        p_all,
-        CHECK_LEVEL / family,
-    );
+    let all = group("all", rows.len(), t_all, p_all, CHECK_LEVEL / family);
+    let with_recordings = names.len() > 1 || names.iter().any(|n| !n.is_empty());
     let recordings: Vec<GroupCheck> = if with_recordings {
-        let level = CHECK_LEVEL / groups.len() as f64;
-        groups
+        let level = CHECK_LEVEL / names.len() as f64;
+        names
             .iter()
             .enumerate()
-            .map(|(gi, g)| group(g.recording, g.rows.len(), t_group[gi], p_group[gi], level))
+            .map(|(g, name)| group(name, members[g].len(), t_group[g], p_group[g], level))
             .collect()
     } else {
         Vec::new()
@@ -360,7 +427,7 @@ pub fn predictive_checks(
         level: CHECK_LEVEL,
         draws: draws.len(),
         flagged_observations: checks.iter().filter(|c| c.flagged).count(),
-        expected_flagged: CHECK_LEVEL * observations.len() as f64,
+        expected_flagged: CHECK_LEVEL * rows.len() as f64,
         misfit,
         all,
         kinds: kind_checks,
@@ -389,7 +456,7 @@ fn quantile_at(v: &mut Vec<f64>, q: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use beadfit_core::dataset::ObservationKind;
+    use beadfit_core::dataset::{Observation, ObservationKind};
     use rand::Rng;
 
     fn obs(kind: ObservationKind, index: usize, value: f64, sigma: f64) -> Observation {
@@ -428,15 +495,9 @@ mod tests {
     }
 
     fn run(o: &[Observation], pred: &[Vec<f64>]) -> PredictiveChecks {
-        let rows: Vec<usize> = (0..o.len()).collect();
-        let w = Whitener::identity(o.len());
-        let groups = [CheckGroup {
-            recording: "",
-            rows: &rows,
-            whitener: &w,
-        }];
+        let obs = Observations::new(o.to_vec(), 60).unwrap();
         let p: Vec<&[f64]> = pred.iter().map(|v| v.as_slice()).collect();
-        predictive_checks(o, &groups, &p, &vec![None; o.len()], 3)
+        predictive_checks(&obs, &p, &vec![None; o.len()], Noise::Gaussian, 3)
     }
 
     #[test]
@@ -470,6 +531,42 @@ mod tests {
     }
 
     #[test]
+    fn student_t_noise_is_scored_by_its_own_distribution() {
+        // Data with t_3 noise (heavy tails) from a point posterior at the truth: scored
+        // as Student-t, at most 5 false misfits in 200 (as for the Gaussian); scored as
+        // Gaussian, the tails give many more.
+        let t3 = rand_distr::StudentT::new(3.0).unwrap();
+        let (mut as_t, mut as_gauss) = (0, 0);
+        for seed in 0..200u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let o: Vec<Observation> = (0..40)
+                .map(|i| {
+                    let z: f64 = t3.sample(&mut rng);
+                    obs(
+                        ObservationKind::ArrivalTime,
+                        i + 1,
+                        1.0 + i as f64 + 0.1 * z,
+                        0.1,
+                    )
+                })
+                .collect();
+            let pred: Vec<Vec<f64>> = (0..40).map(|i| vec![1.0 + i as f64; 20]).collect();
+            let obs = Observations::new(o, 60).unwrap();
+            let p: Vec<&[f64]> = pred.iter().map(|v| v.as_slice()).collect();
+            let none = vec![None; 40];
+            as_t += usize::from(
+                predictive_checks(&obs, &p, &none, Noise::StudentT { nu: 3.0 }, 1).misfit,
+            );
+            as_gauss += usize::from(predictive_checks(&obs, &p, &none, Noise::Gaussian, 1).misfit);
+        }
+        assert!(as_t <= 5, "{as_t} false misfits under the t likelihood");
+        assert!(
+            as_gauss >= 40,
+            "{as_gauss} misfits when t noise is scored as Gaussian"
+        );
+    }
+
+    #[test]
     fn a_shifted_kind_is_flagged_and_the_other_is_not() {
         // Peak forces 3 sigma off: their kind's discrepancy is about 20 x 10 on 20
         // degrees of freedom.
@@ -492,15 +589,15 @@ mod tests {
         let f: Vec<f64> = (0..200_000)
             .map(|_| 0.3 * rng.sample::<f64, _>(StandardNormal))
             .collect();
-        let o = [obs(ObservationKind::ArrivalTime, 1, 1.0, 0.4)];
-        let rows = [0usize];
-        let w = Whitener::identity(1);
-        let groups = [CheckGroup {
-            recording: "a",
-            rows: &rows,
-            whitener: &w,
-        }];
-        let c = predictive_checks(&o, &groups, &[&f], &[None], 1);
+        let o = Observations::with_recordings(
+            vec![(
+                "a".to_string(),
+                obs(ObservationKind::ArrivalTime, 1, 1.0, 0.4),
+            )],
+            5,
+        )
+        .unwrap();
+        let c = predictive_checks(&o, &[&f], &[None], Noise::Gaussian, 1);
         let x = &c.observations[0];
         assert_eq!(c.draws, 4000);
         assert!((x.p_value - 0.0455).abs() < 0.004, "{x:?}");

@@ -213,8 +213,12 @@ pub struct FitReport {
 pub struct MarginalSummary {
     /// Newton steps taken.
     pub newton_steps: usize,
-    /// Whether the predicted decrease fell below the tolerance.
+    /// Whether the predicted decrease fell below the tolerance, or the search stalled
+    /// at settled widths.
     pub converged: bool,
+    /// Stalled: no backtracked Newton step lowered the log marginal's `psi` at settled
+    /// widths (a minimum along the Newton direction; [`crate::calibrate::marginal`]).
+    pub stalled: bool,
     /// The least-squares fit's estimates of the study's parameters (user units).
     pub least_squares: Vec<f64>,
     /// Their sds (user units), for comparison with the reported ones.
@@ -270,6 +274,23 @@ impl FitReport {
         self.goodness_of_fit_warning()
             .into_iter()
             .chain(self.multistart_warnings())
+            .chain(self.marginal.as_ref().filter(|m| m.stalled).map(|_| {
+                "the log marginal likelihood is not quadratic over one sd of the fit (no \
+                 Newton step from its mode along the curvature's direction lowers it): the \
+                 fit's intervals are Laplace's and can be too narrow or too wide here (on a \
+                 flat-topped marginal of six recordings, E's sd 0.86 of the posterior's); \
+                 sample the posterior (`beadfit sample`)"
+                    .to_string()
+            }))
+            .chain(self.marginal.as_ref().and_then(|m| {
+                m.error.as_ref().map(|e| {
+                    format!(
+                        "the fit's intervals are the least-squares curvature, not the log \
+                         marginal's ({e}); they can be wider than the posterior's: compare \
+                         with `beadfit sample`"
+                    )
+                })
+            }))
             .collect()
     }
 
@@ -584,6 +605,20 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
                 &at_bound,
                 &bounds,
             ) {
+                Ok(Some(m)) if !m.converged => MarginalSummary {
+                    newton_steps: m.steps,
+                    converged: false,
+                    stalled: m.stalled,
+                    least_squares: obj.external(&y_ls),
+                    least_squares_sd: ls_sd.clone(),
+                    moved_sds: vec![0.0; n],
+                    error: Some(format!(
+                        "Newton's method on the log marginal did not converge in {} steps \
+                         (at most {}); the least-squares fit is reported",
+                        m.steps,
+                        crate::calibrate::marginal::MAX_ITERATIONS
+                    )),
+                },
                 Ok(Some(m)) => {
                     let sd_m: Vec<f64> = (0..n)
                         .map(|j| m.covariance[(j, j)].max(0.0).sqrt())
@@ -602,6 +637,7 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
                     MarginalSummary {
                         newton_steps: m.steps,
                         converged: m.converged,
+                        stalled: m.stalled,
                         least_squares: obj.external(&y_ls),
                         least_squares_sd: ls_sd.clone(),
                         moved_sds: moved,
@@ -611,6 +647,7 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
                 Ok(None) => MarginalSummary {
                     newton_steps: 0,
                     converged: false,
+                    stalled: false,
                     least_squares: obj.external(&y_ls),
                     least_squares_sd: ls_sd.clone(),
                     moved_sds: vec![0.0; n],
@@ -619,6 +656,7 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
                 Err(e) => MarginalSummary {
                     newton_steps: 0,
                     converged: false,
+                    stalled: false,
                     least_squares: obj.external(&y_ls),
                     least_squares_sd: ls_sd.clone(),
                     moved_sds: vec![0.0; n],

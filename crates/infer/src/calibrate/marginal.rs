@@ -17,8 +17,9 @@
 //!   of each recording, which the marginal has.
 //!
 //! So after the least-squares fit, Newton's method on
-//! `psi(y) = -2 sum_r ln p(y_r | theta(y))` plus the prior rows' squares (the objective
-//! the sampler sees, up to the prior's exact form; [`crate::recordings`]) finds its mode,
+//! `psi(y) = -2 sum_r ln p(y_r | theta(y))` plus the prior rows' squares (the sampler's
+//! log density up to the prior's exact form and the Jacobian of its coordinates, which
+//! differ from the fit's; [`crate::recordings`]) finds its mode,
 //! and the covariance is `2 psi''^-1` there: the Laplace approximation of the posterior
 //! (Tierney & Kadane 1986, *JASA* 81:82). The gradient and Hessian are central
 //! differences with steps of [`STEP_SDS`] of each parameter's current sd (the curvature
@@ -26,7 +27,13 @@
 //! fit's internal coordinates. Steps are at most [`MAX_STEP`] sds long and backtracked
 //! until `psi` decreases; the iteration stops when the full Newton step's predicted
 //! decrease is below [`TOLERANCE`] (the mode within 0.03 sd) and the sds have settled
-//! within [`WIDTH_TOLERANCE`].
+//! within [`WIDTH_TOLERANCE`], or when no backtracked step lowers `psi` at settled
+//! widths (the smoothed gradient can point past a mode of `psi` itself, between the
+//! difference points; `stalled`). The mode and covariance reported are those of the last
+//! point where the derivatives were taken; when the iterations run out the iteration
+//! has not converged and the fit reports its least-squares point instead
+//! ([`crate::calibrate::fit`]). A free parameter within one sd of a bound has no central
+//! difference: the least-squares fit is reported then too.
 
 use rayon::prelude::*;
 
@@ -67,8 +74,13 @@ pub struct MarginalMode {
     pub covariance: Matrix,
     /// Newton steps taken.
     pub steps: usize,
-    /// Whether the predicted decrease fell below [`TOLERANCE`].
+    /// Whether the predicted decrease fell below [`TOLERANCE`], or the search stalled
+    /// with settled widths (`stalled`).
     pub converged: bool,
+    /// No backtracked Newton step (down to 1/128 of it) lowered `psi` at settled
+    /// widths: the point is a minimum of `psi` along the Newton direction, which the
+    /// differences over a whole sd (a smoothed gradient) do not resolve.
+    pub stalled: bool,
     /// `psi` at the mode.
     pub objective: f64,
 }
@@ -83,6 +95,14 @@ pub enum MarginalError {
         y: Vec<f64>,
         /// Why.
         reason: String,
+    },
+    /// A parameter's sd, and so its difference step, is zero or not finite.
+    #[error("parameter {index}'s sd {sd} gives no difference step")]
+    Width {
+        /// Parameter index.
+        index: usize,
+        /// The sd (internal units).
+        sd: f64,
     },
     /// A difference point left the bounds.
     #[error("parameter {index}'s difference step of {step} leaves its bounds")]
@@ -229,12 +249,26 @@ pub fn marginal_mode(
     let mut y = y0.to_vec();
     let mut sd: Vec<f64> = free.iter().map(|&j| cov0[(j, j)].max(0.0).sqrt()).collect();
     let mut steps = 0;
-    let mut converged = false;
+    let (mut converged, mut stalled) = (false, false);
+    // Where the last derivatives were taken: the point the covariance and objective
+    // belong to, and the one reported.
+    let mut y_eval = y.clone();
     let (mut f0, mut cov_free) = (f64::NAN, Matrix::zeros(n, n));
     for _ in 0..MAX_ITERATIONS {
         let h: Vec<f64> = sd.iter().map(|s| STEP_SDS * s).collect();
+        if let Some(a) = h.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+            return Err(MarginalError::Width {
+                index: free[a],
+                sd: sd[a],
+            });
+        }
         let (f, g, hess) = derivatives(obj, &pr, &free, &y, &h, bounds)?;
+        if !(f.is_finite() && g.iter().all(|x| x.is_finite()) && hess.iter().all(|x| x.is_finite()))
+        {
+            return Err(MarginalError::NotPositive { y: y.clone() });
+        }
         f0 = f;
+        y_eval.clone_from(&y);
         let inv = nalgebra::Cholesky::new(hess.clone())
             .ok_or_else(|| MarginalError::NotPositive { y: y.clone() })?
             .inverse();
@@ -245,7 +279,14 @@ pub fn marginal_mode(
             .iter()
             .zip(&sd)
             .all(|(a, b)| (a / b - 1.0).abs() < WIDTH_TOLERANCE);
-        sd = new_sd;
+        // Damped (the geometric mean of the widths used and found): the same fixed
+        // point, reached where the plain iteration oscillates (a flat-topped marginal's
+        // curvature falls as the width grows).
+        sd = sd
+            .iter()
+            .zip(&new_sd)
+            .map(|(a, b)| (a * b).sqrt())
+            .collect();
         let gv = nalgebra::DVector::from_vec(g);
         let mut d = -(&inv * &gv);
         let predicted = -0.5 * gv.dot(&d);
@@ -263,6 +304,7 @@ pub fn marginal_mode(
             d *= MAX_STEP / length;
         }
         let mut t = 1.0;
+        let mut moved = false;
         for _ in 0..8 {
             let mut yt = y.clone();
             for (a, &j) in free.iter().enumerate() {
@@ -271,9 +313,19 @@ pub fn marginal_mode(
             if matches!(psi(obj, &pr, &free, &yt), Ok(v) if v < f0) {
                 y = yt;
                 steps += 1;
+                moved = true;
                 break;
             }
             t *= 0.5;
+        }
+        // No step lowers psi: the smoothed gradient (differences over a whole sd) points
+        // past a mode of psi itself, between the difference points. With settled widths
+        // the next iteration would repeat this one: stop here, at a minimum of psi along
+        // the Newton direction. Otherwise the widths move and the differences with them.
+        if !moved && settled {
+            converged = true;
+            stalled = true;
+            break;
         }
     }
     let mut covariance = Matrix::zeros(y0.len(), y0.len());
@@ -283,10 +335,11 @@ pub fn marginal_mode(
         }
     }
     Ok(Some(MarginalMode {
-        y,
+        y: y_eval,
         covariance,
         steps,
         converged,
+        stalled,
         objective: f0,
     }))
 }
