@@ -13,10 +13,7 @@ The binary is $BEADFIT_BIN (default target/release/beadfit).
 
 import csv
 import json
-import os
-import subprocess
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,8 +21,7 @@ import pytest
 warnings.filterwarnings("ignore")
 import arviz as az  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-BIN = Path(os.environ.get("BEADFIT_BIN", ROOT / "target" / "release" / "beadfit"))
+from conftest import ROOT, run  # noqa: E402
 
 SETUP = (
     (ROOT / "data" / "setups" / "steel_chain.toml")
@@ -56,12 +52,6 @@ warmup = 50
 steps = 300
 seed = 5
 """
-
-
-def run(*args, cwd):
-    out = subprocess.run([str(BIN), *args], cwd=cwd, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    return out
 
 
 @pytest.fixture(scope="module")

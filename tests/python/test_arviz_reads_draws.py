@@ -9,10 +9,7 @@ The binary is $BEADFIT_BIN (default target/release/beadfit, as `cargo test --rel
 builds it).
 """
 
-import os
-import subprocess
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -21,8 +18,7 @@ import pytest
 warnings.filterwarnings("ignore", category=FutureWarning)
 import arviz as az  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-BIN = Path(os.environ.get("BEADFIT_BIN", ROOT / "target" / "release" / "beadfit"))
+from conftest import ROOT, run  # noqa: E402
 
 SETUP = (ROOT / "data" / "setups" / "steel_chain.toml").read_text()
 SETUP = (
@@ -52,12 +48,6 @@ warmup = 100
 steps = 1000
 seed = 5
 """
-
-
-def run(*args, cwd):
-    out = subprocess.run([str(BIN), *args], cwd=cwd, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    return out
 
 
 @pytest.fixture(scope="module")

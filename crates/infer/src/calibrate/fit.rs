@@ -597,6 +597,16 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
                 .map(|((t, &v), s)| t.dx_dy(v).abs() * s)
                 .collect()
         };
+        let least_squares = obj.external(&y_ls);
+        let summary = |steps, converged, stalled, moved_sds, error| MarginalSummary {
+            newton_steps: steps,
+            converged,
+            stalled,
+            least_squares: least_squares.clone(),
+            least_squares_sd: ls_sd.clone(),
+            moved_sds,
+            error,
+        };
         marginal = Some(
             match crate::calibrate::marginal::marginal_mode(
                 &obj,
@@ -605,28 +615,24 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
                 &at_bound,
                 &bounds,
             ) {
-                Ok(Some(m)) if !m.converged => MarginalSummary {
-                    newton_steps: m.steps,
-                    converged: false,
-                    stalled: m.stalled,
-                    least_squares: obj.external(&y_ls),
-                    least_squares_sd: ls_sd.clone(),
-                    moved_sds: vec![0.0; n],
-                    error: Some(format!(
+                Ok(Some(m)) if !m.converged => summary(
+                    m.steps,
+                    false,
+                    m.stalled,
+                    vec![0.0; n],
+                    Some(format!(
                         "Newton's method on the log marginal did not converge in {} steps \
                          (at most {}); the least-squares fit is reported",
                         m.steps,
                         crate::calibrate::marginal::MAX_ITERATIONS
                     )),
-                },
+                ),
                 Ok(Some(m)) => {
-                    let sd_m: Vec<f64> = (0..n)
-                        .map(|j| m.covariance[(j, j)].max(0.0).sqrt())
-                        .collect();
                     let moved = (0..n)
                         .map(|j| {
-                            if sd_m[j] > 0.0 {
-                                (m.y[j] - y_final[j]) / sd_m[j]
+                            let sd = m.covariance[(j, j)].max(0.0).sqrt();
+                            if sd > 0.0 {
+                                (m.y[j] - y_final[j]) / sd
                             } else {
                                 0.0
                             }
@@ -634,34 +640,16 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
                         .collect();
                     y_final.clone_from(&m.y);
                     cov.matrix = m.covariance;
-                    MarginalSummary {
-                        newton_steps: m.steps,
-                        converged: m.converged,
-                        stalled: m.stalled,
-                        least_squares: obj.external(&y_ls),
-                        least_squares_sd: ls_sd.clone(),
-                        moved_sds: moved,
-                        error: None,
-                    }
+                    summary(m.steps, true, m.stalled, moved, None)
                 }
-                Ok(None) => MarginalSummary {
-                    newton_steps: 0,
-                    converged: false,
-                    stalled: false,
-                    least_squares: obj.external(&y_ls),
-                    least_squares_sd: ls_sd.clone(),
-                    moved_sds: vec![0.0; n],
-                    error: Some("no free parameter".into()),
-                },
-                Err(e) => MarginalSummary {
-                    newton_steps: 0,
-                    converged: false,
-                    stalled: false,
-                    least_squares: obj.external(&y_ls),
-                    least_squares_sd: ls_sd.clone(),
-                    moved_sds: vec![0.0; n],
-                    error: Some(e.to_string()),
-                },
+                Ok(None) => summary(
+                    0,
+                    false,
+                    false,
+                    vec![0.0; n],
+                    Some("no free parameter".into()),
+                ),
+                Err(e) => summary(0, false, false, vec![0.0; n], Some(e.to_string())),
             },
         );
     }
