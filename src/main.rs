@@ -713,10 +713,16 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
         );
     }
     println!(
-        "chi-square {:.3} for {} dof (reduced {:.3}); {} forward runs ({} failed); status {}",
+        "chi-square {:.3} for {:.1} dof (reduced {:.3}, p = {:.3}{}); {} forward runs ({} failed); status {}",
         report.chi_square,
         report.dof,
         report.reduced_chi_square,
+        report.chi_square_p_value,
+        if report.misfit() {
+            ": the model does not fit the data"
+        } else {
+            ""
+        },
         report.forward_evaluations,
         report.failed_evaluations,
         report.status

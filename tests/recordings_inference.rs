@@ -272,8 +272,99 @@ fn noise_free_recordings_are_fitted_back_exactly_with_every_strike() {
         let v = get(&format!("recording.{}.striker_velocity", s.name));
         assert_eq!(v.estimate, r.striker_velocity);
     }
-    // Six speeds and six phases are fitted besides E and alpha: 24 rows - 14.
-    assert_eq!(fit.dof, 24 - 14);
+    // Six speeds and six phases are fitted besides E and alpha: 24 rows - 14, the vague
+    // speed prior (sd 10 m/s) taking a negligible share of each speed's degree of freedom.
+    assert!((fit.dof - (24 - 14) as f64).abs() < 1e-4, "dof {}", fit.dof);
+}
+
+/// The study of [`noise_free_recordings_are_fitted_back_exactly_with_every_strike`]'s
+/// first part with every strike's speed measured (`strikes.csv`) at `measured_sd`, from
+/// `noise` (Gaussian noise on the rows, and on the measured speeds, when given).
+fn measured_speed_study(dir: &Path, measured_sd: f64, noise: Option<u64>) -> Study {
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, noise);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(noise.unwrap_or(0) ^ 0x5eed);
+    let mut strikes_csv = String::from("recording,velocity,sd\n");
+    for s in strikes() {
+        let error = if noise.is_some() {
+            Normal::new(0.0, measured_sd).unwrap().sample(&mut rng)
+        } else {
+            0.0
+        };
+        strikes_csv += &format!("{},{},{measured_sd:e}\n", s.name, s.velocity + error);
+    }
+    std::fs::write(dir.join("strikes.csv"), strikes_csv).unwrap();
+    let recordings = format!(
+        "{}measured = \"strikes.csv\"\n",
+        RECORDINGS.replace("sd = 0.1", "sd = 10.0")
+    );
+    let path = write_study(dir, &obs, &recordings, "");
+    Study::from_path(path).unwrap()
+}
+
+/// A speed pinned by a precise measurement takes none of its recording's degrees of
+/// freedom; one the data alone determine takes one; in between, the data's share of its
+/// curvature (`RecordingFit::fitted_dof`). Noise-free data: the fit is the truth.
+#[test]
+fn measured_speeds_take_their_share_of_the_degrees_of_freedom() {
+    let dir = tempfile::tempdir().unwrap();
+    // Pinned speeds: only the six phases and E, alpha are fitted.
+    let pinned = run_fit(&measured_speed_study(dir.path(), 1e-7, None)).unwrap();
+    assert!((pinned.dof - 16.0).abs() < 1e-3, "dof {}", pinned.dof);
+    for r in &pinned.recordings {
+        assert!(
+            r.striker_velocity_sd < 1e-7,
+            "{}: {}",
+            r.name,
+            r.striker_velocity_sd
+        );
+    }
+    // Speeds measured as precisely as the data give them: each takes about half.
+    let vague = run_fit(&measured_speed_study(dir.path(), 10.0, None)).unwrap();
+    assert!((vague.dof - 10.0).abs() < 1e-3, "dof {}", vague.dof);
+    let data_sd: Vec<f64> = vague
+        .recordings
+        .iter()
+        .map(|r| r.striker_velocity_sd)
+        .collect();
+    let half = run_fit(&measured_speed_study(dir.path(), data_sd[0], None)).unwrap();
+    let first = &half.recordings[0];
+    // The first speed's posterior variance halves (data and measurement equally precise;
+    // E and alpha held at the same point), so it takes half a degree of freedom.
+    let ratio = (first.striker_velocity_sd / data_sd[0]).powi(2);
+    assert!((ratio - 0.5).abs() < 0.02, "variance ratio {ratio}");
+    assert!(half.dof > 10.4 && half.dof < 15.6, "dof {}", half.dof);
+}
+
+/// The chi-square at the fit is distributed with the reported degrees of freedom when
+/// the speeds are measured as precisely as the data give them (counting a whole degree of
+/// freedom per speed would make it about 6 / 13 too large): over 40 noisy virtual
+/// experiments, the mean chi-square within 3 standard errors of the mean dof.
+/// Statistical: run with `--ignored`.
+#[test]
+#[ignore = "statistical check over 40 fits (about a minute)"]
+fn the_fit_chi_square_follows_its_effective_degrees_of_freedom() {
+    let dir = tempfile::tempdir().unwrap();
+    let vague = run_fit(&measured_speed_study(dir.path(), 10.0, None)).unwrap();
+    let sd = vague.recordings[3].striker_velocity_sd;
+    let n = 40;
+    let (mut chi2, mut dof, mut rejected) = (Vec::new(), Vec::new(), 0);
+    for seed in 0..n {
+        let fit = run_fit(&measured_speed_study(dir.path(), sd, Some(1000 + seed))).unwrap();
+        chi2.push(fit.chi_square);
+        dof.push(fit.dof);
+        rejected += usize::from(fit.misfit());
+    }
+    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+    let (c, d) = (mean(&chi2), mean(&dof));
+    let se = (2.0 * d / n as f64).sqrt();
+    eprintln!("mean chi-square {c:.2}, mean dof {d:.2} (se {se:.2}); misfits {rejected}/{n}");
+    assert!(
+        (c - d).abs() < 3.0 * se,
+        "mean chi-square {c} vs dof {d}, se {se}"
+    );
+    // At the 1 % level, 3 or more of 40 by chance has probability 0.008.
+    assert!(rejected <= 2, "{rejected} of {n} flagged");
 }
 
 /// `ln p(y_r | theta)` by brute force: the integrand on a fine (V, phi) grid.

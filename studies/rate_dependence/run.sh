@@ -8,7 +8,8 @@
 # (predictive checks and leave-one-recording-out PSIS-LOO) and `beadfit compare`.
 #
 # usage: studies/rate_dependence/run.sh TRUTH FIRST_SEED COUNT OUT
-# Run from the repository root after `cargo build --release`. Two jobs at a time.
+# Run from the repository root after `cargo build --release`. JOBS experiments at a time
+# (default 2); MODELS picks the models (default "tsuji tsuji_speed kuwabara_kono").
 set -euo pipefail
 truth=$1 first=$2 count=$3 out=$4
 bin=${BEADFIT:-$PWD/target/release/beadfit}
@@ -28,7 +29,7 @@ one() {
       --speeds 0.8,1.29,1.8 --interfaces "$(seq -s, 1 3 46)" --speed-measurement-sd 0.01 \
       --seed "$1" --out "$d" > "$d.synth.log" 2>&1
   fi
-  for model in tsuji tsuji_speed kuwabara_kono; do
+  for model in $models; do
     sed -e "s#@MODELS@#$here/models#" "$here/models/$model.study.toml" > "$d/$model.toml"
     [ -f "$d/fit_$model/fit.json" ] || "$bin" fit "$d/$model.toml" --out "$d/fit_$model" \
       > "$d/fit_$model.log" 2>&1 || echo "fit failed: $d $model" >&2
@@ -43,6 +44,7 @@ one() {
       || echo "compare failed: $d" >&2
   fi
 }
-export -f one; export out truth setup bin root here
-seq "$first" $((first + count - 1)) | xargs -P2 -I{} bash -c 'one {}'
+models=${MODELS:-tsuji tsuji_speed kuwabara_kono}
+export -f one; export out truth setup bin root here models
+seq "$first" $((first + count - 1)) | xargs -P"${JOBS:-2}" -I{} bash -c 'one {}'
 python3 "$here/summary.py" "$out" "$truth"

@@ -41,6 +41,10 @@ for d in sorted(out.glob(f"{truth_law}-*")):
             continue
         row[f"{m}.reduced_chi2"] = f["reduced_chi_square"]
         row[f"{m}.chi2"] = f["chi_square"]
+        row[f"{m}.dof"] = f["dof"]
+        if "chi_square_p_value" in f:
+            row[f"{m}.p_value"] = f["chi_square_p_value"]
+            row[f"{m}.misfit"] = f["chi_square_p_value"] < 0.01
         e = param(f, "youngs_modulus")
         if e and not e["target"].startswith("speed_exponent"):
             t = truth["material.ptfe.youngs_modulus"]
@@ -77,6 +81,9 @@ for m in MODELS:
     if r2:
         print(f"  {m:<14} fits {len(r2):>2}, reduced chi-square median {sorted(r2)[len(r2) // 2]:.2f}"
               f" (range {min(r2):.2f}-{max(r2):.2f})")
+    flags = [r[f"{m}.misfit"] for r in rows if f"{m}.misfit" in r]
+    if flags:
+        print(f"    the fit's chi-square test (p < 0.01) flags a misfit in {sum(flags)}/{len(flags)}")
     for what, flag, say in [("E", "covered", "covers the truth"),
                              ("damping", "covered", "covers the truth"),
                              ("b_E", "excludes_0", "excludes 0"),

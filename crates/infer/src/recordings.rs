@@ -580,6 +580,14 @@ pub struct RecordingFit {
     pub ln_window: f64,
     /// Whether the recording's observations inform its phase (some time on its clock).
     pub phase_informed: bool,
+    /// Degrees of freedom of the recording's data that its fitted speed and phase take:
+    /// the trace of the data's share of the curvature, `tr(H_data C) = dim - C_VV sum_k
+    /// tau_k^-2` with `C` the conditional covariance of the searched `(V, phi)` (`dim` of
+    /// them) and `tau_k` the sds of the speed's normal terms (the phase's window is
+    /// flat). A speed the data alone determine takes a whole degree of freedom; one a
+    /// precise measurement pins takes almost none (the effective number of parameters of
+    /// a linear Gaussian model; Spiegelhalter et al. 2002, *JRSS B* 64:583, eq. 13).
+    pub fitted_dof: f64,
     /// The recording's log marginal likelihood (module docs), up to a constant.
     pub ln_marginal: f64,
 }
@@ -1141,9 +1149,12 @@ impl PerRecording {
                 -0.5 * pt.q + two_pi.ln() - 0.5 * det.ln() + lw - (b - a).ln() - ln_norm,
             )
         };
+        let speed_precision: f64 = terms.iter().map(|(_, t)| 1.0 / (t * t)).sum();
+        let fitted_dof = (dim as f64 - covariance[0][0] * speed_precision).clamp(0.0, dim as f64);
         Ok(RecordingFit {
             velocity: pt.v,
             phase: pt.phi,
+            fitted_dof,
             trigger_delay: pt.delay,
             covariance,
             predictions: pt.pred,

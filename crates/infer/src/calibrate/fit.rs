@@ -175,10 +175,18 @@ pub struct FitReport {
     pub chi_square: f64,
     /// Prior part of the objective (0 without prior residuals).
     pub prior_chi_square: f64,
-    /// Degrees of freedom: observations - free parameters.
-    pub dof: i64,
+    /// Degrees of freedom: observations - free parameters, and in `per_recording` mode
+    /// minus the degrees of freedom each recording's fitted speed and phase take
+    /// ([`RecordingFit::fitted_dof`](crate::recordings::RecordingFit::fitted_dof): a
+    /// speed pinned by a precise measurement takes almost none), so not an integer then.
+    /// The study's own free parameters count one each.
+    pub dof: f64,
     /// chi_square / dof.
     pub reduced_chi_square: f64,
+    /// `P(X >= chi_square)` for `X ~ chi-square(dof)`: the fit's goodness of fit, a
+    /// misfit below [`crate::ppc::CHECK_LEVEL`] ([`FitReport::misfit`]). NaN without
+    /// degrees of freedom.
+    pub chi_square_p_value: f64,
     /// Residuals per observation.
     pub residuals: Vec<ResidualRow>,
     /// Forward simulations run.
@@ -255,6 +263,16 @@ pub struct RecordingEstimate {
 /// chi-square 742; the global fits have 1 to 2.5.
 pub const SUSPICIOUS_REDUCED_CHI_SQUARE: f64 = 4.0;
 
+/// `P(X >= chi_square)` for `X ~ chi-square(dof)` (any positive, also non-integer,
+/// `dof`); NaN without degrees of freedom.
+pub fn chi_square_p_value(chi_square: f64, dof: f64) -> f64 {
+    use statrs::distribution::{ChiSquared, ContinuousCDF};
+    match ChiSquared::new(dof) {
+        Ok(d) if dof > 0.0 && chi_square.is_finite() => d.sf(chi_square.max(0.0)),
+        _ => f64::NAN,
+    }
+}
+
 /// Two starts reached the same minimum when their objectives differ by less than this, or
 /// by less than [`SAME_MINIMUM_RELATIVE`] of the best (the objective's noise from the
 /// integrator's tolerance is far below either).
@@ -266,6 +284,14 @@ impl FitReport {
     fn with_start_objectives(mut self, objectives: Vec<Option<f64>>) -> Self {
         self.start_objectives = objectives;
         self
+    }
+
+    /// Whether the fit's chi-square test rejects the model: its p-value
+    /// ([`FitReport::chi_square_p_value`]) below [`crate::ppc::CHECK_LEVEL`]. A check
+    /// of the model at its best fit; the posterior's predictive checks
+    /// ([`crate::ppc`]) are the fuller one.
+    pub fn misfit(&self) -> bool {
+        self.chi_square_p_value < crate::ppc::CHECK_LEVEL
     }
 
     /// Every warning about the fit: [`FitReport::goodness_of_fit_warning`] and
@@ -309,7 +335,7 @@ impl FitReport {
         let r = self.reduced_chi_square;
         (r > SUSPICIOUS_REDUCED_CHI_SQUARE).then(|| {
             format!(
-                "reduced chi-square {r:.1} (chi-square {:.1} for {} dof): the fit does not \
+                "reduced chi-square {r:.1} (chi-square {:.1} for {:.1} dof): the fit does not \
                  describe the data. It may have stopped in a local minimum: fit from more \
                  starts ([fit] starts = 8 or more, now {}); if the residuals look like noise, \
                  the sigmas are too small (sample a [sample.noise_scale])",
@@ -780,7 +806,7 @@ fn report(
         0.0
     };
     let free = at_bound.iter().filter(|a| **a == AtBound::Free).count() as i64;
-    let mut dof = residuals.len() as i64 - free;
+    let mut dof = (residuals.len() as i64 - free) as f64;
     let mut parameters = parameters;
     let mut recordings = Vec::new();
     if let (Some(pr), Some(Ok(eval))) = (obj.per_recording(), obj.recordings_at(&x)) {
@@ -823,12 +849,9 @@ fn report(
                 });
             }
         }
-        // Each recording's speed and (unknown, informed) phase are fitted too.
-        dof -= eval
-            .fits
-            .iter()
-            .map(|f| 1 + i64::from(phase_window.is_some() && f.phase_informed))
-            .sum::<i64>();
+        // Each recording's speed and (unknown, informed) phase are fitted too, each
+        // taking the share of a degree of freedom its data, not its priors, determine.
+        dof -= eval.fits.iter().map(|f| f.fitted_dof).sum::<f64>();
     }
     let (evals, failed) = obj.evaluations();
     let systematics = {
@@ -866,11 +889,12 @@ fn report(
         chi_square,
         prior_chi_square,
         dof,
-        reduced_chi_square: if dof > 0 {
-            chi_square / dof as f64
+        reduced_chi_square: if dof > 0.0 {
+            chi_square / dof
         } else {
             f64::NAN
         },
+        chi_square_p_value: chi_square_p_value(chi_square, dof),
         residuals,
         forward_evaluations: evals,
         failed_evaluations: failed,

@@ -1203,7 +1203,7 @@ pub fn render(dir: &Path, r: &StudyResults) -> Result<(), ReportError> {
     }
     let _ = writeln!(
         md,
-        "\nFit: chi-square {:.1} for {} degrees of freedom (reduced {:.3}). Posterior: {} \
+        "\nFit: chi-square {:.1} for {:.1} degrees of freedom (reduced {:.3}). Posterior: {} \
          log-density evaluations, {} rejected for a failed simulation; smallest bulk ESS \
          per second {:.2}.\n",
         r.fit_chi_square[0],

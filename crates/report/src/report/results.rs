@@ -409,7 +409,7 @@ impl StudyResults {
                     sd: p.sd,
                 })
                 .collect(),
-            fit_chi_square: [fit.chi_square, fit.dof as f64, fit.reduced_chi_square],
+            fit_chi_square: [fit.chi_square, fit.dof, fit.reduced_chi_square],
             fit_restitution: fit
                 .restitution
                 .iter()
