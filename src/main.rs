@@ -879,6 +879,12 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
                 l.high_k.join(", ")
             }
         );
+        if !l.refit.is_empty() {
+            println!(
+                "  refitted exactly without them (Pareto k too high for importance sampling): {}",
+                l.refit.join(", ")
+            );
+        }
     }
     if let Some(c) = &report.ppc {
         println!("{}", c.summary_line());

@@ -1062,3 +1062,58 @@ fn the_predictive_checks_pass_the_model_s_data_and_flag_a_misfit() {
     assert!(bad.all.p_value < 0.01 * good.all.p_value);
     assert!(bad.flagged_observations > good.flagged_observations);
 }
+
+/// Exact leave-one-recording-out refits (`[sample] loo_refit`) agree with PSIS-LOO where
+/// importance sampling is reliable, and correct it where it is not: every recording of
+/// the six refitted (`loo_refit_k = -1`), each refit's `elpd_loo,r` within 0.05 of the
+/// importance-sampling estimate of the same posterior run where its Pareto shape is below
+/// 0.5. (Measured with 4,000 draws: differences 0.010-0.014 at k <= 0.12; at k = 0.98 and
+/// 1.12, two recordings that alone pin the speed-modulus trade-off, PSIS was 0.23 and 0.16
+/// too optimistic.) loo.csv and posterior.json say which estimates are refits;
+/// `elpd_loo` is their sum.
+#[test]
+fn exact_leave_one_out_refits_agree_with_psis_where_it_is_reliable() {
+    const SAMPLE: &str = "[sample]\nchains = 2\nwalkers = 8\nwarmup = 100\nsteps = 250\n\
+                          target_ess = 0\nseed = 11\nloo_refit = 6\nloo_refit_k = -1.0\n";
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, Some(17));
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_study(dir.path(), &obs, &format!("{RECORDINGS}\n{SAMPLE}"), "");
+    let study = Study::from_path(&path).unwrap();
+    let out = dir.path().join("post");
+    let report = run_sample(&study, &out, false, &mut |_| ControlFlow::Continue(())).unwrap();
+    let loo = report.loo.expect("per-recording posteriors have LOO");
+    let csv = std::fs::read_to_string(out.join("loo.csv")).unwrap();
+    assert!(csv.starts_with("recording,elpd_loo,p_loo,pareto_k,refit\n"));
+    assert_eq!(csv.lines().filter(|l| l.ends_with(",1")).count(), 6);
+    assert_eq!(loo.refit.len(), 6);
+    assert!(loo.high_k.is_empty(), "{:?}", loo.high_k);
+    let mut reliable = 0;
+    for (r, (a, b)) in loo
+        .psis
+        .pointwise
+        .iter()
+        .zip(&loo.loo.pointwise)
+        .enumerate()
+    {
+        eprintln!(
+            "{r}: k {:.3} psis {:.4} (p {:.3}) refit {:.4} (p {:.3})",
+            a.pareto_k, a.elpd, a.p, b.elpd, b.p
+        );
+        assert!(!a.refit && b.refit);
+        assert_eq!(a.pareto_k.to_bits(), b.pareto_k.to_bits());
+        assert!(b.p.is_finite());
+        if a.pareto_k < 0.5 {
+            reliable += 1;
+            assert!(
+                (a.elpd - b.elpd).abs() < 0.05,
+                "recording {r}: PSIS {} vs refit {}",
+                a.elpd,
+                b.elpd
+            );
+        }
+    }
+    assert!(reliable >= 3, "only {reliable} recordings with k < 0.5");
+    let sum: f64 = loo.loo.pointwise.iter().map(|p| p.elpd).sum();
+    assert!((loo.loo.elpd - sum).abs() < 1e-9);
+}

@@ -51,6 +51,8 @@ walkers = 8
 warmup = 50
 steps = 300
 seed = 5
+# PSIS alone, as ArviZ computes it (no exact refits of high-k recordings).
+loo_refit = 0
 """
 
 

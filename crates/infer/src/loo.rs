@@ -17,7 +17,8 @@
 //!
 //! The fitted shape `k` of unit `i` says whether its estimate can be trusted: above
 //! [`good_k`] (0.7 for S >= 2200) the importance sampling is unreliable and the unit needs
-//! an exact refit without it. The algorithm follows ArviZ's `psislw` and `loo` (0.23)
+//! an exact refit without it (`beadfit sample` makes it: `[sample] loo_refit`,
+//! [`LooPoint::refit`]). The algorithm follows ArviZ's `psislw` and `loo` (0.23)
 //! step for step, so that `az.loo` on the exported log likelihood, with the same
 //! `reff`, reproduces these numbers (tests/python).
 
@@ -32,6 +33,10 @@ pub struct LooPoint {
     pub p: f64,
     /// The fitted Pareto shape (infinite when the tail has 4 draws or fewer).
     pub pareto_k: f64,
+    /// Whether `elpd` and `p` come from an exact refit without the unit (its `pareto_k`
+    /// then is the importance sampling's that the refit replaced), not from PSIS.
+    #[serde(default)]
+    pub refit: bool,
 }
 
 /// PSIS-LOO over every unit.
@@ -59,7 +64,7 @@ pub fn good_k(draws: usize) -> f64 {
     (1.0 - 1.0 / (draws as f64).log10()).min(0.7)
 }
 
-fn log_sum_exp(x: &[f64]) -> f64 {
+pub(crate) fn log_sum_exp(x: &[f64]) -> f64 {
     let m = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if !m.is_finite() {
         return m;
@@ -175,6 +180,7 @@ pub fn psis_loo(log_lik: &[Vec<f64>], reff: f64) -> Loo {
             elpd,
             p: lpd - elpd,
             pareto_k: k,
+            refit: false,
         });
     }
     Loo::from_pointwise(pointwise, draws, reff, good_k(draws))
@@ -225,7 +231,8 @@ pub struct ComparisonRow {
     /// The difference in units of its standard error (`elpd_diff / dse`; 0 for the
     /// best).
     pub z: f64,
-    /// Units whose Pareto shape exceeds the model's `good_k`.
+    /// Units whose Pareto shape exceeds the model's `good_k` and that were not refitted
+    /// exactly.
     pub high_k: usize,
 }
 
@@ -297,7 +304,7 @@ pub fn compare(models: &[(String, Vec<String>, Loo)]) -> Result<Vec<ComparisonRo
                 high_k: loo
                     .pointwise
                     .iter()
-                    .filter(|p| p.pareto_k > loo.good_k || p.pareto_k.is_nan())
+                    .filter(|p| !p.refit && (p.pareto_k > loo.good_k || p.pareto_k.is_nan()))
                     .count(),
             }
         })
@@ -306,8 +313,8 @@ pub fn compare(models: &[(String, Vec<String>, Loo)]) -> Result<Vec<ComparisonRo
     Ok(rows)
 }
 
-/// Reads a `loo.csv` (`recording,elpd_loo,p_loo,pareto_k`, as `beadfit sample` writes
-/// it) into unit names and a [`Loo`] (`draws` and `reff` unknown: 0 and NaN; `good_k`
+/// Reads a `loo.csv` (`recording,elpd_loo,p_loo,pareto_k,refit`, as `beadfit sample`
+/// writes it; `refit` 1 for a unit refitted exactly, and optional) into unit names and a [`Loo`] (`draws` and `reff` unknown: 0 and NaN; `good_k`
 /// 0.7).
 ///
 /// # Errors
@@ -324,11 +331,19 @@ pub fn read_loo_csv(path: &std::path::Path) -> Result<(Vec<String>, Loo), String
         .iter()
         .map(str::to_string)
         .collect();
-    if header != ["recording", "elpd_loo", "p_loo", "pareto_k"] {
-        return Err(format!(
-            "{name}: line 1: header {header:?}, expected recording,elpd_loo,p_loo,pareto_k"
-        ));
-    }
+    let with_refit = match header.as_slice() {
+        [a, b, c, d] if [a, b, c, d] == ["recording", "elpd_loo", "p_loo", "pareto_k"] => false,
+        [a, b, c, d, e]
+            if [a, b, c, d, e] == ["recording", "elpd_loo", "p_loo", "pareto_k", "refit"] =>
+        {
+            true
+        }
+        _ => {
+            return Err(format!(
+            "{name}: line 1: header {header:?}, expected recording,elpd_loo,p_loo,pareto_k[,refit]"
+        ))
+        }
+    };
     let mut units = Vec::new();
     let mut pointwise = Vec::new();
     for (i, rec) in reader.records().enumerate() {
@@ -342,10 +357,17 @@ pub fn read_loo_csv(path: &std::path::Path) -> Result<(Vec<String>, Loo), String
                 .ok_or_else(|| format!("{name}: line {line}: {what} {cell:?} is not a number"))
         };
         units.push(rec.get(0).unwrap_or("").to_string());
+        let refit = match rec.get(4) {
+            None => false,
+            Some("0") if with_refit => false,
+            Some("1") if with_refit => true,
+            Some(cell) => return Err(format!("{name}: line {line}: refit {cell:?} is not 0 or 1")),
+        };
         pointwise.push(LooPoint {
             elpd: num(1, "elpd_loo")?,
             p: num(2, "p_loo")?,
             pareto_k: num(3, "pareto_k")?,
+            refit,
         });
     }
     if units.is_empty() {
@@ -366,9 +388,37 @@ mod tests {
                 elpd: e,
                 p: 0.0,
                 pareto_k: 0.1,
+                refit: false,
             })
             .collect();
         Loo::from_pointwise(pointwise, 4000, 1.0, 0.7)
+    }
+
+    #[test]
+    fn a_refitted_unit_is_read_back_and_not_counted_as_high_k() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("loo.csv");
+        std::fs::write(
+            &path,
+            "recording,elpd_loo,p_loo,pareto_k,refit\na,-1.5,0.2,0.9,1\nb,-2,0.1,0.95,0\n",
+        )
+        .unwrap();
+        let (units, loo) = read_loo_csv(&path).unwrap();
+        assert_eq!(units, ["a", "b"]);
+        assert!(loo.pointwise[0].refit && !loo.pointwise[1].refit);
+        assert_eq!(loo.elpd, -3.5);
+        let other = loo_of(&[-1.0, -1.0]);
+        let rows =
+            compare(&[("m".into(), units.clone(), loo), ("n".into(), units, other)]).unwrap();
+        let m = rows.iter().find(|r| r.model == "m").unwrap();
+        assert_eq!(m.high_k, 1, "only b, not the refitted a");
+        std::fs::write(
+            &path,
+            "recording,elpd_loo,p_loo,pareto_k,refit\na,-1.5,0.2,0.9,yes\n",
+        )
+        .unwrap();
+        let e = read_loo_csv(&path).unwrap_err();
+        assert!(e.contains("line 2") && e.contains("yes"), "{e}");
     }
 
     #[test]

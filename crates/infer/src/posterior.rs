@@ -44,7 +44,7 @@ use crate::sample::diagnostics::{
 };
 use crate::sample::{
     read_cmdstan_csv, Checkpoint, CmdStanCsv, ColumnNames, Evaluation, Initialization, LogDensity,
-    LogDensityError, Progress, RunConfig, RunReport, Sampler,
+    LogDensityError, MemoryStorage, Progress, RunConfig, RunReport, Sampler,
 };
 use crate::transform::Transform;
 use beadfit_core::dataset::{Observation, ObservationKind};
@@ -101,7 +101,19 @@ pub struct SampleSettings {
     pub init: InitKind,
     /// Noise scales per observation kind. Default none (the sigmas are trusted).
     pub noise_scale: Vec<NoiseScale>,
+    /// `loo_refit`: at most this many recordings whose PSIS-LOO estimate is unreliable
+    /// (Pareto shape above `loo_refit_k`) are refitted exactly, each by a sampler run
+    /// without it ([`RecordingsLoo`]); the worst first. Default [`DEFAULT_LOO_REFIT`];
+    /// 0 never refits.
+    pub loo_refit: usize,
+    /// `loo_refit_k`: the Pareto shape above which a recording is refitted. Default
+    /// (`None`): the draws' `good_k` ([`crate::loo::good_k`], 0.7 for 2200 draws or more).
+    pub loo_refit_k: Option<f64>,
 }
+
+/// Default of `[sample] loo_refit`: up to 5 recordings refitted exactly, each costing
+/// about one more sampler run.
+pub const DEFAULT_LOO_REFIT: usize = 5;
 
 /// Warmup iterations of a study's sampler when `[sample]` names none: 200 from the fit's
 /// Laplace approximation (the shipped studies need 100), 1000 from prior draws.
@@ -277,6 +289,25 @@ impl SampleSettings {
                 )))
             }
         };
+        let loo_refit = match table.remove("loo_refit") {
+            None => DEFAULT_LOO_REFIT,
+            Some(toml::Value::Integer(i)) if (0..=1_000_000).contains(&i) => i as usize,
+            Some(v) => {
+                return Err(err(format!(
+                    "loo_refit = {v}: must be a whole number of recordings, 0 to 1000000 (0 never refits)"
+                )))
+            }
+        };
+        let loo_refit_k = match table.remove("loo_refit_k") {
+            None => None,
+            Some(toml::Value::Integer(i)) => Some(i as f64),
+            Some(toml::Value::Float(x)) if x.is_finite() => Some(x),
+            Some(v) => {
+                return Err(err(format!(
+                    "loo_refit_k = {v}: must be a finite Pareto shape (default: the draws' good_k)"
+                )))
+            }
+        };
         study_defaults(&mut table, init, target_ess).map_err(err)?;
         let run: RunConfig = toml::Value::Table(table)
             .try_into()
@@ -293,6 +324,8 @@ impl SampleSettings {
             likelihood,
             init,
             noise_scale,
+            loo_refit,
+            loo_refit_k,
         })
     }
 }
@@ -688,9 +721,17 @@ pub struct PosteriorReport {
 pub struct RecordingsLoo {
     /// The recordings, in the order of `pointwise` and of the draws' `log_lik.<r>`.
     pub recordings: Vec<String>,
-    /// The recordings whose Pareto shape is above `good_k`: their estimates need an
-    /// exact refit without them.
+    /// The recordings whose Pareto shape is above `good_k` and that were not refitted:
+    /// their estimates need an exact refit without them (raise `[sample] loo_refit`).
     pub high_k: Vec<String>,
+    /// The recordings refitted exactly (`[sample] loo_refit`): their `elpd` and `p` in
+    /// `pointwise` are `ln mean_s p(y_r | theta_s)` over draws `theta_s` of a sampler run
+    /// without recording `r`, and `lppd_r` minus that (Vehtari, Gelman & Gabry 2017,
+    /// section 2.1: the exact leave-one-out density the importance sampling estimates).
+    pub refit: Vec<String>,
+    /// The importance-sampling estimate of every recording, before any refit (the
+    /// same as the estimate without refits; what ArviZ's `loo` reproduces).
+    pub psis: crate::loo::Loo,
     /// The estimate. `reff` is the mean over the sampled parameters of their ESS (the
     /// mean's) over the number of draws.
     #[serde(flatten)]
@@ -771,9 +812,164 @@ fn recordings_loo(
     Some(RecordingsLoo {
         recordings,
         high_k,
+        refit: Vec::new(),
+        psis: loo.clone(),
         loo,
     })
 }
+
+/// The posterior without recording `r`'s likelihood, `ln p(theta | y) - ln p(y_r |
+/// theta)` (up to a constant): the target of an exact leave-one-recording-out refit. Its
+/// blob is the full posterior's, so its draws carry `log_lik.<r>` of the left-out
+/// recording.
+struct LeaveOut<'a> {
+    post: &'a Posterior,
+    /// Index of recording `r`'s log likelihood in the blob.
+    column: usize,
+}
+
+impl LogDensity for LeaveOut<'_> {
+    fn dim(&self) -> usize {
+        self.post.dim()
+    }
+
+    fn blob_len(&self) -> usize {
+        self.post.blob_len()
+    }
+
+    fn log_density(&self, y: &[f64]) -> Result<Evaluation, LogDensityError> {
+        let mut e = self.post.log_density(y)?;
+        if e.log_density.is_finite() {
+            let ll = e.blob.get(self.column).copied().unwrap_or(f64::NAN);
+            e.log_density = if ll.is_finite() {
+                e.log_density - ll
+            } else {
+                f64::NEG_INFINITY
+            };
+        }
+        Ok(e)
+    }
+
+    fn user_values(&self, y: &[f64]) -> Vec<f64> {
+        self.post.user_values(y)
+    }
+}
+
+/// Replaces the PSIS-LOO estimates of up to `settings.loo_refit` recordings whose Pareto
+/// shape exceeds `settings.loo_refit_k` (default `good_k`), the worst first, by exact
+/// refits ([`RecordingsLoo::refit`]). Each refit is a sampler run of the study's
+/// settings (seed offset by the recording's number) on [`LeaveOut`], started from a
+/// Gaussian ball at the full posterior's mean and sds in the unconstrained space.
+fn refit_high_k(
+    loo: &mut RecordingsLoo,
+    draws: &crate::sample::diagnostics::Draws,
+    post: &Posterior,
+    settings: &SampleSettings,
+    progress: &mut dyn FnMut(&Progress) -> std::ops::ControlFlow<()>,
+) -> Result<(), PosteriorError> {
+    let threshold = settings.loo_refit_k.unwrap_or(loo.loo.good_k);
+    let mut worst: Vec<usize> = (0..loo.recordings.len())
+        .filter(|&r| {
+            let k = loo.loo.pointwise[r].pareto_k;
+            k.is_nan() || k > threshold
+        })
+        .collect();
+    worst.sort_by(|&a, &b| {
+        let k = |r: usize| {
+            let k = loo.loo.pointwise[r].pareto_k;
+            if k.is_nan() {
+                f64::INFINITY
+            } else {
+                k
+            }
+        };
+        k(b).total_cmp(&k(a)).then(a.cmp(&b))
+    });
+    worst.truncate(settings.loo_refit);
+    if worst.is_empty() {
+        return Ok(());
+    }
+    let names = draws.names();
+    let column = |n: &str| names.iter().position(|m| m == n);
+    // The start: the full posterior's mean and sd of every coordinate, unconstrained.
+    let (mut center, mut scale) = (Vec::new(), Vec::new());
+    for (name, t) in post.names().parameters.iter().zip(post.transforms()) {
+        let values: Vec<f64> = column(name)
+            .map(|c| draws.series(c).values().to_vec())
+            .unwrap_or_default()
+            .into_iter()
+            .filter_map(|v| t.to_internal(v).ok())
+            .filter(|v| v.is_finite())
+            .collect();
+        let n = values.len().max(1) as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+        center.push(mean);
+        scale.push(if var > 0.0 { var.sqrt() } else { 1e-3 });
+    }
+    let n_rec = loo.recordings.len();
+    let mut pointwise = loo.loo.pointwise.clone();
+    for r in worst {
+        let leave = LeaveOut {
+            post,
+            column: post.blob_len() - n_rec + r,
+        };
+        let mut config = settings.run.clone();
+        config.seed = config
+            .seed
+            .wrapping_add(LOO_REFIT_SEED_STRIDE * (r as u64 + 1));
+        let init = Initialization::Ball {
+            center: center.clone(),
+            scale: scale.clone(),
+        };
+        let mut storage = MemoryStorage::new(post.names().clone());
+        let report = Sampler::new(&leave, config, &init)?.run(&mut storage, &mut *progress)?;
+        if report.status != crate::sample::RunStatus::Completed {
+            return Err(PosteriorError::Settings {
+                path: PathBuf::new(),
+                message: format!(
+                    "the leave-one-out refit without recording {:?} was interrupted",
+                    loo.recordings[r]
+                ),
+            });
+        }
+        let refit_draws = storage.draws().ok_or_else(|| PosteriorError::Settings {
+            path: PathBuf::new(),
+            message: "the leave-one-out refit stored no draws".into(),
+        })?;
+        let name = log_lik_name(r + 1);
+        let held_out: Vec<f64> = refit_draws
+            .column(&name)
+            .map(|c| refit_draws.series(c).values().to_vec())
+            .unwrap_or_default();
+        let full: Vec<f64> = column(&name)
+            .map(|c| draws.series(c).values().to_vec())
+            .unwrap_or_default();
+        let log_mean_exp = |x: &[f64]| crate::loo::log_sum_exp(x) - (x.len().max(1) as f64).ln();
+        let elpd = log_mean_exp(&held_out);
+        pointwise[r] = crate::loo::LooPoint {
+            elpd,
+            p: log_mean_exp(&full) - elpd,
+            pareto_k: pointwise[r].pareto_k,
+            refit: true,
+        };
+        loo.refit.push(loo.recordings[r].clone());
+    }
+    loo.loo =
+        crate::loo::Loo::from_pointwise(pointwise, loo.loo.draws, loo.loo.reff, loo.loo.good_k);
+    loo.high_k = loo
+        .recordings
+        .iter()
+        .zip(&loo.loo.pointwise)
+        .filter(|(_, p)| !p.refit && (p.pareto_k.is_nan() || p.pareto_k > loo.loo.good_k))
+        .map(|(n, _)| n.clone())
+        .collect();
+    Ok(())
+}
+
+/// Seed offset between the exact leave-one-out refits of [`refit_high_k`] (recording `r`
+/// uses the study's seed plus `(r + 1)` times this).
+pub const LOO_REFIT_SEED_STRIDE: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// One column of the draws files.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -931,7 +1127,7 @@ pub fn run_sample(
     let report: RunReport = if resume {
         let cp = Checkpoint::load(&checkpoint_path)?;
         let mut s = Sampler::from_checkpoint(&post, cp)?.with_checkpoint_file(&checkpoint_path);
-        s.run(&mut storage, progress)?
+        s.run(&mut storage, &mut *progress)?
     } else {
         let (draw, draw_fit);
         let init = match settings.init {
@@ -967,7 +1163,7 @@ pub fn run_sample(
         };
         let mut s = Sampler::new(&post, settings.run.clone(), &init)?
             .with_checkpoint_file(&checkpoint_path);
-        s.run(&mut storage, progress)?
+        s.run(&mut storage, &mut *progress)?
     };
     let files: Vec<PathBuf> = (0..settings.run.chains)
         .map(|c| dir.join(format!("draws_chain_{c}.csv")))
@@ -1022,11 +1218,20 @@ pub fn run_sample(
         .flat_map(|c| c.failures.iter().map(|f| post.external(&f.point)))
         .take(100)
         .collect();
-    let loo = recordings_loo(&run.draws, &post, &parameter_names);
+    let mut loo = recordings_loo(&run.draws, &post, &parameter_names);
+    if let Some(l) = &mut loo {
+        refit_high_k(l, &run.draws, &post, &settings, progress)?;
+    }
     if let Some(l) = &loo {
-        let mut csv = String::from("recording,elpd_loo,p_loo,pareto_k\n");
+        let mut csv = String::from("recording,elpd_loo,p_loo,pareto_k,refit\n");
         for (name, p) in l.recordings.iter().zip(&l.loo.pointwise) {
-            csv.push_str(&format!("{name},{},{},{}\n", p.elpd, p.p, p.pareto_k));
+            csv.push_str(&format!(
+                "{name},{},{},{},{}\n",
+                p.elpd,
+                p.p,
+                p.pareto_k,
+                u8::from(p.refit)
+            ));
         }
         beadfit_core::output::write_file_atomic(&dir.join("loo.csv"), csv.as_bytes())?;
     }
