@@ -180,8 +180,9 @@ pub struct RecordingsSpec {
     /// `strikes.csv` (relative to the study file): `recording,velocity,sd`, each strike's
     /// measured speed and its sd, m/s (a normal likelihood term besides the prior).
     pub measured: Option<PathBuf>,
-    /// Storage steps of the shared solve per frame interval. Default
-    /// [`beadfit_model::protocol::DEFAULT_STEPS_PER_FRAME`].
+    /// Storage steps of the shared solve per frame interval. Default: from the pulse's
+    /// duration ([`beadfit_model::protocol::storage_step`]: one step per frame, or 40 per
+    /// shortest contact time if that is finer).
     pub steps_per_frame: Option<f64>,
     /// Spacing in `ln V` of the solves of a chain without the speed symmetry (a
     /// rate-dependent law, speed-dependent properties). Default
@@ -255,7 +256,7 @@ pub struct RecordingsConfig {
     phase: Result<[f64; 2], f64>,
     /// The sampled shared parameters, in order.
     pub shared: Vec<SharedParameter>,
-    steps_per_frame: f64,
+    steps_per_frame: Option<f64>,
     speed_spacing: f64,
     /// The fastest strike to cover, m/s.
     fastest: f64,
@@ -400,11 +401,11 @@ impl RecordingsConfig {
                 Ok([w.lower, w.upper])
             }
         };
-        let steps_per_frame = spec
-            .steps_per_frame
-            .unwrap_or(beadfit_model::protocol::DEFAULT_STEPS_PER_FRAME);
-        if !(steps_per_frame.is_finite() && steps_per_frame >= 1.0) {
-            return Err(invalid("steps_per_frame", steps_per_frame, "must be >= 1"));
+        let steps_per_frame = spec.steps_per_frame;
+        if let Some(steps) = steps_per_frame {
+            if !(steps.is_finite() && steps >= 1.0) {
+                return Err(invalid("steps_per_frame", steps, "must be >= 1"));
+            }
         }
         let speed_spacing = spec
             .speed_spacing

@@ -66,11 +66,30 @@ use std::sync::{Arc, Mutex, OnceLock};
 /// protocol").
 pub const SENSOR_CONTACT: usize = 1;
 
-/// Default storage steps of the shared solve per frame interval: quintic Hermite
-/// interpolation between stored states then errs by about `(h / T)^6` of a pulse of
-/// duration `T`, below 1e-6 relative for the steel chain's 10 us pulses at 111,111
-/// frames/s.
-pub const DEFAULT_STEPS_PER_FRAME: f64 = 8.0;
+/// Storage steps of the shared solve per shortest pulse, by default: the solve is stored
+/// every `min(1 / fps, T / 40)`, `T` the shortest Hertz contact time of the chain's
+/// contacts at twice the fastest strike ([`storage_step`]). Quintic Hermite interpolation
+/// between stored states then errs by about `(1 / 40)^6 = 2e-10` of a pulse where the
+/// motion is smooth. (Checked on the three-speed PTFE study's Kuwabara-Kono fit: one
+/// storage step per 5 us frame instead of eight moved E and gamma by 0.007 and 0.009 of
+/// their sds and the chi-square by 0.005, 2.6 times faster.)
+pub const PULSE_STORAGE_STEPS: f64 = 40.0;
+
+/// The default storage step of a shared solve of `chain` filmed every `frame` s, the
+/// fastest strike `fastest` m/s ([`PULSE_STORAGE_STEPS`]): `min(frame, T / 40)` with
+/// `T = 2.9432 (m*^2 / (A^2 2 V_fast))^(1/5)` the shortest contact time
+/// ([`crate::restitution::hertz_contact_time`]).
+pub fn storage_step(chain: &Chain, frame: f64, fastest: f64) -> f64 {
+    let shortest = chain
+        .hertz
+        .iter()
+        .zip(&chain.effective_mass)
+        .filter(|(a, _)| **a > 0.0)
+        .map(|(&a, &m)| crate::restitution::hertz_contact_time(m, a, 2.0 * fastest))
+        .filter(|t| t.is_finite() && *t > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    frame.min(shortest / PULSE_STORAGE_STEPS)
+}
 
 /// Default spacing of the speed lattice in `ln V` for chains without the symmetry
 /// (module docs): 0.1, a node every 10.5 % in speed.
@@ -82,8 +101,9 @@ pub struct RecordingsSettings {
     /// Spacing of the speed lattice in `ln V` where the symmetry does not hold (module
     /// docs). Default [`DEFAULT_SPEED_SPACING`].
     pub speed_spacing: f64,
-    /// Storage steps per frame interval. Default [`DEFAULT_STEPS_PER_FRAME`].
-    pub steps_per_frame: f64,
+    /// Storage steps per frame interval. Default (`None`): from the pulse's duration,
+    /// [`storage_step`].
+    pub steps_per_frame: Option<f64>,
     /// The fastest strike the solve must cover over the whole record, m/s (a faster
     /// strike reads the reference `(V / V_0)^(1/5)` times further). Default: the
     /// setup's striker speed.
@@ -93,7 +113,7 @@ pub struct RecordingsSettings {
 impl Default for RecordingsSettings {
     fn default() -> Self {
         RecordingsSettings {
-            steps_per_frame: DEFAULT_STEPS_PER_FRAME,
+            steps_per_frame: None,
             fastest: None,
             speed_spacing: DEFAULT_SPEED_SPACING,
         }
@@ -324,7 +344,7 @@ impl RecordingsModel {
     /// setup's striker speed `V_0`, over the setup's duration times
     /// `(V_fast / V_0)^(1/5)` so that strikes up to `V_fast`
     /// ([`RecordingsSettings::fastest`]) are covered over the whole record, stored every
-    /// `1 / (fps steps_per_frame)`, with the forward model's tolerance. Without the
+    /// [`storage_step`] (or `1 / (fps steps_per_frame)`), with the forward model's tolerance. Without the
     /// symmetry, the lattice of such solves (each over the setup's duration times
     /// `exp(2h / 5)`, the reach of its stencils), none made yet.
     ///
@@ -346,7 +366,10 @@ impl RecordingsModel {
         let base = spec.simulation;
         let settings = SimulationSettings {
             duration: base.duration * stretch * (1.0 + 1e-9),
-            output_interval: frame / self.settings.steps_per_frame,
+            output_interval: match self.settings.steps_per_frame {
+                Some(steps) => frame / steps,
+                None => storage_step(&chain, frame, fastest),
+            },
             rtol: base.forward_tolerance,
             atol: base.forward_tolerance,
             dense_output: base.forward_dense_output,

@@ -71,8 +71,9 @@
 
 use crate::chain::Chain;
 use crate::contact::ContactLaw;
-use crate::simulate::{simulate, SimulationError, SimulationSettings, Trajectory};
+use crate::simulate::{SimulationError, SimulationSettings, Trajectory};
 use beadfit_core::dataset::{Traces, TracesError};
+use std::ops::ControlFlow;
 
 /// Why the speed scaling does not hold for a chain (see the [module docs](self)).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -275,6 +276,76 @@ pub struct ReferenceMotion {
     /// read two contiguous runs (a few hundred kB) instead of striding through every
     /// bead's row at every frame; this layout made them several times faster.
     uva: Vec<[f64; 3]>,
+    /// Per bead, the first sample whose `[u, v, a]` is not exactly zero (`samples` if
+    /// none): before it the bead is at rest, and its interpolated displacement is exactly
+    /// zero without being computed ([`StrikeMotion::frame_displacements`]).
+    first_moving: Vec<usize>,
+}
+
+/// The observer of [`ReferenceMotion::simulate`]: each sample's `[u - u0, v, a]` of
+/// every bead straight into the bead-major store, `a` from the total contact forces as
+/// in [`ReferenceMotion::from_trajectory`] (the same operations, so the same values).
+struct Recorder<'a> {
+    chain: &'a Chain,
+    u0: &'a [f64],
+    samples: usize,
+    uva: Vec<[f64; 3]>,
+    forces: Vec<f64>,
+    first_moving: Vec<usize>,
+    /// The next sample's index.
+    next: usize,
+    /// Whether beads past the integrator's active window may be skipped (without
+    /// precompression their forces, and so their accelerations, are exactly zero).
+    window: bool,
+}
+
+impl crate::integrate::Observer for Recorder<'_> {
+    fn sample(&mut self, t: f64, u: &[f64], v: &[f64], dissipated: f64) -> ControlFlow<()> {
+        self.sample_active(t, u, v, dissipated, u.len())
+    }
+
+    fn sample_active(
+        &mut self,
+        _t: f64,
+        u: &[f64],
+        v: &[f64],
+        _dissipated: f64,
+        active: usize,
+    ) -> ControlFlow<()> {
+        let j = self.next;
+        if j >= self.samples {
+            return ControlFlow::Break(());
+        }
+        self.next += 1;
+        let c = self.chain;
+        let n = u.len();
+        let m = if self.window { active.clamp(1, n) } else { n };
+        // Contacts 0..m: contact m - 1 joins bead m - 1 to bead m (at rest), the wall's
+        // when m = n.
+        for (k, f) in self.forces[..m].iter_mut().enumerate() {
+            *f = c
+                .law
+                .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
+                .total;
+        }
+        for i in 0..m {
+            let left = if i == 0 {
+                c.precompression
+            } else {
+                self.forces[i - 1]
+            };
+            let x = [
+                u[i] - self.u0[i],
+                v[i],
+                (left - self.forces[i]) * c.inv_mass[i],
+            ];
+            self.uva[i * self.samples + j] = x;
+            if self.first_moving[i] == self.samples && x != [0.0; 3] {
+                self.first_moving[i] = j;
+            }
+        }
+        ControlFlow::Continue(())
+    }
 }
 
 impl ReferenceMotion {
@@ -287,15 +358,71 @@ impl ReferenceMotion {
     ///
     /// # Errors
     /// The simulation's error, or as [`ReferenceMotion::from_trajectory`].
+    ///
+    /// The same motion, bit for bit, as [`ReferenceMotion::from_trajectory`] of
+    /// [`crate::simulate::simulate`]'s trajectory, recorded straight into the bead-major store: no
+    /// energies or elastic forces, and without precompression only the integrator's
+    /// active window of beads (the others are exactly at rest, stored as zeros).
     pub fn simulate(
         chain: &Chain,
         settings: &SimulationSettings,
     ) -> Result<ReferenceMotion, ScalingError> {
-        let traj = simulate(chain, settings)?;
-        ReferenceMotion::from_trajectory(chain, &traj)
+        let n = chain.len();
+        let u0 = chain.initial_displacement();
+        let v0 = chain.initial_velocity();
+        let problem = crate::integrate::Problem {
+            u0: &u0,
+            v0: &v0,
+            t_end: settings.duration,
+            interval: settings.output_interval,
+        };
+        let samples = problem.n_samples();
+        let values = samples.saturating_mul(n);
+        if values > crate::settings::MAX_STORED_VALUES {
+            return Err(SimulationError::TooLarge {
+                values,
+                limit: crate::settings::MAX_STORED_VALUES,
+            }
+            .into());
+        }
+        if samples < 2 || !(settings.output_interval.is_finite() && settings.output_interval > 0.0)
+        {
+            return Err(ScalingError::Reference(format!(
+                "has {samples} samples at output interval {} s; at least 2 are needed",
+                settings.output_interval
+            )));
+        }
+        let mut rec = Recorder {
+            chain,
+            u0: &u0,
+            samples,
+            uva: vec![[0.0; 3]; values],
+            forces: vec![0.0; n],
+            first_moving: vec![samples; n],
+            next: 0,
+            window: chain.precompression == 0.0,
+        };
+        crate::simulate::run_integrator(chain, settings, &problem, &mut rec)
+            .map_err(SimulationError::from)?;
+        if rec.next != samples {
+            return Err(ScalingError::Reference(format!(
+                "the integration delivered {} of {samples} samples",
+                rec.next
+            )));
+        }
+        Ok(ReferenceMotion {
+            chain: chain.clone(),
+            obstacles: scaling_obstacles(chain),
+            rest: u0.clone(),
+            n,
+            interval: settings.output_interval,
+            samples,
+            uva: rec.uva,
+            first_moving: rec.first_moving,
+        })
     }
 
-    /// A reference from a trajectory of `chain` (as [`simulate`] returns it).
+    /// A reference from a trajectory of `chain` (as [`crate::simulate::simulate`] returns it).
     ///
     /// # Errors
     /// [`ScalingError::Reference`] for a trajectory of another chain size, with fewer
@@ -336,6 +463,10 @@ impl ReferenceMotion {
                 ];
             }
         }
+        let first_moving = uva
+            .chunks_exact(samples)
+            .map(|b| b.iter().position(|x| *x != [0.0; 3]).unwrap_or(samples))
+            .collect();
         Ok(ReferenceMotion {
             chain: chain.clone(),
             obstacles,
@@ -344,6 +475,7 @@ impl ReferenceMotion {
             interval: traj.interval,
             samples,
             uva,
+            first_moving,
         })
     }
 
@@ -479,6 +611,13 @@ impl ReferenceMotion {
             return;
         }
         let (j, f) = self.locate(t);
+        self.displacements_located(j, f, beads, u);
+    }
+
+    /// [`ReferenceMotion::displacements_into`] at a located time `t >= 0`: interval `j`,
+    /// fraction `f` ([`ReferenceMotion::locate`]).
+    #[inline]
+    fn displacements_located(&self, j: usize, f: f64, beads: &[usize], u: &mut [f64]) {
         let h = self.interval;
         let w = QuinticWeights::values(f, h);
         for (m, &i) in beads.iter().enumerate() {
@@ -906,9 +1045,29 @@ impl StrikeMotion<'_> {
         let mut u = vec![0.0; m];
         let (to_ref, length) = (1.0 / self.scale.time, self.scale.length);
         let end = self.reference.duration();
+        // Frames whose stored neighbours are all at rest for these beads are exactly
+        // zero (the interpolant of zeros): not computed.
+        let r = self.reference;
+        let rest_until = idx
+            .iter()
+            .map(|&i| r.first_moving[i])
+            .min()
+            .unwrap_or(0)
+            .saturating_sub(1);
         for j in 0..frames {
             let t = ((origin + j as f64 * dt) * to_ref).min(end);
-            self.reference.displacements_into(t, &idx, &mut u);
+            if t >= 0.0 {
+                let (jj, f) = r.locate(t);
+                if jj < rest_until {
+                    for series in out.iter_mut() {
+                        series.push(0.0);
+                    }
+                    continue;
+                }
+                r.displacements_located(jj, f, &idx, &mut u);
+            } else {
+                r.displacements_into(t, &idx, &mut u);
+            }
             for (series, &x) in out.iter_mut().zip(&u) {
                 series.push(length * x);
             }
@@ -1206,6 +1365,47 @@ impl StrikeSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`ReferenceMotion::simulate`] records straight into the store what
+    /// [`ReferenceMotion::from_trajectory`] builds from the full trajectory, bit for bit,
+    /// with and without precompression, for every law, and knows where each bead starts
+    /// to move.
+    #[test]
+    fn the_direct_recording_equals_the_trajectory_s_bit_for_bit() {
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/setups/");
+        for (file, precompression) in [
+            ("ptfe_chain.toml", 0.0),
+            ("steel_ptfe_impurity.toml", 0.0),
+            ("ptfe_chain_kuwabara_kono.toml", 0.0),
+            ("steel_chain.toml", 0.5),
+        ] {
+            let mut setup = crate::setup::Setup::from_path(format!("{root}{file}")).unwrap();
+            if precompression > 0.0 {
+                setup.set("chain.precompression", precompression).unwrap();
+            }
+            let chain = Chain::from_setup(&setup).unwrap();
+            let mut settings = setup.spec().simulation;
+            settings.duration *= 0.5;
+            let direct = ReferenceMotion::simulate(&chain, &settings).unwrap();
+            let traj = crate::simulate::simulate(&chain, &settings).unwrap();
+            let via = ReferenceMotion::from_trajectory(&chain, &traj).unwrap();
+            assert_eq!(direct.samples, via.samples, "{file}");
+            assert_eq!(direct.rest, via.rest, "{file}");
+            let same = direct
+                .uva
+                .iter()
+                .zip(&via.uva)
+                .all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits));
+            assert!(same, "{file}: stores differ");
+            assert_eq!(direct.first_moving, via.first_moving, "{file}");
+            // The wave reaches the far beads later; the striker moves at once.
+            assert_eq!(direct.first_moving[0], 0, "{file}");
+            if precompression == 0.0 {
+                let last = direct.first_moving[chain.len() - 1];
+                assert!(last > direct.first_moving[1], "{file}");
+            }
+        }
+    }
 
     #[test]
     fn quintic_hermite_is_exact_for_quintics() {
