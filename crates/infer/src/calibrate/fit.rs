@@ -338,7 +338,10 @@ impl FitReport {
                 "reduced chi-square {r:.1} (chi-square {:.1} for {:.1} dof): the fit does not \
                  describe the data. It may have stopped in a local minimum: fit from more \
                  starts ([fit] starts = 8 or more, now {}); if the residuals look like noise, \
-                 the sigmas are too small (sample a [sample.noise_scale])",
+                 the sigmas are too small (sample a [sample.noise_scale]); if they are \
+                 systematic (growing along the chain, differing between striker speeds), \
+                 the contact law is wrong for this bead: compare laws ([contact] law, \
+                 [speed_dependence]; `beadfit compare`)",
                 self.chi_square, self.dof, self.settings.starts
             )
         })
