@@ -807,8 +807,20 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
         None
     };
     let mut last_logged = 0u64;
+    let mut last_seen = 0u64;
     let start = std::time::Instant::now();
     let mut progress = |p: &beadfit::sample::Progress| {
+        if p.iteration < last_seen {
+            // The sampler started again: an exact leave-one-recording-out refit.
+            let say = "sample: another run, refitting without one recording (its PSIS-LOO \
+                       Pareto k is too high; [sample] loo_refit)";
+            match &bar {
+                Some(b) => b.println(say),
+                None => eprintln!("{say}"),
+            }
+            last_logged = 0;
+        }
+        last_seen = p.iteration;
         match &bar {
             Some(b) => {
                 b.set_length(p.total_iterations);
