@@ -322,12 +322,7 @@ impl crate::integrate::Observer for Recorder<'_> {
         let m = if self.window { active.clamp(1, n) } else { n };
         // Contacts 0..m: contact m - 1 joins bead m - 1 to bead m (at rest), the wall's
         // when m = n.
-        for (k, f) in self.forces[..m].iter_mut().enumerate() {
-            *f = c
-                .law
-                .force(c.overlap(u, k), c.overlap(v, k), c.hertz[k], c.damping[k])
-                .total;
-        }
+        c.contact_forces(u, v, &mut self.forces[..m]);
         for i in 0..m {
             let left = if i == 0 {
                 c.precompression
