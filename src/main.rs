@@ -1146,9 +1146,11 @@ fn setup_restitution(path: PathBuf, speeds: Vec<f64>, json: bool) -> Result<()> 
             chain.law.kind,
             chain.law.clip_tensile
         );
+        let second = chain.law.kind.second_parameter();
         println!(
-            "speed_m_s  e         {:<11} contacts",
-            chain.law.kind.parameter()
+            "speed_m_s  e         {:<11} {}contacts",
+            chain.law.kind.parameter(),
+            second.map_or(String::new(), |s| format!("{s:<11} "))
         );
         for r in &rows {
             let c = &r.contacts;
@@ -1157,7 +1159,11 @@ fn setup_restitution(path: PathBuf, speeds: Vec<f64>, json: bool) -> Result<()> 
             } else {
                 format!("{c:?}")
             };
-            println!("{:<10} {:.6}  {:<11.5e} {list}", r.speed, r.e, r.parameter);
+            let ratio = r.ratio.map_or(String::new(), |x| format!("{x:<11.5} "));
+            println!(
+                "{:<10} {:.6}  {:<11.5e} {ratio}{list}",
+                r.speed, r.e, r.parameter
+            );
         }
     }
     Ok(())

@@ -73,6 +73,100 @@ fn kuwabara_kono_chain_balances_energy_with_both_adaptive_integrators() {
 }
 
 #[test]
+fn standard_linear_solid_chain_balances_energy_with_both_runge_kutta_methods() {
+    // The bookkeeping of a law with internal state: D(t) integrates
+    // (F - A g) d(delta)/dt = r A (g - w) d(delta)/dt with w integrated beside the
+    // motion; with r = 0 it is the elastic Hertz chain.
+    let setup = reference("ptfe_chain_sls");
+    let mut elastic = setup.clone();
+    elastic.set("damping.ptfe.ptfe.ratio", 0.0).unwrap();
+    let chain = Chain::from_setup(&elastic).unwrap();
+    let tr = simulate(&chain, &elastic.spec().simulation).unwrap();
+    let err = tr.max_relative_balance_error();
+    assert!(err < 1e-8, "undamped: |K+P-E0|/E0 = {err:e}");
+    let chain = Chain::from_setup(&setup).unwrap();
+    for integrator in [IntegratorKind::Dop853, IntegratorKind::Dopri5] {
+        let s = SimulationSettings {
+            integrator,
+            ..setup.spec().simulation
+        };
+        let tr = simulate(&chain, &s).unwrap();
+        let err = tr.max_relative_balance_error();
+        println!("{integrator:?}: |K+P+D-E0|/E0 = {err:e}");
+        assert!(err < 1e-6, "{integrator:?}: |K+P+D-E0|/E0 = {err:e}");
+        let d_end = tr.energy.last().unwrap().dissipated;
+        assert!(d_end > 1e3 * err * tr.initial_energy, "D = {d_end}");
+        assert_eq!(tr.internal.len(), tr.len() * chain.len());
+    }
+    // The Nyström and Verlet methods do not integrate w: refused at run time, and a
+    // setup that asks for them is refused when read.
+    for integrator in [
+        IntegratorKind::Verlet,
+        IntegratorKind::Rkn4,
+        IntegratorKind::Rkn43,
+    ] {
+        let s = SimulationSettings {
+            integrator,
+            ..setup.spec().simulation
+        };
+        let err = simulate(&chain, &s).unwrap_err().to_string();
+        assert!(err.contains("dop853 or dopri5"), "{err}");
+    }
+    let path = format!(
+        "{}/data/setups/ptfe_chain_sls.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("[simulation]", "[simulation]\nintegrator = \"rkn4\"");
+    let err = Setup::from_toml_str(&text, "sls_rkn4.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("sls_rkn4.toml")
+            && err.contains("simulation.integrator")
+            && err.contains("rkn4"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_slowly_relaxing_solid_chain_is_the_hertz_chain_of_its_instantaneous_modulus() {
+    // tau -> infinity: w stays ~ (1/tau) int g dt, so F = (1 + r) A g: the elastic chain
+    // of modulus (1 + r) E (the wave does not reach the wall, whose combined modulus
+    // differs, in these 4 ms). The observed force is eq. 4's A delta^(3/2) with the
+    // setup's (relaxed) modulus, so the solid's peaks are 1 / (1 + r) = 1/2 of the
+    // stiffer chain's for the same overlaps; peaks and arrival times at contacts 5 and
+    // 20 agree to a relative 1e-4 and 10 ns (measured: 6 and 145 ps).
+    let mut sls = reference("ptfe_chain_sls");
+    sls.set("damping.ptfe.ptfe.tau", 1.0e3).unwrap();
+    let mut hertz = reference("ptfe_chain");
+    hertz.set("damping.ptfe.ptfe.alpha", 0.0).unwrap();
+    hertz.set("material.ptfe.youngs_modulus", 1.4e9).unwrap();
+    let run = |setup: &Setup| {
+        let chain = Chain::from_setup(setup).unwrap();
+        let mut s = setup.spec().simulation;
+        s.duration = 4.0e-3;
+        let tr = simulate(&chain, &s).unwrap();
+        observations(setup, &tr)
+    };
+    let (a, b) = (run(&sls), run(&hertz));
+    for k in [4, 19] {
+        println!(
+            "contact {}: peak {} vs {} N at {} vs {} s",
+            k + 1,
+            a[k].peak_force,
+            b[k].peak_force,
+            a[k].arrival_time,
+            b[k].arrival_time
+        );
+        assert_relative_eq!(2.0 * a[k].peak_force, b[k].peak_force, max_relative = 1e-4);
+        assert_eq!((a[k].contact, b[k].contact), (k + 1, k + 1));
+        assert!((a[k].arrival_time - b[k].arrival_time).abs() < 1e-8);
+    }
+}
+
+#[test]
 fn kuwabara_kono_damping_is_weaker_than_tsuji_s_ahead_and_grows_with_speed() {
     // Same e at 1.29 m/s, but the chain's pulses are softer than a two-body collision:
     // smaller overlaps make Kuwabara-Kono's damping (weight delta^(1/2) against
@@ -488,6 +582,7 @@ fn the_active_window_changes_nothing() {
             let problem = beadfit::integrate::Problem {
                 u0: &u0,
                 v0: &v0,
+                z0: &[],
                 t_end: settings.duration,
                 interval: settings.output_interval,
             };

@@ -3,7 +3,7 @@
 (reduced chi-square, E and the damping parameter against the truth, the speed exponents'
 95 % intervals) and, where the posteriors were sampled, the PSIS-LOO comparison.
 
-usage: summary.py OUT TRUTH   (TRUTH: kuwabara_kono or tsuji)
+usage: summary.py OUT TRUTH   (TRUTH: kuwabara_kono, sls or tsuji)
 """
 import csv
 import json
@@ -12,7 +12,8 @@ import sys
 from pathlib import Path
 
 out, truth_law = Path(sys.argv[1]), sys.argv[2]
-MODELS = ["tsuji", "tsuji_speed", "kuwabara_kono"]
+MODELS = ["tsuji", "tsuji_speed", "kuwabara_kono", "sls"]
+DAMPING = {"tsuji": "alpha", "tsuji_speed": "alpha", "kuwabara_kono": "gamma", "sls": "tau"}
 
 
 def fit(d, model):
@@ -50,7 +51,7 @@ for d in sorted(out.glob(f"{truth_law}-*")):
             t = truth["material.ptfe.youngs_modulus"]
             row[f"{m}.E_z"] = (e["estimate"] - t) / e["sd"]
             row[f"{m}.E_covered"] = e["ci95"][0] <= t <= e["ci95"][1]
-        key = "damping.ptfe.ptfe.gamma" if m == "kuwabara_kono" else "damping.ptfe.ptfe.alpha"
+        key = f"damping.ptfe.ptfe.{DAMPING[m]}"
         p = next((p for p in f["parameters"] if p["target"] == key), None)
         if p and key in truth:
             row[f"{m}.damping_z"] = (p["estimate"] - truth[key]) / p["sd"]
@@ -62,6 +63,17 @@ for d in sorted(out.glob(f"{truth_law}-*")):
                 row[f"{m}.{name}"] = q["estimate"]
                 row[f"{m}.{name}_sd"] = q["sd"]
                 row[f"{m}.{name}_excludes_0"] = not (q["ci95"][0] <= 0.0 <= q["ci95"][1])
+    for m in MODELS:
+        try:
+            post = json.loads((d / f"post_{m}" / "posterior.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if post.get("ppc"):
+            row[f"{m}.ppc_misfit"] = bool(post["ppc"]["misfit"])
+            row[f"{m}.ppc_all_p"] = post["ppc"]["all"]["p_value"]
+        if post.get("loo"):
+            row[f"{m}.loo_high_k"] = len(post["loo"]["high_k"])
+            row[f"{m}.loo_refit"] = len(post["loo"].get("refit", []))
     comp = d / "compare.csv"
     if comp.exists():
         with comp.open() as fh:
@@ -84,6 +96,13 @@ for m in MODELS:
     flags = [r[f"{m}.misfit"] for r in rows if f"{m}.misfit" in r]
     if flags:
         print(f"    the fit's chi-square test (p < 0.01) flags a misfit in {sum(flags)}/{len(flags)}")
+    flags = [r[f"{m}.ppc_misfit"] for r in rows if f"{m}.ppc_misfit" in r]
+    if flags:
+        print(f"    the posterior predictive checks flag a misfit in {sum(flags)}/{len(flags)}")
+    ks = [r[f"{m}.loo_high_k"] for r in rows if f"{m}.loo_high_k" in r]
+    if ks:
+        print(f"    PSIS-LOO: recordings with Pareto k > 0.7 (not refitted) median"
+              f" {sorted(ks)[len(ks) // 2]}, in {sum(k > 0 for k in ks)}/{len(ks)} experiments")
     for what, flag, say in [("E", "covered", "covers the truth"),
                              ("damping", "covered", "covers the truth"),
                              ("b_E", "excludes_0", "excludes 0"),
@@ -114,9 +133,12 @@ if loo:
     for m in MODELS:
         if m == true_model:
             continue
-        wins = sum(1 for r in loo if r.get(f"{m}.elpd_diff", 0) - r.get(f"{true_model}.elpd_diff", 0)
+        both = [r for r in loo if f"{m}.elpd_diff" in r and f"{true_model}.elpd_diff" in r]
+        if not both:
+            continue
+        wins = sum(1 for r in both if r[f"{m}.elpd_diff"] - r[f"{true_model}.elpd_diff"]
                    > 2 * max(r.get(f"{m}.dse", math.inf), 1e-300))
-        print(f"  LOO prefers {true_model} over {m} by more than 2 se in {wins}/{len(loo)}")
+        print(f"  LOO prefers {true_model} over {m} by more than 2 se in {wins}/{len(both)}")
 keys = sorted({k for r in rows for k in r})
 with (out / f"summary_{truth_law}.csv").open("w", newline="") as fh:
     w = csv.DictWriter(fh, fieldnames=keys)

@@ -32,12 +32,19 @@ pub struct Chain {
     pub hertz: Vec<f64>,
     /// Effective masses m*_k (wall: m_N), kg.
     pub effective_mass: Vec<f64>,
-    /// The contact law's damping parameter of each contact: Tsuji's alpha_k, or
-    /// Kuwabara-Kono's gamma_k in s ([`crate::contact`]).
+    /// The contact law's damping parameter of each contact: Tsuji's alpha_k,
+    /// Kuwabara-Kono's gamma_k in s, or the standard linear solid's tau_k in s
+    /// ([`crate::contact`]).
     pub alpha: Vec<f64>,
-    /// Damping prefactors c_k: `alpha_k sqrt(m*_k A_k)` (MODEL.md; paper eq. 7) or
-    /// `gamma_k A_k` ([`crate::contact::ContactLawKind::damping_prefactor`]).
+    /// Damping prefactors c_k: `alpha_k sqrt(m*_k A_k)` (MODEL.md; paper eq. 7),
+    /// `gamma_k A_k` or `r_k A_k` ([`crate::contact::ContactLawKind::damping_prefactor`]).
     pub damping: Vec<f64>,
+    /// The standard linear solid's modulus ratio r_k of each contact; empty for the
+    /// other laws.
+    pub ratio: Vec<f64>,
+    /// The standard linear solid's `1 / tau_k` (1/s) of each contact; empty for the
+    /// other laws.
+    pub relaxation_rate: Vec<f64>,
     /// Striker speed V_s, m/s.
     pub striker_velocity: f64,
     /// Static precompression F_0, N (force on bead 1 toward the wall).
@@ -110,10 +117,36 @@ impl Chain {
             }
         }
         let law = setup.contact_law();
+        // The standard linear solid: alpha holds tau, the prefactor is r A.
+        let (ratio, relaxation_rate) = if law.kind.has_internal_state() {
+            let ratio: Vec<f64> = (0..n)
+                .map(|k| {
+                    if k + 1 < n {
+                        setup.pair_ratio(beads[k].material, beads[k + 1].material)
+                    } else if spec.wall.present {
+                        setup.wall_ratio(beads[k].material)
+                    } else {
+                        Some(0.0)
+                    }
+                    .unwrap_or(f64::NAN)
+                })
+                .collect();
+            let rate = alpha
+                .iter()
+                .map(|&tau| if tau > 0.0 { 1.0 / tau } else { 0.0 })
+                .collect();
+            (ratio, rate)
+        } else {
+            (Vec::new(), Vec::new())
+        };
         let damping = (0..n)
             .map(|k| {
-                law.kind
-                    .damping_prefactor(alpha[k], effective_mass[k], hertz[k])
+                let p = if law.kind.has_internal_state() {
+                    ratio[k]
+                } else {
+                    alpha[k]
+                };
+                law.kind.damping_prefactor(p, effective_mass[k], hertz[k])
             })
             .collect();
         let mut contact_position = Vec::with_capacity(n);
@@ -131,6 +164,8 @@ impl Chain {
             effective_mass,
             alpha,
             damping,
+            ratio,
+            relaxation_rate,
             striker_velocity: spec.striker.velocity,
             precompression: spec.chain.precompression,
             law,
@@ -184,8 +219,26 @@ impl Chain {
         }
     }
 
-    /// Total contact forces F_k (N) of a state.
-    pub fn contact_forces(&self, u: &[f64], v: &[f64], out: &mut [f64]) {
+    /// Total contact forces F_k (N) of a state, of the first `out.len()` contacts; `z` is
+    /// the internal state of a law that has one ([`Chain::internal_dof`]: the standard
+    /// linear solid's `w_k`), empty otherwise.
+    pub fn contact_forces(&self, u: &[f64], v: &[f64], z: &[f64], out: &mut [f64]) {
+        if self.law.kind.has_internal_state() {
+            for (k, f) in out.iter_mut().enumerate() {
+                *f = self
+                    .law
+                    .force_internal(
+                        self.overlap(u, k),
+                        z[k],
+                        self.hertz[k],
+                        self.damping[k],
+                        self.relaxation_rate[k],
+                    )
+                    .0
+                    .total;
+            }
+            return;
+        }
         for (k, f) in out.iter_mut().enumerate() {
             let rate = self.overlap(v, k);
             *f = self
@@ -193,6 +246,34 @@ impl Chain {
                 .force(self.overlap(u, k), rate, self.hertz[k], self.damping[k])
                 .total;
         }
+    }
+
+    /// Internal state variables: one per contact (`w_k`) for the standard linear solid,
+    /// none for the other laws.
+    pub fn internal_dof(&self) -> usize {
+        if self.law.kind.has_internal_state() {
+            self.len()
+        } else {
+            0
+        }
+    }
+
+    /// The internal state at rest: each contact relaxed, `w_k = g_k = delta_k^(3/2)` of
+    /// the rest state (zero without precompression); empty without internal state.
+    pub fn initial_internal(&self) -> Vec<f64> {
+        if !self.law.kind.has_internal_state() {
+            return Vec::new();
+        }
+        (0..self.len())
+            .map(|k| {
+                let d = self.overlap(&self.rest, k);
+                if d > NEGLIGIBLE_OVERLAP {
+                    d * d.sqrt()
+                } else {
+                    0.0
+                }
+            })
+            .collect()
     }
 
     /// Elastic (Hertz) forces `A_k [delta_k]_+^(3/2)` (N): what a camera measures (eq. 4),
@@ -432,6 +513,24 @@ impl MechanicalSystem for Chain {
         a: &mut [f64],
         active: usize,
     ) -> f64 {
+        if self.law.kind.has_internal_state() {
+            // Without its internal state (a caller that does not integrate it): every
+            // contact fully relaxed, F = A g ([`ContactLaw::force`]).
+            let mut z: Vec<f64> = (0..self.len())
+                .map(|k| {
+                    let d = self.overlap(u, k);
+                    if d > NEGLIGIBLE_OVERLAP {
+                        d * d.sqrt()
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let mut dz = vec![0.0; z.len()];
+            let p = self.accelerations_internal(_t, u, v, &z, a, &mut dz, active);
+            z.clear();
+            return p;
+        }
         let kk = self.law.kind == ContactLawKind::KuwabaraKono;
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -452,6 +551,62 @@ impl MechanicalSystem for Chain {
         }
     }
 
+    fn internal_dof(&self) -> usize {
+        Chain::internal_dof(self)
+    }
+
+    /// `g = delta^(3/2)` of the impact overlap (the unit of `w`).
+    fn internal_scale(&self) -> f64 {
+        let d = self.impact_overlap();
+        d * d.sqrt()
+    }
+
+    /// The standard linear solid (module docs of [`crate::contact`]): eq. 5 with
+    /// `F_k = A_k g_k + r_k A_k (g_k - w_k)` and `w_k' = (g_k - w_k) / tau_k` for every
+    /// contact (those beyond the window are open, `w_k' = -w_k / tau_k`). A plain loop:
+    /// this law is not the hot path of the reference fits.
+    fn accelerations_internal(
+        &self,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+        z: &[f64],
+        a: &mut [f64],
+        dz: &mut [f64],
+        active: usize,
+    ) -> f64 {
+        if z.is_empty() {
+            return self.accelerations_active(t, u, v, a, active);
+        }
+        let n = self.len();
+        let m = active.clamp(1, n);
+        let contacts = if m == n { n } else { m };
+        let mut prev = self.precompression;
+        let mut power = 0.0;
+        for k in 0..contacts {
+            let (delta, rate) = if k + 1 < n {
+                (u[k] - u[k + 1], v[k] - v[k + 1])
+            } else {
+                (u[k], v[k])
+            };
+            let (f, dw) = self.law.force_internal(
+                delta,
+                z[k],
+                self.hertz[k],
+                self.damping[k],
+                self.relaxation_rate[k],
+            );
+            dz[k] = dw;
+            power += f.dissipated_power(rate);
+            a[k] = (prev - f.total) * self.inv_mass[k];
+            prev = f.total;
+        }
+        for k in contacts..n {
+            dz[k] = -z[k] * self.relaxation_rate[k];
+        }
+        power
+    }
+
     fn scales(&self) -> Scales {
         let length = self.impact_overlap();
         let velocity = self.striker_velocity;
@@ -469,5 +624,42 @@ impl MechanicalSystem for Chain {
 
     fn external_work(&self, u: &[f64], u0: &[f64]) -> f64 {
         self.precompression * (u[0] - u0[0])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A precompressed standard-linear-solid chain starts relaxed (`w = g`): at rest it
+    /// feels no net force and its internal state does not move.
+    #[test]
+    fn a_precompressed_solid_starts_relaxed_and_at_rest() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../data/setups/ptfe_chain_sls.toml"
+        );
+        let mut setup = Setup::from_path(path).unwrap();
+        setup.set("chain.precompression", 2.0).unwrap();
+        let chain = Chain::from_setup(&setup).unwrap();
+        let n = chain.len();
+        let (u, z) = (chain.initial_displacement(), chain.initial_internal());
+        assert_eq!(z.len(), n);
+        assert!(z.iter().all(|&w| w > 0.0));
+        let (mut a, mut dz) = (vec![1.0; n], vec![1.0; n]);
+        let p = chain.accelerations_internal(0.0, &u, &vec![0.0; n], &z, &mut a, &mut dz, n);
+        let scale = chain.precompression * chain.inv_mass[0];
+        assert!(a.iter().all(|x| x.abs() < 1e-9 * scale), "{a:?}");
+        assert!(
+            dz.iter().zip(&z).all(|(d, w)| d.abs() < 1e-12 * w / 3e-5),
+            "{dz:?}"
+        );
+        assert_eq!(p, 0.0);
+        // Unrelaxed (w = 0) the same overlaps push with (1 + r) times the force.
+        let mut forces = vec![0.0; n];
+        chain.contact_forces(&u, &vec![0.0; n], &vec![0.0; n], &mut forces);
+        for f in &forces {
+            assert!((f - 2.0 * chain.precompression).abs() < 1e-9, "{f}");
+        }
     }
 }

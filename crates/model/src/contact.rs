@@ -7,6 +7,8 @@
 //! ```text
 //! "tsuji" (default):  F = A delta^(3/2) + alpha sqrt(m* A) delta^(1/4) rate   (eqs. 5, 7)
 //! "kuwabara_kono":    F = A delta^(3/2) + gamma A delta^(1/2) rate
+//! "standard_linear_solid":
+//!                     F = A g + r A (g - w),   g = delta^(3/2),   w' = (g - w) / tau
 //! ```
 //!
 //! The second is the viscoelastic law of Kuwabara & Kono (1987, *Jpn. J. Appl. Phys.*
@@ -18,6 +20,25 @@
 //! Both write the force as `F = A delta^(3/2) + c w(delta) rate` with a prefactor `c`
 //! per contact ([`ContactLawKind::damping_prefactor`]) and `w = delta^(1/4)` or
 //! `delta^(1/2)`.
+//!
+//! The third is a Hertz contact of a **standard linear solid** (Zener), the simplest
+//! viscoelastic solid with a relaxing modulus, `E(t) = E (1 + r e^(-t/tau))`: relaxed
+//! (long-time) modulus `E`, instantaneous modulus `(1 + r) E`, relaxation time `tau`.
+//! By the elastic-viscoelastic correspondence of Lee & Radok (1960, *J. Appl. Mech.*
+//! 27:438) the Hertz force of a growing contact is the hereditary integral
+//! `F(t) = int_0^t A(t - s) d/ds[delta^(3/2)] ds` with `A(t)` the Hertz coefficient of
+//! `E(t)`; for this `E(t)`, `F = A g + r A h` with `h = int e^(-(t-s)/tau) dg(s)`, and
+//! `h = g - w` where `w` relaxes toward `g`: `w' = (g - w) / tau`. So each contact
+//! carries one internal variable `w` (m^(3/2); [`crate::integrate::MechanicalSystem::internal_dof`]),
+//! zero for a contact at rest (a precompressed contact starts relaxed, `w = g`). Its
+//! limits are elastic: for `tau -> 0`, `w = g` and `F = A g` (relaxed); for
+//! `tau -> infinity`, `w = 0` and `F = (1 + r) A g` (instantaneous); between, energy is
+//! lost, most where `tau` is near the contact time, so restitution depends on the impact
+//! speed through `tau / T_c(V)` (and `r`). The material pair's `ratio` `r >= 0` and
+//! `tau > 0` (s) are its parameters; `youngs_modulus` is the relaxed `E`. Lee-Radok's
+//! integral holds while the contact area grows; as the area shrinks it is the usual
+//! approximation of discrete-element codes (Ting 1966 gives the exact, costlier
+//! treatment). While the contact is open `F = 0` and `w` relaxes toward 0.
 //!
 //! `F = 0` while `delta <= 0` (numerically: while `delta <=` [`NEGLIGIBLE_OVERLAP`]).
 //! By default the sum is used as written (Tsuji's model:
@@ -76,6 +97,9 @@ pub enum ContactLawKind {
     Tsuji,
     /// Kuwabara-Kono: `gamma A delta^(1/2) rate` (module docs).
     KuwabaraKono,
+    /// Standard linear solid: `F = A g + r A (g - w)`, `w' = (g - w) / tau` (module
+    /// docs). Integrated by the Runge-Kutta methods only (dop853, dopri5).
+    StandardLinearSolid,
 }
 
 impl ContactLawKind {
@@ -84,28 +108,47 @@ impl ContactLawKind {
         match self {
             ContactLawKind::Tsuji => "tsuji",
             ContactLawKind::KuwabaraKono => "kuwabara_kono",
+            ContactLawKind::StandardLinearSolid => "standard_linear_solid",
         }
     }
 
-    /// The name of the law's damping parameter in setup files (`alpha`, `gamma`).
+    /// The name of the law's damping parameter in setup files (`alpha`, `gamma`, or the
+    /// standard linear solid's relaxation time `tau`, s).
     pub fn parameter(self) -> &'static str {
         match self {
             ContactLawKind::Tsuji => "alpha",
             ContactLawKind::KuwabaraKono => "gamma",
+            ContactLawKind::StandardLinearSolid => "tau",
         }
+    }
+
+    /// The law's second parameter, if it has one: the standard linear solid's modulus
+    /// `ratio` `r` (instantaneous over relaxed, minus 1).
+    pub fn second_parameter(self) -> Option<&'static str> {
+        match self {
+            ContactLawKind::StandardLinearSolid => Some("ratio"),
+            _ => None,
+        }
+    }
+
+    /// Whether a contact of this law has an internal variable (module docs).
+    pub fn has_internal_state(self) -> bool {
+        matches!(self, ContactLawKind::StandardLinearSolid)
     }
 
     /// The damping prefactor `c` of a contact with damping parameter `p` (Tsuji's alpha,
-    /// or Kuwabara-Kono's gamma in s), effective mass `m_star` and Hertz coefficient
-    /// `a`: `alpha sqrt(m* A)` (paper eq. 7) or `gamma A`.
+    /// Kuwabara-Kono's gamma in s, or the standard linear solid's `ratio`), effective
+    /// mass `m_star` and Hertz coefficient `a`: `alpha sqrt(m* A)` (paper eq. 7),
+    /// `gamma A` or `r A`.
     pub fn damping_prefactor(self, p: f64, m_star: f64, a: f64) -> f64 {
         match self {
             ContactLawKind::Tsuji => p * (m_star * a).sqrt(),
-            ContactLawKind::KuwabaraKono => p * a,
+            ContactLawKind::KuwabaraKono | ContactLawKind::StandardLinearSolid => p * a,
         }
     }
 
-    /// Whether the law keeps the striker-speed scaling of MODEL.md ("Scaling symmetry").
+    /// Whether the law keeps the striker-speed scaling of MODEL.md ("Scaling symmetry");
+    /// the standard linear solid's `tau` is a fixed time, so it does not.
     pub fn is_scale_free(self) -> bool {
         matches!(self, ContactLawKind::Tsuji)
     }
@@ -173,12 +216,42 @@ impl ContactLaw {
         let weight = match self.kind {
             ContactLawKind::Tsuji => s.sqrt(),
             ContactLawKind::KuwabaraKono => s,
+            // Without its internal variable: the contact fully relaxed (w = g).
+            ContactLawKind::StandardLinearSolid => 0.0,
         };
         let mut total = elastic + c * weight * rate;
         if self.clip_tensile && total < 0.0 {
             total = 0.0;
         }
         ContactForce { total, elastic }
+    }
+}
+
+impl ContactLaw {
+    /// Contact force of the standard linear solid (module docs) for overlap `delta`,
+    /// internal variable `w`, Hertz coefficient `a` (relaxed modulus) and prefactor
+    /// `c = r A`, with the rate `w' = (g - w) / tau` for `inv_tau = 1 / tau`:
+    /// `(force, w')`. Open (`delta <=` [`NEGLIGIBLE_OVERLAP`]): `F = 0`, `w' = -w / tau`.
+    #[inline(always)]
+    pub fn force_internal(
+        &self,
+        delta: f64,
+        w: f64,
+        a: f64,
+        c: f64,
+        inv_tau: f64,
+    ) -> (ContactForce, f64) {
+        let (g, open) = if delta > NEGLIGIBLE_OVERLAP {
+            (delta * delta.sqrt(), false)
+        } else {
+            (0.0, true)
+        };
+        let elastic = a * g;
+        let mut total = if open { 0.0 } else { elastic + c * (g - w) };
+        if self.clip_tensile && total < 0.0 {
+            total = 0.0;
+        }
+        (ContactForce { total, elastic }, (g - w) * inv_tau)
     }
 }
 

@@ -19,6 +19,14 @@
 //! & Schwager (1999, *Phys. Rev. E* 60:4465) and Schwager & Poeschel (2008, *Phys. Rev.
 //! E* 78:051304), whose `beta v^(1/5)` is this `b`.
 //!
+//! For the standard linear solid (`F = A g + r A (g - w)`, `w' = (g - w) / tau`,
+//! [`crate::contact`]) the same substitution leaves `r` and `tau / T`: e depends on the
+//! speed through `tau / T` ([`sls_collision_restitution`]). Two closed-form checks: for
+//! `tau << T`, `w = g - tau g' + O(tau^2)` and the force is Kuwabara-Kono's with
+//! `gamma = 3/2 r tau`, so e follows [`kuwabara_kono_series`]; for `tau >> T`, `w` is
+//! `1/tau` times the integral of `g` and `1 - e` falls as `1 / tau`; both limits are
+//! elastic (e = 1).
+//!
 //! **Mass convention.** beadfit's alpha multiplies `sqrt(m* A)` with the *effective* mass
 //! `m* = m_a m_b / (m_a + m_b)` of the pair (`m_N` for the wall), as in MODEL.md and the
 //! paper's eq. 7. Tables that tabulate Tsuji's alpha against e with the particle mass in
@@ -41,6 +49,16 @@ pub enum RestitutionError {
     BadAlpha {
         /// The value given.
         alpha: f64,
+    },
+    /// A standard-linear-solid parameter out of range (`ratio >= 0`, `tau > 0`, finite).
+    #[error("{name} = {value} is not allowed: it must be a finite number {bound}")]
+    BadParameter {
+        /// `ratio` or `tau`.
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// What it must be.
+        bound: &'static str,
     },
     /// e must be in (e_min, 1].
     #[error("e = {e} is out of range: this contact law gives e in [{e_min:.6}, 1] for alpha in [0, {alpha_max}]")]
@@ -90,8 +108,23 @@ struct Collision {
     m_star: f64,
     hertz: f64,
     damping: f64,
+    /// The standard linear solid's `1 / tau` (unused by the other laws).
+    relaxation_rate: f64,
     law: ContactLaw,
     v0: f64,
+}
+
+impl Collision {
+    /// `(delta'', w')` at `(delta, rate, w)`, and the power `(F - F_el) rate`.
+    fn rates(&self, x: f64, v: f64, w: f64) -> (f64, f64, f64) {
+        let (f, dw) = if self.law.kind.has_internal_state() {
+            self.law
+                .force_internal(x, w, self.hertz, self.damping, self.relaxation_rate)
+        } else {
+            (self.law.force(x, v, self.hertz, self.damping), 0.0)
+        };
+        (-f.total / self.m_star, dw, f.dissipated_power(v))
+    }
 }
 
 impl MechanicalSystem for Collision {
@@ -99,9 +132,32 @@ impl MechanicalSystem for Collision {
         1
     }
     fn accelerations(&self, _t: f64, u: &[f64], v: &[f64], a: &mut [f64]) -> f64 {
-        let f = self.law.force(u[0], v[0], self.hertz, self.damping);
-        a[0] = -f.total / self.m_star;
-        f.dissipated_power(v[0])
+        let (acc, _, p) = self.rates(u[0], v[0], 0.0);
+        a[0] = acc;
+        p
+    }
+    fn internal_dof(&self) -> usize {
+        usize::from(self.law.kind.has_internal_state())
+    }
+    fn internal_scale(&self) -> f64 {
+        (self.m_star * self.v0 * self.v0 / self.hertz).powf(0.6)
+    }
+    fn accelerations_internal(
+        &self,
+        _t: f64,
+        u: &[f64],
+        v: &[f64],
+        z: &[f64],
+        a: &mut [f64],
+        dz: &mut [f64],
+        _active: usize,
+    ) -> f64 {
+        let (acc, dw, p) = self.rates(u[0], v[0], z.first().copied().unwrap_or(0.0));
+        a[0] = acc;
+        if let Some(d) = dz.first_mut() {
+            *d = dw;
+        }
+        p
     }
     fn scales(&self) -> Scales {
         let length = (self.m_star * self.v0 * self.v0 / self.hertz).powf(0.4);
@@ -155,13 +211,66 @@ pub fn collision_restitution(
     if !(alpha.is_finite() && alpha >= 0.0) {
         return Err(RestitutionError::BadAlpha { alpha });
     }
+    if law.kind.has_internal_state() {
+        return Err(RestitutionError::Root(
+            "the standard linear solid has two parameters: use sls_collision_restitution".into(),
+        ));
+    }
     let sys = Collision {
         m_star,
         hertz,
         damping: law.kind.damping_prefactor(alpha, m_star, hertz),
+        relaxation_rate: 0.0,
         law,
         v0,
     };
+    collide(&sys, alpha)
+}
+
+/// Restitution coefficient of one collision under the standard linear solid
+/// ([`crate::contact`]; module docs): effective mass `m_star` (kg), relaxed Hertz
+/// coefficient `hertz` (N/m^1.5), modulus `ratio` r (>= 0), relaxation time `tau` (s,
+/// > 0), impact speed `v0` (m/s), tension clipped or not.
+pub fn sls_collision_restitution(
+    m_star: f64,
+    hertz: f64,
+    ratio: f64,
+    tau: f64,
+    v0: f64,
+    clip_tensile: bool,
+) -> Result<f64, RestitutionError> {
+    if !(ratio.is_finite() && ratio >= 0.0) {
+        return Err(RestitutionError::BadParameter {
+            name: "ratio",
+            value: ratio,
+            bound: ">= 0",
+        });
+    }
+    if !(tau.is_finite() && tau > 0.0) {
+        return Err(RestitutionError::BadParameter {
+            name: "tau",
+            value: tau,
+            bound: "> 0 (s)",
+        });
+    }
+    let law = ContactLaw {
+        clip_tensile,
+        kind: crate::contact::ContactLawKind::StandardLinearSolid,
+    };
+    let sys = Collision {
+        m_star,
+        hertz,
+        damping: law.kind.damping_prefactor(ratio, m_star, hertz),
+        relaxation_rate: 1.0 / tau,
+        law,
+        v0,
+    };
+    collide(&sys, tau)
+}
+
+/// e of the collision `sys` (module docs); `alpha` names it in errors.
+fn collide(sys: &Collision, alpha: f64) -> Result<f64, RestitutionError> {
+    let (m_star, hertz, v0) = (sys.m_star, sys.hertz, sys.v0);
     let tc = hertz_contact_time(m_star, hertz, v0);
     // Heavily damped clipped collisions separate slowly: a long window.
     let periods = 400.0;
@@ -176,14 +285,14 @@ pub fn collision_restitution(
     // derivative where the bodies part, so an interpolation across the last interval
     // errs by a power of its length below 4 (1.7e-7 in e at tc / 20000 for PTFE's
     // alpha = 0.3, against an independent integration; 1e-11 after refining).
-    let ((mut t0, mut x0, mut v0a), (mut t1, mut x1, mut v1)) =
-        crossing(&sys, &settings, (0.0, v0), periods * tc, tc / 2000.0)?
+    let ((mut t0, mut x0, mut v0a, mut w0), (mut t1, mut x1, mut v1, mut w1)) =
+        crossing(sys, &settings, (0.0, v0, 0.0), periods * tc, tc / 2000.0)?
             .ok_or(RestitutionError::NoSeparation { alpha, periods })?;
     for _ in 0..2 {
         let h = t1 - t0;
-        match crossing(&sys, &settings, (x0, v0a), 2.0 * h, h / 1000.0)? {
-            Some(((ta, xa, va), (tb, xb, vb))) => {
-                (t0, x0, v0a, t1, x1, v1) = (t0 + ta, xa, va, t0 + tb, xb, vb);
+        match crossing(sys, &settings, (x0, v0a, w0), 2.0 * h, h / 1000.0)? {
+            Some(((ta, xa, va, wa), (tb, xb, vb, wb))) => {
+                (t0, x0, v0a, w0, t1, x1, v1, w1) = (t0 + ta, xa, va, wa, t0 + tb, xb, vb, wb);
             }
             None => break,
         }
@@ -209,12 +318,8 @@ pub fn collision_restitution(
     let s = 0.5 * (lo + hi);
     // The velocity there by cubic Hermite interpolation too, its slopes the
     // accelerations at the two samples.
-    let accel = |x: f64, v: f64| {
-        let mut a = [0.0];
-        sys.accelerations(0.0, &[x], &[v], &mut a);
-        a[0]
-    };
-    let (a0, a1) = (accel(x0, v0a), accel(x1, v1));
+    let accel = |x: f64, v: f64, w: f64| sys.rates(x, v, w).0;
+    let (a0, a1) = (accel(x0, v0a, w0), accel(x1, v1, w1));
     let (s2, s3) = (s * s, s * s * s);
     let v_sep = (2.0 * s3 - 3.0 * s2 + 1.0) * v0a
         + (s3 - 2.0 * s2 + s) * h * a0
@@ -223,48 +328,67 @@ pub fn collision_restitution(
     Ok(-v_sep / v0)
 }
 
-/// A sample `(t, delta, rate)` of a collision.
-type Sample = (f64, f64, f64);
+/// A sample `(t, delta, rate, w)` of a collision (`w` the internal state, 0 without).
+type Sample = (f64, f64, f64, f64);
 
-/// Integrates `sys` from `(delta, rate) = start` for `t_end`, sampled every `interval`,
-/// to the first sample with `delta <= 0` after one with `delta > 0`: that sample and the
-/// one before it (times since the start), if the bodies part within `t_end`.
+/// The observer of [`crossing`].
+#[derive(Default)]
+struct Crossing {
+    prev: Option<Sample>,
+    found: Option<(Sample, Sample)>,
+    entered: bool,
+}
+
+impl crate::integrate::Observer for Crossing {
+    fn sample(&mut self, t: f64, u: &[f64], v: &[f64], d: f64) -> ControlFlow<()> {
+        self.sample_internal(t, u, v, &[], d, 1)
+    }
+    fn sample_internal(
+        &mut self,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+        z: &[f64],
+        _d: f64,
+        _active: usize,
+    ) -> ControlFlow<()> {
+        let cur = (t, u[0], v[0], z.first().copied().unwrap_or(0.0));
+        if u[0] > 0.0 {
+            self.entered = true;
+        }
+        if self.entered && u[0] <= 0.0 {
+            if let Some(p) = self.prev {
+                self.found = Some((p, cur));
+            }
+            return ControlFlow::Break(());
+        }
+        self.prev = Some(cur);
+        ControlFlow::Continue(())
+    }
+}
+
+/// Integrates `sys` from `(delta, rate, w) = start` for `t_end`, sampled every
+/// `interval`, to the first sample with `delta <= 0` after one with `delta > 0`: that
+/// sample and the one before it (times since the start), if the bodies part within
+/// `t_end`.
 fn crossing(
     sys: &Collision,
     settings: &RkSettings,
-    start: (f64, f64),
+    start: (f64, f64, f64),
     t_end: f64,
     interval: f64,
 ) -> Result<Option<(Sample, Sample)>, RestitutionError> {
-    let (u0, v0s) = ([start.0], [start.1]);
+    let (u0, v0s, w0) = ([start.0], [start.1], [start.2]);
     let problem = Problem {
         u0: &u0,
         v0: &v0s,
+        z0: if sys.internal_dof() > 0 { &w0 } else { &[] },
         t_end,
         interval,
     };
-    let mut prev: Option<Sample> = None;
-    let mut found: Option<(Sample, Sample)> = None;
-    let mut entered = false;
-    Dop853::new(*settings).integrate(
-        sys,
-        &problem,
-        &mut |t: f64, u: &[f64], v: &[f64], _d: f64| {
-            let cur = (t, u[0], v[0]);
-            if u[0] > 0.0 {
-                entered = true;
-            }
-            if entered && u[0] <= 0.0 {
-                if let Some(p) = prev {
-                    found = Some((p, cur));
-                }
-                return ControlFlow::Break(());
-            }
-            prev = Some(cur);
-            ControlFlow::Continue(())
-        },
-    )?;
-    Ok(found)
+    let mut obs = Crossing::default();
+    Dop853::new(*settings).integrate(sys, &problem, &mut obs)?;
+    Ok(obs.found)
 }
 
 /// e(alpha) for the law (scale-free: unit mass, stiffness and speed). For Kuwabara-Kono's
@@ -286,8 +410,12 @@ pub struct ContactRestitution {
     pub contacts: Vec<usize>,
     /// The contact law.
     pub law: crate::contact::ContactLawKind,
-    /// Its damping parameter (alpha, or gamma in s).
+    /// Its damping parameter (alpha, gamma in s, or the standard linear solid's tau in
+    /// s).
     pub parameter: f64,
+    /// The standard linear solid's modulus ratio r (absent for the other laws).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ratio: Option<f64>,
     /// Effective mass m*, kg.
     pub effective_mass: f64,
     /// Hertz coefficient A, N/m^1.5.
@@ -311,24 +439,30 @@ pub fn chain_restitution(
     let mut out: Vec<ContactRestitution> = Vec::new();
     for k in 0..chain.len() {
         let (m, a, p) = (chain.effective_mass[k], chain.hertz[k], chain.alpha[k]);
+        let ratio = chain.ratio.get(k).copied();
         if a == 0.0 {
             continue; // no wall
         }
         if let Some(c) = out
             .iter_mut()
-            .find(|c| c.effective_mass == m && c.hertz == a && c.parameter == p)
+            .find(|c| c.effective_mass == m && c.hertz == a && c.parameter == p && c.ratio == ratio)
         {
             c.contacts.push(k + 1);
             continue;
         }
+        let e = match ratio {
+            Some(r) => sls_collision_restitution(m, a, r, p, v0, chain.law.clip_tensile)?,
+            None => collision_restitution(m, a, p, v0, chain.law)?,
+        };
         out.push(ContactRestitution {
             contacts: vec![k + 1],
             law: chain.law.kind,
             parameter: p,
+            ratio,
             effective_mass: m,
             hertz: a,
             speed: v0,
-            e: collision_restitution(m, a, p, v0, chain.law)?,
+            e,
         });
     }
     Ok(out)
@@ -508,5 +642,88 @@ mod tests {
             alpha_from_restitution(1.5, ContactLaw::default()),
             Err(RestitutionError::BadRestitution { .. })
         ));
+    }
+
+    /// The standard linear solid's collision in units of m*, A and v0 (so T = 1).
+    fn sls(ratio: f64, tau: f64) -> f64 {
+        sls_collision_restitution(1.0, 1.0, ratio, tau, 1.0, false).unwrap()
+    }
+
+    #[test]
+    fn a_fast_relaxing_solid_is_kuwabara_kono_with_gamma_three_halves_r_tau() {
+        // w = g - tau g' + ...: F = A g + (3/2) r tau A delta^(1/2) delta' + ..., so the
+        // gap e(tau) - e_KK(gamma = 3/2 r tau), relative to the loss 1 - e = O(tau),
+        // vanishes with tau. The expansion's next term, tau^2 g'', is singular where the
+        // bodies part (g'' ~ delta^(-1/2)), so the gap's order is fractional, as in
+        // Schwager & Poeschel's half-integer series: measured 1.5 (relative gaps 2.43e-3,
+        // 8.35e-4 at tau/T = 0.02, 0.01). Asserted: between first and second order.
+        let r = 0.5;
+        let gap = |tau: f64| {
+            let kk = collision_restitution(1.0, 1.0, 1.5 * r * tau, 1.0, kk(false)).unwrap();
+            let e = sls(r, tau);
+            println!("tau/T = {tau}: SLS e = {e:.9}, Kuwabara-Kono e = {kk:.9}");
+            (e - kk).abs() / (1.0 - kk)
+        };
+        let (g2, g1) = (gap(0.02), gap(0.01));
+        println!("relative gaps {g2:.3e}, {g1:.3e} (ratio {:.3})", g2 / g1);
+        assert!(g1 < 0.05, "gap {g1}");
+        assert!((2.0..4.0).contains(&(g2 / g1)), "ratio {}", g2 / g1);
+        // And against the closed-form series of the Kuwabara-Kono limit.
+        let b = 1.5 * r * 0.005;
+        let e = sls(r, 0.005);
+        let series = kuwabara_kono_series(b);
+        assert!(
+            (e - series).abs() < 0.05 * (1.0 - series),
+            "{e} vs series {series}"
+        );
+    }
+
+    #[test]
+    fn a_slowly_relaxing_solid_loses_energy_as_one_over_tau() {
+        // w = (1/tau) int g dt + O(tau^-2): the loss is O(1/tau), elastic in the limit.
+        let r = 0.5;
+        let loss = |tau: f64| 1.0 - sls(r, tau);
+        let (l1, l2, l4) = (loss(100.0), loss(200.0), loss(400.0));
+        println!("1 - e at tau/T = 100, 200, 400: {l1:.3e} {l2:.3e} {l4:.3e}");
+        assert!(l1 > 0.0 && l1 < 0.05, "{l1}");
+        for ratio in [l1 / l2, l2 / l4] {
+            assert!((1.8..2.2).contains(&ratio), "{ratio}");
+        }
+        // Both limits are elastic; the loss peaks in between.
+        let mid = loss(0.3);
+        assert!(mid > 10.0 * l1 && mid > 10.0 * loss(0.001), "{mid}");
+    }
+
+    #[test]
+    fn the_solid_s_restitution_depends_on_speed_through_tau_over_t_alone() {
+        // m* delta'' = -A g - r A (g - w) with delta = L x, t = T s leaves r and tau / T.
+        let (m, a, v0): (f64, f64, f64) = (3.9e-3, 5.0e7, 1.7);
+        let length = (m * v0 * v0 / a).powf(0.4);
+        let time = length / v0;
+        for tau in [0.05, 0.3, 2.0] {
+            let e = sls_collision_restitution(m, a, 1.0, tau * time, v0, false).unwrap();
+            assert!((e - sls(1.0, tau)).abs() < 1e-9, "{e} vs {}", sls(1.0, tau));
+        }
+        // At a fixed tau the restitution moves with the speed (here: below the loss
+        // peak, faster strikes have shorter contacts and lose more).
+        let at = |v: f64| sls_collision_restitution(m, a, 1.0, 3e-5, v, false).unwrap();
+        assert!(at(0.8) > at(1.29) && at(1.29) > at(1.8));
+    }
+
+    #[test]
+    fn the_solid_s_parameters_are_checked() {
+        for (r, tau) in [
+            (-0.1, 1.0),
+            (f64::NAN, 1.0),
+            (0.5, 0.0),
+            (0.5, f64::INFINITY),
+        ] {
+            assert!(sls_collision_restitution(1.0, 1.0, r, tau, 1.0, false).is_err());
+        }
+        let law = ContactLaw {
+            clip_tensile: false,
+            kind: crate::contact::ContactLawKind::StandardLinearSolid,
+        };
+        assert!(collision_restitution(1.0, 1.0, 0.5, 1.0, law).is_err());
     }
 }

@@ -280,6 +280,9 @@ pub struct ReferenceMotion {
     /// none): before it the bead is at rest, and its interpolated displacement is exactly
     /// zero without being computed ([`StrikeMotion::frame_displacements`]).
     first_moving: Vec<usize>,
+    /// Contact-major internal state of the contact law (the standard linear solid's
+    /// `w_k` at `t_j` is `internal[k * samples + j]`); empty for a law without one.
+    internal: Vec<f64>,
 }
 
 /// The observer of [`ReferenceMotion::simulate`]: each sample's `[u - u0, v, a]` of
@@ -292,6 +295,8 @@ struct Recorder<'a> {
     uva: Vec<[f64; 3]>,
     forces: Vec<f64>,
     first_moving: Vec<usize>,
+    /// Contact-major internal state (as [`ReferenceMotion`]'s).
+    internal: Vec<f64>,
     /// The next sample's index.
     next: usize,
     /// Whether beads past the integrator's active window may be skipped (without
@@ -306,9 +311,21 @@ impl crate::integrate::Observer for Recorder<'_> {
 
     fn sample_active(
         &mut self,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+        dissipated: f64,
+        active: usize,
+    ) -> ControlFlow<()> {
+        self.sample_internal(t, u, v, &[], dissipated, active)
+    }
+
+    fn sample_internal(
+        &mut self,
         _t: f64,
         u: &[f64],
         v: &[f64],
+        z: &[f64],
         _dissipated: f64,
         active: usize,
     ) -> ControlFlow<()> {
@@ -322,7 +339,7 @@ impl crate::integrate::Observer for Recorder<'_> {
         let m = if self.window { active.clamp(1, n) } else { n };
         // Contacts 0..m: contact m - 1 joins bead m - 1 to bead m (at rest), the wall's
         // when m = n.
-        c.contact_forces(u, v, &mut self.forces[..m]);
+        c.contact_forces(u, v, z, &mut self.forces[..m]);
         for i in 0..m {
             let left = if i == 0 {
                 c.precompression
@@ -337,6 +354,11 @@ impl crate::integrate::Observer for Recorder<'_> {
             self.uva[i * self.samples + j] = x;
             if self.first_moving[i] == self.samples && x != [0.0; 3] {
                 self.first_moving[i] = j;
+            }
+        }
+        if !self.internal.is_empty() {
+            for (k, w) in z.iter().enumerate() {
+                self.internal[k * self.samples + j] = *w;
             }
         }
         ControlFlow::Continue(())
@@ -365,9 +387,11 @@ impl ReferenceMotion {
         let n = chain.len();
         let u0 = chain.initial_displacement();
         let v0 = chain.initial_velocity();
+        let z0 = chain.initial_internal();
         let problem = crate::integrate::Problem {
             u0: &u0,
             v0: &v0,
+            z0: &z0,
             t_end: settings.duration,
             interval: settings.output_interval,
         };
@@ -394,6 +418,7 @@ impl ReferenceMotion {
             uva: vec![[0.0; 3]; values],
             forces: vec![0.0; n],
             first_moving: vec![samples; n],
+            internal: vec![0.0; if z0.is_empty() { 0 } else { values }],
             next: 0,
             window: chain.precompression == 0.0,
         };
@@ -414,6 +439,7 @@ impl ReferenceMotion {
             samples,
             uva: rec.uva,
             first_moving: rec.first_moving,
+            internal: rec.internal,
         })
     }
 
@@ -462,6 +488,21 @@ impl ReferenceMotion {
             .chunks_exact(samples)
             .map(|b| b.iter().position(|x| *x != [0.0; 3]).unwrap_or(samples))
             .collect();
+        let nz = chain.internal_dof();
+        if traj.internal.len() != samples * nz {
+            return Err(ScalingError::Reference(format!(
+                "has {} values of internal state; the `{}` law needs {}",
+                traj.internal.len(),
+                chain.law.kind,
+                samples * nz
+            )));
+        }
+        let mut internal = vec![0.0; samples * nz];
+        for (j, z) in traj.internal.chunks_exact(n.max(1)).enumerate() {
+            for (k, w) in z.iter().enumerate() {
+                internal[k * samples + j] = *w;
+            }
+        }
         Ok(ReferenceMotion {
             chain: chain.clone(),
             obstacles,
@@ -471,6 +512,7 @@ impl ReferenceMotion {
             samples,
             uva,
             first_moving,
+            internal,
         })
     }
 
@@ -644,18 +686,85 @@ impl ReferenceMotion {
 }
 
 impl ReferenceMotion {
-    /// Force of contact `k` (0-based) in the state `(u, v)`, `u` relative to the rest
-    /// state (as stored).
+    /// Force of contact `k` (0-based) in the state `(u, v)` at reference time `t`, `u`
+    /// relative to the rest state (as stored).
     #[inline]
-    fn contact_force(&self, k: usize, u: &[f64], v: &[f64]) -> crate::contact::ContactForce {
-        let c = &self.chain;
+    fn contact_force(
+        &self,
+        k: usize,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+    ) -> crate::contact::ContactForce {
         let overlap = if k + 1 < self.n {
             (u[k] + self.rest[k]) - (u[k + 1] + self.rest[k + 1])
         } else {
             u[k] + self.rest[k]
         };
-        c.law
-            .force(overlap, c.overlap(v, k), c.hertz[k], c.damping[k])
+        self.force_of(k, overlap, self.chain.overlap(v, k), || {
+            self.internal_at(k, t)
+        })
+    }
+
+    /// Force of contact `k` at `overlap` and `rate`, with `w` the internal state's value
+    /// (asked for only by a law that has one).
+    #[inline]
+    fn force_of(
+        &self,
+        k: usize,
+        overlap: f64,
+        rate: f64,
+        w: impl FnOnce() -> f64,
+    ) -> crate::contact::ContactForce {
+        let c = &self.chain;
+        if self.internal.is_empty() {
+            c.law.force(overlap, rate, c.hertz[k], c.damping[k])
+        } else {
+            c.law
+                .force_internal(overlap, w(), c.hertz[k], c.damping[k], c.relaxation_rate[k])
+                .0
+        }
+    }
+
+    /// The internal state of contact `k` (0-based) at reference time `t` (the standard
+    /// linear solid's `w_k`): cubic Hermite between the stored samples, its slopes the
+    /// law's rates `w' = (g - w) / tau` there (error O(h^4) like the velocities'); the
+    /// rest value before impact. Zero for a law without internal state.
+    fn internal_at(&self, k: usize, t: f64) -> f64 {
+        if self.internal.is_empty() {
+            return 0.0;
+        }
+        let w = &self.internal[k * self.samples..(k + 1) * self.samples];
+        if t < 0.0 {
+            return w[0];
+        }
+        let (j, f) = self.locate(t);
+        let overlap = |j: usize| {
+            let u = |i: usize| self.uva[i * self.samples + j][0] + self.rest[i];
+            if k + 1 < self.n {
+                u(k) - u(k + 1)
+            } else {
+                u(k)
+            }
+        };
+        let c = &self.chain;
+        let slope = |j: usize| {
+            c.law
+                .force_internal(
+                    overlap(j),
+                    w[j],
+                    c.hertz[k],
+                    c.damping[k],
+                    c.relaxation_rate[k],
+                )
+                .1
+        };
+        let h = self.interval;
+        let (f2, f3) = (f * f, f * f * f);
+        (2.0 * f3 - 3.0 * f2 + 1.0) * w[j]
+            + (f3 - 2.0 * f2 + f) * h * slope(j)
+            + (-2.0 * f3 + 3.0 * f2) * w[j + 1]
+            + (f3 - f2) * h * slope(j + 1)
     }
 }
 
@@ -881,7 +990,7 @@ impl StrikeMotion<'_> {
     fn series(
         &self,
         times: &[f64],
-        mut of_state: impl FnMut(&[f64], &[f64]) -> f64,
+        mut of_state: impl FnMut(f64, &[f64], &[f64]) -> f64,
     ) -> Result<Vec<f64>, ScalingError> {
         let n = self.reference.n;
         let (mut u, mut v) = (vec![0.0; n], vec![0.0; n]);
@@ -890,7 +999,7 @@ impl StrikeMotion<'_> {
             .map(|&t| {
                 let tr = self.reference_time(t)?;
                 self.reference.state_into(tr, &mut u, &mut v);
-                Ok(of_state(&u, &v))
+                Ok(of_state(tr, &u, &v))
             })
             .collect()
     }
@@ -907,7 +1016,7 @@ impl StrikeMotion<'_> {
     ) -> Result<Vec<f64>, ScalingError> {
         let i = self.check("bead", bead)?;
         let k = self.scale.length;
-        self.series(times, |u, _| k * u[i])
+        self.series(times, |_, u, _| k * u[i])
     }
 
     /// Total contact force (Hertz + Tsuji, N) of contact `contact` (1-based) at each of
@@ -918,7 +1027,7 @@ impl StrikeMotion<'_> {
     pub fn force_series(&self, contact: usize, times: &[f64]) -> Result<Vec<f64>, ScalingError> {
         let k = self.check("contact", contact)?;
         let (r, scale) = (self.reference, self.scale.force);
-        self.series(times, |u, v| scale * r.contact_force(k, u, v).total)
+        self.series(times, |t, u, v| scale * r.contact_force(k, t, u, v).total)
     }
 
     /// Elastic (Hertz) force `A delta^(3/2)` (N) of contact `contact` (1-based) at each of
@@ -933,7 +1042,7 @@ impl StrikeMotion<'_> {
     ) -> Result<Vec<f64>, ScalingError> {
         let k = self.check("contact", contact)?;
         let (r, scale) = (self.reference, self.scale.force);
-        self.series(times, |u, v| scale * r.contact_force(k, u, v).elastic)
+        self.series(times, |t, u, v| scale * r.contact_force(k, t, u, v).elastic)
     }
 
     /// The recorded displacements of `beads` (1-based) at `times` (s since impact) as
@@ -1177,7 +1286,6 @@ impl StrikeMotion<'_> {
         let pair = [k, (k + 1).min(n - 1)];
         let beads: &[usize] = if k + 1 < n { &pair } else { &pair[..1] };
         let (mut u, mut v) = ([0.0; 2], [0.0; 2]);
-        let c = &r.chain;
         let mut force_at = |t: f64| {
             r.beads_into(t, beads, &mut u, &mut v);
             let (overlap, rate) = if beads.len() == 2 {
@@ -1185,7 +1293,7 @@ impl StrikeMotion<'_> {
             } else {
                 (u[0] + r.rest[k], v[0])
             };
-            c.law.force(overlap, rate, c.hertz[k], c.damping[k]).total
+            r.force_of(k, overlap, rate, || r.internal_at(k, t)).total
         };
         // The stored samples' forces (the same law as `force_at`, read without
         // interpolation).
@@ -1197,7 +1305,8 @@ impl StrikeMotion<'_> {
             } else {
                 (u0 + r.rest[k], v0)
             };
-            c.law.force(overlap, rate, c.hertz[k], c.damping[k]).total
+            r.force_of(k, overlap, rate, || r.internal[k * r.samples + j])
+                .total
         };
         let Some(j) = (0..r.samples).find(|&j| at_sample(j) >= target) else {
             return Ok(None);
@@ -1372,6 +1481,8 @@ mod tests {
             ("ptfe_chain.toml", 0.0),
             ("steel_ptfe_impurity.toml", 0.0),
             ("ptfe_chain_kuwabara_kono.toml", 0.0),
+            ("ptfe_chain_sls.toml", 0.0),
+            ("ptfe_chain_sls.toml", 0.5),
             ("steel_chain.toml", 0.5),
         ] {
             let mut setup = crate::setup::Setup::from_path(format!("{root}{file}")).unwrap();
@@ -1392,6 +1503,16 @@ mod tests {
                 .zip(&via.uva)
                 .all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits));
             assert!(same, "{file}: stores differ");
+            assert_eq!(direct.internal.len(), chain.internal_dof() * direct.samples);
+            let same = direct
+                .internal
+                .iter()
+                .zip(&via.internal)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(
+                same && direct.internal.len() == via.internal.len(),
+                "{file}: w differs"
+            );
             assert_eq!(direct.first_moving, via.first_moving, "{file}");
             // The wave reaches the far beads later; the striker moves at once.
             assert_eq!(direct.first_moving[0], 0, "{file}");

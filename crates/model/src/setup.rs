@@ -13,9 +13,10 @@
 //! poisson_ratio = 0.28
 //! [[damping]]             # damping per material pair (order-free)
 //! pair = ["chrome_steel", "chrome_steel"]
-//! alpha = 0.01            # Tsuji's alpha; Kuwabara-Kono's law reads `gamma` (s)
+//! alpha = 0.01            # Tsuji's alpha; Kuwabara-Kono's law reads `gamma` (s), the
+//!                         # standard linear solid `ratio` and `tau` (s)
 //! [contact]
-//! law = "tsuji"           # default; or "kuwabara_kono" (crate::contact)
+//! law = "tsuji"           # default; "kuwabara_kono" or "standard_linear_solid" (crate::contact)
 //! [chain]
 //! beads = 47              # bead 1 is the striker
 //! radius = 9.525e-3       # m
@@ -52,9 +53,9 @@
 //! Numeric fields can be read and changed by a dotted path ([`Setup::get`],
 //! [`Setup::set`]); calibration targets use these paths:
 //! `material.<name>.{density,youngs_modulus,poisson_ratio}`,
-//! `damping.<a>.<b>.alpha`, `damping.<a>.<b>.gamma` (order-free), `chain.radius`, `chain.precompression`,
+//! `damping.<a>.<b>.{alpha,gamma,ratio,tau}` (order-free), `chain.radius`, `chain.precompression`,
 //! `chain.bead.<index>.radius`, `striker.velocity`, `wall.youngs_modulus`,
-//! `wall.poisson_ratio`, `wall.alpha`, `wall.gamma`, `observables.displacement_scale` (the pixel
+//! `wall.poisson_ratio`, `wall.{alpha,gamma,ratio,tau}`, `observables.displacement_scale` (the pixel
 //! size's relative error, a systematic: [`beadfit_core::observe::ObservableSettings`]),
 //! `speed_dependence.reference_speed`, `speed_exponent.<field path>`.
 
@@ -143,6 +144,13 @@ pub struct Damping {
     /// Kuwabara-Kono dissipative constant gamma, s (>= 0; [`crate::contact`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gamma: Option<f64>,
+    /// Standard linear solid: instantaneous over relaxed modulus, minus 1 (>= 0;
+    /// [`crate::contact`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ratio: Option<f64>,
+    /// Standard linear solid: relaxation time, s (> 0; [`crate::contact`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau: Option<f64>,
 }
 
 impl Damping {
@@ -152,14 +160,17 @@ impl Damping {
             pair: [a.to_string(), b.to_string()],
             alpha: Some(alpha),
             gamma: None,
+            ratio: None,
+            tau: None,
         }
     }
 
-    /// The parameter `law` reads, if given.
+    /// The parameter `law` reads ([`ContactLawKind::parameter`]), if given.
     pub fn parameter(&self, law: ContactLawKind) -> Option<f64> {
         match law {
             ContactLawKind::Tsuji => self.alpha,
             ContactLawKind::KuwabaraKono => self.gamma,
+            ContactLawKind::StandardLinearSolid => self.tau,
         }
     }
 }
@@ -168,7 +179,8 @@ impl Damping {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ContactSpec {
-    /// The damping force: `"tsuji"` (default) or `"kuwabara_kono"` ([`crate::contact`]).
+    /// The damping force: `"tsuji"` (default), `"kuwabara_kono"` or
+    /// `"standard_linear_solid"` ([`crate::contact`]).
     #[serde(default)]
     pub law: ContactLawKind,
 }
@@ -256,6 +268,12 @@ pub struct WallSpec {
     /// Bead-wall Kuwabara-Kono gamma, s; default: bead N's material with itself.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gamma: Option<f64>,
+    /// Bead-wall standard-linear-solid ratio; default: bead N's material with itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ratio: Option<f64>,
+    /// Bead-wall standard-linear-solid tau, s; default: bead N's material with itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau: Option<f64>,
 }
 
 impl WallSpec {
@@ -264,6 +282,7 @@ impl WallSpec {
         match law {
             ContactLawKind::Tsuji => self.alpha,
             ContactLawKind::KuwabaraKono => self.gamma,
+            ContactLawKind::StandardLinearSolid => self.tau,
         }
     }
 }
@@ -277,6 +296,8 @@ impl Default for WallSpec {
             poisson_ratio: None,
             alpha: None,
             gamma: None,
+            ratio: None,
+            tau: None,
         }
     }
 }
@@ -467,7 +488,7 @@ impl Setup {
             let k = |f: &str| format!("damping[{}].{f}", i + 1);
             self.material_index(k("pair"), &d.pair[0])?;
             self.material_index(k("pair"), &d.pair[1])?;
-            for (name, value) in [("alpha", d.alpha), ("gamma", d.gamma)] {
+            for (name, value) in [("alpha", d.alpha), ("gamma", d.gamma), ("ratio", d.ratio)] {
                 if let Some(v) = value {
                     if !(v.is_finite() && v >= 0.0) {
                         return Err(self.invalid(
@@ -478,11 +499,14 @@ impl Setup {
                     }
                 }
             }
-            if d.alpha.is_none() && d.gamma.is_none() {
+            if let Some(v) = d.tau {
+                self.check_positive(k("tau"), v)?;
+            }
+            if d.alpha.is_none() && d.gamma.is_none() && d.tau.is_none() {
                 return Err(self.invalid(
                     k("alpha"),
                     "(absent)",
-                    "give the pair's alpha (Tsuji) or gamma (Kuwabara-Kono)",
+                    "give the pair's alpha (Tsuji), gamma (Kuwabara-Kono) or ratio and tau (standard linear solid)",
                 ));
             }
             if s.dampings[..i].iter().any(|o| same_pair(&o.pair, &d.pair)) {
@@ -596,12 +620,19 @@ impl Setup {
         if let Some(nu) = w.poisson_ratio {
             self.check_poisson("wall.poisson_ratio", nu)?;
         }
-        for (name, value) in [("wall.alpha", w.alpha), ("wall.gamma", w.gamma)] {
+        for (name, value) in [
+            ("wall.alpha", w.alpha),
+            ("wall.gamma", w.gamma),
+            ("wall.ratio", w.ratio),
+        ] {
             if let Some(a) = value {
                 if !(a.is_finite() && a >= 0.0) {
                     return Err(self.invalid(name, fmt_f64(a), "must be a finite number >= 0"));
                 }
             }
+        }
+        if let Some(t) = w.tau {
+            self.check_positive("wall.tau", t)?;
         }
         // Every contact's pair must have the law's parameter: resolve them now.
         let law = s.contact.law;
@@ -609,7 +640,13 @@ impl Setup {
         let beads = self.beads()?;
         for k in 0..beads.len() - 1 {
             let (a, b) = (beads[k].material, beads[k + 1].material);
-            if self.pair_damping(a, b).is_none() {
+            let second = law.second_parameter().is_some() && self.pair_ratio(a, b).is_none();
+            if self.pair_damping(a, b).is_none() || second {
+                let param = if second {
+                    law.second_parameter().unwrap_or(param)
+                } else {
+                    param
+                };
                 return Err(self.invalid(
                     "damping",
                     format!(
@@ -625,7 +662,13 @@ impl Setup {
             }
         }
         let last = beads[beads.len() - 1].material;
-        if w.present && self.wall_damping(last).is_none() {
+        let second = law.second_parameter().is_some() && self.wall_ratio(last).is_none();
+        if w.present && (self.wall_damping(last).is_none() || second) {
+            let param = if second {
+                law.second_parameter().unwrap_or(param)
+            } else {
+                param
+            };
             return Err(self.invalid(
                 format!("wall.{param}"),
                 "(absent)",
@@ -651,8 +694,8 @@ impl Setup {
                 let allowed = matches!(
                     parts.as_slice(),
                     ["material", _, "youngs_modulus"]
-                        | ["damping", _, _, "alpha" | "gamma"]
-                        | ["wall", "alpha" | "gamma"]
+                        | ["damping", _, _, "alpha" | "gamma" | "ratio" | "tau"]
+                        | ["wall", "alpha" | "gamma" | "ratio" | "tau"]
                 );
                 if !allowed {
                     return Err(self.invalid(
@@ -678,6 +721,20 @@ impl Setup {
         s.simulation.validate().map_err(|(key, value, reason)| {
             self.invalid(format!("simulation.{key}"), value, &reason)
         })?;
+        if law.has_internal_state()
+            && !matches!(
+                s.simulation.integrator,
+                crate::integrate::IntegratorKind::Dop853 | crate::integrate::IntegratorKind::Dopri5
+            )
+        {
+            return Err(self.invalid(
+                "simulation.integrator",
+                format!("\"{}\"", s.simulation.integrator.name()),
+                &format!(
+                    "the `{law}` contact law carries an internal variable per contact, which only dop853 and dopri5 integrate"
+                ),
+            ));
+        }
         s.observables
             .validate(c.beads)
             .map_err(|(key, value, reason)| {
@@ -735,6 +792,18 @@ impl Setup {
     pub fn pair_damping(&self, a: usize, b: usize) -> Option<f64> {
         self.pair_entry(a, b)
             .and_then(|d| d.parameter(self.spec.contact.law))
+    }
+
+    /// The standard linear solid's `ratio` of a material pair (by material index), if
+    /// given.
+    pub fn pair_ratio(&self, a: usize, b: usize) -> Option<f64> {
+        self.pair_entry(a, b).and_then(|d| d.ratio)
+    }
+
+    /// The standard linear solid's `ratio` of the bead-wall contact: the wall's own, else
+    /// bead N's material with itself.
+    pub fn wall_ratio(&self, last: usize) -> Option<f64> {
+        self.spec.wall.ratio.or_else(|| self.pair_ratio(last, last))
     }
 
     /// The contact law's damping parameter of the bead-wall contact when bead N is of
@@ -865,17 +934,18 @@ fn slot<'a>(spec: &'a mut SetupSpec, target: &str) -> Result<Slot<'a>, String> {
                 other => return Err(format!("materials have no numeric field `{other}`")),
             }
         }
-        ["damping", a, b, field @ ("alpha" | "gamma")] => {
+        ["damping", a, b, field @ ("alpha" | "gamma" | "ratio" | "tau")] => {
             let pair = [a.to_string(), b.to_string()];
             let d = spec
                 .dampings
                 .iter_mut()
                 .find(|d| same_pair(&d.pair, &pair))
                 .ok_or_else(|| format!("no [[damping]] entry for the pair ({a}, {b})"))?;
-            Slot::Optional(if *field == "alpha" {
-                &mut d.alpha
-            } else {
-                &mut d.gamma
+            Slot::Optional(match *field {
+                "alpha" => &mut d.alpha,
+                "gamma" => &mut d.gamma,
+                "ratio" => &mut d.ratio,
+                _ => &mut d.tau,
             })
         }
         ["chain", "radius"] => Slot::Required(&mut spec.chain.radius),
@@ -900,6 +970,8 @@ fn slot<'a>(spec: &'a mut SetupSpec, target: &str) -> Result<Slot<'a>, String> {
         ["wall", "poisson_ratio"] => Slot::Optional(&mut spec.wall.poisson_ratio),
         ["wall", "alpha"] => Slot::Optional(&mut spec.wall.alpha),
         ["wall", "gamma"] => Slot::Optional(&mut spec.wall.gamma),
+        ["wall", "ratio"] => Slot::Optional(&mut spec.wall.ratio),
+        ["wall", "tau"] => Slot::Optional(&mut spec.wall.tau),
         ["speed_dependence", "reference_speed"] => Slot::Required(
             &mut spec
                 .speed_dependence

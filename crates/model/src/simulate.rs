@@ -54,6 +54,9 @@ pub struct Trajectory {
     pub force: Vec<f64>,
     /// Elastic (Hertz) contact forces `A [delta]_+^(3/2)`, sample-major, N.
     pub elastic_force: Vec<f64>,
+    /// The contact law's internal state, sample-major (`[j * n + k]`, the standard
+    /// linear solid's `w_k`, m^(3/2)); empty for a law without one.
+    pub internal: Vec<f64>,
     /// Energies per sample.
     pub energy: Vec<EnergySample>,
     /// Initial energy E0, J.
@@ -116,9 +119,11 @@ pub fn simulate(
     let n = chain.len();
     let u0 = chain.initial_displacement();
     let v0 = chain.initial_velocity();
+    let z0 = chain.initial_internal();
     let problem = Problem {
         u0: &u0,
         v0: &v0,
+        z0: &z0,
         t_end: settings.duration,
         interval: settings.output_interval,
     };
@@ -139,39 +144,72 @@ pub fn simulate(
         velocity: Vec::with_capacity(values),
         force: Vec::with_capacity(values),
         elastic_force: Vec::with_capacity(values),
+        internal: Vec::with_capacity(if chain.internal_dof() > 0 { values } else { 0 }),
         energy: Vec::with_capacity(n_samples),
         initial_energy: e0,
         integrator: "",
         stats: IntegratorStats::default(),
         wall_time_s: 0.0,
     };
-    let mut fbuf = vec![0.0; n];
     let start = Instant::now();
-    let mut record = |t: f64, u: &[f64], v: &[f64], d: f64| {
-        tr.time.push(t);
-        tr.displacement
-            .extend(u.iter().zip(&u0).map(|(a, b)| a - b));
-        tr.velocity.extend_from_slice(v);
-        chain.contact_forces(u, v, &mut fbuf);
-        tr.force.extend_from_slice(&fbuf);
-        chain.elastic_forces(u, &mut fbuf);
-        tr.elastic_force.extend_from_slice(&fbuf);
-        let kinetic = chain.kinetic_energy(v);
-        let potential = chain.potential_energy(u);
-        let w = chain.external_work(u, &u0);
-        tr.energy.push(EnergySample {
-            kinetic,
-            potential,
-            dissipated: d,
-            balance_error: kinetic + potential + d - w - e0,
-        });
-        ControlFlow::Continue(())
+    let mut record = TrajectoryRecorder {
+        chain,
+        u0: &u0,
+        e0,
+        fbuf: vec![0.0; n],
+        tr: &mut tr,
     };
     let (name, stats) = run_integrator(chain, settings, &problem, &mut record)?;
     tr.wall_time_s = start.elapsed().as_secs_f64();
     tr.integrator = name;
     tr.stats = stats;
     Ok(tr)
+}
+
+/// The observer of [`simulate`]: every sample of the full trajectory.
+struct TrajectoryRecorder<'a> {
+    chain: &'a Chain,
+    u0: &'a [f64],
+    e0: f64,
+    fbuf: Vec<f64>,
+    tr: &'a mut Trajectory,
+}
+
+impl Observer for TrajectoryRecorder<'_> {
+    fn sample(&mut self, t: f64, u: &[f64], v: &[f64], d: f64) -> ControlFlow<()> {
+        self.sample_internal(t, u, v, &[], d, u.len())
+    }
+
+    fn sample_internal(
+        &mut self,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+        z: &[f64],
+        d: f64,
+        _active: usize,
+    ) -> ControlFlow<()> {
+        let (chain, tr) = (self.chain, &mut *self.tr);
+        tr.time.push(t);
+        tr.displacement
+            .extend(u.iter().zip(self.u0).map(|(a, b)| a - b));
+        tr.velocity.extend_from_slice(v);
+        chain.contact_forces(u, v, z, &mut self.fbuf);
+        tr.force.extend_from_slice(&self.fbuf);
+        chain.elastic_forces(u, &mut self.fbuf);
+        tr.elastic_force.extend_from_slice(&self.fbuf);
+        tr.internal.extend_from_slice(z);
+        let kinetic = chain.kinetic_energy(v);
+        let potential = chain.potential_energy(u);
+        let w = chain.external_work(u, self.u0);
+        tr.energy.push(EnergySample {
+            kinetic,
+            potential,
+            dissipated: d,
+            balance_error: kinetic + potential + d - w - self.e0,
+        });
+        ControlFlow::Continue(())
+    }
 }
 
 /// Runs the configured integrator on any system with any observer.
@@ -500,9 +538,11 @@ pub fn simulate_forces_for(
     let n = chain.len();
     let u0 = chain.initial_displacement();
     let v0 = chain.initial_velocity();
+    let z0 = chain.initial_internal();
     let problem = Problem {
         u0: &u0,
         v0: &v0,
+        z0: &z0,
         t_end: settings.duration,
         interval: settings.output_interval,
     };

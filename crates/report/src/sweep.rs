@@ -757,6 +757,7 @@ fn run_point(
     let problem = Problem {
         u0: &u0,
         v0: &v0,
+        z0: &[],
         t_end: sim.duration,
         interval: sim.output_interval,
     };

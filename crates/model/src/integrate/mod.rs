@@ -55,6 +55,37 @@ pub trait MechanicalSystem {
     ) -> f64 {
         self.accelerations(t, u, v, a)
     }
+    /// Number of internal state variables `z` integrated with the motion, `z' = g(u, v,
+    /// z)`: the relaxing part of each contact of a viscoelastic law
+    /// ([`crate::contact::ContactLawKind::StandardLinearSolid`]). Default 0. Only the
+    /// Runge-Kutta methods ([`rk`]) integrate them; the Nyström and Verlet methods refuse
+    /// a system that has any.
+    fn internal_dof(&self) -> usize {
+        0
+    }
+    /// Scale of the internal variables for error control (their unit); default 1.
+    fn internal_scale(&self) -> f64 {
+        1.0
+    }
+    /// [`MechanicalSystem::accelerations_active`] with the internal state `z` and its
+    /// rates `dz` (both of length [`MechanicalSystem::internal_dof`]; every `dz` is
+    /// written, also for contacts outside the active window). Default (no internal
+    /// state): the accelerations alone.
+    // The arguments are the slices of the first-order state and its rates, as in
+    // `accelerations_active`; a struct for them would only rename them.
+    #[allow(clippy::too_many_arguments)]
+    fn accelerations_internal(
+        &self,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+        _z: &[f64],
+        a: &mut [f64],
+        _dz: &mut [f64],
+        active: usize,
+    ) -> f64 {
+        self.accelerations_active(t, u, v, a, active)
+    }
     /// Characteristic scales for error control.
     fn scales(&self) -> Scales;
     /// Mechanical energy `K + P` of a state (J).
@@ -142,6 +173,21 @@ pub trait Observer {
     ) -> ControlFlow<()> {
         self.sample(t, u, v, dissipated)
     }
+    /// [`Observer::sample_active`] with the internal state `z`
+    /// ([`MechanicalSystem::internal_dof`]), for an observer that needs it (one that
+    /// computes a viscoelastic law's contact forces). The Runge-Kutta methods call this;
+    /// default: [`Observer::sample_active`], ignoring `z`.
+    fn sample_internal(
+        &mut self,
+        t: f64,
+        u: &[f64],
+        v: &[f64],
+        _z: &[f64],
+        dissipated: f64,
+        active: usize,
+    ) -> ControlFlow<()> {
+        self.sample_active(t, u, v, dissipated, active)
+    }
 }
 
 impl<F: FnMut(f64, &[f64], &[f64], f64) -> ControlFlow<()>> Observer for F {
@@ -157,6 +203,9 @@ pub struct Problem<'a> {
     pub u0: &'a [f64],
     /// Initial velocities.
     pub v0: &'a [f64],
+    /// Initial internal state ([`MechanicalSystem::internal_dof`]); empty: all zero
+    /// (a viscoelastic contact at rest, fully relaxed).
+    pub z0: &'a [f64],
     /// End time, s (> 0).
     pub t_end: f64,
     /// Output interval, s (> 0).
@@ -173,6 +222,18 @@ impl Problem<'_> {
     #[inline]
     pub fn sample_time(&self, j: usize) -> f64 {
         j as f64 * self.interval
+    }
+
+    /// Refuses a system with internal state: for the methods that integrate only
+    /// `u'' = a(t, u, u')` (Nyström, Verlet), named `method`.
+    fn refuse_internal<S: MechanicalSystem>(sys: &S, method: &str) -> Result<(), IntegrateError> {
+        if sys.internal_dof() > 0 {
+            return Err(IntegrateError::InvalidRequest(format!(
+                "{method} integrates u'' = a(u, u') only; a contact law with internal state \
+                 (standard_linear_solid) needs dop853 or dopri5"
+            )));
+        }
+        Ok(())
     }
 
     fn check(&self, dof: usize) -> Result<(), IntegrateError> {
@@ -302,6 +363,7 @@ pub(crate) mod harness {
         let p = Problem {
             u0: &u0,
             v0: &v0,
+            z0: &[],
             t_end,
             interval: t_end / 97.0,
         };
@@ -522,6 +584,7 @@ mod tests {
         let bad = Problem {
             u0: &u0,
             v0: &v0,
+            z0: &[],
             t_end: f64::NAN,
             interval: 1e-4,
         };
@@ -558,6 +621,7 @@ mod tests {
         let p = Problem {
             u0: &u0,
             v0: &v0,
+            z0: &[],
             t_end: 1.0,
             interval: 1e-4,
         };
@@ -585,6 +649,7 @@ mod tests {
         let bad = Problem {
             u0: &u0,
             v0: &v0,
+            z0: &[],
             t_end: -1.0,
             interval: 1e-4,
         };

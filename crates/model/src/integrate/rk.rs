@@ -1,8 +1,10 @@
 //! Embedded explicit Runge-Kutta pairs with error control and dense output.
 //!
-//! The mechanical system is integrated as the first-order system `y = [u, v, D]`,
-//! `y' = [v, M^-1 F(u, v), P_diss]`, so the dissipated energy `D` is integrated to the same
-//! accuracy as the motion (MODEL.md, "Energy bookkeeping").
+//! The mechanical system is integrated as the first-order system `y = [u, v, D, z]`,
+//! `y' = [v, M^-1 F(u, v, z), P_diss, g(u, v, z)]`, so the dissipated energy `D` is
+//! integrated to the same accuracy as the motion (MODEL.md, "Energy bookkeeping"); `z` is
+//! the system's internal state, if any ([`MechanicalSystem::internal_dof`]: the relaxing
+//! part of a viscoelastic contact law), error-controlled on its own scale.
 //!
 //! Error control (Hairer, Nørsett & Wanner, *Solving ODEs I*, II.4): component weights
 //! `sc_i = atol * scale_i + rtol * max(|y_i|, |y_new_i|)`, where `scale_i` is the system's
@@ -145,18 +147,31 @@ struct Workspace {
     atol: Vec<f64>,
     rtol: f64,
     /// Active degrees of freedom (see `MechanicalSystem::active_dof`): only components
-    /// `u[..m]`, `v[..m]` and `D` change.
+    /// `u[..m]`, `v[..m]`, `D` and `z` change.
     m: usize,
+    /// Internal state variables (all integrated, whatever the window).
+    nz: usize,
 }
 
 impl Workspace {
-    fn new(n: usize, slots: usize, dense_vecs: usize, scales: Scales, s: &RkSettings) -> Self {
-        let dim = 2 * n + 1;
+    fn new(
+        n: usize,
+        nz: usize,
+        slots: usize,
+        dense_vecs: usize,
+        scales: Scales,
+        internal_scale: f64,
+        s: &RkSettings,
+    ) -> Self {
+        let dim = 2 * n + 1 + nz;
         let mut atol = vec![s.atol * scales.length; dim];
         for x in &mut atol[n..2 * n] {
             *x = s.atol * scales.velocity;
         }
         atol[2 * n] = s.atol * scales.energy;
+        for x in &mut atol[2 * n + 1..] {
+            *x = s.atol * internal_scale;
+        }
         Workspace {
             n,
             dim,
@@ -170,24 +185,30 @@ impl Workspace {
             atol,
             rtol: s.rtol,
             m: n,
+            nz,
         }
     }
 
-    /// The components that change: `u[..m]`, `v[..m]`, `D`.
+    /// The components that change: `u[..m]`, `v[..m]`, `D` and all of `z`.
     #[inline]
     fn active_ranges(&self) -> [std::ops::Range<usize>; 3] {
         let (n, m) = (self.n, self.m);
-        [0..m, n..n + m, 2 * n..2 * n + 1]
+        [0..m, n..n + m, 2 * n..2 * n + 1 + self.nz]
     }
 
-    /// dy = f(t, y) for y = [u, v, D], on the active window `m` (the other components of
-    /// dy are left at zero).
+    /// dy = f(t, y) for y = [u, v, D, z], on the active window `m` (the other components
+    /// of dy are left at zero).
     #[inline]
     fn rhs<S: MechanicalSystem>(sys: &S, n: usize, m: usize, t: f64, y: &[f64], dy: &mut [f64]) {
         let (du, rest) = dy.split_at_mut(n);
-        let (dv, dd) = rest.split_at_mut(n);
+        let (dv, rest) = rest.split_at_mut(n);
+        let (dd, dz) = rest.split_at_mut(1);
         du[..m].copy_from_slice(&y[n..n + m]);
-        dd[0] = sys.accelerations_active(t, &y[..n], &y[n..2 * n], dv, m);
+        dd[0] = if dz.is_empty() {
+            sys.accelerations_active(t, &y[..n], &y[n..2 * n], dv, m)
+        } else {
+            sys.accelerations_internal(t, &y[..n], &y[n..2 * n], &y[2 * n + 1..], dv, dz, m)
+        };
     }
 
     /// tmp = y + h * sum_j a[j] k[j]; then k[slot] = f(t + c h, tmp).
@@ -395,7 +416,8 @@ fn lincomb_block(
 /// [`DenseOutput::Hermite`] at `theta` of the step `y -> y_new` of length `h`, from the
 /// derivatives `k[0] = f(t, y)` and `k[fsal] = f(t + h, y_new)`, into the active
 /// components of `out`. Displacements: quintic Hermite from (u, v, a) at both ends;
-/// velocities and D: cubic Hermite from values and derivatives at both ends.
+/// velocities, D and the internal state: cubic Hermite from values and derivatives at
+/// both ends.
 fn hermite_eval(ws: &Workspace, fsal: usize, theta: f64, h: f64, out: &mut [f64]) {
     let (n, dim, m) = (ws.n, ws.dim, ws.m);
     let t = theta;
@@ -422,8 +444,9 @@ fn hermite_eval(ws: &Workspace, fsal: usize, theta: f64, h: f64, out: &mut [f64]
     for i in n..n + m {
         out[i] = c0 * y[i] + c1 * k0[i] + c2 * y1[i] + c3 * k1[i];
     }
-    let d = 2 * n;
-    out[d] = c0 * y[d] + c1 * k0[d] + c2 * y1[d] + c3 * k1[d];
+    for d in 2 * n..dim {
+        out[d] = c0 * y[d] + c1 * k0[d] + c2 * y1[d] + c3 * k1[d];
+    }
 }
 
 /// Runs an embedded pair over a problem.
@@ -434,15 +457,33 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
     obs: &mut O,
 ) -> Result<IntegratorStats, IntegrateError> {
     let n = sys.dof();
+    let nz = sys.internal_dof();
     p.check(n)?;
+    if !(p.z0.is_empty() || p.z0.len() == nz) {
+        return Err(IntegrateError::InvalidRequest(format!(
+            "internal state of length {} does not match the system's {nz}",
+            p.z0.len()
+        )));
+    }
     settings
         .validate()
         .map_err(|(k, v, r)| IntegrateError::InvalidRequest(format!("{k} = {v}: {r}")))?;
     let scales = sys.scales();
-    let mut ws = Workspace::new(n, M::SLOTS, M::DENSE_VECS, scales, settings);
+    let mut ws = Workspace::new(
+        n,
+        nz,
+        M::SLOTS,
+        M::DENSE_VECS,
+        scales,
+        sys.internal_scale(),
+        settings,
+    );
     ws.y[..n].copy_from_slice(p.u0);
     ws.y[n..2 * n].copy_from_slice(p.v0);
     ws.y[2 * n] = 0.0;
+    if !p.z0.is_empty() {
+        ws.y[2 * n + 1..].copy_from_slice(p.z0);
+    }
     // Components outside the active window never change: y, y_new and out hold their
     // initial values there, and only the window is copied or evaluated below.
     ws.y_new.copy_from_slice(&ws.y);
@@ -453,7 +494,9 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
     // Sample 0: the initial state.
     stats.samples = 1;
     let active0 = sys.active_dof(p.u0, p.v0, 1);
-    if let ControlFlow::Break(()) = obs.sample_active(0.0, p.u0, p.v0, 0.0, active0) {
+    if let ControlFlow::Break(()) =
+        obs.sample_internal(0.0, p.u0, p.v0, &ws.y[2 * n + 1..], 0.0, active0)
+    {
         stats.stopped_early = true;
         return Ok(stats);
     }
@@ -527,9 +570,14 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
                 }
                 stats.samples += 1;
                 next_sample += 1;
-                if let ControlFlow::Break(()) =
-                    obs.sample_active(ts, &out[..n], &out[n..2 * n], out[2 * n], ws.m)
-                {
+                if let ControlFlow::Break(()) = obs.sample_internal(
+                    ts,
+                    &out[..n],
+                    &out[n..2 * n],
+                    &out[2 * n + 1..],
+                    out[2 * n],
+                    ws.m,
+                ) {
                     stats.stopped_early = true;
                     return Ok(stats);
                 }

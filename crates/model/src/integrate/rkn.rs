@@ -102,6 +102,7 @@ impl Rkn4 {
     ) -> Result<IntegratorStats, IntegrateError> {
         let n = sys.dof();
         p.check(n)?;
+        Problem::refuse_internal(sys, self.name())?;
         if !(self.max_step.is_finite() && self.max_step > 0.0) {
             return Err(IntegrateError::InvalidRequest(format!(
                 "RKN step {} must be > 0",

@@ -150,6 +150,7 @@ impl Rkn43 {
     ) -> Result<IntegratorStats, IntegrateError> {
         let n = sys.dof();
         p.check(n)?;
+        Problem::refuse_internal(sys, self.name())?;
         let s = &self.settings;
         s.validate()
             .map_err(|(k, v, r)| IntegrateError::InvalidRequest(format!("{k} = {v}: {r}")))?;

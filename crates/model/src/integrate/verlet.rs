@@ -61,6 +61,7 @@ impl Integrator for VelocityVerlet {
     ) -> Result<IntegratorStats, IntegrateError> {
         let n = sys.dof();
         p.check(n)?;
+        Problem::refuse_internal(sys, self.name())?;
         if !(self.step.is_finite() && self.step > 0.0) {
             return Err(IntegrateError::InvalidRequest(format!(
                 "Verlet step {} must be > 0",
