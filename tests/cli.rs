@@ -182,6 +182,34 @@ fn a_contact_law_without_its_parameter_is_refused() {
 }
 
 #[test]
+fn the_standard_linear_solid_needs_its_ratio_and_tau() {
+    let sls = GOOD.replace(
+        "[[damping]]",
+        "[contact]\nlaw = \"standard_linear_solid\"\n[[damping]]",
+    );
+    assert_refused(&sls, "damping", "tau");
+    assert_refused(
+        &sls.replace("alpha = 0.01", "tau = 3e-5"),
+        "damping",
+        "ratio",
+    );
+    let both = sls.replace("alpha = 0.01", "ratio = 1.0\ntau = 3e-5");
+    assert_refused(
+        &both.replace("tau = 3e-5", "tau = 0.0"),
+        "damping[1].tau",
+        "0",
+    );
+    assert_refused(
+        &both.replace("ratio = 1.0", "ratio = -0.5"),
+        "damping[1].ratio",
+        "-5e-1",
+    );
+    // With both given, the same chain runs.
+    let (code, err) = simulate_text(&both);
+    assert_eq!(code, 0, "{err}");
+}
+
+#[test]
 fn non_finite_values_are_refused() {
     assert_refused(
         &GOOD.replace("youngs_modulus = 210e9", "youngs_modulus = nan"),

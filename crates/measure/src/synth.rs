@@ -185,7 +185,12 @@ pub fn material_parameters(setup: &Setup) -> Vec<(String, f64)> {
         ));
     }
     for d in &spec.dampings {
-        for (name, value) in [("alpha", d.alpha), ("gamma", d.gamma)] {
+        for (name, value) in [
+            ("alpha", d.alpha),
+            ("gamma", d.gamma),
+            ("ratio", d.ratio),
+            ("tau", d.tau),
+        ] {
             if let Some(x) = value {
                 v.push((format!("damping.{}.{}.{name}", d.pair[0], d.pair[1]), x));
             }

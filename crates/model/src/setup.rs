@@ -642,7 +642,7 @@ impl Setup {
             let (a, b) = (beads[k].material, beads[k + 1].material);
             let second = law.second_parameter().is_some() && self.pair_ratio(a, b).is_none();
             if self.pair_damping(a, b).is_none() || second {
-                let param = if second {
+                let param = if self.pair_damping(a, b).is_some() {
                     law.second_parameter().unwrap_or(param)
                 } else {
                     param
@@ -664,7 +664,7 @@ impl Setup {
         let last = beads[beads.len() - 1].material;
         let second = law.second_parameter().is_some() && self.wall_ratio(last).is_none();
         if w.present && (self.wall_damping(last).is_none() || second) {
-            let param = if second {
+            let param = if self.wall_damping(last).is_some() {
                 law.second_parameter().unwrap_or(param)
             } else {
                 param
