@@ -47,15 +47,19 @@ for d in sorted(out.glob(f"{truth_law}-*")):
             row[f"{m}.p_value"] = f["chi_square_p_value"]
             row[f"{m}.misfit"] = f["chi_square_p_value"] < 0.01
         e = param(f, "youngs_modulus")
-        if e and not e["target"].startswith("speed_exponent"):
+        # A solid's E is its relaxed modulus: another law's E is an effective one
+        # between the relaxed and the instantaneous (1 + r) E, not comparable.
+        comparable = truth_law != "sls" or m == "sls"
+        if e and comparable and not e["target"].startswith("speed_exponent"):
             t = truth["material.ptfe.youngs_modulus"]
             row[f"{m}.E_z"] = (e["estimate"] - t) / e["sd"]
             row[f"{m}.E_covered"] = e["ci95"][0] <= t <= e["ci95"][1]
-        key = f"damping.ptfe.ptfe.{DAMPING[m]}"
-        p = next((p for p in f["parameters"] if p["target"] == key), None)
-        if p and key in truth:
-            row[f"{m}.damping_z"] = (p["estimate"] - truth[key]) / p["sd"]
-            row[f"{m}.damping_covered"] = p["ci95"][0] <= truth[key] <= p["ci95"][1]
+        for what, key in [("damping", f"damping.ptfe.ptfe.{DAMPING[m]}"),
+                          ("ratio", "damping.ptfe.ptfe.ratio")]:
+            p = next((p for p in f["parameters"] if p["target"] == key), None)
+            if p and key in truth:
+                row[f"{m}.{what}_z"] = (p["estimate"] - truth[key]) / p["sd"]
+                row[f"{m}.{what}_covered"] = p["ci95"][0] <= truth[key] <= p["ci95"][1]
         for b in ["material.ptfe.youngs_modulus", "damping.ptfe.ptfe.alpha"]:
             q = next((p for p in f["parameters"] if p["target"] == f"speed_exponent.{b}"), None)
             if q:
@@ -71,6 +75,23 @@ for d in sorted(out.glob(f"{truth_law}-*")):
         if post.get("ppc"):
             row[f"{m}.ppc_misfit"] = bool(post["ppc"]["misfit"])
             row[f"{m}.ppc_all_p"] = post["ppc"]["all"]["p_value"]
+        try:
+            with (d / f"post_{m}" / "summary.csv").open() as fh:
+                table = {r["name"]: r for r in csv.DictReader(fh)}
+        except OSError:
+            table = {}
+        for what, key in [("E", "material.ptfe.youngs_modulus"),
+                          ("damping", f"damping.ptfe.ptfe.{DAMPING[m]}")]:
+            if key in table and key in truth and (what != "E" or truth_law != "sls" or m == "sls"):
+                r = table[key]
+                row[f"{m}.post_{what}_z"] = (float(r["mean"]) - truth[key]) / float(r["sd"])
+                row[f"{m}.post_{what}_covered"] = (float(r["hdi95_low"]) <= truth[key]
+                                                   <= float(r["hdi95_high"]))
+        for b, name in [("material.ptfe.youngs_modulus", "b_E"), ("damping.ptfe.ptfe.alpha", "b_alpha")]:
+            r = table.get(f"speed_exponent.{b}")
+            if r:
+                row[f"{m}.post_{name}_excludes_0"] = not (float(r["hdi95_low"]) <= 0.0
+                                                          <= float(r["hdi95_high"]))
         if post.get("loo"):
             row[f"{m}.loo_high_k"] = len(post["loo"]["high_k"])
             row[f"{m}.loo_refit"] = len(post["loo"].get("refit", []))
@@ -99,12 +120,23 @@ for m in MODELS:
     flags = [r[f"{m}.ppc_misfit"] for r in rows if f"{m}.ppc_misfit" in r]
     if flags:
         print(f"    the posterior predictive checks flag a misfit in {sum(flags)}/{len(flags)}")
+    for what in ["E", "damping"]:
+        hits = [r[f"{m}.post_{what}_covered"] for r in rows if f"{m}.post_{what}_covered" in r]
+        if hits:
+            zs = [r[f"{m}.post_{what}_z"] for r in rows if f"{m}.post_{what}_z" in r]
+            print(f"    {what:<8} posterior 95 % HDI covers the truth {sum(hits)}/{len(hits)};"
+                  f" mean error {sum(zs) / len(zs):+.2f} sd")
+    for name in ["b_E", "b_alpha"]:
+        hits = [r[f"{m}.post_{name}_excludes_0"] for r in rows if f"{m}.post_{name}_excludes_0" in r]
+        if hits:
+            print(f"    {name:<8} posterior 95 % HDI excludes 0 {sum(hits)}/{len(hits)}")
     ks = [r[f"{m}.loo_high_k"] for r in rows if f"{m}.loo_high_k" in r]
     if ks:
         print(f"    PSIS-LOO: recordings with Pareto k > 0.7 (not refitted) median"
               f" {sorted(ks)[len(ks) // 2]}, in {sum(k > 0 for k in ks)}/{len(ks)} experiments")
     for what, flag, say in [("E", "covered", "covers the truth"),
                              ("damping", "covered", "covers the truth"),
+                             ("ratio", "covered", "covers the truth"),
                              ("b_E", "excludes_0", "excludes 0"),
                              ("b_alpha", "excludes_0", "excludes 0")]:
         hits = [r[f"{m}.{what}_{flag}"] for r in rows if f"{m}.{what}_{flag}" in r]

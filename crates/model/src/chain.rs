@@ -8,8 +8,8 @@
 //! Overlap `delta_k = u_k - u_{k+1}`, `delta_N = u_N`.
 
 use crate::contact::{
-    hertz_coefficient, hertz_coefficient_wall, hertz_potential, ContactLaw, ContactLawKind,
-    NEGLIGIBLE_OVERLAP,
+    hertz_coefficient, hertz_coefficient_wall, hertz_potential, hertz_power, ContactLaw,
+    ContactLawKind, NEGLIGIBLE_OVERLAP,
 };
 use crate::integrate::{MechanicalSystem, Scales};
 use crate::setup::{Setup, SetupError};
@@ -265,14 +265,7 @@ impl Chain {
             return Vec::new();
         }
         (0..self.len())
-            .map(|k| {
-                let d = self.overlap(&self.rest, k);
-                if d > NEGLIGIBLE_OVERLAP {
-                    d * d.sqrt()
-                } else {
-                    0.0
-                }
-            })
+            .map(|k| hertz_power(self.overlap(&self.rest, k)))
             .collect()
     }
 
@@ -517,14 +510,7 @@ impl MechanicalSystem for Chain {
             // Without its internal state (a caller that does not integrate it): every
             // contact fully relaxed, F = A g ([`ContactLaw::force`]).
             let mut z: Vec<f64> = (0..self.len())
-                .map(|k| {
-                    let d = self.overlap(u, k);
-                    if d > NEGLIGIBLE_OVERLAP {
-                        d * d.sqrt()
-                    } else {
-                        0.0
-                    }
-                })
+                .map(|k| hertz_power(self.overlap(u, k)))
                 .collect();
             let mut dz = vec![0.0; z.len()];
             let p = self.accelerations_internal(_t, u, v, &z, a, &mut dz, active);

@@ -255,6 +255,17 @@ impl ContactLaw {
     }
 }
 
+/// `g = delta^(3/2)` of an overlap (zero at or below [`NEGLIGIBLE_OVERLAP`]): the Hertz
+/// force per unit coefficient, and the standard linear solid's relaxed internal state.
+#[inline]
+pub fn hertz_power(delta: f64) -> f64 {
+    if delta > NEGLIGIBLE_OVERLAP {
+        delta * delta.sqrt()
+    } else {
+        0.0
+    }
+}
+
 /// Elastic potential energy of a Hertz contact, `2/5 A delta^(5/2)` (MODEL.md); zero at
 /// or below [`NEGLIGIBLE_OVERLAP`], like the force.
 #[inline]
