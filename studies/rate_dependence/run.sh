@@ -12,7 +12,9 @@
 # Run from the repository root after `cargo build --release`. JOBS experiments at a time
 # (default 2); MODELS picks the models (default "tsuji tsuji_speed kuwabara_kono sls"). For
 # repeated experiments the sampler can be shortened: STEPS replaces the models' [sample]
-# steps and LOO_REFIT sets loo_refit (0: PSIS-LOO only, high Pareto k reported).
+# steps and LOO_REFIT sets loo_refit (0: PSIS-LOO only, high Pareto k reported). PASSES=2
+# reduces the traces a second time with the noise calibrated on the best first-pass fit
+# (`observe --at`) and fits and samples every model on those observations.
 set -euo pipefail
 truth=$1 first=$2 count=$3 out=$4
 bin=${BEADFIT:-$PWD/target/release/beadfit}
@@ -46,6 +48,33 @@ one() {
     sed -e "s#@MODELS@#$models_dir#" ${STEPS:+-e "s#^steps = .*#steps = $STEPS#"} \
       "$here/models/$model.study.toml" > "$d/$model.toml"
     [ -z "${LOO_REFIT:-}" ] || echo "loo_refit = $LOO_REFIT" >> "$d/$model.toml"
+  done
+  # PASSES=2: first-pass fits (fit1_<model>, observations.csv), then every model's noise
+  # calibration on the best of them (observe --at, observations2.csv; the best is the
+  # largest chi-square p-value), so that every model is compared on the same second-pass
+  # observations; fit_ and post_ then hold the second pass.
+  if [ "${PASSES:-1}" = 2 ]; then
+    best= bestp=-1
+    for model in $models; do
+      [ -f "$d/fit1_$model/fit.json" ] || "$bin" fit "$d/$model.toml" --out "$d/fit1_$model" \
+        > "$d/fit1_$model.log" 2>&1 || echo "fit failed: $d $model (first pass)" >&2
+      p=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['chi_square_p_value'])" \
+        "$d/fit1_$model/fit.json" 2>/dev/null || echo -1)
+      if python3 -c "import sys; sys.exit(not float(sys.argv[1]) > float(sys.argv[2]))" "$p" "$bestp"; then
+        best=$model bestp=$p
+      fi
+    done
+    if [ ! -f "$d/observations2.csv" ]; then
+      "$bin" observe "$d"/v*_interface_*.csv --setup "$d/setup.toml" \
+        --out "$d/observations2.csv" --at "$d/fit1_$best" > "$d/observe2.log" 2>&1 \
+        || echo "observe --at failed: $d $best" >&2
+    fi
+    echo "$best" > "$d/second_pass_on"
+    for model in $models; do
+      sed -i 's#^observations = "observations.csv"#observations = "observations2.csv"#' "$d/$model.toml"
+    done
+  fi
+  for model in $models; do
     [ -f "$d/fit_$model/fit.json" ] || "$bin" fit "$d/$model.toml" --out "$d/fit_$model" \
       > "$d/fit_$model.log" 2>&1 || echo "fit failed: $d $model" >&2
     if [ "${SAMPLE:-0}" = 1 ] && [ ! -f "$d/post_$model/loo.csv" ]; then
@@ -60,6 +89,6 @@ one() {
   fi
 }
 models=${MODELS:-tsuji tsuji_speed kuwabara_kono sls}
-export -f one; export out truth setup bin root here models duration STEPS LOO_REFIT
+export -f one; export out truth setup bin root here models duration STEPS LOO_REFIT PASSES
 seq "$first" $((first + count - 1)) | xargs -P"${JOBS:-2}" -I{} bash -c 'one {}'
 python3 "$here/summary.py" "$out" "$truth"
