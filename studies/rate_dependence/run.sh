@@ -11,8 +11,8 @@
 # usage: studies/rate_dependence/run.sh TRUTH FIRST_SEED COUNT OUT
 # Run from the repository root after `cargo build --release`. JOBS experiments at a time
 # (default 2); MODELS picks the models (default "tsuji tsuji_speed kuwabara_kono sls"). For
-# repeated experiments the sampler can be shortened: STEPS replaces the models' [sample]
-# steps and LOO_REFIT sets loo_refit (0: PSIS-LOO only, high Pareto k reported). PASSES=2
+# repeated experiments the sampler can be shortened: STEPS and CHAINS replace the models'
+# [sample] steps and chains, and LOO_REFIT sets loo_refit (0: PSIS-LOO only, high Pareto k reported). PASSES=2
 # reduces the traces a second time with the noise calibrated on the best first-pass fit
 # (`observe --at`) and fits and samples every model on those observations.
 set -euo pipefail
@@ -46,6 +46,7 @@ one() {
         > "$models_dir/${model}_setup.toml"
     fi
     sed -e "s#@MODELS@#$models_dir#" ${STEPS:+-e "s#^steps = .*#steps = $STEPS#"} \
+      ${CHAINS:+-e "s#^chains = .*#chains = $CHAINS#"} \
       "$here/models/$model.study.toml" > "$d/$model.toml"
     [ -z "${LOO_REFIT:-}" ] || echo "loo_refit = $LOO_REFIT" >> "$d/$model.toml"
   done
@@ -89,6 +90,6 @@ one() {
   fi
 }
 models=${MODELS:-tsuji tsuji_speed kuwabara_kono sls}
-export -f one; export out truth setup bin root here models duration STEPS LOO_REFIT PASSES
+export -f one; export out truth setup bin root here models duration STEPS CHAINS LOO_REFIT PASSES
 seq "$first" $((first + count - 1)) | xargs -P"${JOBS:-2}" -I{} bash -c 'one {}'
 python3 "$here/summary.py" "$out" "$truth"
