@@ -698,6 +698,18 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
             r.target, r.e, r.ci95[0], r.ci95[1]
         );
     }
+    for r in &report.restitution_at_speed {
+        let c = &r.contacts;
+        let list = if c.len() > 3 {
+            format!("{}-{}", c[0], c[c.len() - 1])
+        } else {
+            format!("{c:?}")
+        };
+        println!(
+            "restitution at {:.3} m/s, contacts {list}: e = {:.4} (95% [{:.4}, {:.4}])",
+            r.speed, r.e, r.ci95[0], r.ci95[1]
+        );
+    }
     for s in &report.systematics {
         let each: Vec<String> = s
             .each

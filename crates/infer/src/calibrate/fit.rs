@@ -125,6 +125,93 @@ pub struct RestitutionEstimate {
     pub ci95: [f64; 2],
 }
 
+/// The restitution of one kind of contact at one impact speed, for a law or setup whose
+/// restitution depends on the speed (Kuwabara-Kono, the standard linear solid,
+/// `[speed_dependence]`; [`speed_restitution`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct SpeedRestitution {
+    /// The contacts (1-based; contact N is the wall's) of this kind.
+    pub contacts: Vec<usize>,
+    /// Relative impact speed, m/s.
+    pub speed: f64,
+    /// e at the fitted parameters.
+    pub e: f64,
+    /// Its standard deviation by the delta method (the fit's covariance of the setup
+    /// parameters and e's central-difference gradient).
+    pub sd: f64,
+    /// `e -/+ 1.96 sd`, clamped to `[0, 1]`.
+    pub ci95: [f64; 2],
+}
+
+/// Relative step, in sds, of [`speed_restitution`]'s central differences.
+const RESTITUTION_STEP_SDS: f64 = 0.1;
+
+/// e(V) of every distinct contact kind of `targets = values` applied to `setup`, at each
+/// of `speeds`, with sds from `cov` (the targets' covariance) by the delta method:
+/// `sd^2 = g^T C g`, `g` by central differences of [`RESTITUTION_STEP_SDS`] sd (a
+/// target with zero sd is skipped). The setup is struck at each speed before the chain
+/// is built, so `[speed_dependence]` fields take their values there. Empty where a
+/// collision fails.
+pub fn speed_restitution(
+    setup: &beadfit_model::setup::Setup,
+    targets: &[String],
+    values: &[f64],
+    cov: &[Vec<f64>],
+    speeds: &[f64],
+) -> Vec<SpeedRestitution> {
+    let at =
+        |vals: &[f64], speed: f64| -> Option<Vec<beadfit_model::restitution::ContactRestitution>> {
+            let mut s = beadfit_model::forward::setup_with(setup, targets, vals).ok()?;
+            s.set("striker.velocity", speed).ok()?;
+            let chain = beadfit_model::chain::Chain::from_setup(&s).ok()?;
+            beadfit_model::restitution::chain_restitution(&chain, speed).ok()
+        };
+    let mut out = Vec::new();
+    for &speed in speeds {
+        let Some(base) = at(values, speed) else {
+            continue;
+        };
+        let mut grad = vec![vec![0.0; targets.len()]; base.len()];
+        let mut ok = true;
+        for (i, row) in cov.iter().enumerate().take(targets.len()) {
+            let sd = row[i].max(0.0).sqrt();
+            if sd == 0.0 {
+                continue;
+            }
+            let h = RESTITUTION_STEP_SDS * sd;
+            let (mut up, mut down) = (values.to_vec(), values.to_vec());
+            up[i] += h;
+            down[i] -= h;
+            match (at(&up, speed), at(&down, speed)) {
+                (Some(a), Some(b)) if a.len() == base.len() && b.len() == base.len() => {
+                    for (k, g) in grad.iter_mut().enumerate() {
+                        g[i] = (a[k].e - b[k].e) / (2.0 * h);
+                    }
+                }
+                _ => ok = false,
+            }
+        }
+        if !ok {
+            continue;
+        }
+        for (c, g) in base.iter().zip(&grad) {
+            let var: f64 = (0..g.len())
+                .flat_map(|i| (0..g.len()).map(move |j| (i, j)))
+                .map(|(i, j)| g[i] * cov[i][j] * g[j])
+                .sum();
+            let sd = var.max(0.0).sqrt();
+            out.push(SpeedRestitution {
+                contacts: c.contacts.clone(),
+                speed,
+                e: c.e,
+                sd,
+                ci95: [(c.e - 1.96 * sd).max(0.0), (c.e + 1.96 * sd).min(1.0)],
+            });
+        }
+    }
+    out
+}
+
 /// One observation against the fit, in fit.json and fit.csv.
 #[derive(Debug, Clone, Serialize)]
 pub struct ResidualRow {
@@ -167,6 +254,11 @@ pub struct FitReport {
     pub correlation: Vec<Vec<f64>>,
     /// Restitution coefficients of fitted alphas.
     pub restitution: Vec<RestitutionEstimate>,
+    /// Where the restitution depends on the impact speed (a rate-dependent law or
+    /// `[speed_dependence]`): e of every contact kind at the slowest, median and fastest
+    /// fitted strike (per-recording mode; else at the setup's striker speed), with the
+    /// fit's uncertainty ([`speed_restitution`]). Empty otherwise.
+    pub restitution_at_speed: Vec<SpeedRestitution>,
     /// For every parameter that is not a systematic, the share of its variance that the
     /// study's systematics carry ([`SystematicShare`]); empty without systematics.
     pub systematics: Vec<SystematicShare>,
@@ -856,6 +948,26 @@ fn report(
         // taking the share of a degree of freedom its data, not its priors, determine.
         dof -= eval.fits.iter().map(|f| f.fitted_dof).sum::<f64>();
     }
+    let restitution_at_speed = {
+        let setup = obj.model().setup();
+        if setup.contact_law().kind.is_scale_free() && !setup.is_speed_dependent() {
+            Vec::new()
+        } else {
+            let mut speeds: Vec<f64> = recordings.iter().map(|r| r.striker_velocity).collect();
+            speeds.sort_by(f64::total_cmp);
+            let speeds = match speeds.len() {
+                0 => vec![setup.spec().striker.velocity],
+                n => {
+                    let mut v = vec![speeds[0], speeds[n / 2], speeds[n - 1]];
+                    v.dedup();
+                    v
+                }
+            };
+            let k = study.n_setup_parameters();
+            let sub: Vec<Vec<f64>> = cov[..k].iter().map(|r| r[..k].to_vec()).collect();
+            speed_restitution(setup, &study.setup_targets(), &x[..k], &sub, &speeds)
+        }
+    };
     let (evals, failed) = obj.evaluations();
     let systematics = {
         // The covariance's parameters: the study's (the recordings' nuisances listed
@@ -889,6 +1001,7 @@ fn report(
         covariance: cov,
         correlation,
         restitution,
+        restitution_at_speed,
         chi_square,
         prior_chi_square,
         dof,
@@ -966,5 +1079,58 @@ mod tests {
         // One start, or none that succeeded: nothing to compare.
         assert!(multistart_warnings(&[Some(7.0)], 1).is_empty());
         assert!(multistart_warnings(&[None, None], 2).is_empty());
+    }
+
+    /// e(V) of a rate-dependent law with the delta method: the value is the collision's,
+    /// it falls with speed, and its sd is the covariance's quadratic form in e's gradient
+    /// (checked against a one-sided difference of a ten times smaller step, and doubled
+    /// with the sds).
+    #[test]
+    fn speed_restitution_propagates_the_fit_s_covariance() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../data/setups/ptfe_chain_kuwabara_kono.toml"
+        );
+        let setup = beadfit_model::setup::Setup::from_path(path).unwrap();
+        let targets = vec![
+            "material.ptfe.youngs_modulus".to_string(),
+            "damping.ptfe.ptfe.gamma".to_string(),
+        ];
+        let values = [856.4e6, 3.27e-5];
+        let (se, sg, rho) = (0.4e6, 0.08e-6, -0.3);
+        let cov = vec![vec![se * se, rho * se * sg], vec![rho * se * sg, sg * sg]];
+        let speeds = [0.8, 1.8];
+        let rows = speed_restitution(&setup, &targets, &values, &cov, &speeds);
+        // Bead-bead and bead-wall contacts at each speed.
+        assert_eq!(rows.len(), 4);
+        let chain = beadfit_model::chain::Chain::from_setup(&setup).unwrap();
+        let direct = beadfit_model::restitution::chain_restitution(&chain, 0.8).unwrap();
+        assert_eq!(rows[0].e, direct[0].e);
+        assert!(rows[0].e > rows[2].e, "e falls with the speed");
+        // Independent gradient: one-sided steps of 0.01 sd.
+        let e_at = |e: f64, g: f64| {
+            let mut s = beadfit_model::forward::setup_with(&setup, &targets, &[e, g]).unwrap();
+            s.set("striker.velocity", 0.8).unwrap();
+            let c = beadfit_model::chain::Chain::from_setup(&s).unwrap();
+            beadfit_model::restitution::chain_restitution(&c, 0.8).unwrap()[0].e
+        };
+        let e0 = e_at(values[0], values[1]);
+        let ge = (e_at(values[0] + 0.01 * se, values[1]) - e0) / (0.01 * se);
+        let gg = (e_at(values[0], values[1] + 0.01 * sg) - e0) / (0.01 * sg);
+        let var = ge * ge * se * se + 2.0 * ge * gg * rho * se * sg + gg * gg * sg * sg;
+        let sd = var.sqrt();
+        println!("e(0.8) = {e0}, sd {} (independent {sd})", rows[0].sd);
+        assert!(
+            (rows[0].sd - sd).abs() < 0.02 * sd,
+            "{} vs {sd}",
+            rows[0].sd
+        );
+        assert!((rows[0].ci95[0] - (e0 - 1.96 * sd)).abs() < 0.05 * sd);
+        let doubled: Vec<Vec<f64>> = cov
+            .iter()
+            .map(|r| r.iter().map(|c| 4.0 * c).collect())
+            .collect();
+        let wide = speed_restitution(&setup, &targets, &values, &doubled, &speeds);
+        assert!((wide[0].sd / rows[0].sd - 2.0).abs() < 0.01);
     }
 }
