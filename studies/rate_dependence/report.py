@@ -83,6 +83,8 @@ for m in [m for m in MODELS if m in fits]:
     for target, name, unit, scale in [
         ("damping.ptfe.ptfe.alpha", "alpha", "", 1.0),
         ("damping.ptfe.ptfe.gamma", "gamma", " us", 1e6),
+        ("damping.ptfe.ptfe.ratio", "ratio", "", 1.0),
+        ("damping.ptfe.ptfe.tau", "tau", " us", 1e6),
         ("speed_exponent.damping.ptfe.ptfe.alpha", "b_alpha", "", 1.0),
         ("speed_exponent.material.ptfe.youngs_modulus", "b_E", "", 1.0),
     ]:
@@ -92,7 +94,9 @@ for m in [m for m in MODELS if m in fits]:
                            f"[{p['ci95'][0] * scale:.4g}, {p['ci95'][1] * scale:.4g}]")
     md.append(
         f"| {LABEL[m]} | {e['estimate'] / 1e6:.2f} [{e['ci95'][0] / 1e6:.2f}, "
-        f"{e['ci95'][1] / 1e6:.2f}] | {(e['estimate'] - E_TRUE) / e['sd']:+.1f} sd | "
+        f"{e['ci95'][1] / 1e6:.2f}] | "
+        # A solid's E is its relaxed modulus: not the truth's Hertz modulus.
+        f"{'-' if m == 'sls' else format((e['estimate'] - E_TRUE) / e['sd'], '+.1f') + ' sd'} | "
         f"{'; '.join(damping)} | {f['chi_square']:.1f} / {f['dof']:.1f} | "
         f"{f['chi_square_p_value']:.2g} | {'yes' if f['chi_square_p_value'] < 0.01 else 'no'} |")
 md += ["", f"Truth: E = {E_TRUE / 1e6:.2f} MPa, gamma = "
