@@ -754,10 +754,11 @@ fn run_point(
     let sim = settings.simulation(&point);
     let u0 = chain.initial_displacement();
     let v0 = chain.initial_velocity();
+    let z0 = chain.initial_internal();
     let problem = Problem {
         u0: &u0,
         v0: &v0,
-        z0: &[],
+        z0: &z0,
         t_end: sim.duration,
         interval: sim.output_interval,
     };
