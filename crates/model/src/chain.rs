@@ -509,13 +509,11 @@ impl MechanicalSystem for Chain {
         if self.law.kind.has_internal_state() {
             // Without its internal state (a caller that does not integrate it): every
             // contact fully relaxed, F = A g ([`ContactLaw::force`]).
-            let mut z: Vec<f64> = (0..self.len())
+            let z: Vec<f64> = (0..self.len())
                 .map(|k| hertz_power(self.overlap(u, k)))
                 .collect();
             let mut dz = vec![0.0; z.len()];
-            let p = self.accelerations_internal(_t, u, v, &z, a, &mut dz, active);
-            z.clear();
-            return p;
+            return self.accelerations_internal(_t, u, v, &z, a, &mut dz, active);
         }
         let kk = self.law.kind == ContactLawKind::KuwabaraKono;
         #[cfg(target_arch = "x86_64")]

@@ -50,6 +50,13 @@ pub enum RestitutionError {
         /// The value given.
         alpha: f64,
     },
+    /// A law [`collision_restitution`] cannot take: the standard linear solid has two
+    /// parameters ([`sls_collision_restitution`]).
+    #[error("the `{law}` law has two parameters (ratio, tau): use sls_collision_restitution")]
+    TwoParameterLaw {
+        /// The law.
+        law: crate::contact::ContactLawKind,
+    },
     /// A standard-linear-solid parameter out of range (`ratio >= 0`, `tau > 0`, finite).
     #[error("{name} = {value} is not allowed: it must be a finite number {bound}")]
     BadParameter {
@@ -131,8 +138,10 @@ impl MechanicalSystem for Collision {
     fn dof(&self) -> usize {
         1
     }
+    /// Without the internal state (a caller that does not integrate it): relaxed,
+    /// `w = g`, as [`crate::chain::Chain`]'s.
     fn accelerations(&self, _t: f64, u: &[f64], v: &[f64], a: &mut [f64]) -> f64 {
-        let (acc, _, p) = self.rates(u[0], v[0], 0.0);
+        let (acc, _, p) = self.rates(u[0], v[0], crate::contact::hertz_power(u[0]));
         a[0] = acc;
         p
     }
@@ -212,9 +221,7 @@ pub fn collision_restitution(
         return Err(RestitutionError::BadAlpha { alpha });
     }
     if law.kind.has_internal_state() {
-        return Err(RestitutionError::Root(
-            "the standard linear solid has two parameters: use sls_collision_restitution".into(),
-        ));
+        return Err(RestitutionError::TwoParameterLaw { law: law.kind });
     }
     let sys = Collision {
         m_star,
@@ -724,6 +731,9 @@ mod tests {
             clip_tensile: false,
             kind: crate::contact::ContactLawKind::StandardLinearSolid,
         };
-        assert!(collision_restitution(1.0, 1.0, 0.5, 1.0, law).is_err());
+        assert!(matches!(
+            collision_restitution(1.0, 1.0, 0.5, 1.0, law),
+            Err(RestitutionError::TwoParameterLaw { .. })
+        ));
     }
 }
