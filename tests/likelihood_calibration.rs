@@ -453,3 +453,85 @@ fn calibrated_on_the_model_the_noise_is_measured_on_the_residuals() {
     assert!((at - 1.0).abs() < 0.04, "from data - model: {at}");
     assert!(plain > at, "from the data {plain}, from data - model {at}");
 }
+
+/// Calibrated on a model, an observation the data do not show stably is left out, as it
+/// is without a model. The model's replicas perturb the model's traces and cannot see
+/// that the data's detection is a matter of noise: a bump on bead 8 before the pulse
+/// reaches it, near the detection threshold, is taken for contact 8's incident pulse in
+/// the data or in some of the data's replicas, while the model shows only the real pulse
+/// (a virtual experiment's second pass once fitted such a "pulse" of 0.21 +- 0.12 N
+/// against a model's 6 N, chi-square 17,682 for 40 dof). Over bump heights from the
+/// marginal to the plain: wherever the data's own bootstrap finds contact 8 unstable,
+/// the calibrated pass leaves it out too; a bump the noise cannot move is kept (the
+/// data then show a pulse the model lacks, which is the fit's business, not the
+/// operator's).
+#[test]
+fn calibrated_on_the_model_a_detection_the_data_do_not_show_stably_is_left_out() {
+    let s = setup();
+    let (time, u) = noise_free(&s);
+    let sd = 1.7e-7;
+    let settings = ReduceSettings {
+        kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
+        bootstrap: 200,
+        noise: Some(sd),
+        ..ReduceSettings::default()
+    };
+    let model = noisy(&time, &u, 0.0, 0);
+    let exact = reduce(&model, &s, &settings).unwrap().observations;
+    let contact = 8;
+    let arrival = exact
+        .get(ObservationKind::ArrivalTime, contact)
+        .expect("the model's pulse at contact 8")
+        .value;
+    // The bump: a Gaussian of 3 samples' sd on bead 8, centred well before the pulse.
+    let dt = time[1] - time[0];
+    let centre = 0.4 * arrival;
+    let delta_sd = 2f64.sqrt() * sd;
+    let (mut unstable_in_data, mut kept_when_stable) = (0, 0);
+    for height in [12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 25.0, 30.0] {
+        let mut bumped = u.clone();
+        for (j, t) in time.iter().enumerate() {
+            let z = (t - centre) / (3.0 * dt);
+            bumped[j * N + contact - 1] += height * delta_sd * (-0.5 * z * z).exp();
+        }
+        let data = noisy(&time, &bumped, 0.0, 0);
+        let plain = reduce(&data, &s, &settings).unwrap();
+        let at = beadfit::reduce::reduce_at_model(&data, &model, &s, &settings).unwrap();
+        let fraction = |r: &beadfit::reduce::Reduced| {
+            r.unstable
+                .iter()
+                .find(|u| u.kind == ObservationKind::ArrivalTime && u.index == contact)
+                .map(|u| u.fraction)
+        };
+        let found = |r: &beadfit::reduce::Reduced| {
+            r.observations
+                .get(ObservationKind::ArrivalTime, contact)
+                .map(|o| o.value)
+        };
+        println!(
+            "bump {height} sd: data's bootstrap {:?} (unstable {:?}), on the model {:?} (unstable {:?}); model's arrival {arrival:.4e}",
+            found(&plain),
+            fraction(&plain),
+            found(&at),
+            fraction(&at)
+        );
+        if fraction(&plain).is_some_and(|f| f > 0.2) {
+            unstable_in_data += 1;
+            assert!(
+                found(&at).is_none(),
+                "bump {height} sd: kept on the model at {:?} though the data's bootstrap finds it unstable",
+                found(&at)
+            );
+        }
+        if let Some(t) = found(&plain) {
+            if (t - centre).abs() < 10.0 * dt {
+                // The data's bootstrap keeps the bump: so does the calibrated pass.
+                kept_when_stable += 1;
+                let t_at = found(&at).expect("a stable detection kept on the model");
+                assert!((t_at - centre).abs() < 10.0 * dt, "{t_at} vs {centre}");
+            }
+        }
+    }
+    assert!(unstable_in_data >= 1, "no bump height was marginal");
+    assert!(kept_when_stable >= 1, "no bump height was stable");
+}

@@ -69,7 +69,14 @@
 //! covariance frozen at the fitted point (they change slowly with the parameters). Each
 //! bead's noise is then estimated from the second differences of the data minus the
 //! model, which the motion's curvature does not inflate (from the data alone it came
-//! out about 8 % high on steel's pulses, a few frames wide). The noise model stays white
+//! out about 8 % high on steel's pulses, a few frames wide). The model's replicas cannot
+//! tell whether the data's own detection is stable, so a second bootstrap perturbs the
+//! data as without a model, and an observation is left out (as unstable) where more than
+//! [`UNSTABLE_FRACTION`] of those replicas jump or lose it, or the data's value lies
+//! outside their bulk: the noise, not the bead, then decides which feature the data show
+//! (a virtual experiment's second pass once took a noise wiggle at a pulse's foot for the
+//! pulse, 0.21 +- 0.12 N against the model's 6 N, and its fit stopped at chi-square
+//! 17,682 for 40 dof). The noise model stays white
 //! and Gaussian: the virtual camera's edge noise is (lag-1 and lag-2 autocorrelations
 //! within 0.015, the same sd at rest and at a pulse's peak, kurtosis 3.0-3.1,
 //! independent between neighbouring beads, a flat spectrum), and noise of another
@@ -717,40 +724,75 @@ fn reduce_with_model(
     }
 
     // Parametric bootstrap: every replica's value of every item.
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
     // Aligned by replica (None where a replica lost the observable), for the
     // correlations.
-    let mut aligned: Vec<Vec<Option<f64>>> =
-        vec![Vec::with_capacity(settings.bootstrap); items.len()];
-    for _ in 0..settings.bootstrap {
-        let perturbed: Vec<Option<Vec<f64>>> = source
-            .iter()
-            .enumerate()
-            .map(|(i, s)| {
-                s.as_ref().map(|s| {
-                    let sd = sd_of(i + 1);
-                    match Normal::new(0.0, sd) {
-                        Ok(d) if sd > 0.0 => {
-                            let e: Vec<f64> = s.iter().map(|_| d.sample(&mut rng)).collect();
-                            // The reference's noise, common to every sample (eq. 1).
-                            let m = settings.reference_frames.min(e.len());
-                            let offset = if m > 0 {
-                                e[..m].iter().sum::<f64>() / m as f64
-                            } else {
-                                0.0
-                            };
-                            s.iter().zip(&e).map(|(x, n)| x + n - offset).collect()
+    let bootstrap = |source: &[Option<Vec<f64>>], stream: u64| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
+        rng.set_stream(stream);
+        let mut aligned: Vec<Vec<Option<f64>>> =
+            vec![Vec::with_capacity(settings.bootstrap); items.len()];
+        for _ in 0..settings.bootstrap {
+            let perturbed: Vec<Option<Vec<f64>>> = source
+                .iter()
+                .enumerate()
+                .map(|(i, s)| {
+                    s.as_ref().map(|s| {
+                        let sd = sd_of(i + 1);
+                        match Normal::new(0.0, sd) {
+                            Ok(d) if sd > 0.0 => {
+                                let e: Vec<f64> = s.iter().map(|_| d.sample(&mut rng)).collect();
+                                // The reference's noise, common to every sample (eq. 1).
+                                let m = settings.reference_frames.min(e.len());
+                                let offset = if m > 0 {
+                                    e[..m].iter().sum::<f64>() / m as f64
+                                } else {
+                                    0.0
+                                };
+                                s.iter().zip(&e).map(|(x, n)| x + n - offset).collect()
+                            }
+                            _ => s.clone(),
                         }
-                        _ => s.clone(),
-                    }
+                    })
                 })
-            })
-            .collect();
-        let e = extract(&perturbed, t0, dt, &g, &floors);
-        for (slot, &(kind, index, _)) in aligned.iter_mut().zip(&items) {
-            slot.push(pick(&e, kind, index));
+                .collect();
+            let e = extract(&perturbed, t0, dt, &g, &floors);
+            for (slot, &(kind, index, _)) in aligned.iter_mut().zip(&items) {
+                slot.push(pick(&e, kind, index));
+            }
         }
-    }
+        aligned
+    };
+    let aligned = bootstrap(source, 0);
+    // Calibrated on a model, the replicas perturb the model's traces and cannot see
+    // whether the data's own value is a stable detection: the same noise on the data
+    // (a second bootstrap, on its own stream) must find it in its bulk, as without a
+    // model. Else the noise decided which feature the data show (a wiggle on a pulse's
+    // foot taken for the pulse, say), and the observation is left out as unstable.
+    let data_unstable: Vec<Option<f64>> = if model_series.is_some() && settings.bootstrap >= 2 {
+        bootstrap(&u, 1)
+            .iter()
+            .zip(&items)
+            .map(|(r, &(_, _, value))| {
+                let r: Vec<f64> = r.iter().flatten().copied().collect();
+                let (bulk, fraction) = bulk_of(&r, settings.bootstrap);
+                let inside = match bulk.iter().copied().fold(None, |acc: Option<[f64; 2]>, x| {
+                    Some(acc.map_or([x, x], |[lo, hi]| [lo.min(x), hi.max(x)]))
+                }) {
+                    Some([lo, hi]) => (lo..=hi).contains(&value),
+                    None => false,
+                };
+                if fraction > UNSTABLE_FRACTION {
+                    Some(fraction)
+                } else if !inside {
+                    Some(1.0)
+                } else {
+                    None
+                }
+            })
+            .collect()
+    } else {
+        vec![None; items.len()]
+    };
     let replicas: Vec<Vec<f64>> = aligned
         .iter()
         .map(|r| r.iter().flatten().copied().collect())
@@ -770,7 +812,9 @@ fn reduce_with_model(
             } else {
                 (r.clone(), 0.0)
             };
-            if fraction > UNSTABLE_FRACTION {
+            if let Some(fraction) =
+                data_unstable[item].or((fraction > UNSTABLE_FRACTION).then_some(fraction))
+            {
                 unstable.push(Unstable {
                     recording: None,
                     kind,
