@@ -95,3 +95,30 @@ pub use beadfit_model::{
 pub use beadfit_report::{figure, report, sweep};
 
 pub mod bench;
+pub mod progress;
+
+/// An error and its causes on one line, as the binary prints them and the Python
+/// bindings raise them: `context: cause: cause`, leaving out a cause whose text the line
+/// already holds (many library errors show their source in their own message and also
+/// return it as `source()`, which a plain `{:#}` would print twice).
+///
+/// ```
+/// let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+/// let e = anyhow::Error::new(io).context("reading s.toml: no such file");
+/// assert_eq!(beadfit::error_message(&e), "reading s.toml: no such file");
+/// let e = anyhow::anyhow!("bad value").context("setup s.toml");
+/// assert_eq!(beadfit::error_message(&e), "setup s.toml: bad value");
+/// ```
+pub fn error_message(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.contains(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
+}

@@ -801,71 +801,18 @@ fn reproduce(studies: PathBuf, reports: PathBuf, runs: PathBuf, quick: bool) -> 
 }
 
 fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
-    use std::io::IsTerminal;
     let study = beadfit::calibrate::study::Study::from_path(&study)?;
     if let Some(w) = study.recordings_warning() {
         eprintln!("warning: {w}");
     }
-    let bar = if std::io::stderr().is_terminal() {
-        let b = indicatif::ProgressBar::new(0);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:40} {pos}/{len} iterations  {per_sec}  ETA {eta}  {msg}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        Some(b)
-    } else {
-        None
-    };
-    let mut last_logged = 0u64;
-    let mut last_seen = 0u64;
-    let start = std::time::Instant::now();
+    let mut reporter = beadfit::progress::SampleProgress::new();
     let mut progress = |p: &beadfit::sample::Progress| {
-        if p.iteration < last_seen {
-            // The sampler started again: an exact leave-one-recording-out refit.
-            let say = "sample: another run, refitting without one recording (its PSIS-LOO \
-                       Pareto k is too high; [sample] loo_refit)";
-            match &bar {
-                Some(b) => b.println(say),
-                None => eprintln!("{say}"),
-            }
-            last_logged = 0;
-        }
-        last_seen = p.iteration;
-        match &bar {
-            Some(b) => {
-                b.set_length(p.total_iterations);
-                b.set_position(p.iteration);
-                b.set_message(format!(
-                    "acceptance {:.2}, failures {}",
-                    p.acceptance, p.failures
-                ));
-            }
-            None => {
-                if p.iteration * 10 / p.total_iterations.max(1)
-                    > last_logged * 10 / p.total_iterations.max(1)
-                    || p.iteration == p.total_iterations
-                {
-                    eprintln!(
-                        "sample: iteration {}/{} ({:.0} s), acceptance {:.2}, failures {}",
-                        p.iteration,
-                        p.total_iterations,
-                        start.elapsed().as_secs_f64(),
-                        p.acceptance,
-                        p.failures
-                    );
-                    last_logged = p.iteration;
-                }
-            }
-        }
+        reporter.update(p);
         std::ops::ControlFlow::Continue(())
     };
     let report = beadfit::posterior::run_sample(&study, &out, resume, &mut progress)
         .with_context(|| format!("sampling {}", study.path.display()))?;
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    reporter.finish();
     println!("wrote {}", out.display());
     println!(
         "{:<44} {:>13} {:>12} {:>13} {:>13} {:>7} {:>8}",
@@ -1327,7 +1274,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", beadfit::error_message(&err));
             ExitCode::from(2)
         }
     }
