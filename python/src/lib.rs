@@ -1,0 +1,273 @@
+//! `beadfit._native`: the Python bindings' native module (PyO3). The Python package
+//! (`python/beadfit/__init__.py`) wraps these functions into numpy arrays, dataclasses and
+//! ArviZ's InferenceData; every computation is the Rust library's, with its messages.
+//!
+//! Conventions: a setup is a file path or a JSON object of the setup file's tables
+//! (converted to TOML and read by [`Setup::from_toml_str`], so it is validated like a
+//! file); structured results cross as JSON text (fit.json's and posterior.json's own
+//! serialization, so a result is the same as the binary's output file) and series as
+//! lists of floats. The interpreter is released while the library computes; a posterior
+//! run checks for Ctrl-C at every iteration.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use pyo3::exceptions::{PyKeyboardInterrupt, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use beadfit::calibrate::study::Study;
+use beadfit::chain::Chain;
+use beadfit::setup::Setup;
+
+/// A library error as the binary prints it ([`beadfit::error_message`]),
+/// raised as ValueError: every error here comes from the user's input or files.
+fn value_error(e: anyhow::Error) -> PyErr {
+    PyValueError::new_err(beadfit::error_message(&e))
+}
+
+/// The setup from a path or from a JSON object of its tables (named `name` in messages).
+fn read_setup(path: Option<PathBuf>, json: Option<String>) -> anyhow::Result<Setup> {
+    match (path, json) {
+        (Some(p), None) => Ok(Setup::from_path(&p)?),
+        (None, Some(j)) => {
+            let value: toml::Value =
+                serde_json::from_str(&j).context("the setup dict is not a TOML document")?;
+            let text = toml::to_string(&value).context("the setup dict is not a TOML document")?;
+            Ok(Setup::from_toml_str(&text, "setup (dict)")?)
+        }
+        _ => anyhow::bail!("give a setup: a path or a dict"),
+    }
+}
+
+/// Simulates a setup: a dict of the series (sample-major lists) and the summary of
+/// `beadfit simulate` (JSON text), with the incident-pulse observables.
+#[pyfunction]
+#[pyo3(signature = (path=None, json=None))]
+fn simulate(py: Python<'_>, path: Option<PathBuf>, json: Option<String>) -> PyResult<Py<PyDict>> {
+    let (setup, tr, obs, summary) = py
+        .detach(|| -> anyhow::Result<_> {
+            let setup = read_setup(path, json)?;
+            let chain = Chain::from_setup(&setup)?;
+            let tr = beadfit::simulate::simulate(&chain, &setup.spec().simulation)
+                .with_context(|| format!("simulating {}", setup.path().display()))?;
+            let (obs, summary) = beadfit::export::summarize_simulation(&setup, &chain, &tr);
+            Ok((setup, tr, obs, summary))
+        })
+        .map_err(value_error)?;
+    let d = PyDict::new(py);
+    d.set_item("setup", setup.path().display().to_string())?;
+    d.set_item("beads", tr.n)?;
+    d.set_item("time", &tr.time)?;
+    d.set_item("displacement", &tr.displacement)?;
+    d.set_item("velocity", &tr.velocity)?;
+    d.set_item("force", &tr.force)?;
+    d.set_item("elastic_force", &tr.elastic_force)?;
+    let energy = |f: fn(&beadfit::simulate::EnergySample) -> f64| -> Vec<f64> {
+        tr.energy.iter().map(f).collect()
+    };
+    d.set_item("kinetic", energy(|e| e.kinetic))?;
+    d.set_item("potential", energy(|e| e.potential))?;
+    d.set_item("dissipated", energy(|e| e.dissipated))?;
+    d.set_item("balance_error", energy(|e| e.balance_error))?;
+    d.set_item("initial_energy", tr.initial_energy)?;
+    let json = |v: &dyn erased::Json| v.json().map_err(|e| value_error(e.into()));
+    d.set_item("observables", json(&obs)?)?;
+    d.set_item("summary", json(&summary)?)?;
+    Ok(d.unbind())
+}
+
+/// JSON text of a serializable value, behind a trait object for the helpers above.
+mod erased {
+    pub trait Json {
+        fn json(&self) -> serde_json::Result<String>;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn json(&self) -> serde_json::Result<String> {
+            serde_json::to_string(self)
+        }
+    }
+}
+
+/// Observations as JSON rows (recording, kind, index, value, sigma), in their order; the
+/// recording is "" for observations without a recording column (one strike).
+fn observation_rows(o: &beadfit::dataset::Observations) -> Vec<serde_json::Value> {
+    o.iter()
+        .enumerate()
+        .map(|(i, x)| {
+            serde_json::json!({
+                "recording": if o.has_recording_column() { o.recording_of(i) } else { "" },
+                "kind": x.kind.as_str(),
+                "index": x.index,
+                "value": x.value,
+                "sigma": x.sigma,
+            })
+        })
+        .collect()
+}
+
+/// Reduces recordings to observations (`beadfit observe`): `files` are traces files,
+/// `tables` (name, CSV text) pairs of traces given as arrays; each is one recording
+/// unless `same_strike`. Returns the observations as JSON (recording, kind, index,
+/// value, sigma; correlations; the warnings the binary prints) and writes them to `out`
+/// (with the correlations' companion file) if given.
+#[pyfunction]
+#[pyo3(signature = (files, tables, setup_path=None, setup_json=None, same_strike=false, out=None))]
+fn observe(
+    py: Python<'_>,
+    files: Vec<PathBuf>,
+    tables: Vec<(String, String)>,
+    setup_path: Option<PathBuf>,
+    setup_json: Option<String>,
+    same_strike: bool,
+    out: Option<PathBuf>,
+) -> PyResult<String> {
+    py.detach(|| -> anyhow::Result<String> {
+        let setup = read_setup(setup_path, setup_json)?;
+        let n = setup.n_beads();
+        let mut all = Vec::new();
+        for p in &files {
+            all.push(beadfit::dataset::read_traces(p, n)?);
+        }
+        for (name, text) in &tables {
+            let path = Path::new(name).with_extension("csv");
+            all.push(beadfit::dataset::parse_traces(text.as_bytes(), &path, n)?);
+        }
+        let set = if same_strike {
+            beadfit::dataset::RecordingSet::same_strike(all, n)?
+        } else {
+            beadfit::dataset::RecordingSet::per_file(all)?
+        };
+        let settings = beadfit::reduce::ReduceSettings::default();
+        let reduced = beadfit::reduce::reduce_recordings(&set, &setup, &settings)?;
+        if let Some(out) = &out {
+            beadfit::dataset::write_observations_with_correlations(out, &reduced.observations)
+                .with_context(|| format!("writing {}", out.display()))?;
+        }
+        let o = &reduced.observations;
+        let rows = observation_rows(o);
+        let unstable: Vec<serde_json::Value> = reduced
+            .unstable
+            .iter()
+            .map(|u| {
+                serde_json::json!({
+                    "recording": u.recording,
+                    "kind": u.kind.as_str(),
+                    "index": u.index,
+                    "fraction": u.fraction,
+                })
+            })
+            .collect();
+        let correlations: Vec<serde_json::Value> = o
+            .correlations()
+            .iter()
+            .map(|c| serde_json::json!([c.a, c.b, c.rho]))
+            .collect();
+        Ok(serde_json::json!({
+            "observations": rows,
+            "correlations": correlations,
+            "unstable": unstable,
+            "merged": reduced.merged,
+            "noise": reduced.noise,
+        })
+        .to_string())
+    })
+    .map_err(value_error)
+}
+
+/// Fits a study (`beadfit fit`): fit.json's content as JSON text; the folder `out`
+/// written as the binary writes it, if given.
+#[pyfunction]
+#[pyo3(signature = (study, out=None))]
+fn fit(py: Python<'_>, study: PathBuf, out: Option<PathBuf>) -> PyResult<String> {
+    py.detach(|| -> anyhow::Result<String> {
+        let study = Study::from_path(&study)?;
+        let report = beadfit::calibrate::fit::run_fit(&study)
+            .with_context(|| format!("fitting {}", study.path.display()))?;
+        if let Some(out) = &out {
+            beadfit::calibrate::fit::write_fit_dir(out, &report)
+                .with_context(|| format!("writing {}", out.display()))?;
+        }
+        Ok(serde_json::to_string(&report)?)
+    })
+    .map_err(value_error)
+}
+
+/// Samples a study's posterior into `out` (`beadfit sample`): JSON text of posterior.json's
+/// content (`report`) and the study's observations (`observations`, rows as `observe`
+/// gives them); the draws are `out/draws_chain_K.csv`. Progress on standard error if
+/// `progress`; Ctrl-C stops the run at the next iteration (its checkpoint kept, so
+/// `resume` continues it) and raises KeyboardInterrupt.
+#[pyfunction]
+#[pyo3(signature = (study, out, resume=false, progress=true))]
+fn sample(
+    py: Python<'_>,
+    study: PathBuf,
+    out: PathBuf,
+    resume: bool,
+    progress: bool,
+) -> PyResult<String> {
+    let mut interrupted = false;
+    let result = py.detach(|| -> anyhow::Result<String> {
+        let study = Study::from_path(&study)?;
+        let mut reporter = progress.then(beadfit::progress::SampleProgress::new);
+        let mut on_progress = |p: &beadfit::sample::Progress| {
+            if let Some(r) = reporter.as_mut() {
+                r.update(p);
+            }
+            if Python::attach(|py| py.check_signals()).is_err() {
+                interrupted = true;
+                return std::ops::ControlFlow::Break(());
+            }
+            std::ops::ControlFlow::Continue(())
+        };
+        let report = beadfit::posterior::run_sample(&study, &out, resume, &mut on_progress)
+            .with_context(|| format!("sampling {}", study.path.display()));
+        if let Some(r) = reporter {
+            r.finish();
+        }
+        let report = serde_json::to_value(report?)?;
+        Ok(serde_json::json!({
+            "report": report,
+            "observations": observation_rows(&study.observations),
+        })
+        .to_string())
+    });
+    if interrupted {
+        return Err(PyKeyboardInterrupt::new_err(
+            "sampling interrupted; its checkpoint is kept: call sample(..., resume=True) to continue",
+        ));
+    }
+    result.map_err(value_error)
+}
+
+/// Tsuji's alpha and the coefficient of restitution e, one from the other (`beadfit
+/// restitution`): returns (alpha, e).
+#[pyfunction]
+#[pyo3(signature = (alpha=None, e=None, clip_tensile=false))]
+fn restitution(alpha: Option<f64>, e: Option<f64>, clip_tensile: bool) -> PyResult<(f64, f64)> {
+    let law = beadfit::contact::ContactLaw::tsuji(clip_tensile);
+    let r = match (alpha, e) {
+        (Some(a), None) => beadfit::restitution::restitution(a, law).map(|e| (a, e)),
+        (None, Some(e)) => beadfit::restitution::alpha_from_restitution(e, law).map(|a| (a, e)),
+        _ => return Err(PyValueError::new_err("give alpha or e (one of them)")),
+    };
+    r.map_err(|e| value_error(e.into()))
+}
+
+/// The library's version.
+#[pyfunction]
+fn version() -> &'static str {
+    beadfit::VERSION
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(observe, m)?)?;
+    m.add_function(wrap_pyfunction!(fit, m)?)?;
+    m.add_function(wrap_pyfunction!(sample, m)?)?;
+    m.add_function(wrap_pyfunction!(restitution, m)?)?;
+    m.add_function(wrap_pyfunction!(version, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,224 @@
+"""The Python package (python/, PyO3) against the binary: the same numbers and messages.
+
+Needs the package installed in the interpreter that runs pytest (`pip install ./python`)
+and the binary ($BEADFIT_BIN, default target/release/beadfit).
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+warnings.filterwarnings("ignore", category=FutureWarning)
+import arviz as az  # noqa: E402
+
+import beadfit  # noqa: E402
+from conftest import BIN, ROOT, run  # noqa: E402
+
+STEEL = ROOT / "data" / "setups" / "steel_chain.toml"
+PTFE_DATA = ROOT / "data" / "reference" / "ptfe_per_interface"
+PTFE_STUDY = ROOT / "studies" / "ptfe_per_interface.toml"
+
+
+def read_columns(path):
+    """A CSV written by the binary as (first column, array of the others)."""
+    table = pd.read_csv(path, comment="#")
+    return table.iloc[:, 0].to_numpy(), table.iloc[:, 1:].to_numpy()
+
+
+def test_simulate_gives_the_binarys_series(tmp_path):
+    sim = beadfit.simulate(STEEL)
+    run("simulate", str(STEEL), "--out", "sim", cwd=tmp_path)
+    t, u = read_columns(tmp_path / "sim" / "displacement.csv")
+    _, f = read_columns(tmp_path / "sim" / "force.csv")
+    assert sim.displacement.shape == u.shape == (len(sim.time), 47)
+    np.testing.assert_allclose(sim.time, t, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(sim.displacement, u, rtol=1e-14, atol=1e-300)
+    np.testing.assert_allclose(sim.force, f, rtol=1e-14, atol=1e-300)
+    summary = json.loads((tmp_path / "sim" / "summary.json").read_text())
+    assert sim.summary["wave_speed"] == summary["wave_speed"]
+    # The forward model's energy bookkeeping reaches Python intact.
+    assert np.abs(sim.energy["balance_error"]).max() < 1e-8 * sim.initial_energy
+
+
+def test_a_dict_setup_is_the_file_it_spells():
+    import tomllib
+
+    as_dict = tomllib.loads(STEEL.read_text())
+    a, b = beadfit.simulate(as_dict), beadfit.simulate(STEEL)
+    np.testing.assert_array_equal(a.displacement, b.displacement)
+
+
+def test_bad_input_raises_value_error_with_the_binarys_message(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(STEEL.read_text().replace("beads = 47", "beads = 0"))
+    with pytest.raises(ValueError) as err:
+        beadfit.simulate(bad)
+    out = subprocess.run([str(BIN), "simulate", str(bad), "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True)
+    assert out.returncode != 0
+    assert out.stderr.strip() == f"error: {err.value}"
+    assert "beads" in str(err.value) and str(bad) in str(err.value)
+    with pytest.raises(ValueError, match="alpha or e"):
+        beadfit.restitution()
+
+
+def test_observe_from_arrays_equals_observe_from_files():
+    files = sorted(PTFE_DATA.glob("interface_*.csv"))[:3]
+    from_files = beadfit.observe(files, PTFE_DATA / "setup.toml")
+    tables = {}
+    for f in files:
+        table = pd.read_csv(f)
+        tables[f.stem] = {c: table[c].to_numpy() for c in table.columns}
+    from_arrays = beadfit.observe(tables, PTFE_DATA / "setup.toml")
+    assert from_files.recording == from_arrays.recording == [
+        r for r in from_files.recording if r in {f.stem for f in files}
+    ]
+    np.testing.assert_array_equal(from_files.value, from_arrays.value)
+    np.testing.assert_array_equal(from_files.sigma, from_arrays.sigma)
+    assert from_files.correlations == from_arrays.correlations
+
+
+def test_observe_gives_the_binarys_observations(tmp_path):
+    files = sorted(PTFE_DATA.glob("interface_*.csv"))[:4]
+    obs = beadfit.observe(files, PTFE_DATA / "setup.toml")
+    run("observe", *map(str, files), "--setup", str(PTFE_DATA / "setup.toml"), "--out", "obs.csv",
+        cwd=tmp_path)
+    theirs = pd.read_csv(tmp_path / "obs.csv")
+    assert list(theirs["recording"]) == obs.recording
+    assert list(theirs["kind"]) == obs.kind
+    np.testing.assert_array_equal(theirs["value"].to_numpy(), obs.value)
+    np.testing.assert_array_equal(theirs["sigma"].to_numpy(), obs.sigma)
+
+
+def test_the_example_prints_the_clis_estimates_and_intervals(tmp_path):
+    out = subprocess.run([sys.executable, str(ROOT / "python" / "examples" / "calibrate_ptfe.py")],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    run("fit", str(PTFE_STUDY), "--out", "fit", cwd=tmp_path)
+    cli = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    ours = beadfit.fit(PTFE_STUDY)
+    for p, q in zip(cli["parameters"], ours["parameters"]):
+        assert p["target"] == q["target"]
+        assert (p["estimate"], p["sd"], p["ci95"]) == (q["estimate"], q["sd"], q["ci95"])
+    for target in ("material.ptfe.youngs_modulus", "damping.ptfe.ptfe.alpha"):
+        p = next(p for p in cli["parameters"] if p["target"] == target)
+        lo, hi = p["ci95"]
+        line = f"{target:<32} {p['estimate']:.6e}  sd {p['sd']:.4e}  95% [{lo:.6e}, {hi:.6e}]"
+        assert line in out.stdout, (line, out.stdout)
+    e = cli["restitution"][0]
+    assert f"e = {e['e']:.4f} (95% [{e['ci95'][0]:.4f}, {e['ci95'][1]:.4f}])" in out.stdout
+
+
+def test_restitution_is_the_binarys():
+    out = json.loads(run("restitution", "--alpha", "0.3", "--json", cwd=ROOT).stdout)
+    assert beadfit.restitution(alpha=0.3) == out["e"]
+    assert abs(beadfit.restitution(e=out["e"]) - 0.3) < 1e-9
+
+
+STEEL_SMALL = (
+    STEEL.read_text()
+    .replace("beads = 47", "beads = 10")
+    .replace("duration = 2.0e-3", "duration = 4.0e-4")
+    .replace("[simulation]", "[simulation]\nrtol = 1e-8\natol = 1e-8")
+)
+
+STUDY = """name = "package_check"
+setup = "data/setup.toml"
+observations = "data/observations.csv"
+[[parameter]]
+target = "material.chrome_steel.youngs_modulus"
+bounds = [5.0e10, 1.0e12]
+prior = { distribution = "lognormal", median = 2.0e11, sigma = 0.5 }
+[[parameter]]
+target = "damping.chrome_steel.chrome_steel.alpha"
+bounds = [0.0, 0.5]
+prior = { distribution = "uniform" }
+[[parameter]]
+target = "striker.velocity"
+bounds = [0.5, 2.5]
+prior = { distribution = "normal", mean = 1.49, sd = 0.1 }
+[sample]
+chains = 4
+warmup = 100
+steps = STEPS
+seed = 5
+"""
+
+
+@pytest.fixture(scope="module")
+def steel_study(tmp_path_factory):
+    d = tmp_path_factory.mktemp("package")
+    (d / "setup.toml").write_text(STEEL_SMALL)
+    run("synth", "setup.toml", "--out", "data", "--seed", "41", cwd=d)
+    (d / "study.toml").write_text(STUDY.replace("STEPS", "1000"))
+    return d
+
+
+def test_sample_gives_inference_data_with_one_chain_per_ensemble(steel_study):
+    d = steel_study
+    idata = beadfit.sample(d / "study.toml", out=d / "post", progress=False)
+    post = idata.posterior
+    assert post.sizes["chain"] == 4 and post.sizes["draw"] == 16 * 1000
+    assert "material.chrome_steel.youngs_modulus" in post.data_vars
+    assert {"lp", "acceptance_rate"} <= set(idata.sample_stats.data_vars)
+    # The observations the study uses (its default kinds), each the file's value.
+    obs = pd.read_csv(d / "data" / "observations.csv")
+    value = {(k, i): v for k, i, v in zip(obs["kind"], obs["index"], obs["value"])}
+    y = idata.observed_data["y"]
+    labels = [str(x).split("/") for x in y["observation"].values]
+    assert 0 < len(labels) <= len(obs)
+    for (_, kind, index), v in zip(labels, y.values):
+        assert value[(kind, int(index))] == v
+    assert post["predicted"].shape == (4, 16 * 1000, len(labels))
+    # Each prediction sits with its own observation (the data are the model's own).
+    z = (post["predicted"].mean(("chain", "draw")).values - y.values) / idata.constant_data["sigma"].values
+    assert np.abs(z).max() < 5, z
+    # The same numbers as beadfit's summary.csv, read from the package's InferenceData.
+    ours = pd.read_csv(d / "post" / "summary.csv").set_index("name")
+    names = [n for n in ours.index if n != "lp__" and not n.startswith("predicted.")]
+    theirs = az.summary(idata, var_names=names, kind="all", round_to="none", hdi_prob=0.95)
+    for n in names:
+        a, b = ours.loc[n], theirs.loc[n]
+        sd = a["sd"]
+        assert abs(a["mean"] - b["mean"]) <= 0.01 * sd, n
+        assert abs(a["sd"] - b["sd"]) <= 0.01 * sd, n
+        assert abs(a["hdi95_low"] - b["hdi_2.5%"]) <= 0.01 * sd, n
+        assert abs(a["hdi95_high"] - b["hdi_97.5%"]) <= 0.01 * sd, n
+        assert abs(a["ess_bulk"] / b["ess_bulk"] - 1) <= 0.10, (n, a["ess_bulk"], b["ess_bulk"])
+        assert abs(a["ess_tail"] / b["ess_tail"] - 1) <= 0.10, (n, a["ess_tail"], b["ess_tail"])
+        assert abs(a["rhat"] - b["r_hat"]) <= 0.005, (n, a["rhat"], b["r_hat"])
+
+
+def test_ctrl_c_stops_sampling_with_keyboard_interrupt_and_keeps_the_checkpoint(steel_study):
+    d = steel_study
+    (d / "long.toml").write_text(STUDY.replace("STEPS", "1000000").replace("package_check", "long"))
+    script = (
+        "import beadfit, sys\n"
+        "try:\n"
+        f"    beadfit.sample({str(d / 'long.toml')!r}, out={str(d / 'long')!r})\n"
+        "except KeyboardInterrupt as e:\n"
+        "    print('interrupted:', e); sys.exit(3)\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    # Wait for the sampler to run (its draws file under construction), then press Ctrl-C.
+    partial = d / "long" / "draws_chain_0.csv.partial"
+    deadline = time.time() + 120
+    while not partial.exists() and p.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    assert partial.exists(), p.communicate()
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 3, (out, err)
+    assert "resume=True" in out
+    assert (d / "long" / "checkpoint.json").exists()
+    assert not list((d / "long").glob("draws_chain_*.csv"))
