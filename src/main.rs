@@ -224,6 +224,44 @@ enum Command {
         #[arg(long, default_value = "studies/ptfe_per_interface.toml")]
         protocol_study: PathBuf,
     },
+    /// Simulation-based calibration of a study's posterior (Talts et al. 2018): prior
+    /// draws, data simulated at them with the observations' noise, and the rank of each
+    /// truth among its posterior's draws (the study's `[sample]` run, fixed length).
+    /// Writes sbc.json and sbc.txt into --out, or with --shard K/N the shard's part,
+    /// sbc_shard_K_of_N.json, for `beadfit merge`.
+    Sbc {
+        /// The study file (TOML).
+        study: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Replications (prior draws).
+        #[arg(long, default_value_t = 100)]
+        replications: usize,
+        /// Base seed: replication r uses stream r of it.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Posterior draws ranked per replication (ranks take draws + 1 values).
+        #[arg(long, default_value_t = 99)]
+        draws: usize,
+        /// Bins of the rank histograms.
+        #[arg(long, default_value_t = 10)]
+        bins: usize,
+        /// Run only shard K of N (0-based K, as $SLURM_ARRAY_TASK_ID): replications r with
+        /// r % N == K.
+        #[arg(long)]
+        shard: Option<String>,
+    },
+    /// Merge the shards of a sharded SBC run (sbc_shard_K_of_N.json files, or folders
+    /// holding them) into sbc.json and sbc.txt, equal to the unsharded run's.
+    Merge {
+        /// Shard files or folders.
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Compare models fitted to the same recordings by leave-one-recording-out PSIS-LOO:
     /// elpd, its difference to the best model and that difference's standard error.
     Compare {
@@ -1030,6 +1068,99 @@ fn bench(
 }
 
 /// `beadfit compare`: the PSIS-LOO comparison table.
+fn sbc(
+    study: PathBuf,
+    out: PathBuf,
+    replications: usize,
+    seed: u64,
+    draws: usize,
+    bins: usize,
+    shard: Option<String>,
+) -> Result<()> {
+    let study = beadfit::calibrate::study::Study::from_path(&study)?;
+    let model = beadfit::sbc::StudyModel::new(&study)
+        .with_context(|| format!("SBC of {}", study.path.display()))?;
+    let run = beadfit::posterior::SampleSettings::from_study(&study)?.run;
+    let settings = beadfit::sbc::SbcSettings {
+        replications,
+        seed,
+        draws,
+        bins,
+        // The study's own sampler, at its fixed length (ranks need a fixed run).
+        run: beadfit::sample::config::RunConfig { stop: None, ..run },
+    };
+    let shard = match &shard {
+        Some(text) => beadfit::sbc::Shard::parse(text)?,
+        None => beadfit::sbc::Shard::WHOLE,
+    };
+    let t0 = std::time::Instant::now();
+    let part = beadfit::sbc::run_sbc_shard(&model, &settings, shard)
+        .with_context(|| format!("SBC of {}", study.path.display()))?;
+    if shard == beadfit::sbc::Shard::WHOLE {
+        write_sbc(&out, beadfit::sbc::merge_shards(vec![part])?)?;
+    } else {
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        let path = out.join(format!("sbc_shard_{}_of_{}.json", shard.index, shard.count));
+        beadfit::output::write_json_atomic(&path, &part)?;
+        println!(
+            "wrote {}: {} of {} replications in {:.0} s",
+            path.display(),
+            part.replications.len(),
+            settings.replications,
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn write_sbc(out: &std::path::Path, result: beadfit::sbc::SbcResult) -> Result<()> {
+    let dir = beadfit::output::AtomicDir::new(out)?;
+    beadfit::output::write_json_atomic(&dir.path("sbc.json"), &result)?;
+    let report = result.report();
+    std::fs::write(dir.path("sbc.txt"), &report)
+        .with_context(|| format!("writing {}", out.join("sbc.txt").display()))?;
+    dir.commit()?;
+    print!("{report}");
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn merge(inputs: Vec<PathBuf>, out: PathBuf) -> Result<()> {
+    let mut files = Vec::new();
+    for p in &inputs {
+        if p.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("reading {}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| {
+                    f.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("sbc_shard_") && n.ends_with(".json"))
+                })
+                .collect();
+            anyhow::ensure!(
+                !found.is_empty(),
+                "{}: no sbc_shard_K_of_N.json files",
+                p.display()
+            );
+            found.sort();
+            files.extend(found);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    let mut shards = Vec::new();
+    for f in &files {
+        let text =
+            std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+        let shard: beadfit::sbc::SbcShard = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not an SBC shard file", f.display()))?;
+        shards.push(shard);
+    }
+    let result = beadfit::sbc::merge_shards(shards).context("merging the shards")?;
+    write_sbc(&out, result)
+}
+
 fn compare(models: Vec<String>, out: Option<PathBuf>) -> Result<()> {
     let mut loaded = Vec::new();
     for m in &models {
@@ -1253,6 +1384,16 @@ fn main() -> ExitCode {
             at,
         } => observe(traces, same_strike, setup, out, settings, at),
         Command::Compare { models, out } => compare(models, out),
+        Command::Sbc {
+            study,
+            out,
+            replications,
+            seed,
+            draws,
+            bins,
+            shard,
+        } => sbc(study, out, replications, seed, draws, bins, shard),
+        Command::Merge { inputs, out } => merge(inputs, out),
         // clap refuses --alpha and --e with --setup.
         Command::Restitution {
             alpha: _,

@@ -80,3 +80,71 @@ fn sbc_of_e_and_alpha_on_a_ten_bead_chain_gives_uniform_ranks() {
         assert!(h.p_value > 0.01, "{name}: p = {}", h.p_value);
     }
 }
+
+/// Sharded by replication index, an SBC study is the same study: its 3 shards, run apart
+/// (each on one thread, as separate jobs would) and merged, give the unsharded result
+/// serialized byte for byte; merging refuses a missing shard, a shard twice and a shard
+/// of another run.
+#[test]
+fn sharded_sbc_merges_into_the_unsharded_result() {
+    use beadfit::sbc::{merge_shards, run_sbc_shard, Shard};
+    let dir = tempfile::tempdir().unwrap();
+    let contacts: Vec<usize> = (1..=10).collect();
+    let study = write_case(
+        dir.path(),
+        &ten_bead_setup(),
+        &contacts,
+        &[],
+        PARAMS,
+        "[sample]\ninit = \"fit\"",
+    );
+    let model = StudyModel::new(&study).unwrap();
+    let settings = SbcSettings {
+        replications: 5,
+        seed: 7,
+        draws: 19,
+        bins: 4,
+        run: RunConfig {
+            chains: 2,
+            walkers: Some(8),
+            warmup: 30,
+            steps: 40,
+            ..RunConfig::default()
+        },
+    };
+    let whole = serde_json::to_string(&run_sbc(&model, &settings).unwrap()).unwrap();
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let shards: Vec<_> = (0..3)
+        .map(|k| {
+            let shard = Shard { index: k, count: 3 };
+            let part = one_thread.install(|| run_sbc_shard(&model, &settings, shard).unwrap());
+            // Through its file's JSON, as `beadfit merge` reads it.
+            serde_json::from_str::<beadfit::sbc::SbcShard>(&serde_json::to_string(&part).unwrap())
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(
+        shards
+            .iter()
+            .map(|s| s.replications.len())
+            .collect::<Vec<_>>(),
+        [2, 2, 1]
+    );
+    // In any order.
+    let reversed: Vec<_> = shards.iter().rev().cloned().collect();
+    let merged = serde_json::to_string(&merge_shards(reversed).unwrap()).unwrap();
+    assert_eq!(merged, whole);
+
+    let missing = merge_shards(shards[..2].to_vec()).unwrap_err().to_string();
+    assert!(missing.contains("shards [2] of 3 are missing"), "{missing}");
+    let twice = vec![shards[0].clone(), shards[0].clone(), shards[1].clone()];
+    let twice = merge_shards(twice).unwrap_err().to_string();
+    assert!(twice.contains("given twice"), "{twice}");
+    let mut other = shards.clone();
+    other[1].settings.seed = 8;
+    let other = merge_shards(other).unwrap_err().to_string();
+    assert!(other.contains("of another study"), "{other}");
+}

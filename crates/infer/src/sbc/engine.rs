@@ -386,12 +386,220 @@ impl SbcSettings {
 /// Runs an SBC study of `model` (Talts et al. 2018, Algorithms 1-2): replications in
 /// parallel, each with its own RNG stream (see the [module docs](self)).
 pub fn run_sbc<M: SbcModel>(model: &M, settings: &SbcSettings) -> Result<SbcResult, SbcError> {
+    let shard = run_sbc_shard(model, settings, Shard::WHOLE)?;
+    merge_shards(vec![shard])
+}
+
+/// Part `index` of `count` of an SBC study's replications (0-based, as a job array's task
+/// id): replication `r` belongs to shard `r % count`. Each replication has its own RNG
+/// stream, so the shards of a study together make exactly the unsharded study
+/// ([`merge_shards`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// This shard, `0..count`.
+    pub index: usize,
+    /// Number of shards, >= 1.
+    pub count: usize,
+}
+
+impl Shard {
+    /// The whole study as one shard.
+    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
+
+    /// Parses `K/N` (`0 <= K < N`).
+    ///
+    /// ```
+    /// use beadfit_infer::sbc::Shard;
+    /// assert_eq!(Shard::parse("2/3").unwrap(), Shard { index: 2, count: 3 });
+    /// assert!(Shard::parse("3/3").is_err());
+    /// assert!(Shard::parse("1").is_err());
+    /// ```
+    pub fn parse(text: &str) -> Result<Shard, SbcError> {
+        let bad = || {
+            SbcError::Settings(format!(
+                "shard {text:?}: expected K/N with 0 <= K < N (K 0-based, as a job array's task id)"
+            ))
+        };
+        let (k, n) = text.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (
+            k.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// The replications of this shard among `total`.
+    pub fn replications(&self, total: usize) -> impl Iterator<Item = usize> + '_ {
+        (self.index..total).step_by(self.count.max(1))
+    }
+}
+
+/// One replication of a shard, with its index; a non-finite `tau` or acceptance is
+/// `None` (JSON has no NaN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardReplication {
+    /// Replication index in the whole study.
+    pub index: usize,
+    /// The prior draw.
+    pub truth: Vec<f64>,
+    /// Ranks (see [`ReplicationInfo::ranks`]).
+    pub ranks: Vec<usize>,
+    /// [`ReplicationInfo::tau`], `None` if NaN.
+    pub tau: Option<f64>,
+    /// [`ReplicationInfo::spacing`].
+    pub spacing: usize,
+    /// [`ReplicationInfo::under_thinned`].
+    pub under_thinned: bool,
+    /// [`ReplicationInfo::acceptance`], `None` if not finite.
+    pub acceptance: Option<f64>,
+    /// [`ReplicationInfo::failures`].
+    pub failures: u64,
+}
+
+impl ShardReplication {
+    fn new(index: usize, r: ReplicationInfo) -> Self {
+        let finite = |x: f64| x.is_finite().then_some(x);
+        ShardReplication {
+            index,
+            truth: r.truth,
+            ranks: r.ranks,
+            tau: finite(r.tau),
+            spacing: r.spacing,
+            under_thinned: r.under_thinned,
+            acceptance: finite(r.acceptance),
+            failures: r.failures,
+        }
+    }
+
+    fn info(self) -> ReplicationInfo {
+        ReplicationInfo {
+            truth: self.truth,
+            ranks: self.ranks,
+            tau: self.tau.unwrap_or(f64::NAN),
+            spacing: self.spacing,
+            under_thinned: self.under_thinned,
+            acceptance: self.acceptance.unwrap_or(f64::NAN),
+            failures: self.failures,
+        }
+    }
+}
+
+/// A shard's self-contained partial result: the study's settings and parameter names, the
+/// shard, and its replications ([`merge_shards`] combines them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SbcShard {
+    /// Parameter names.
+    pub names: Vec<String>,
+    /// The study's settings (every shard of a study has the same).
+    pub settings: SbcSettings,
+    /// Which part this is.
+    pub shard: Shard,
+    /// Its replications, in index order.
+    pub replications: Vec<ShardReplication>,
+}
+
+/// Runs the replications of one shard of an SBC study (see [`Shard`]).
+pub fn run_sbc_shard<M: SbcModel>(
+    model: &M,
+    settings: &SbcSettings,
+    shard: Shard,
+) -> Result<SbcShard, SbcError> {
     let names = model.names();
     settings.validate(names.len().max(1))?;
-    let replications = (0..settings.replications)
+    if shard.count == 0 || shard.index >= shard.count {
+        return Err(SbcError::Settings(format!(
+            "shard {}/{}: expected 0 <= K < N",
+            shard.index, shard.count
+        )));
+    }
+    let indices: Vec<usize> = shard.replications(settings.replications).collect();
+    let replications = indices
         .into_par_iter()
-        .map(|r| replicate_once(model, settings, names.len(), r))
+        .map(|r| {
+            replicate_once(model, settings, names.len(), r).map(|i| ShardReplication::new(r, i))
+        })
         .collect::<Result<Vec<_>, _>>()?;
+    Ok(SbcShard {
+        names,
+        settings: settings.clone(),
+        shard,
+        replications,
+    })
+}
+
+/// Combines the shards of one SBC study into its result, equal to the unsharded run's:
+/// every shard must have the same settings, names and shard count, and together they
+/// must hold every replication exactly once.
+pub fn merge_shards(shards: Vec<SbcShard>) -> Result<SbcResult, SbcError> {
+    let first = shards
+        .first()
+        .ok_or_else(|| SbcError::Settings("no shards to merge".into()))?;
+    let (names, settings, count) = (
+        first.names.clone(),
+        first.settings.clone(),
+        first.shard.count,
+    );
+    let mut seen = vec![None; count];
+    let mut slots: Vec<Option<ShardReplication>> = vec![None; settings.replications];
+    for (i, s) in shards.into_iter().enumerate() {
+        if s.names != names || s.settings != settings || s.shard.count != count {
+            return Err(SbcError::Settings(format!(
+                "shard {} of {} is of another study (its settings, parameters or shard count differ from the first's)",
+                s.shard.index, s.shard.count
+            )));
+        }
+        if let Some(j) = seen.get(s.shard.index).copied().flatten() {
+            return Err(SbcError::Settings(format!(
+                "shard {}/{count} given twice (inputs {} and {})",
+                s.shard.index,
+                j + 1,
+                i + 1
+            )));
+        }
+        if s.shard.index >= count {
+            return Err(SbcError::Settings(format!(
+                "shard {}/{count}: index out of range",
+                s.shard.index
+            )));
+        }
+        seen[s.shard.index] = Some(i);
+        for r in s.replications {
+            let index = r.index;
+            if r.ranks.len() != names.len() || index % count != s.shard.index {
+                return Err(SbcError::Settings(format!(
+                    "shard {}/{count}: replication {index} does not belong to it or has {} ranks for {} parameters",
+                    s.shard.index,
+                    r.ranks.len(),
+                    names.len()
+                )));
+            }
+            match slots.get_mut(index) {
+                Some(slot @ None) => *slot = Some(r),
+                _ => {
+                    return Err(SbcError::Settings(format!(
+                        "replication {index} is out of range or given twice"
+                    )))
+                }
+            }
+        }
+    }
+    let missing: Vec<usize> = (0..count).filter(|&k| seen[k].is_none()).collect();
+    if !missing.is_empty() {
+        return Err(SbcError::Settings(format!(
+            "shards {missing:?} of {count} are missing"
+        )));
+    }
+    let replications: Vec<ReplicationInfo> = slots
+        .into_iter()
+        .enumerate()
+        .map(|(r, s)| {
+            s.map(ShardReplication::info)
+                .ok_or_else(|| SbcError::Settings(format!("replication {r} is missing")))
+        })
+        .collect::<Result<_, _>>()?;
     let histograms = (0..names.len())
         .map(|j| {
             let ranks: Vec<usize> = replications.iter().map(|rep| rep.ranks[j]).collect();
@@ -400,7 +608,7 @@ pub fn run_sbc<M: SbcModel>(model: &M, settings: &SbcSettings) -> Result<SbcResu
         .collect();
     Ok(SbcResult {
         names,
-        settings: settings.clone(),
+        settings,
         histograms,
         replications,
     })
