@@ -179,6 +179,11 @@ enum Command {
         /// Shortened sampler and sweep (for tests; the numbers are not for reading).
         #[arg(long)]
         quick: bool,
+        /// Run only shard K of N (0-based K, as $SLURM_ARRAY_TASK_ID): the studies of
+        /// index i % N == K in file-name order, with REPORTS/index_shard_K_of_N.json
+        /// instead of index.md; `beadfit merge REPORTS --out REPORTS` writes index.md.
+        #[arg(long)]
+        shard: Option<String>,
     },
     /// Impurity-size sweep (paper Fig. 11): breather displacement, localized energy and
     /// lifetime for each impurity material and radius; writes DIR/sweep.csv, sweep.json
@@ -253,7 +258,9 @@ enum Command {
         shard: Option<String>,
     },
     /// Merge the shards of a sharded SBC run (sbc_shard_K_of_N.json files, or folders
-    /// holding them) into sbc.json and sbc.txt, equal to the unsharded run's.
+    /// holding them) into sbc.json and sbc.txt, equal to the unsharded run's; or, given a
+    /// reports folder of `reproduce --shard` (and --out the same folder), write its
+    /// index.md.
     Merge {
         /// Shard files or folders.
         #[arg(required = true)]
@@ -821,12 +828,27 @@ fn report(dir: PathBuf) -> Result<()> {
     Ok(())
 }
 
-fn reproduce(studies: PathBuf, reports: PathBuf, runs: PathBuf, quick: bool) -> Result<()> {
+fn reproduce(
+    studies: PathBuf,
+    reports: PathBuf,
+    runs: PathBuf,
+    quick: bool,
+    shard: Option<String>,
+) -> Result<()> {
     let options = beadfit::report::StudyOptions {
         reports,
         runs,
         quick,
     };
+    if let Some(text) = shard {
+        let shard = beadfit::sbc::Shard::parse(&text)?;
+        let path = beadfit::report::reproduce_shard(&studies, &options, shard, &mut |line| {
+            eprintln!("{line}")
+        })
+        .with_context(|| format!("reproduce {} (shard {text})", studies.display()))?;
+        println!("wrote {}", path.display());
+        return Ok(());
+    }
     let s = beadfit::report::reproduce(&studies, &options, &mut |line| eprintln!("{line}"))
         .with_context(|| format!("reproduce {}", studies.display()))?;
     println!(
@@ -1126,6 +1148,29 @@ fn write_sbc(out: &std::path::Path, result: beadfit::sbc::SbcResult) -> Result<(
 }
 
 fn merge(inputs: Vec<PathBuf>, out: PathBuf) -> Result<()> {
+    // A reports folder of `reproduce --shard`: its index.md from the shard records.
+    if let [dir] = inputs.as_slice() {
+        let reproduce_records = dir.is_dir()
+            && std::fs::read_dir(dir)
+                .with_context(|| format!("reading {}", dir.display()))?
+                .filter_map(|e| e.ok())
+                .any(|e| e.file_name().to_string_lossy().starts_with("index_shard_"));
+        if reproduce_records {
+            anyhow::ensure!(
+                out == *dir,
+                "merging reproduce shards writes index.md into their reports folder: give --out {}",
+                dir.display()
+            );
+            let s = beadfit::report::merge_reproduce_shards(dir)?;
+            println!(
+                "wrote {} ({} studies, {:.1} s in all shards)",
+                s.index.display(),
+                s.studies.len(),
+                s.wall_time_s
+            );
+            return Ok(());
+        }
+    }
     let mut files = Vec::new();
     for p in &inputs {
         if p.is_dir() {
@@ -1332,7 +1377,8 @@ fn main() -> ExitCode {
             reports,
             runs,
             quick,
-        } => reproduce(studies, reports, runs, quick),
+            shard,
+        } => reproduce(studies, reports, runs, quick, shard),
         Command::Synth {
             setup,
             out,

@@ -166,3 +166,92 @@ fn the_template_study_parses() {
     let settings = beadfit::posterior::SampleSettings::from_study(&s).unwrap();
     assert_eq!(settings.noise_scale.len(), 2);
 }
+
+/// `reproduce --shard K/N` runs the studies of index `i % N == K`; two shards and `merge`
+/// give the unsharded run's outputs (draws, summaries, fit tables and predictive checks
+/// byte for byte; only wall times differ) and an index.md listing every study in order.
+#[test]
+fn sharded_reproduce_merges_into_the_unsharded_run() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let tmp = tempfile::tempdir().unwrap();
+    let studies = tmp.path().join("studies");
+    std::fs::create_dir_all(&studies).unwrap();
+    for s in ["steel_chain", "ptfe_chain"] {
+        let text = std::fs::read_to_string(root.join(format!("studies/{s}.toml")))
+            .unwrap()
+            .replace("../data/", &format!("{}/data/", root.display()));
+        std::fs::write(studies.join(format!("{s}.toml")), text).unwrap();
+    }
+    let run = |args: &[&str], reports: &str, runs: &str| {
+        let out = beadfit()
+            .current_dir(tmp.path())
+            .args([
+                "reproduce",
+                "--quick",
+                "--studies",
+                "studies",
+                "--reports",
+                reports,
+            ])
+            .args(["--runs", runs])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    run(&[], "whole", "runs_whole");
+    run(&["--shard", "1/2"], "sharded", "runs_sharded");
+    // Before every shard is done, merge refuses.
+    let early = beadfit()
+        .current_dir(tmp.path())
+        .args(["merge", "sharded", "--out", "sharded"])
+        .output()
+        .unwrap();
+    assert!(!early.status.success());
+    assert!(
+        String::from_utf8_lossy(&early.stderr).contains("shards [0] of 2 are missing"),
+        "{}",
+        String::from_utf8_lossy(&early.stderr)
+    );
+    run(&["--shard", "0/2"], "sharded", "runs_sharded");
+    let out = beadfit()
+        .current_dir(tmp.path())
+        .args(["merge", "sharded", "--out", "sharded"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for s in ["steel_chain", "ptfe_chain"] {
+        for f in [
+            "fit/fit.csv",
+            "posterior/draws_chain_0.csv",
+            "posterior/draws_chain_1.csv",
+            "posterior/summary.csv",
+            "posterior/ppc.csv",
+        ] {
+            let a = std::fs::read(tmp.path().join(format!("runs_whole/{s}/{f}"))).unwrap();
+            let b = std::fs::read(tmp.path().join(format!("runs_sharded/{s}/{f}"))).unwrap();
+            assert!(a == b, "{s}/{f} differs");
+        }
+    }
+    // The index's rows, without their time column, in the same order.
+    let rows = |dir: &str| -> Vec<String> {
+        std::fs::read_to_string(tmp.path().join(dir).join("index.md"))
+            .unwrap()
+            .lines()
+            .filter(|l| l.starts_with("| ["))
+            .map(|l| l.rsplitn(3, '|').nth(2).unwrap().to_string())
+            .collect()
+    };
+    let whole = rows("whole");
+    assert_eq!(whole.len(), 2);
+    assert!(whole[0].contains("[ptfe_chain]") && whole[1].contains("[steel_chain]"));
+    assert_eq!(whole, rows("sharded"));
+}

@@ -25,7 +25,8 @@ pub use paper::{published_rows, PublishedRow};
 pub use render::render;
 pub use results::{PredictiveRow, StudyResults, RESULTS_FILE};
 pub use run::{
-    render_dir, reproduce, run_study, ReproduceSummary, StudyKind, StudyOptions, StudyOutcome,
+    merge_reproduce_shards, render_dir, reproduce, reproduce_shard, run_study, ReproduceShard,
+    ReproduceSummary, StudyKind, StudyOptions, StudyOutcome,
 };
 
 use std::path::PathBuf;

@@ -9,6 +9,7 @@ use beadfit_core::output::write_file_atomic;
 use beadfit_infer::calibrate::fit::{run_fit, write_fit_dir};
 use beadfit_infer::calibrate::study::{resolve, ReportTable, Study};
 use beadfit_infer::posterior::run_sample;
+use beadfit_infer::sbc::Shard;
 use beadfit_model::setup::Setup;
 
 use super::results::{ReportSpec, StudyResults, RESULTS_FILE};
@@ -31,7 +32,7 @@ pub struct SweepStudySpec {
 }
 
 /// What kind of study a file holds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StudyKind {
     /// Fit + posterior of a calibration study.
@@ -62,7 +63,7 @@ impl Default for StudyOptions {
 }
 
 /// What a study produced.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StudyOutcome {
     /// Study name.
     pub name: String,
@@ -261,6 +262,139 @@ pub fn reproduce(
     log: &mut dyn FnMut(&str),
 ) -> Result<ReproduceSummary, ReportError> {
     let t0 = Instant::now();
+    let outcomes = run_studies(studies, options, Shard::WHOLE, log)?;
+    let wall = t0.elapsed().as_secs_f64();
+    write_index(studies, options, outcomes, wall)
+}
+
+/// One shard of `beadfit reproduce --shard K/N`: the studies of index `i % N == K` in
+/// file-name order, each into its own report and runs folders as [`reproduce`] writes
+/// them, and `<reports>/index_shard_K_of_N.json` (their outcomes, the shard and the
+/// study list), from which [`merge_reproduce_shards`] writes index.md once every shard is
+/// done. Shards may run at once on one shared file system: they write different folders.
+pub fn reproduce_shard(
+    studies: &Path,
+    options: &StudyOptions,
+    shard: Shard,
+    log: &mut dyn FnMut(&str),
+) -> Result<PathBuf, ReportError> {
+    let t0 = Instant::now();
+    let outcomes = run_studies(studies, options, shard, log)?;
+    let part = ReproduceShard {
+        studies: studies.to_path_buf(),
+        files: study_files(studies)?,
+        quick: options.quick,
+        shard,
+        outcomes,
+        wall_time_s: t0.elapsed().as_secs_f64(),
+    };
+    let path = options.reports.join(format!(
+        "index_shard_{}_of_{}.json",
+        shard.index, shard.count
+    ));
+    std::fs::create_dir_all(&options.reports).map_err(|e| ReportError::Read {
+        path: options.reports.clone(),
+        message: e.to_string(),
+    })?;
+    beadfit_core::output::write_json_atomic(&path, &part)?;
+    Ok(path)
+}
+
+/// A shard's record of `reproduce --shard K/N` (see [`reproduce_shard`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReproduceShard {
+    /// The studies folder.
+    pub studies: PathBuf,
+    /// Every study file of the folder, in order (the shards of one run agree on it).
+    pub files: Vec<PathBuf>,
+    /// Shortened runs.
+    pub quick: bool,
+    /// Which part this is.
+    pub shard: Shard,
+    /// Its studies' outcomes, in file order.
+    pub outcomes: Vec<StudyOutcome>,
+    /// Its wall time, s.
+    pub wall_time_s: f64,
+}
+
+/// Writes `<reports>/index.md` from the shard records `index_shard_K_of_N.json` in
+/// `reports` (every shard of one run, each once), as [`reproduce`] writes it; the time
+/// given is the shards' total.
+pub fn merge_reproduce_shards(reports: &Path) -> Result<ReproduceSummary, ReportError> {
+    let bad = |message: String| ReportError::Read {
+        path: reports.to_path_buf(),
+        message,
+    };
+    let mut parts: Vec<ReproduceShard> = Vec::new();
+    let mut names: Vec<PathBuf> = std::fs::read_dir(reports)
+        .map_err(|e| bad(e.to_string()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("index_shard_") && n.ends_with(".json"))
+        })
+        .collect();
+    names.sort();
+    for p in &names {
+        let text = std::fs::read_to_string(p).map_err(|e| ReportError::Read {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        let part: ReproduceShard = serde_json::from_str(&text).map_err(|e| ReportError::Read {
+            path: p.clone(),
+            message: format!("not a reproduce shard record: {e}"),
+        })?;
+        parts.push(part);
+    }
+    let first = parts
+        .first()
+        .ok_or_else(|| bad("no index_shard_K_of_N.json files".into()))?
+        .clone();
+    let count = first.shard.count;
+    let mut seen = vec![false; count];
+    for p in &parts {
+        if p.files != first.files || p.quick != first.quick || p.shard.count != count {
+            return Err(bad(format!(
+                "shard {}/{} is of another run (its study list, --quick or shard count differ)",
+                p.shard.index, p.shard.count
+            )));
+        }
+        match seen.get_mut(p.shard.index) {
+            Some(s @ false) => *s = true,
+            _ => {
+                return Err(bad(format!(
+                    "shard {}/{count} given twice or out of range",
+                    p.shard.index
+                )))
+            }
+        }
+    }
+    let missing: Vec<usize> = (0..count).filter(|&k| !seen[k]).collect();
+    if !missing.is_empty() {
+        return Err(bad(format!("shards {missing:?} of {count} are missing")));
+    }
+    let mut outcomes: Vec<StudyOutcome> = parts.iter().flat_map(|p| p.outcomes.clone()).collect();
+    let order = |o: &StudyOutcome| first.files.iter().position(|f| *f == o.file);
+    outcomes.sort_by_key(order);
+    if outcomes.len() != first.files.len() {
+        return Err(bad(format!(
+            "the shards hold {} studies of {}",
+            outcomes.len(),
+            first.files.len()
+        )));
+    }
+    let wall = parts.iter().map(|p| p.wall_time_s).sum();
+    let options = StudyOptions {
+        reports: reports.to_path_buf(),
+        quick: first.quick,
+        ..StudyOptions::default()
+    };
+    write_index(&first.studies, &options, outcomes, wall)
+}
+
+/// The study files of a folder, in file-name order.
+fn study_files(studies: &Path) -> Result<Vec<PathBuf>, ReportError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(studies)
         .map_err(|e| ReportError::Read {
             path: studies.to_path_buf(),
@@ -276,8 +410,22 @@ pub fn reproduce(
             message: "no *.toml study files".into(),
         });
     }
+    Ok(files)
+}
+
+/// Runs the studies of one shard, in file-name order.
+fn run_studies(
+    studies: &Path,
+    options: &StudyOptions,
+    shard: Shard,
+    log: &mut dyn FnMut(&str),
+) -> Result<Vec<StudyOutcome>, ReportError> {
+    let files = study_files(studies)?;
     let mut outcomes = Vec::new();
-    for f in &files {
+    for (i, f) in files.iter().enumerate() {
+        if i % shard.count.max(1) != shard.index {
+            continue;
+        }
         log(&format!("study {}", f.display()));
         let mut quiet = |_: &beadfit_infer::sample::Progress| std::ops::ControlFlow::Continue(());
         let o = run_study(f, options, &mut quiet)?;
@@ -289,7 +437,16 @@ pub fn reproduce(
         ));
         outcomes.push(o);
     }
-    let wall = t0.elapsed().as_secs_f64();
+    Ok(outcomes)
+}
+
+/// `<reports>/index.md` for the outcomes of every study.
+fn write_index(
+    studies: &Path,
+    options: &StudyOptions,
+    outcomes: Vec<StudyOutcome>,
+    wall: f64,
+) -> Result<ReproduceSummary, ReportError> {
     let index = options.reports.join("index.md");
     let mut md = String::from("# beadfit reports\n\n");
     md.push_str(&format!(
