@@ -39,6 +39,8 @@
 //!   - [`measure::camera`]: the virtual camera;
 //!   - [`smooth`]: Savitzky-Golay derivatives;
 //!   - [`reduce`]: traces to observations with sigmas;
+//!   - [`measure::fit_point`]: a fit's estimates read back, to calibrate the noise on the
+//!     fitted model (`observe --at`);
 //!   - [`synth`]: virtual experiments;
 //! - `beadfit-infer`, parameters with uncertainty:
 //!   - [`prior`], [`transform`]: priors and parameter spaces;

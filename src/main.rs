@@ -539,88 +539,6 @@ fn check_same_time_grid(paths: &[PathBuf], all: &[beadfit::dataset::Traces]) -> 
     Ok(())
 }
 
-/// A fitted point for `observe --at`: the setup at the fit's estimates, and each
-/// recording's striker speed and time origin (trigger delay plus frame phase) when the
-/// fit was per recording.
-struct FitPoint {
-    setup: beadfit::setup::Setup,
-    /// Per recording: (name, striker speed m/s, time origin s).
-    recordings: Vec<(String, f64, f64)>,
-}
-
-impl FitPoint {
-    fn read(path: &std::path::Path, nominal: &beadfit::setup::Setup) -> Result<FitPoint> {
-        let file = if path.is_dir() {
-            path.join("fit.json")
-        } else {
-            path.to_path_buf()
-        };
-        let text = std::fs::read_to_string(&file)
-            .with_context(|| format!("reading {}", file.display()))?;
-        let json: serde_json::Value = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a fit.json", file.display()))?;
-        let bad = |what: &str| anyhow::anyhow!("{}: {what}", file.display());
-        let params = json["parameters"]
-            .as_array()
-            .ok_or_else(|| bad("no parameters array"))?;
-        let mut setup = nominal.clone();
-        for p in params {
-            let (Some(target), Some(value)) = (p["target"].as_str(), p["estimate"].as_f64()) else {
-                return Err(bad("a parameter without target and estimate"));
-            };
-            if target.starts_with("recording.") || target.starts_with("recordings.") {
-                continue;
-            }
-            setup
-                .set(target, value)
-                .with_context(|| format!("{}: parameter {target} = {value}", file.display()))?;
-        }
-        let mut recordings = Vec::new();
-        for r in json["recordings"].as_array().into_iter().flatten() {
-            let f = |key: &str| {
-                r[key]
-                    .as_f64()
-                    .ok_or_else(|| bad(&format!("a recording without {key}")))
-            };
-            let name = r["name"]
-                .as_str()
-                .ok_or_else(|| bad("a recording without a name"))?;
-            recordings.push((
-                name.to_string(),
-                f("striker_velocity")?,
-                f("trigger_delay_s")? + f("frame_phase")?,
-            ));
-        }
-        Ok(FitPoint { setup, recordings })
-    }
-
-    /// The fitted model's noise-free traces of `rec`: at its own speed and origin when
-    /// the fit was per recording (its clock starts at the first frame), else the
-    /// fitted setup's strike with the clock at impact.
-    fn model_traces(
-        &self,
-        rec: &beadfit::dataset::Recording,
-    ) -> Result<beadfit::dataset::Traces, beadfit::reduce::ReduceError> {
-        match self.recordings.iter().find(|(n, _, _)| *n == rec.name) {
-            Some((_, v, origin)) => {
-                let mut setup = self.setup.clone();
-                setup
-                    .set("striker.velocity", *v)
-                    .map_err(|e| beadfit::reduce::ReduceError::Model(e.to_string()))?;
-                let t0 = rec.traces.time_s().first().copied().unwrap_or(0.0);
-                beadfit::reduce::model_traces(&setup, &rec.traces, origin - t0)
-            }
-            None if self.recordings.is_empty() => {
-                beadfit::reduce::model_traces(&self.setup, &rec.traces, 0.0)
-            }
-            None => Err(beadfit::reduce::ReduceError::NoModel(format!(
-                "the fit has no recording {:?}: its data had no observation of it",
-                rec.name
-            ))),
-        }
-    }
-}
-
 fn observe(
     traces: Vec<PathBuf>,
     same_strike: bool,
@@ -645,7 +563,7 @@ fn observe(
     let reduced = match &at {
         None => beadfit::reduce::reduce_recordings(&set, &setup, &s)?,
         Some(at) => {
-            let point = FitPoint::read(at, &setup)?;
+            let point = beadfit::measure::fit_point::FitPoint::read(at, &setup)?;
             let model = |rec: &beadfit::dataset::Recording| point.model_traces(rec);
             beadfit::reduce::reduce_recordings_at_model(&set, &setup, &s, &model)?
         }

@@ -127,7 +127,8 @@ class Observations:
     wave_speed_m_s; ``index`` the contact or bead (0 for the wave speed).
     ``correlations`` holds (row a, row b, rho) of observations that share a bead's trace;
     ``unstable`` the observations left out because the noise decides what they measure;
-    ``noise`` each bead's displacement noise sd, m.
+    ``noise`` each bead's displacement noise sd, m; ``unmodelled`` the recordings a
+    calibration on a fit (``at``) left out, with the reason.
     """
 
     recording: List[str]
@@ -138,6 +139,7 @@ class Observations:
     correlations: List[Tuple[int, int, float]] = field(default_factory=list)
     unstable: List[Dict[str, Any]] = field(default_factory=list)
     noise: Dict[int, float] = field(default_factory=dict)
+    unmodelled: List[Tuple[str, str]] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.value)
@@ -176,6 +178,7 @@ def observe(
     *,
     same_strike: bool = False,
     out: Optional[PathLike] = None,
+    at: Optional[PathLike] = None,
 ) -> Observations:
     """Reduces displacement traces to observations, as ``beadfit observe``.
 
@@ -183,7 +186,10 @@ def observe(
     stem), or a dict ``{recording name: path or columns}`` where columns map ``time_s``
     (s) and ``bead_N`` (m, measured from the first frame) to 1-D arrays. With
     ``same_strike`` the recordings are cameras on one strike and are merged. ``out``
-    also writes observations.csv (and its correlations file) there.
+    also writes observations.csv (and its correlations file) there. ``at`` (a fit's
+    folder or fit.json) calibrates the noise on the fitted model, the second pass of
+    ``observe --at`` (README, "Noise calibrated on the fitted model"); recordings the fit
+    had no point for are left out and listed in ``unmodelled``.
     """
     files: List[str] = []
     tables: List[Tuple[str, str]] = []
@@ -206,6 +212,7 @@ def observe(
             setup_json=text,
             same_strike=same_strike,
             out=None if out is None else os.fspath(out),
+            at=None if at is None else os.fspath(at),
         )
     )
     return Observations(
@@ -213,6 +220,7 @@ def observe(
         correlations=[(int(a), int(b), float(r)) for a, b, r in d["correlations"]],
         unstable=d["unstable"],
         noise={int(b): float(s) for b, s in d["noise"]},
+        unmodelled=[(str(n), str(why)) for n, why in d["unmodelled"]],
     )
 
 

@@ -108,11 +108,13 @@ fn observation_rows(o: &beadfit::dataset::Observations) -> Vec<serde_json::Value
 
 /// Reduces recordings to observations (`beadfit observe`): `files` are traces files,
 /// `tables` (name, CSV text) pairs of traces given as arrays; each is one recording
-/// unless `same_strike`. Returns the observations as JSON (recording, kind, index,
+/// unless `same_strike`; `at` a fit (folder or fit.json) to calibrate the noise on
+/// (`observe --at`). Returns the observations as JSON (recording, kind, index,
 /// value, sigma; correlations; the warnings the binary prints) and writes them to `out`
 /// (with the correlations' companion file) if given.
 #[pyfunction]
-#[pyo3(signature = (files, tables, setup_path=None, setup_json=None, same_strike=false, out=None))]
+#[pyo3(signature = (files, tables, setup_path=None, setup_json=None, same_strike=false, out=None, at=None))]
+#[allow(clippy::too_many_arguments)]
 fn observe(
     py: Python<'_>,
     files: Vec<PathBuf>,
@@ -121,6 +123,7 @@ fn observe(
     setup_json: Option<String>,
     same_strike: bool,
     out: Option<PathBuf>,
+    at: Option<PathBuf>,
 ) -> PyResult<String> {
     py.detach(|| -> anyhow::Result<String> {
         let setup = read_setup(setup_path, setup_json)?;
@@ -139,7 +142,14 @@ fn observe(
             beadfit::dataset::RecordingSet::per_file(all)?
         };
         let settings = beadfit::reduce::ReduceSettings::default();
-        let reduced = beadfit::reduce::reduce_recordings(&set, &setup, &settings)?;
+        let reduced = match &at {
+            None => beadfit::reduce::reduce_recordings(&set, &setup, &settings)?,
+            Some(at) => {
+                let point = beadfit::measure::fit_point::FitPoint::read(at, &setup)?;
+                let model = |rec: &beadfit::dataset::Recording| point.model_traces(rec);
+                beadfit::reduce::reduce_recordings_at_model(&set, &setup, &settings, &model)?
+            }
+        };
         if let Some(out) = &out {
             beadfit::dataset::write_observations_with_correlations(out, &reduced.observations)
                 .with_context(|| format!("writing {}", out.display()))?;
@@ -169,6 +179,7 @@ fn observe(
             "unstable": unstable,
             "merged": reduced.merged,
             "noise": reduced.noise,
+            "unmodelled": reduced.unmodelled,
         })
         .to_string())
     })

@@ -222,3 +222,18 @@ def test_ctrl_c_stops_sampling_with_keyboard_interrupt_and_keeps_the_checkpoint(
     assert "resume=True" in out
     assert (d / "long" / "checkpoint.json").exists()
     assert not list((d / "long").glob("draws_chain_*.csv"))
+
+
+def test_observe_at_a_fit_gives_the_binarys_second_pass(tmp_path):
+    files = sorted(PTFE_DATA.glob("interface_*.csv"))[:4]
+    run("fit", str(PTFE_STUDY), "--out", "fit", cwd=tmp_path)
+    obs = beadfit.observe(files, PTFE_DATA / "setup.toml", at=tmp_path / "fit")
+    run("observe", *map(str, files), "--setup", str(PTFE_DATA / "setup.toml"), "--out", "obs.csv",
+        "--at", "fit", cwd=tmp_path)
+    theirs = pd.read_csv(tmp_path / "obs.csv")
+    assert list(theirs["recording"]) == obs.recording
+    np.testing.assert_array_equal(theirs["value"].to_numpy(), obs.value)
+    np.testing.assert_array_equal(theirs["sigma"].to_numpy(), obs.sigma)
+    # Calibrated on the model, not the same as the first pass.
+    first = beadfit.observe(files, PTFE_DATA / "setup.toml")
+    assert not np.array_equal(first.sigma, obs.sigma)

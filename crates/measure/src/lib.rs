@@ -51,6 +51,7 @@
 pub mod camera;
 pub mod cine;
 pub mod edge;
+pub mod fit_point;
 pub mod frames;
 pub mod recording;
 pub mod reduce;
