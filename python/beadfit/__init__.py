@@ -29,10 +29,12 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -351,12 +353,35 @@ def _inference_data(draws: Dict[str, np.ndarray], result: Dict[str, Any]):
     return idata
 
 
+def _print_progress() -> Callable[[int, int, float, int], None]:
+    """The default progress report: a line on sys.stderr at every tenth of the run (so a
+    notebook shows it), as the binary prints when its output is not a terminal."""
+    start = time.monotonic()
+    state = {"iteration": 0, "tenth": -1}
+
+    def report(iteration: int, total: int, acceptance: float, failures: int) -> None:
+        if iteration < state["iteration"]:
+            sys.stderr.write("sample: another run, refitting without one recording (PSIS-LOO)\n")
+            state["tenth"] = -1
+        state["iteration"] = iteration
+        tenth = iteration * 10 // max(total, 1)
+        if tenth > state["tenth"] or iteration == total:
+            sys.stderr.write(
+                f"sample: iteration {iteration}/{total} ({time.monotonic() - start:.0f} s), "
+                f"acceptance {acceptance:.2f}, failures {failures}\n"
+            )
+            sys.stderr.flush()
+            state["tenth"] = tenth
+
+    return report
+
+
 def sample(
     study: PathLike,
     *,
     out: Optional[PathLike] = None,
     resume: bool = False,
-    progress: bool = True,
+    progress: Union[bool, Callable[[int, int, float, int], None]] = True,
 ):
     """Samples a study's posterior, as ``beadfit sample``, into ``out`` (a new temporary
     folder by default; its path is in ``attrs["out"]``, or the dict's ``"out"``).
@@ -370,9 +395,14 @@ def sample(
     ``constant_data`` sigma; ``log_likelihood`` log_lik (chain, draw, recording) for
     per-recording studies, which ``arviz.loo`` reads. Without ArviZ, a dict of those
     groups, with ``report`` (posterior.json's content).
+
+    ``progress``: True prints a line on sys.stderr at every tenth of the run; a callable
+    is called as ``progress(iteration, total, acceptance, failures)`` at every hundredth
+    (an exception it raises stops the run); False is silent.
     """
     out = tempfile.mkdtemp(prefix="beadfit-sample-") if out is None else os.fspath(out)
-    result = json.loads(_native.sample(os.fspath(study), out, resume=resume, progress=progress))
+    callback = _print_progress() if progress is True else (progress or None)
+    result = json.loads(_native.sample(os.fspath(study), out, resume=resume, progress=callback))
     idata = _inference_data(read_draws(out), result)
     if isinstance(idata, dict):
         idata["out"] = out

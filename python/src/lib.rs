@@ -206,48 +206,64 @@ fn fit(py: Python<'_>, study: PathBuf, out: Option<PathBuf>) -> PyResult<String>
 
 /// Samples a study's posterior into `out` (`beadfit sample`): JSON text of posterior.json's
 /// content (`report`) and the study's observations (`observations`, rows as `observe`
-/// gives them); the draws are `out/draws_chain_K.csv`. Progress on standard error if
-/// `progress`; Ctrl-C stops the run at the next iteration (its checkpoint kept, so
-/// `resume` continues it) and raises KeyboardInterrupt.
+/// gives them); the draws are `out/draws_chain_K.csv`. `progress`, if given, is called
+/// as `progress(iteration, total, acceptance, failures)` at every hundredth of the run
+/// (and when the sampler starts again for a leave-one-out refit, with a smaller
+/// iteration), in the interpreter, so a notebook shows what it prints. Ctrl-C stops the
+/// run at the next iteration (its checkpoint kept, so `resume` continues it) and raises
+/// KeyboardInterrupt; an exception in `progress` stops it too and is raised.
 #[pyfunction]
-#[pyo3(signature = (study, out, resume=false, progress=true))]
+#[pyo3(signature = (study, out, resume=false, progress=None))]
 fn sample(
     py: Python<'_>,
     study: PathBuf,
     out: PathBuf,
     resume: bool,
-    progress: bool,
+    progress: Option<Py<PyAny>>,
 ) -> PyResult<String> {
-    let mut interrupted = false;
+    let mut stopped: Option<PyErr> = None;
     let result = py.detach(|| -> anyhow::Result<String> {
         let study = Study::from_path(&study)?;
-        let mut reporter = progress.then(beadfit::progress::SampleProgress::new);
+        let mut last = (0u64, 0u64);
         let mut on_progress = |p: &beadfit::sample::Progress| {
-            if let Some(r) = reporter.as_mut() {
-                r.update(p);
+            let hundredth = p.iteration * 100 / p.total_iterations.max(1);
+            let report =
+                p.iteration < last.0 || hundredth > last.1 || p.iteration == p.total_iterations;
+            let outcome = Python::attach(|py| -> PyResult<()> {
+                py.check_signals()?;
+                if let (true, Some(f)) = (report, progress.as_ref()) {
+                    f.call1(
+                        py,
+                        (p.iteration, p.total_iterations, p.acceptance, p.failures),
+                    )?;
+                }
+                Ok(())
+            });
+            last = (p.iteration, hundredth);
+            match outcome {
+                Ok(()) => std::ops::ControlFlow::Continue(()),
+                Err(e) => {
+                    stopped = Some(e);
+                    std::ops::ControlFlow::Break(())
+                }
             }
-            if Python::attach(|py| py.check_signals()).is_err() {
-                interrupted = true;
-                return std::ops::ControlFlow::Break(());
-            }
-            std::ops::ControlFlow::Continue(())
         };
         let report = beadfit::posterior::run_sample(&study, &out, resume, &mut on_progress)
-            .with_context(|| format!("sampling {}", study.path.display()));
-        if let Some(r) = reporter {
-            r.finish();
-        }
-        let report = serde_json::to_value(report?)?;
+            .with_context(|| format!("sampling {}", study.path.display()))?;
+        let report = serde_json::to_value(report)?;
         Ok(serde_json::json!({
             "report": report,
             "observations": observation_rows(&study.observations),
         })
         .to_string())
     });
-    if interrupted {
-        return Err(PyKeyboardInterrupt::new_err(
-            "sampling interrupted; its checkpoint is kept: call sample(..., resume=True) to continue",
-        ));
+    if let Some(e) = stopped {
+        if e.is_instance_of::<PyKeyboardInterrupt>(py) {
+            return Err(PyKeyboardInterrupt::new_err(
+                "sampling interrupted; its checkpoint is kept: call sample(..., resume=True) to continue",
+            ));
+        }
+        return Err(e);
     }
     result.map_err(value_error)
 }

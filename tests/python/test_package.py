@@ -197,6 +197,27 @@ def test_sample_gives_inference_data_with_one_chain_per_ensemble(steel_study):
         assert abs(a["rhat"] - b["r_hat"]) <= 0.005, (n, a["rhat"], b["r_hat"])
 
 
+def test_progress_reaches_python_and_an_exception_in_it_stops_the_run(steel_study):
+    d = steel_study
+    (d / "short.toml").write_text(STUDY.replace("STEPS", "200").replace("package_check", "short"))
+    seen = []
+
+    def progress(iteration, total, acceptance, failures):
+        seen.append((iteration, total))
+        if iteration >= total // 2:
+            raise RuntimeError("stop here")
+
+    with pytest.raises(RuntimeError, match="stop here"):
+        beadfit.sample(d / "short.toml", out=d / "short", progress=progress)
+    total = seen[0][1]
+    assert total == 300 and 40 <= len(seen) <= 60, seen
+    assert all(b[0] > a[0] for a, b in zip(seen, seen[1:]))
+    assert (d / "short" / "checkpoint.json").exists()
+    # The run continues from its checkpoint to the end, quietly.
+    idata = beadfit.sample(d / "short.toml", out=d / "short", resume=True, progress=False)
+    assert idata.posterior.sizes["draw"] == 16 * 200
+
+
 def test_ctrl_c_stops_sampling_with_keyboard_interrupt_and_keeps_the_checkpoint(steel_study):
     d = steel_study
     (d / "long.toml").write_text(STUDY.replace("STEPS", "1000000").replace("package_check", "long"))
