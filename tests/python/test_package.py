@@ -5,7 +5,6 @@ and the binary ($BEADFIT_BIN, default target/release/beadfit).
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
