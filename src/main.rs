@@ -810,8 +810,19 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
         println!("warning: {w}");
     }
     println!(
-        "{} evaluations ({} failed simulations rejected), {:.1} s, min bulk ESS/s {:.2}",
-        report.evaluations, report.rejected_failures, report.wall_time_s, report.min_ess_bulk_per_s
+        "{} evaluations ({} failed simulations rejected), {:.1} s{}, min bulk ESS/s {:.2}",
+        report.evaluations,
+        report.rejected_failures,
+        report.wall_time_s,
+        if report.loo_refit_time_s > 0.0 {
+            format!(
+                " ({:.1} s of it the exact leave-one-out refits, [sample] loo_refit)",
+                report.loo_refit_time_s
+            )
+        } else {
+            String::new()
+        },
+        report.min_ess_bulk_per_s
     );
     if let Some(l) = &report.loo {
         println!(

@@ -1082,6 +1082,23 @@ fn exact_leave_one_out_refits_agree_with_psis_where_it_is_reliable() {
     let study = Study::from_path(&path).unwrap();
     let out = dir.path().join("post");
     let report = run_sample(&study, &out, false, &mut |_| ControlFlow::Continue(())).unwrap();
+    // Six refits, each another sampler run: most of the wall time, reported apart, and the
+    // ESS rate is the posterior's own run's.
+    assert!(
+        report.loo_refit_time_s > 0.5 * report.wall_time_s
+            && report.loo_refit_time_s < report.wall_time_s,
+        "refits {} s of {} s",
+        report.loo_refit_time_s,
+        report.wall_time_s
+    );
+    let min_ess = report
+        .summary
+        .iter()
+        .filter(|r| study.parameters.iter().any(|p| p.target == r.name))
+        .map(|r| r.ess_bulk)
+        .fold(f64::INFINITY, f64::min);
+    let own = report.wall_time_s - report.loo_refit_time_s;
+    assert!((report.min_ess_bulk_per_s * own / min_ess - 1.0).abs() < 1e-9);
     let loo = report.loo.expect("per-recording posteriors have LOO");
     let csv = std::fs::read_to_string(out.join("loo.csv")).unwrap();
     assert!(csv.starts_with("recording,elpd_loo,p_loo,pareto_k,refit\n"));

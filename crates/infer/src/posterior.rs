@@ -696,7 +696,12 @@ pub struct PosteriorReport {
     pub wall_time_s: f64,
     /// Wall time of that fit, s (0 for `init = "prior"` and for a resumed run).
     pub fit_time_s: f64,
-    /// Smallest bulk ESS over the parameters per second of wall time.
+    /// Wall time of the exact leave-one-recording-out refits (`[sample] loo_refit`), s,
+    /// included in `wall_time_s`: each refit is another sampler run, so up to
+    /// `loo_refit` (default 5) of them can take several times the posterior's own run.
+    pub loo_refit_time_s: f64,
+    /// Smallest bulk ESS over the parameters per second of the posterior's own wall time
+    /// (`wall_time_s - loo_refit_time_s`; `evaluations` count that run alone too).
     pub min_ess_bulk_per_s: f64,
     /// The draws files.
     pub draws_files: Vec<PathBuf>,
@@ -1219,9 +1224,11 @@ pub fn run_sample(
         .take(100)
         .collect();
     let mut loo = recordings_loo(&run.draws, &post, &parameter_names);
+    let refit_start = Instant::now();
     if let Some(l) = &mut loo {
         refit_high_k(l, &run.draws, &post, &settings, progress)?;
     }
+    let loo_refit_time_s = refit_start.elapsed().as_secs_f64();
     if let Some(l) = &loo {
         let mut csv = String::from("recording,elpd_loo,p_loo,pareto_k,refit\n");
         for (name, p) in l.recordings.iter().zip(&l.loo.pointwise) {
@@ -1263,7 +1270,8 @@ pub fn run_sample(
         failure_locations,
         wall_time_s: wall,
         fit_time_s,
-        min_ess_bulk_per_s: min_ess / wall,
+        loo_refit_time_s,
+        min_ess_bulk_per_s: min_ess / (wall - loo_refit_time_s),
         draws_files: files,
         draws_columns: post
             .names()

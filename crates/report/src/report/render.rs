@@ -1142,7 +1142,7 @@ pub fn render(dir: &Path, r: &StudyResults) -> Result<(), ReportError> {
     let _ = writeln!(
         md,
         "Calibration of {} from `{}` (setup `{}`){}. beadfit {}; the whole study took \
-         {:.1} s (fit {:.1} s, sampler {:.1} s).\n",
+         {:.1} s (fit {:.1} s, sampler {:.1} s{}).\n",
         r.targets.join(", "),
         r.observations_file.display(),
         r.setup_file.display(),
@@ -1154,7 +1154,15 @@ pub fn render(dir: &Path, r: &StudyResults) -> Result<(), ReportError> {
         r.beadfit_version,
         r.wall_time_s,
         r.fit_wall_time_s,
-        r.sample_wall_time_s
+        r.sample_wall_time_s,
+        if r.loo_refit_time_s > 0.0 {
+            format!(
+                ", of it {:.1} s the exact leave-one-recording-out refits",
+                r.loo_refit_time_s
+            )
+        } else {
+            String::new()
+        }
     );
     md.push_str("## Parameters\n\n");
     md.push_str("| parameter | fit ± sd | posterior mean ± sd | 90 % interval | truth | truth in 90 %? | R-hat | ESS bulk | ESS tail |\n|---|---|---|---|---|---|---|---|---|\n");

@@ -150,7 +150,11 @@ pub struct StudyResults {
     pub rejected_failures: u64,
     /// Sampler wall time, s.
     pub sample_wall_time_s: f64,
-    /// Smallest bulk ESS of the sampled parameters per second.
+    /// Of it, the exact leave-one-recording-out refits, s (0 in results of earlier
+    /// versions, which did not record it).
+    #[serde(default)]
+    pub loo_refit_time_s: f64,
+    /// Smallest bulk ESS of the sampled parameters per second of the posterior's own run.
     pub min_ess_bulk_per_s: f64,
     /// Posterior medians of the targets.
     pub posterior_median: Vec<f64>,
@@ -426,6 +430,7 @@ impl StudyResults {
             evaluations: post.evaluations,
             rejected_failures: post.rejected_failures,
             sample_wall_time_s: post.wall_time_s,
+            loo_refit_time_s: post.loo_refit_time_s,
             min_ess_bulk_per_s: post.min_ess_bulk_per_s,
             posterior_median,
             predictive,
