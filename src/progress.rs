@@ -1,7 +1,7 @@
-//! Progress of a posterior run on standard error, shared by the binary and the Python
-//! bindings: a bar when standard error is a terminal, else a line every tenth of the
-//! run (logs and notebooks), and a note when the sampler starts again for an exact
-//! leave-one-recording-out refit.
+//! Progress of a posterior run on standard error, as `beadfit sample` shows it: a bar
+//! when standard error is a terminal, else a line every tenth of the run (logs), and a
+//! note when the sampler starts again for an exact leave-one-recording-out refit. (The
+//! Python bindings report through the interpreter instead, so notebooks show it.)
 
 use std::io::IsTerminal;
 use std::time::Instant;

@@ -71,22 +71,14 @@ fn simulate(py: Python<'_>, path: Option<PathBuf>, json: Option<String>) -> PyRe
     d.set_item("dissipated", energy(|e| e.dissipated))?;
     d.set_item("balance_error", energy(|e| e.balance_error))?;
     d.set_item("initial_energy", tr.initial_energy)?;
-    let json = |v: &dyn erased::Json| v.json().map_err(|e| value_error(e.into()));
-    d.set_item("observables", json(&obs)?)?;
-    d.set_item("summary", json(&summary)?)?;
+    d.set_item("observables", to_json(&obs)?)?;
+    d.set_item("summary", to_json(&summary)?)?;
     Ok(d.unbind())
 }
 
-/// JSON text of a serializable value, behind a trait object for the helpers above.
-mod erased {
-    pub trait Json {
-        fn json(&self) -> serde_json::Result<String>;
-    }
-    impl<T: serde::Serialize> Json for T {
-        fn json(&self) -> serde_json::Result<String> {
-            serde_json::to_string(self)
-        }
-    }
+/// JSON text of a serializable value.
+fn to_json<T: serde::Serialize>(v: &T) -> PyResult<String> {
+    serde_json::to_string(v).map_err(|e| value_error(e.into()))
 }
 
 /// Observations as JSON rows (recording, kind, index, value, sigma), in their order; the

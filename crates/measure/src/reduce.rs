@@ -775,12 +775,10 @@ fn reduce_with_model(
             .map(|(r, &(_, _, value))| {
                 let r: Vec<f64> = r.iter().flatten().copied().collect();
                 let (bulk, fraction) = bulk_of(&r, settings.bootstrap);
-                let inside = match bulk.iter().copied().fold(None, |acc: Option<[f64; 2]>, x| {
-                    Some(acc.map_or([x, x], |[lo, hi]| [lo.min(x), hi.max(x)]))
-                }) {
-                    Some([lo, hi]) => (lo..=hi).contains(&value),
-                    None => false,
-                };
+                // An empty bulk has fraction 1 and is unstable anyway.
+                let lo = bulk.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = bulk.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let inside = (lo..=hi).contains(&value);
                 if fraction > UNSTABLE_FRACTION {
                     Some(fraction)
                 } else if !inside {

@@ -431,6 +431,28 @@ impl Shard {
         Ok(Shard { index, count })
     }
 
+    /// Checks that `indices` (the shards given to a merge, of `count` shards) hold every
+    /// shard `0..count` exactly once; the message names what is wrong.
+    pub fn check_complete(
+        count: usize,
+        indices: impl IntoIterator<Item = usize>,
+    ) -> Result<(), String> {
+        let mut seen = vec![false; count];
+        for k in indices {
+            match seen.get_mut(k) {
+                Some(s @ false) => *s = true,
+                Some(true) => return Err(format!("shard {k}/{count} given twice")),
+                None => return Err(format!("shard {k}/{count}: index out of range")),
+            }
+        }
+        let missing: Vec<usize> = (0..count).filter(|&k| !seen[k]).collect();
+        if missing.is_empty() {
+            Ok(())
+        } else {
+            Err(format!("shards {missing:?} of {count} are missing"))
+        }
+    }
+
     /// The replications of this shard among `total`.
     pub fn replications(&self, total: usize) -> impl Iterator<Item = usize> + '_ {
         (self.index..total).step_by(self.count.max(1))
@@ -542,30 +564,16 @@ pub fn merge_shards(shards: Vec<SbcShard>) -> Result<SbcResult, SbcError> {
         first.settings.clone(),
         first.shard.count,
     );
-    let mut seen = vec![None; count];
+    Shard::check_complete(count, shards.iter().map(|s| s.shard.index))
+        .map_err(SbcError::Settings)?;
     let mut slots: Vec<Option<ShardReplication>> = vec![None; settings.replications];
-    for (i, s) in shards.into_iter().enumerate() {
+    for s in shards {
         if s.names != names || s.settings != settings || s.shard.count != count {
             return Err(SbcError::Settings(format!(
                 "shard {} of {} is of another study (its settings, parameters or shard count differ from the first's)",
                 s.shard.index, s.shard.count
             )));
         }
-        if let Some(j) = seen.get(s.shard.index).copied().flatten() {
-            return Err(SbcError::Settings(format!(
-                "shard {}/{count} given twice (inputs {} and {})",
-                s.shard.index,
-                j + 1,
-                i + 1
-            )));
-        }
-        if s.shard.index >= count {
-            return Err(SbcError::Settings(format!(
-                "shard {}/{count}: index out of range",
-                s.shard.index
-            )));
-        }
-        seen[s.shard.index] = Some(i);
         for r in s.replications {
             let index = r.index;
             if r.ranks.len() != names.len() || index % count != s.shard.index {
@@ -585,12 +593,6 @@ pub fn merge_shards(shards: Vec<SbcShard>) -> Result<SbcResult, SbcError> {
                 }
             }
         }
-    }
-    let missing: Vec<usize> = (0..count).filter(|&k| seen[k].is_none()).collect();
-    if !missing.is_empty() {
-        return Err(SbcError::Settings(format!(
-            "shards {missing:?} of {count} are missing"
-        )));
     }
     let replications: Vec<ReplicationInfo> = slots
         .into_iter()

@@ -262,7 +262,7 @@ pub fn reproduce(
     log: &mut dyn FnMut(&str),
 ) -> Result<ReproduceSummary, ReportError> {
     let t0 = Instant::now();
-    let outcomes = run_studies(studies, options, Shard::WHOLE, log)?;
+    let outcomes = run_studies(&study_files(studies)?, options, Shard::WHOLE, log)?;
     let wall = t0.elapsed().as_secs_f64();
     write_index(studies, options, outcomes, wall)
 }
@@ -279,10 +279,11 @@ pub fn reproduce_shard(
     log: &mut dyn FnMut(&str),
 ) -> Result<PathBuf, ReportError> {
     let t0 = Instant::now();
-    let outcomes = run_studies(studies, options, shard, log)?;
+    let files = study_files(studies)?;
+    let outcomes = run_studies(&files, options, shard, log)?;
     let part = ReproduceShard {
         studies: studies.to_path_buf(),
-        files: study_files(studies)?,
+        files,
         quick: options.quick,
         shard,
         outcomes,
@@ -352,7 +353,6 @@ pub fn merge_reproduce_shards(reports: &Path) -> Result<ReproduceSummary, Report
         .ok_or_else(|| bad("no index_shard_K_of_N.json files".into()))?
         .clone();
     let count = first.shard.count;
-    let mut seen = vec![false; count];
     for p in &parts {
         if p.files != first.files || p.quick != first.quick || p.shard.count != count {
             return Err(bad(format!(
@@ -360,20 +360,8 @@ pub fn merge_reproduce_shards(reports: &Path) -> Result<ReproduceSummary, Report
                 p.shard.index, p.shard.count
             )));
         }
-        match seen.get_mut(p.shard.index) {
-            Some(s @ false) => *s = true,
-            _ => {
-                return Err(bad(format!(
-                    "shard {}/{count} given twice or out of range",
-                    p.shard.index
-                )))
-            }
-        }
     }
-    let missing: Vec<usize> = (0..count).filter(|&k| !seen[k]).collect();
-    if !missing.is_empty() {
-        return Err(bad(format!("shards {missing:?} of {count} are missing")));
-    }
+    Shard::check_complete(count, parts.iter().map(|p| p.shard.index)).map_err(bad)?;
     let mut outcomes: Vec<StudyOutcome> = parts.iter().flat_map(|p| p.outcomes.clone()).collect();
     let order = |o: &StudyOutcome| first.files.iter().position(|f| *f == o.file);
     outcomes.sort_by_key(order);
@@ -415,12 +403,11 @@ fn study_files(studies: &Path) -> Result<Vec<PathBuf>, ReportError> {
 
 /// Runs the studies of one shard, in file-name order.
 fn run_studies(
-    studies: &Path,
+    files: &[PathBuf],
     options: &StudyOptions,
     shard: Shard,
     log: &mut dyn FnMut(&str),
 ) -> Result<Vec<StudyOutcome>, ReportError> {
-    let files = study_files(studies)?;
     let mut outcomes = Vec::new();
     for (i, f) in files.iter().enumerate() {
         if i % shard.count.max(1) != shard.index {
