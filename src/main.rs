@@ -662,15 +662,13 @@ fn fit(study: PathBuf, out: PathBuf) -> Result<()> {
         );
     }
     for r in &report.restitution_at_speed {
-        let c = &r.contacts;
-        let list = if c.len() > 3 {
-            format!("{}-{}", c[0], c[c.len() - 1])
-        } else {
-            format!("{c:?}")
-        };
         println!(
-            "restitution at {:.3} m/s, contacts {list}: e = {:.4} (95% [{:.4}, {:.4}])",
-            r.speed, r.e, r.ci95[0], r.ci95[1]
+            "restitution at {:.3} m/s, contacts {}: e = {:.4} (95% [{:.4}, {:.4}])",
+            r.speed,
+            contact_list(&r.contacts),
+            r.e,
+            r.ci95[0],
+            r.ci95[1]
         );
     }
     for s in &report.systematics {
@@ -804,6 +802,17 @@ fn sample(study: PathBuf, out: PathBuf, resume: bool) -> Result<()> {
         println!(
             "{:<44} {:>13.6e} {:>12.4e} {:>13.6e} {:>13.6e} {:>7.4} {:>8.0}",
             r.name, r.mean, r.sd, r.q5, r.q95, r.rhat, r.ess_bulk
+        );
+    }
+    for r in &report.restitution_at_speed {
+        println!(
+            "restitution at {:.3} m/s, contacts {}: e = {:.4} sd {:.4} (95% HDI [{:.4}, {:.4}])",
+            r.speed,
+            contact_list(&r.contacts),
+            r.mean,
+            r.sd,
+            r.hdi95[0],
+            r.hdi95[1]
         );
     }
     for w in &report.warnings {
@@ -1393,5 +1402,14 @@ fn main() -> ExitCode {
             eprintln!("error: {}", beadfit::error_message(&err));
             ExitCode::from(2)
         }
+    }
+}
+
+/// A list of contacts for a message: `1-46` for a long run, `[47]` for a few.
+fn contact_list(c: &[usize]) -> String {
+    if c.len() > 3 {
+        format!("{}-{}", c[0], c[c.len() - 1])
+    } else {
+        format!("{c:?}")
     }
 }

@@ -1134,3 +1134,105 @@ fn exact_leave_one_out_refits_agree_with_psis_where_it_is_reliable() {
     let sum: f64 = loo.loo.pointwise.iter().map(|p| p.elpd).sum();
     assert!((loo.loo.elpd - sum).abs() < 1e-9);
 }
+
+/// The posterior of a rate-dependent law's restitution e(V)
+/// ([`beadfit::posterior::posterior_speed_restitution`]): Kuwabara-Kono recordings of the
+/// twelve-bead chain (gamma = 25 us, e falling with the speed), sampled in
+/// `per_recording` mode. At the slowest, median and fastest strike, e's posterior
+/// agrees with the fit's delta-method value and sd (the posterior of a well-identified
+/// two-parameter model is close to Gaussian: means within 0.5 posterior sd, sds within
+/// 25 %), covers the truth's e, and falls with the speed as the law's does.
+#[test]
+fn the_posterior_of_a_rate_dependent_restitution_agrees_with_the_fit_s_delta_method() {
+    let gamma_true = 2.5e-5;
+    let text = setup_text()
+        .replace(
+            &format!("alpha = {ALPHA_TRUE}"),
+            &format!("gamma = {gamma_true}"),
+        )
+        .replace("alpha = 0.2", "gamma = 1.0e-5")
+        .replacen(
+            "[chain]",
+            "[contact]\nlaw = \"kuwabara_kono\"\n\n[chain]",
+            1,
+        );
+    let setup = Setup::from_toml_str(&text, "polymer12_kk.toml").unwrap();
+    let obs = observations(&setup, Some(17));
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("setup.toml"), &text).unwrap();
+    write_observations(&dir.path().join("observations.csv"), &obs).unwrap();
+    let parameters = PARAMETERS.replace(
+        "target = \"damping.polymer.polymer.alpha\"\nbounds = [0.0, 1.0]\nprior = { distribution = \"uniform\" }",
+        "target = \"damping.polymer.polymer.gamma\"\nbounds = [1.0e-7, 1.0e-3]\nprior = { distribution = \"lognormal\", median = 3.0e-5, sigma = 2.0 }",
+    );
+    assert!(parameters.contains("gamma"));
+    let study_text = format!(
+        "name = \"kk\"\nsetup = \"setup.toml\"\nobservations = \"observations.csv\"\n{parameters}\n{RECORDINGS}\n\
+         [sample]\nchains = 2\nwalkers = 8\nwarmup = 100\nsteps = 300\ntarget_ess = 0\nseed = 5\nloo_refit = 0\n"
+    );
+    let path = dir.path().join("study.toml");
+    std::fs::write(&path, study_text).unwrap();
+    let study = Study::from_path(&path).unwrap();
+    let fit = run_fit(&study).unwrap();
+    let post = run_sample(&study, &dir.path().join("post"), false, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    // Every contact kind (polymer-polymer, the wall's) at three speeds.
+    assert_eq!(fit.restitution_at_speed.len(), 6);
+    assert_eq!(post.restitution_at_speed.len(), 6);
+    for p in &post.restitution_at_speed {
+        let f = fit
+            .restitution_at_speed
+            .iter()
+            .find(|f| f.contacts == p.contacts && (f.speed - p.speed).abs() < 0.02)
+            .unwrap_or_else(|| panic!("no fit row at {} m/s for {:?}", p.speed, p.contacts));
+        let z = (p.mean - f.e) / p.sd;
+        let ratio = p.sd / f.sd;
+        println!(
+            "{:?} at {:.3} m/s: posterior e {:.5} sd {:.2e}, fit {:.5} sd {:.2e} (z {z:+.2}, sd ratio {ratio:.3})",
+            p.contacts, p.speed, p.mean, p.sd, f.e, f.sd
+        );
+        assert!(
+            z.abs() < 0.5,
+            "{:?} at {}: posterior {} sd {}, fit {}",
+            p.contacts,
+            p.speed,
+            p.mean,
+            p.sd,
+            f.e
+        );
+        assert!(
+            (0.8..1.25).contains(&ratio),
+            "{:?} at {}: sd ratio {ratio}",
+            p.contacts,
+            p.speed
+        );
+        assert_eq!(p.draws, 2 * 8 * 300);
+        assert!(p.hdi95[0] < p.mean && p.mean < p.hdi95[1]);
+        // The truth's e at that speed, in the HDI (the polymer-polymer contacts: the
+        // wall's gamma is not calibrated).
+        if p.contacts.len() > 1 {
+            let truth = beadfit::calibrate::fit::restitution_at(&setup, &[], &[], p.speed)
+                .unwrap()
+                .into_iter()
+                .find(|c| c.contacts == p.contacts)
+                .unwrap()
+                .e;
+            assert!(
+                (p.hdi95[0]..=p.hdi95[1]).contains(&truth),
+                "at {} m/s: truth {truth}, HDI {:?}",
+                p.speed,
+                p.hdi95
+            );
+        }
+    }
+    let bb: Vec<_> = post
+        .restitution_at_speed
+        .iter()
+        .filter(|p| p.contacts.len() > 1)
+        .collect();
+    assert!(bb
+        .windows(2)
+        .all(|w| w[0].speed < w[1].speed && w[0].mean > w[1].mean));
+}

@@ -719,6 +719,28 @@ pub struct PosteriorReport {
     /// ([`crate::ppc`]); every observation's also in ppc.csv. `null` when the draws
     /// carry no predictions.
     pub ppc: Option<crate::ppc::PredictiveChecks>,
+    /// Where the restitution depends on the impact speed (a rate-dependent contact law or
+    /// `[speed_dependence]`): the posterior of e of every contact kind at the slowest,
+    /// median and fastest strike ([`posterior_speed_restitution`]). Empty otherwise.
+    pub restitution_at_speed: Vec<PosteriorSpeedRestitution>,
+}
+
+/// The posterior of the restitution of one kind of contact at one impact speed
+/// ([`posterior_speed_restitution`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct PosteriorSpeedRestitution {
+    /// The contacts (1-based; contact N is the wall's) of this kind.
+    pub contacts: Vec<usize>,
+    /// Relative impact speed, m/s.
+    pub speed: f64,
+    /// Posterior mean of e.
+    pub mean: f64,
+    /// Posterior standard deviation.
+    pub sd: f64,
+    /// 95 % highest-density interval.
+    pub hdi95: [f64; 2],
+    /// Draws it was computed from (a draw whose collision failed is left out).
+    pub draws: usize,
 }
 
 /// PSIS-LOO over a study's recordings.
@@ -1246,6 +1268,7 @@ pub fn run_sample(
     if let Some(c) = &ppc {
         beadfit_core::output::write_file_atomic(&dir.join("ppc.csv"), c.csv().as_bytes())?;
     }
+    let restitution_at_speed = posterior_speed_restitution(&run.draws, &post, study);
     let wall = t0.elapsed().as_secs_f64();
     let min_ess = summary
         .rows
@@ -1284,9 +1307,94 @@ pub fn run_sample(
         stop_check: report.stop_check.clone(),
         loo,
         ppc,
+        restitution_at_speed,
     };
     beadfit_core::output::write_json_atomic(&dir.join("posterior.json"), &out)?;
     Ok(out)
+}
+
+/// The posterior of e(V) where the restitution depends on the impact speed (a law that is
+/// not scale-free, such as Kuwabara-Kono's or the standard linear solid, or a setup with
+/// `[speed_dependence]`; MODEL.md "Contact law", restitution of the viscoelastic laws):
+/// e of every distinct contact kind in a two-body collision
+/// ([`crate::calibrate::fit::restitution_at`]) at every draw's setup parameters, at the
+/// speeds the fit reports ([`crate::calibrate::fit::report_speeds`] of the recordings'
+/// posterior-mean striker speeds, in `per_recording` mode; else the setup's striker
+/// speed). Each draw is independent of the others, so the draws run in parallel with
+/// results that do not depend on the number of threads. Empty for a scale-free law.
+pub fn posterior_speed_restitution(
+    draws: &crate::sample::diagnostics::Draws,
+    post: &Posterior,
+    study: &Study,
+) -> Vec<PosteriorSpeedRestitution> {
+    use rayon::prelude::*;
+    let setup = post.model.setup();
+    if setup.contact_law().kind.is_scale_free() && !setup.is_speed_dependent() {
+        return Vec::new();
+    }
+    let names = draws.names();
+    let column = |n: &str| names.iter().position(|m| m == n);
+    let recording_speeds: Vec<f64> = post.per_recording.as_ref().map_or_else(Vec::new, |pr| {
+        pr.model()
+            .plans()
+            .iter()
+            .filter_map(|p| column(&format!("recording.{}.striker_velocity", p.name)))
+            .map(|c| crate::sample::diagnostics::mean(draws.series(c).values()))
+            .collect()
+    });
+    let speeds =
+        crate::calibrate::fit::report_speeds(recording_speeds, setup.spec().striker.velocity);
+    let targets = study.setup_targets();
+    let Some(cols) = targets
+        .iter()
+        .map(|t| column(t).map(|c| draws.series(c).values().to_vec()))
+        .collect::<Option<Vec<Vec<f64>>>>()
+    else {
+        return Vec::new();
+    };
+    let n = cols.first().map_or(0, Vec::len);
+    // Per draw, per speed: e of each contact kind (None where a collision failed).
+    let per_draw: Vec<Vec<Option<Vec<beadfit_model::restitution::ContactRestitution>>>> = (0..n)
+        .into_par_iter()
+        .map(|d| {
+            let values: Vec<f64> = cols.iter().map(|c| c[d]).collect();
+            speeds
+                .iter()
+                .map(|&v| crate::calibrate::fit::restitution_at(setup, &targets, &values, v))
+                .collect()
+        })
+        .collect();
+    let mut out = Vec::new();
+    for (j, &speed) in speeds.iter().enumerate() {
+        // The kinds (which contacts share m*, A and the damping parameter) are those of
+        // the first draw that gives them; a draw that groups the contacts otherwise is
+        // left out with the failed ones.
+        let Some(kinds) = per_draw.iter().find_map(|d| d[j].clone()) else {
+            continue;
+        };
+        for (k, kind) in kinds.iter().enumerate() {
+            let e: Vec<f64> = per_draw
+                .iter()
+                .filter_map(|d| d[j].as_ref())
+                .filter(|r| r.len() == kinds.len() && r[k].contacts == kind.contacts)
+                .map(|r| r[k].e)
+                .filter(|e| e.is_finite())
+                .collect();
+            if e.is_empty() {
+                continue;
+            }
+            let (lo, hi) = crate::sample::diagnostics::hdi(&e, 0.95);
+            out.push(PosteriorSpeedRestitution {
+                contacts: kind.contacts.clone(),
+                speed,
+                mean: crate::sample::diagnostics::mean(&e),
+                sd: crate::sample::diagnostics::sd(&e),
+                hdi95: [lo, hi],
+                draws: e.len(),
+            });
+        }
+    }
+    out
 }
 
 fn corr(a: &[f64], b: &[f64]) -> f64 {

@@ -143,6 +143,38 @@ pub struct SpeedRestitution {
     pub ci95: [f64; 2],
 }
 
+/// e of every distinct contact kind of `setup` with `targets = values`, struck at `speed`
+/// (so that `[speed_dependence]` fields take their values there) in a two-body collision
+/// ([`beadfit_model::restitution::chain_restitution`]); `None` where the setup or a
+/// collision fails.
+pub fn restitution_at(
+    setup: &beadfit_model::setup::Setup,
+    targets: &[String],
+    values: &[f64],
+    speed: f64,
+) -> Option<Vec<beadfit_model::restitution::ContactRestitution>> {
+    let mut s = beadfit_model::forward::setup_with(setup, targets, values).ok()?;
+    s.set("striker.velocity", speed).ok()?;
+    let chain = beadfit_model::chain::Chain::from_setup(&s).ok()?;
+    beadfit_model::restitution::chain_restitution(&chain, speed).ok()
+}
+
+/// The speeds at which a speed-dependent restitution is reported: the slowest, median
+/// and fastest of the recordings' `speeds` (duplicates dropped), or `default` (the
+/// setup's striker speed) without recordings.
+pub fn report_speeds(mut speeds: Vec<f64>, default: f64) -> Vec<f64> {
+    speeds.retain(|v| v.is_finite());
+    speeds.sort_by(f64::total_cmp);
+    match speeds.len() {
+        0 => vec![default],
+        n => {
+            let mut v = vec![speeds[0], speeds[n / 2], speeds[n - 1]];
+            v.dedup();
+            v
+        }
+    }
+}
+
 /// Relative step, in sds, of [`speed_restitution`]'s central differences.
 const RESTITUTION_STEP_SDS: f64 = 0.1;
 
@@ -159,13 +191,7 @@ pub fn speed_restitution(
     cov: &[Vec<f64>],
     speeds: &[f64],
 ) -> Vec<SpeedRestitution> {
-    let at =
-        |vals: &[f64], speed: f64| -> Option<Vec<beadfit_model::restitution::ContactRestitution>> {
-            let mut s = beadfit_model::forward::setup_with(setup, targets, vals).ok()?;
-            s.set("striker.velocity", speed).ok()?;
-            let chain = beadfit_model::chain::Chain::from_setup(&s).ok()?;
-            beadfit_model::restitution::chain_restitution(&chain, speed).ok()
-        };
+    let at = |vals: &[f64], speed: f64| restitution_at(setup, targets, vals, speed);
     let mut out = Vec::new();
     for &speed in speeds {
         let Some(base) = at(values, speed) else {
@@ -953,16 +979,10 @@ fn report(
         if setup.contact_law().kind.is_scale_free() && !setup.is_speed_dependent() {
             Vec::new()
         } else {
-            let mut speeds: Vec<f64> = recordings.iter().map(|r| r.striker_velocity).collect();
-            speeds.sort_by(f64::total_cmp);
-            let speeds = match speeds.len() {
-                0 => vec![setup.spec().striker.velocity],
-                n => {
-                    let mut v = vec![speeds[0], speeds[n / 2], speeds[n - 1]];
-                    v.dedup();
-                    v
-                }
-            };
+            let speeds = report_speeds(
+                recordings.iter().map(|r| r.striker_velocity).collect(),
+                setup.spec().striker.velocity,
+            );
             let k = study.n_setup_parameters();
             let sub: Vec<Vec<f64>> = cov[..k].iter().map(|r| r[..k].to_vec()).collect();
             speed_restitution(setup, &study.setup_targets(), &x[..k], &sub, &speeds)
