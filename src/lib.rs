@@ -86,7 +86,7 @@
 
 pub use beadfit_core::{dataset, observe, output, VERSION};
 pub use beadfit_infer::{
-    calibrate, loo, posterior, ppc, prior, recordings, sample, sbc, transform,
+    calibrate, design, loo, posterior, ppc, prior, recordings, sample, sbc, transform,
 };
 pub use beadfit_measure as measure;
 pub use beadfit_measure::{reduce, smooth, synth};

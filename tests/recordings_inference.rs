@@ -1236,3 +1236,79 @@ fn the_posterior_of_a_rate_dependent_restitution_agrees_with_the_fit_s_delta_met
         .windows(2)
         .all(|w| w[0].speed < w[1].speed && w[0].mean > w[1].mean));
 }
+
+/// The information of recordings ([`beadfit::design::recording_information`]), summed
+/// over the six strikes at the truth, against the fit's covariance on their noise-free
+/// data, each strike's speed measured to `sd` (the paper's 0.01 m/s and a coarser
+/// 0.03 m/s): alpha's sd is the fit's; E's lies between the information's with no phase
+/// prior and with a Gaussian of the window's sd, since the fit's exact phase window
+/// informs E through the speed symmetry (design module docs, "The phase window").
+#[test]
+fn the_information_of_recordings_gives_the_fit_s_covariance() {
+    use beadfit::design::{recording_information, Strike};
+    let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
+    let obs = observations(&setup, None);
+    let targets = vec![
+        "material.polymer.youngs_modulus".to_string(),
+        "damping.polymer.polymer.alpha".to_string(),
+    ];
+    let model = RecordingsModel::new(
+        setup.clone(),
+        targets.clone(),
+        &obs,
+        Sampling::default(),
+        RecordingsSettings::default(),
+    )
+    .unwrap();
+    let x = [E_TRUE, ALPHA_TRUE];
+    for sd in [0.01, 0.03] {
+        let dir = tempfile::tempdir().unwrap();
+        let fit = run_fit(&measured_speed_study(dir.path(), sd, None)).unwrap();
+        let mut sds = Vec::new();
+        for phase_sd in [
+            f64::INFINITY,
+            Strike::uniform_phase_sd(model.frame_interval()),
+        ] {
+            let mut total = nalgebra::DMatrix::<f64>::zeros(2, 2);
+            for (r, s) in strikes().iter().enumerate() {
+                assert_eq!(model.plans()[r].name, s.name);
+                let strike = Strike {
+                    speed: s.velocity,
+                    speed_sd: sd,
+                    trigger_force: TRIGGER_N,
+                    phase: s.phase,
+                    phase_sd,
+                };
+                total += recording_information(&model, &obs, &x, r, &strike).unwrap();
+            }
+            let cov = total.try_inverse().unwrap();
+            for (i, t) in targets.iter().enumerate() {
+                let p = fit.parameters.iter().find(|p| &p.target == t).unwrap();
+                println!(
+                    "speed sd {sd}, phase sd {phase_sd:e}: {t}: fit sd {:.4e}, information {:.4e}",
+                    p.sd,
+                    cov[(i, i)].sqrt()
+                );
+            }
+            sds.push(cov.diagonal().map(f64::sqrt));
+        }
+        let sd_of = |t: &str| fit.parameters.iter().find(|p| p.target == t).unwrap().sd;
+        let (e, alpha) = (sd_of(&targets[0]), sd_of(&targets[1]));
+        let (free, window) = (&sds[0], &sds[1]);
+        // alpha: the nuisances' treatment does not matter, the information is the fit's.
+        for s in [free, window] {
+            assert!(
+                (s[1] / alpha - 1.0).abs() < 0.02,
+                "alpha: {} vs {alpha}",
+                s[1]
+            );
+        }
+        // E: the window's edges inform it, between no phase prior and a Gaussian one.
+        assert!(
+            free[0] > e && e > window[0],
+            "E: fit {e}, no phase prior {}, Gaussian window {}",
+            free[0],
+            window[0]
+        );
+    }
+}

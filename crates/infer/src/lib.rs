@@ -16,6 +16,7 @@
 //! It builds on `beadfit-core` and `beadfit-model` (the forward model).
 
 pub mod calibrate;
+pub mod design;
 pub mod loo;
 pub mod posterior;
 pub mod ppc;
