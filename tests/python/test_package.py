@@ -220,7 +220,12 @@ def test_progress_reaches_python_and_an_exception_in_it_stops_the_run(steel_stud
 def test_ctrl_c_stops_sampling_with_keyboard_interrupt_and_keeps_the_checkpoint(steel_study):
     d = steel_study
     (d / "long.toml").write_text(STUDY.replace("STEPS", "1000000").replace("package_check", "long"))
+    # An interpreter installs Python's Ctrl-C handler only if SIGINT was not ignored when
+    # it started, and a job started in the background of a non-interactive shell (as a
+    # CI runner may start this suite) inherits SIGINT ignored: install it, as a terminal
+    # session has it.
     script = (
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "import beadfit, sys\n"
         "try:\n"
         f"    beadfit.sample({str(d / 'long.toml')!r}, out={str(d / 'long')!r})\n"
