@@ -1329,7 +1329,7 @@ pub fn posterior_speed_restitution(
 ) -> Vec<PosteriorSpeedRestitution> {
     use rayon::prelude::*;
     let setup = post.model.setup();
-    if setup.contact_law().kind.is_scale_free() && !setup.is_speed_dependent() {
+    if !crate::calibrate::fit::restitution_depends_on_speed(setup) {
         return Vec::new();
     }
     let names = draws.names();

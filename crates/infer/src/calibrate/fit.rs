@@ -159,6 +159,12 @@ pub fn restitution_at(
     beadfit_model::restitution::chain_restitution(&chain, speed).ok()
 }
 
+/// Whether e of `setup`'s contacts depends on the impact speed: a law that is not
+/// scale-free (Kuwabara-Kono, the standard linear solid) or `[speed_dependence]`.
+pub fn restitution_depends_on_speed(setup: &beadfit_model::setup::Setup) -> bool {
+    !setup.contact_law().kind.is_scale_free() || setup.is_speed_dependent()
+}
+
 /// The speeds at which a speed-dependent restitution is reported: the slowest, median
 /// and fastest of the recordings' `speeds` (duplicates dropped), or `default` (the
 /// setup's striker speed) without recordings.
@@ -976,7 +982,7 @@ fn report(
     }
     let restitution_at_speed = {
         let setup = obj.model().setup();
-        if setup.contact_law().kind.is_scale_free() && !setup.is_speed_dependent() {
+        if !restitution_depends_on_speed(setup) {
             Vec::new()
         } else {
             let speeds = report_speeds(
