@@ -1245,7 +1245,8 @@ fn the_posterior_of_a_rate_dependent_restitution_agrees_with_the_fit_s_delta_met
 /// informs E through the speed symmetry (design module docs, "The phase window").
 #[test]
 fn the_information_of_recordings_gives_the_fit_s_covariance() {
-    use beadfit::design::{recording_information, Strike};
+    use beadfit::design::linear::{noise_free_posterior, LinearRecording};
+    use beadfit::design::{recording_information, recording_jacobian, Strike};
     let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
     let obs = observations(&setup, None);
     let targets = vec![
@@ -1263,7 +1264,8 @@ fn the_information_of_recordings_gives_the_fit_s_covariance() {
     let x = [E_TRUE, ALPHA_TRUE];
     for sd in [0.01, 0.03] {
         let dir = tempfile::tempdir().unwrap();
-        let fit = run_fit(&measured_speed_study(dir.path(), sd, None)).unwrap();
+        let study = measured_speed_study(dir.path(), sd, None);
+        let fit = run_fit(&study).unwrap();
         let mut sds = Vec::new();
         for phase_sd in [
             f64::INFINITY,
@@ -1291,6 +1293,51 @@ fn the_information_of_recordings_gives_the_fit_s_covariance() {
                 );
             }
             sds.push(cov.diagonal().map(f64::sqrt));
+        }
+        // The posterior of the linearized model with the windows exact (the design's
+        // simulated experiments), at the recordings' own phases and noise-free data,
+        // against the marginal posterior itself by quadrature.
+        let dt = model.frame_interval();
+        let mut linear = Vec::new();
+        for (r, s) in strikes().iter().enumerate() {
+            let strike = Strike {
+                speed: s.velocity,
+                speed_sd: sd,
+                trigger_force: TRIGGER_N,
+                phase: s.phase,
+                phase_sd: f64::INFINITY,
+            };
+            let j = recording_jacobian(&model, &obs, &x, r, &strike).unwrap();
+            linear.push((LinearRecording::new(&j, sd.powi(-2), true), s.phase));
+        }
+        // Priors far wider than the posterior (the grid's are flat).
+        let prior = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+            E_TRUE.powi(-2),
+            12.0,
+        ]));
+        let post = noise_free_posterior(&linear, dt, &prior, 5);
+        let post_sd = post.covariance.diagonal().map(f64::sqrt);
+        let pr = study.per_recording().unwrap().unwrap();
+        let grid = grid_moments(&pr, x, [1.5 * post_sd[0], 1.5 * post_sd[1]]);
+        println!(
+            "speed sd {sd}: linear model's posterior: E {:.4e}, alpha {:.4e} (ess {:.0}); quadrature: E {:.4e}, alpha {:.4e}",
+            post_sd[0], post_sd[1], post.ess, grid[0].1, grid[1].1
+        );
+        for c in 0..2 {
+            assert!(
+                (post_sd[c] / grid[c].1 - 1.0).abs() < 0.03,
+                "{}: linear model {} vs quadrature {}",
+                targets[c],
+                post_sd[c],
+                grid[c].1
+            );
+            assert!(
+                (post.error[c] - (grid[c].0 - x[c])).abs() < 0.1 * grid[c].1,
+                "{}: mean error {} vs quadrature's {}",
+                targets[c],
+                post.error[c],
+                grid[c].0 - x[c]
+            );
         }
         let sd_of = |t: &str| fit.parameters.iter().find(|p| p.target == t).unwrap().sd;
         let (e, alpha) = (sd_of(&targets[0]), sd_of(&targets[1]));

@@ -27,10 +27,19 @@
 //! (the striker-speed symmetry), the window's edges inform E, and the fit's sd of E lies
 //! between this information's with no phase prior and with the Gaussian one (on the
 //! twelve-bead polymer chain with speeds measured to 0.01 m/s: 1.32e7 and 6.85e6 Pa
-//! against the fit's 9.76e6; alpha within 0.6 % of the fit's in both; test
-//! `the_information_of_recordings_gives_the_fit_s_covariance`). The design's expected
-//! information must average the window's effect over the phases a strike can have; not
-//! done yet.
+//! against the fit's 9.76e6; alpha within 0.6 % of the fit's in both).
+//!
+//! No curvature describes the window: given `x` the data put each phase to a few per
+//! cent of a frame, so at the truth the window's log probability is flat (its
+//! curvature there is zero, and the information is the no-prior one), while a change
+//! of E moves every phase until one meets an edge. The posterior is flat-topped, and
+//! its width falls like `1 / n` with the recordings. The design's sds therefore come
+//! from simulated experiments of the linearized model with the windows exact
+//! ([`linear`]); on the twelve-bead chain its posterior sds agree with quadrature of
+//! the marginal posterior to 1 % (E 6.54e6 against 6.57e6 Pa; test
+//! `the_information_of_recordings_gives_the_fit_s_covariance`). The Gaussian window
+//! (`phase_sd = dt / sqrt(12)`) is close to it there (6.85e6) and ranks candidates in
+//! the plan's search ([`plan`]).
 
 use beadfit_core::dataset::{Observations, Whitener};
 use beadfit_model::forward::ForwardError;
@@ -67,16 +76,64 @@ pub const SPEED_STEP: f64 = 1e-5;
 /// Step of the central differences in the phase, in frames.
 pub const PHASE_STEP: f64 = 1e-3;
 
-/// The information about the shared parameters `x` (the targets of `model`, in their
-/// units) of recording `plan` of `model` (whose rows in `observations` give the sigmas
-/// and correlations) in `strike`, its speed and clock marginalized (module docs).
+/// The whitened sensitivities of recording `plan` of `model` in `strike` at `x`: rows
+/// `L^-1 S^-1 dp/d(x, V, phase)` (module docs), `np + 2` columns, by central differences
+/// (each prediction with its own trigger delay; the strike's `speed_sd` and `phase_sd`
+/// are not used).
 ///
 /// # Errors
 /// The forward model's, for a parameter point or strike it cannot simulate or predict.
-pub fn recording_information(
+pub fn recording_jacobian(
     model: &RecordingsModel,
     observations: &Observations,
     x: &[f64],
+    plan: usize,
+    strike: &Strike,
+) -> Result<DMatrix<f64>, ForwardError> {
+    let solves = shared_solves(model, x)?;
+    recording_jacobian_with(model, observations, &solves, plan, strike)
+}
+
+/// The shared solves a recording's sensitivities need: at `x` and at `x` with each
+/// coordinate moved up and down by [`PARAMETER_STEP`] (relative), with the steps.
+#[derive(Debug)]
+pub struct SharedSolves {
+    at: beadfit_model::protocol::SharedSolve,
+    moved: Vec<(
+        beadfit_model::protocol::SharedSolve,
+        beadfit_model::protocol::SharedSolve,
+        f64,
+    )>,
+}
+
+/// The [`SharedSolves`] of `model` at `x`: `2 len(x) + 1` solves, reused by every
+/// recording.
+///
+/// # Errors
+/// The forward model's, for a point it cannot simulate.
+pub fn shared_solves(model: &RecordingsModel, x: &[f64]) -> Result<SharedSolves, ForwardError> {
+    let mut moved = Vec::with_capacity(x.len());
+    for j in 0..x.len() {
+        let step = PARAMETER_STEP * x[j].abs().max(f64::MIN_POSITIVE);
+        let (mut up, mut down) = (x.to_vec(), x.to_vec());
+        up[j] += step;
+        down[j] -= step;
+        moved.push((model.solve(&up)?, model.solve(&down)?, step));
+    }
+    Ok(SharedSolves {
+        at: model.solve(x)?,
+        moved,
+    })
+}
+
+/// [`recording_jacobian`] from solves made once ([`shared_solves`]).
+///
+/// # Errors
+/// The forward model's, for a strike it cannot predict.
+pub fn recording_jacobian_with(
+    model: &RecordingsModel,
+    observations: &Observations,
+    solves: &SharedSolves,
     plan: usize,
     strike: &Strike,
 ) -> Result<DMatrix<f64>, ForwardError> {
@@ -106,36 +163,74 @@ pub fn recording_information(
         whitener.whiten(&mut c);
         c
     };
-    let np = x.len();
+    let np = solves.moved.len();
     let mut columns = Vec::with_capacity(np + 2);
-    for j in 0..np {
-        let step = PARAMETER_STEP * x[j].abs().max(f64::MIN_POSITIVE);
-        let (mut up, mut down) = (x.to_vec(), x.to_vec());
-        up[j] += step;
-        down[j] -= step;
-        let pu = predict(&model.solve(&up)?, strike.speed, strike.phase)?;
-        let pd = predict(&model.solve(&down)?, strike.speed, strike.phase)?;
-        columns.push(column(pu, pd, step));
+    for (up, down, step) in &solves.moved {
+        let pu = predict(up, strike.speed, strike.phase)?;
+        let pd = predict(down, strike.speed, strike.phase)?;
+        columns.push(column(pu, pd, *step));
     }
-    let solve = model.solve(x)?;
+    let solve = &solves.at;
     let dv = SPEED_STEP * strike.speed;
     columns.push(column(
-        predict(&solve, strike.speed + dv, strike.phase)?,
-        predict(&solve, strike.speed - dv, strike.phase)?,
+        predict(solve, strike.speed + dv, strike.phase)?,
+        predict(solve, strike.speed - dv, strike.phase)?,
         dv,
     ));
     let dp = PHASE_STEP * dt;
     columns.push(column(
-        predict(&solve, strike.speed, strike.phase + dp)?,
-        predict(&solve, strike.speed, strike.phase - dp)?,
+        predict(solve, strike.speed, strike.phase + dp)?,
+        predict(solve, strike.speed, strike.phase - dp)?,
         dp,
     ));
     let n = rows.len();
-    let j = DMatrix::from_fn(n, np + 2, |r, c| columns[c][r]);
-    let mut full = j.transpose() * &j;
-    full[(np, np)] += 1.0 / (strike.speed_sd * strike.speed_sd);
-    full[(np + 1, np + 1)] += 1.0 / (strike.phase_sd * strike.phase_sd);
-    Ok(marginal_information(&full, np))
+    Ok(DMatrix::from_fn(n, np + 2, |r, c| columns[c][r]))
+}
+
+/// The information about the shared parameters `x` (the targets of `model`, in their
+/// units) of recording `plan` of `model` (whose rows in `observations` give the sigmas
+/// and correlations) in `strike`, its speed and clock marginalized with Gaussian priors
+/// of sds `strike.speed_sd` and `strike.phase_sd` (module docs).
+///
+/// # Errors
+/// The forward model's, for a parameter point or strike it cannot simulate or predict.
+pub fn recording_information(
+    model: &RecordingsModel,
+    observations: &Observations,
+    x: &[f64],
+    plan: usize,
+    strike: &Strike,
+) -> Result<DMatrix<f64>, ForwardError> {
+    let j = recording_jacobian(model, observations, x, plan, strike)?;
+    Ok(conditional_information(
+        &(j.transpose() * &j),
+        x.len(),
+        strike.speed_sd.powi(-2),
+        strike.phase_sd.powi(-2),
+    ))
+}
+
+/// The information about the first `np` coordinates of `full` (`J^T J` of a recording,
+/// its last two coordinates the speed and the phase) with the speed and phase
+/// marginalized under Gaussian priors of precisions `speed_precision` and
+/// `phase_precision` (an infinite phase precision: the phase known): the Schur
+/// complement of the module docs.
+pub fn conditional_information(
+    full: &DMatrix<f64>,
+    np: usize,
+    speed_precision: f64,
+    phase_precision: f64,
+) -> DMatrix<f64> {
+    if phase_precision.is_infinite() {
+        let kept = full.view((0, 0), (np + 1, np + 1)).into_owned();
+        let mut kept = kept;
+        kept[(np, np)] += speed_precision;
+        return marginal_information(&kept, np);
+    }
+    let mut f = full.clone();
+    f[(np, np)] += speed_precision;
+    f[(np + 1, np + 1)] += phase_precision;
+    marginal_information(&f, np)
 }
 
 /// The Schur complement of the last block of `full` (the first `np` coordinates' share
@@ -151,3 +246,6 @@ pub fn marginal_information(full: &DMatrix<f64>, np: usize) -> DMatrix<f64> {
         None => a,
     }
 }
+
+pub mod linear;
+pub mod plan;
