@@ -94,7 +94,7 @@ pub use beadfit_model::{
     chain, contact, export, forward, integrate, protocol, restitution, scaling, settings, setup,
     simulate,
 };
-pub use beadfit_report::{figure, report, sweep};
+pub use beadfit_report::{figure, planning, report, sweep};
 
 pub mod bench;
 pub mod progress;

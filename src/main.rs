@@ -66,6 +66,11 @@ enum Command {
         /// strikes.csv (`[recordings] measured`). Default 0: not measured.
         #[arg(long, default_value_t = 0.0)]
         speed_measurement_sd: f64,
+        /// Per-interface: a plan of strikes (CSV with `interface` and `speed` columns, one
+        /// row per strike, repeats allowed; `beadfit design` writes plan.csv), instead of
+        /// --speeds x --interfaces.
+        #[arg(long)]
+        plan: Option<PathBuf>,
         /// Also write the frames (PNG) into DATASET/frames/interface_NN/.
         #[arg(long)]
         frames: bool,
@@ -125,6 +130,15 @@ enum Command {
         /// is that of the data's level, not of twice its variance. Fit again afterwards.
         #[arg(long)]
         at: Option<PathBuf>,
+    },
+    /// Plan an experiment: which interfaces to film, at which speeds, how often, for the
+    /// budget of strikes; writes DIR/design.json, DIR/plan.csv and DIR/report.md.
+    Design {
+        /// The design file (TOML).
+        design: PathBuf,
+        /// Output folder (replaced atomically when complete).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Fit the study's parameters (bounded least squares); writes DIR/fit.json and DIR/fit.csv.
     Fit {
@@ -358,6 +372,7 @@ struct StrikeOptions {
     speeds: Vec<f64>,
     interfaces: Vec<usize>,
     speed_measurement_sd: f64,
+    plan: Option<PathBuf>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -379,8 +394,9 @@ fn synth(
                 trigger_force.is_none()
                     && strikes.speeds.is_empty()
                     && strikes.interfaces.is_empty()
+                    && strikes.plan.is_none()
                     && strikes.speed_measurement_sd == 0.0,
-                "--trigger-force, --speeds, --interfaces and --speed-measurement-sd apply to --protocol per-interface only"
+                "--trigger-force, --speeds, --interfaces, --plan and --speed-measurement-sd apply to --protocol per-interface only"
             );
             Protocol::SameStrike
         }
@@ -389,6 +405,10 @@ fn synth(
             speeds: strikes.speeds,
             interfaces: strikes.interfaces,
             speed_measurement_sd: strikes.speed_measurement_sd,
+            plan: match &strikes.plan {
+                Some(p) => beadfit::synth::read_plan(p)?,
+                None => Vec::new(),
+            },
             ..PerInterfaceSettings::default()
         }),
         other => anyhow::bail!("--protocol {other:?}: expected `same-strike` or `per-interface`"),
@@ -622,6 +642,41 @@ fn observe(
             reduced.observations.correlations().len()
         );
     }
+    Ok(())
+}
+
+fn design_cmd(path: PathBuf, out: PathBuf) -> Result<()> {
+    use beadfit::planning::{run_design, Design, PlanReport};
+    let design = Design::from_path(&path)?;
+    let result = run_design(&design, &out)?;
+    let line = |p: &PlanReport| {
+        let sds: Vec<String> = p
+            .parameters
+            .iter()
+            .map(|q| {
+                format!(
+                    "{} sd {:.4e} ({:.3} %)",
+                    q.target,
+                    q.expected_sd,
+                    100.0 * q.expected_sd / q.nominal.abs()
+                )
+            })
+            .collect();
+        println!(
+            "{}: {} strikes at {} speed(s): {}",
+            p.label,
+            p.strikes,
+            p.speeds_used,
+            sds.join(", ")
+        );
+    };
+    line(&result.chosen);
+    line(&result.unconstrained);
+    line(&result.every_interface);
+    for (name, why) in &result.candidates_left_out {
+        eprintln!("warning: candidate {name} left out: {why}");
+    }
+    println!("wrote {}", out.display());
     Ok(())
 }
 
@@ -1301,6 +1356,7 @@ fn main() -> ExitCode {
             posterior,
             protocol_study,
         } => bench(setups, study, runs, quick, json, posterior, protocol_study),
+        Command::Design { design, out } => design_cmd(design, out),
         Command::Fit { study, out } => fit(study, out),
         Command::Sample { study, out, resume } => sample(study, out, resume),
         Command::Study {
@@ -1327,6 +1383,7 @@ fn main() -> ExitCode {
             speeds,
             interfaces,
             speed_measurement_sd,
+            plan,
             frames,
             settings,
         } => synth(
@@ -1340,6 +1397,7 @@ fn main() -> ExitCode {
                 speeds,
                 interfaces,
                 speed_measurement_sd,
+                plan,
             },
             frames,
             settings,

@@ -41,6 +41,13 @@
 //! the `[recordings] measured` file of a study). Strike `(g, n)` draws from the streams
 //! of interface `n + 2^20 (g - 1)`, so a one-speed dataset is the same as before.
 //!
+//! **A plan** (`plan`, `beadfit synth --plan plan.csv`: `interface,speed` rows, as
+//! `beadfit design` writes them) lists the strikes themselves, an interface filmed
+//! several times if the plan says so. Speed group `g` is the rank of a strike's speed
+//! among the plan's distinct speeds; the second and later strikes of one interface at
+//! one speed are named `v{g}_interface_NN_k` and draw from the streams of interface
+//! `n + 2^20 (g - 1) + 2^26 (k - 1)`.
+//!
 //! truth.json lists each recording's speed, trigger delay, phase and time origin, and
 //! its noise-free observations (the truth sampled at the recording's exposure times,
 //! on its clock). The speed and phase of interface `n` come from the ChaCha8 stream
@@ -109,7 +116,24 @@ pub struct PerInterfaceSettings {
     /// sd of each strike's measured speed written to strikes.csv, m/s; 0 (default):
     /// no strikes.csv.
     pub speed_measurement_sd: f64,
+    /// A plan of strikes, each an interface at a nominal speed, repeats allowed (module
+    /// docs; `beadfit design`'s plan.csv). Default empty: `speeds` x `interfaces`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub plan: Vec<PlannedStrike>,
 }
+
+/// One strike of a plan: an interface filmed at a nominal speed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannedStrike {
+    /// The interface (1..N-1).
+    pub interface: usize,
+    /// The nominal striker speed, m/s.
+    pub speed: f64,
+}
+
+/// Offset between the random streams of two repeats of one interface at one speed.
+pub const REPEAT_STREAM_STRIDE: u64 = 1 << 26;
 
 /// Offset between the random streams of two speeds of one interface (module docs).
 pub const SPEED_STREAM_STRIDE: u64 = 1 << 20;
@@ -122,6 +146,7 @@ impl Default for PerInterfaceSettings {
             speeds: Vec::new(),
             interfaces: Vec::new(),
             speed_measurement_sd: 0.0,
+            plan: Vec::new(),
         }
     }
 }
@@ -286,34 +311,71 @@ pub fn synthesize_per_interface(
     }
     settings.camera.validate()?;
     let n = nominal.n_beads();
-    if let Some(bad) = protocol.interfaces.iter().find(|&&i| i == 0 || i >= n) {
+    if let Some(bad) = protocol
+        .interfaces
+        .iter()
+        .chain(protocol.plan.iter().map(|p| &p.interface))
+        .find(|&&i| i == 0 || i >= n)
+    {
         return Err(SynthError::Settings(format!(
             "interfaces: {bad} is not an interface of the {n}-bead chain (1..{})",
             n - 1
         )));
     }
-    let interfaces: Vec<usize> = if protocol.interfaces.is_empty() {
-        (1..n).collect()
-    } else {
-        let mut v = protocol.interfaces.clone();
-        v.sort_unstable();
-        v.dedup();
-        v
-    };
-    let speeds: Vec<Option<f64>> = if protocol.speeds.is_empty() {
-        vec![None]
-    } else {
-        protocol.speeds.iter().copied().map(Some).collect()
-    };
-    let jobs: Vec<(usize, Option<f64>, usize)> = speeds
+    if let Some(bad) = protocol
+        .plan
         .iter()
-        .enumerate()
-        .flat_map(|(g, &v)| interfaces.iter().map(move |&i| (g, v, i)))
-        .collect();
-    let several = speeds.len() > 1;
+        .find(|p| !(p.speed.is_finite() && p.speed > 0.0))
+    {
+        return Err(SynthError::Settings(format!(
+            "plan: interface {} at {} m/s is not a speed > 0",
+            bad.interface, bad.speed
+        )));
+    }
+    if !protocol.plan.is_empty() && (!protocol.speeds.is_empty() || !protocol.interfaces.is_empty())
+    {
+        return Err(SynthError::Settings(
+            "a plan names its own interfaces and speeds: give it without speeds or interfaces"
+                .into(),
+        ));
+    }
+    let jobs: Vec<Job> = if protocol.plan.is_empty() {
+        let interfaces: Vec<usize> = if protocol.interfaces.is_empty() {
+            (1..n).collect()
+        } else {
+            let mut v = protocol.interfaces.clone();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let speeds: Vec<Option<f64>> = if protocol.speeds.is_empty() {
+            vec![None]
+        } else {
+            protocol.speeds.iter().copied().map(Some).collect()
+        };
+        let several = speeds.len() > 1;
+        speeds
+            .iter()
+            .enumerate()
+            .flat_map(|(g, &v)| {
+                interfaces.iter().map(move |&i| Job {
+                    name: if several {
+                        format!("v{}_{}", g + 1, recording_name(i))
+                    } else {
+                        recording_name(i)
+                    },
+                    interface: i,
+                    speed: v,
+                    stream: i as u64 + SPEED_STREAM_STRIDE * g as u64,
+                })
+            })
+            .collect()
+    } else {
+        plan_jobs(&protocol.plan)
+    };
     let strikes: Vec<Strike> = jobs
         .into_par_iter()
-        .map(|(g, v, iface)| strike(nominal, settings, protocol, iface, g, v, several))
+        .map(|job| strike(nominal, settings, protocol, job))
         .collect::<Result<_, _>>()?;
 
     let set = RecordingSet::named(
@@ -397,23 +459,59 @@ fn settings_error(e: impl std::fmt::Display) -> SynthError {
     SynthError::Settings(e.to_string())
 }
 
-/// Strike, trigger and film interface `iface` at the speed `group` (0-based; its
-/// nominal speed `speed`, else the setup's), named with the group when `several`.
+/// One strike to make: its recording's name, interface, nominal speed (None: the
+/// setup's) and random stream.
+struct Job {
+    name: String,
+    interface: usize,
+    speed: Option<f64>,
+    stream: u64,
+}
+
+/// The strikes of a plan (module docs): speed group `g` is the rank of the strike's
+/// speed among the plan's distinct speeds, and the `k`-th strike of one interface at
+/// one speed is named with `_k` for `k >= 2` and draws from the streams of interface
+/// `n + 2^20 (g - 1) + 2^26 (k - 1)`.
+fn plan_jobs(plan: &[PlannedStrike]) -> Vec<Job> {
+    let mut speeds: Vec<f64> = plan.iter().map(|p| p.speed).collect();
+    speeds.sort_by(f64::total_cmp);
+    speeds.dedup();
+    let mut seen: Vec<(usize, usize)> = Vec::new();
+    plan.iter()
+        .map(|p| {
+            let g = speeds.iter().position(|&v| v == p.speed).unwrap_or(0);
+            let k = seen.iter().filter(|&&x| x == (g, p.interface)).count();
+            seen.push((g, p.interface));
+            let base = format!("v{}_{}", g + 1, recording_name(p.interface));
+            Job {
+                name: if k == 0 {
+                    base
+                } else {
+                    format!("{base}_{}", k + 1)
+                },
+                interface: p.interface,
+                speed: Some(p.speed),
+                stream: p.interface as u64
+                    + SPEED_STREAM_STRIDE * g as u64
+                    + REPEAT_STREAM_STRIDE * k as u64,
+            }
+        })
+        .collect()
+}
+
+/// Strike, trigger and film `job`'s interface at its speed.
 fn strike(
     nominal: &Setup,
     settings: &SynthSettings,
     protocol: &PerInterfaceSettings,
-    iface: usize,
-    group: usize,
-    speed: Option<f64>,
-    several: bool,
+    job: Job,
 ) -> Result<Strike, SynthError> {
-    let name = if several {
-        format!("v{}_{}", group + 1, recording_name(iface))
-    } else {
-        recording_name(iface)
-    };
-    let stream = iface as u64 + SPEED_STREAM_STRIDE * group as u64;
+    let Job {
+        name,
+        interface: iface,
+        speed,
+        stream,
+    } = job;
     let rate = settings.camera.frame_rate_hz;
     let v_nom = speed.unwrap_or(nominal.spec().striker.velocity);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
@@ -610,4 +708,55 @@ pub fn write_per_interface_dataset(
         write_file_atomic(&out.path("strikes.csv"), text.as_bytes())?;
     }
     Ok(out.commit()?)
+}
+
+/// Reads a plan of strikes (`beadfit synth --plan`): a CSV file with the columns
+/// `interface` and `speed` (m/s) in any order, one row per strike, other columns
+/// ignored (`beadfit design` writes `recording,interface,speed`).
+///
+/// # Errors
+/// [`SynthError::Settings`] naming the file, and the line and value of a bad row.
+pub fn read_plan(path: &Path) -> Result<Vec<PlannedStrike>, SynthError> {
+    let bad = |msg: String| SynthError::Settings(format!("{}: {msg}", path.display()));
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| bad(e.to_string()))?;
+    let headers = reader.headers().map_err(|e| bad(e.to_string()))?.clone();
+    let column = |name: &str| {
+        headers.iter().position(|h| h == name).ok_or_else(|| {
+            bad(format!(
+                "no `{name}` column (the header is `{}`)",
+                headers.iter().collect::<Vec<_>>().join(",")
+            ))
+        })
+    };
+    let (ci, cs) = (column("interface")?, column("speed")?);
+    let mut plan = Vec::new();
+    for (k, row) in reader.records().enumerate() {
+        let line = k + 2;
+        let row = row.map_err(|e| bad(format!("line {line}: {e}")))?;
+        let field = |c: usize| row.get(c).unwrap_or("");
+        let interface = field(ci).parse::<usize>().map_err(|_| {
+            bad(format!(
+                "line {line}: interface = {:?} is not an interface number",
+                field(ci)
+            ))
+        })?;
+        let speed = field(cs)
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .ok_or_else(|| {
+                bad(format!(
+                    "line {line}: speed = {:?} is not a speed > 0 (m/s)",
+                    field(cs)
+                ))
+            })?;
+        plan.push(PlannedStrike { interface, speed });
+    }
+    if plan.is_empty() {
+        return Err(bad("no strikes".into()));
+    }
+    Ok(plan)
 }
