@@ -50,10 +50,13 @@
 //!   - [`recordings`]: recordings of the paper's protocol, each strike's speed and phase
 //!     marginalized by Laplace's method;
 //!   - [`sbc`]: simulation-based calibration;
+//!   - [`design`]: the information a recording carries, simulated experiments of a plan
+//!     and the plan's search;
 //! - `beadfit-report`, what a user reads:
 //!   - [`figure`]: SVG figures;
 //!   - [`report`]: study runs, reports and `reproduce`;
 //!   - [`sweep`]: the impurity-size sweep (the paper's Fig. 11);
+//!   - [`planning`]: `beadfit design`, planning which recordings to make;
 //! - this crate: [`bench`](mod@bench), the forward-model and posterior benchmarks.
 //!
 //! ```

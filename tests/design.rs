@@ -147,6 +147,28 @@ fn a_design_chooses_a_plan_that_beats_spread_and_random_plans_and_keeps_its_cons
         .all(|e| e.expected_sd > 0.0 && e.e > 0.0 && e.e < 1.0));
 }
 
+#[test]
+fn a_design_does_not_depend_on_the_number_of_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(
+        dir.path(),
+        &format!(
+            "{PARAMETERS}[candidates]\ninterfaces = [2, 5, 8, 11]\nspeeds = [1.0, 1.5]\n[plan]\nbudget = 6\ndraws = 3\nexperiments = 40\nrandom_plans = 2\n"
+        ),
+    );
+    let design = Design::from_path(&path).unwrap();
+    let json = |threads: usize| {
+        let out = dir.path().join(format!("out{threads}"));
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| run_design(&design, &out).unwrap());
+        std::fs::read_to_string(out.join("design.json")).unwrap()
+    };
+    assert_eq!(json(1), json(3));
+}
+
 fn refused(rest: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), rest);

@@ -11,7 +11,9 @@
 //! - [`recordings`]: recordings of the paper's protocol (each its own strike): their
 //!   nuisances marginalized per recording;
 //! - [`posterior`]: a study's log posterior for the sampler, and its report;
-//! - [`sbc`]: simulation-based calibration of the whole.
+//! - [`sbc`]: simulation-based calibration of the whole;
+//! - [`design`]: planning an experiment: the information a recording carries, simulated
+//!   experiments of a plan, the plan's search.
 //!
 //! It builds on `beadfit-core` and `beadfit-model` (the forward model).
 

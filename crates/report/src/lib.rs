@@ -5,7 +5,7 @@
 //!   waterfalls);
 //! - [`report`]: a study run end to end (fit, posterior, report.md with figures,
 //!   results.json) and `reproduce`;
-//! - [`sweep`]: the impurity-size sweep of transient breathers (the paper's Fig. 11).
+//! - [`sweep`]: the impurity-size sweep of transient breathers (the paper's Fig. 11);
 //! - [`planning`]: `beadfit design`, planning which recordings to make.
 //!
 //! It builds on every layer below.

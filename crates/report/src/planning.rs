@@ -663,6 +663,9 @@ pub struct DesignResult {
     pub draws_failed: usize,
     /// Candidates the pilot could not observe (left out), with why.
     pub candidates_left_out: Vec<(String, String)>,
+    /// Observations of the pilot left out as unstable under the noise (the noise
+    /// decides which pulse or peak they measure): candidate, kind, index.
+    pub unstable_observations: Vec<(String, String, usize)>,
     /// The chosen plan.
     pub chosen: PlanReport,
     /// The unconstrained optimum.
@@ -722,8 +725,18 @@ fn prior_precision(priors: &[Prior], x: &[f64]) -> DMatrix<f64> {
     DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(priors.len(), d))
 }
 
+/// What the pilot gives.
+struct Pilot {
+    /// The observations, with sigmas and correlations.
+    observations: Observations,
+    /// Candidates left out, with why.
+    left_out: Vec<(String, String)>,
+    /// Observations left out as unstable: candidate, kind, index.
+    unstable: Vec<(String, String, usize)>,
+}
+
 /// The pilot: every candidate filmed once at the nominal point, reduced at the truth.
-fn pilot(design: &Design) -> Result<(Observations, Vec<(String, String)>), DesignError> {
+fn pilot(design: &Design) -> Result<Pilot, DesignError> {
     let spec = &design.spec;
     let settings = SynthSettings {
         seed: spec.plan.seed,
@@ -758,13 +771,28 @@ fn pilot(design: &Design) -> Result<(Observations, Vec<(String, String)>), Desig
     let model = |rec: &beadfit_core::dataset::Recording| point.model_traces(rec);
     let reduced = reduce_recordings_at_model(&set, &design.setup, &spec.reduce, &model)
         .map_err(|e| pilot_error(SynthError::Reduce(e)))?;
-    let mut left_out = reduced.unmodelled.clone();
-    for u in &reduced.unstable {
-        let name = u.recording.clone().unwrap_or_default();
-        if !left_out.iter().any(|(n, _)| *n == name) {
-            left_out.push((name, "its pulses are unstable under the noise".into()));
-        }
-    }
+    // Name the candidates by interface and speed (the pilot's names number the
+    // design's speeds).
+    let named = |name: &str| match parse_name(design, name) {
+        Some((i, v)) => format!("interface {i} at {v} m/s"),
+        None => name.to_string(),
+    };
+    let left_out = reduced
+        .unmodelled
+        .iter()
+        .map(|(name, why)| (named(name), why.clone()))
+        .collect();
+    let unstable = reduced
+        .unstable
+        .iter()
+        .map(|u| {
+            (
+                named(u.recording.as_deref().unwrap_or("")),
+                u.kind.as_str().to_string(),
+                u.index,
+            )
+        })
+        .collect();
     // The rows a study uses by default (every kind but the times to peak:
     // beadfit_infer::calibrate::study::default_use).
     let kept: Vec<usize> = reduced
@@ -774,7 +802,11 @@ fn pilot(design: &Design) -> Result<(Observations, Vec<(String, String)>), Desig
         .filter(|(_, o)| o.kind != beadfit_core::dataset::ObservationKind::TimeToPeak)
         .map(|(row, _)| row)
         .collect();
-    Ok((reduced.observations.select(&kept), left_out))
+    Ok(Pilot {
+        observations: reduced.observations.select(&kept),
+        left_out,
+        unstable,
+    })
 }
 
 /// The interface and speed of a pilot recording, from its name (`v{g}_interface_NN`).
@@ -1065,7 +1097,11 @@ fn spread_counts(prep: &Prepared, n: usize, speed: f64) -> Option<Vec<usize>> {
 /// [`DesignError`].
 pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignError> {
     let spec = &design.spec;
-    let (obs, left_out) = pilot(design)?;
+    let Pilot {
+        observations: obs,
+        left_out,
+        unstable,
+    } = pilot(design)?;
     let prep = prepare(design, &obs)?;
     check_identified(design, &prep)?;
     let plan_error = |source| DesignError::Plan {
@@ -1192,6 +1228,7 @@ pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignErr
         draws: prep.prior.len(),
         draws_failed: spec.plan.draws - prep.prior.len(),
         candidates_left_out: left_out,
+        unstable_observations: unstable,
         chosen: chosen_report,
         unconstrained: free_report,
         every_interface: every_report,

@@ -152,6 +152,16 @@ pub fn write_report(dir: &AtomicDir, result: &DesignResult) -> Result<(), Design
         }
         md.push('\n');
     }
+    if !result.unstable_observations.is_empty() {
+        md.push_str(&format!(
+            "{} observations of the pilot were left out as unstable under the noise (the noise decides which pulse or peak they measure; `observe` leaves them out of real data the same way):\n\n",
+            result.unstable_observations.len()
+        ));
+        for (name, kind, index) in &result.unstable_observations {
+            md.push_str(&format!("- {name}: {kind} {index}\n"));
+        }
+        md.push('\n');
+    }
     md.push_str("## Figures\n\n");
     let strikes: Vec<f64> = result.curve.iter().map(|p| p.strikes as f64).collect();
     for (j, t) in result.targets.iter().enumerate() {
