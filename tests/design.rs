@@ -220,6 +220,22 @@ fn bad_design_files_are_refused_with_the_key_and_the_value() {
         "{PARAMETERS}[strikes]\nscatter = -0.1\n[plan]\nbudget = 4\n"
     ));
     assert!(e.contains("strikes.scatter") && e.contains("-0.1"), "{e}");
+    let e = refused(&format!(
+        "{PARAMETERS}[strikes]\nframes = 2\n[plan]\nbudget = 4\n"
+    ));
+    assert!(
+        e.contains("strikes.frames") && e.contains("at least 3 frames"),
+        "{e}"
+    );
+    // Frames per recording set the record's length.
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(
+        dir.path(),
+        &format!("{PARAMETERS}[strikes]\nframes = 150\n[plan]\nbudget = 4\n"),
+    );
+    let d = Design::from_path(&path).unwrap();
+    let duration = d.setup.spec().simulation.duration;
+    assert!((duration * 111_111.0 - 150.0).abs() < 1e-6, "{duration}");
 }
 
 #[test]
@@ -233,4 +249,16 @@ fn a_candidate_set_that_cannot_identify_a_parameter_is_named() {
         e.contains("cannot identify damping.polymer.steel.alpha"),
         "{e}"
     );
+}
+
+#[test]
+fn the_shipped_design_files_are_valid() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    for name in ["ptfe_chain", "steel_chain"] {
+        let d = Design::from_path(format!("{root}/studies/design/{name}.toml")).unwrap();
+        assert_eq!(d.targets.len(), 2);
+        assert_eq!(d.interfaces.len(), 46);
+        assert_eq!(d.speeds.len(), 3);
+        assert_eq!(d.constraints.min_speeds, 2);
+    }
 }

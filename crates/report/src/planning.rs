@@ -15,6 +15,7 @@
 //! measured_sd = 0.0       # sd of a measured speed, m/s; 0 (default): not measured
 //! trigger_force = 5.0     # the rig's trigger threshold, N, known (default 5)
 //! phase = "window"        # "window" (default): uniform over a frame; "known"
+//! frames = 1000           # frames per recording; default: the setup's duration
 //! [camera]                # the virtual camera's settings (frame rate, pixel size, noise)
 //! [candidates]
 //! interfaces = [1, 4, 7]  # default: every interface
@@ -113,6 +114,10 @@ pub struct StrikesSpec {
     pub trigger_force: f64,
     /// The phase. Default a window of one frame.
     pub phase: PhaseChoice,
+    /// Frames per recording: the record spans `frames / frame_rate` s after impact
+    /// (the setup's `simulation.duration` is set to it). Default: the setup's duration.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames: Option<usize>,
 }
 
 impl Default for StrikesSpec {
@@ -122,6 +127,7 @@ impl Default for StrikesSpec {
             measured_sd: 0.0,
             trigger_force: beadfit_measure::synth::DEFAULT_TRIGGER_FORCE,
             phase: PhaseChoice::Window,
+            frames: None,
         }
     }
 }
@@ -358,6 +364,25 @@ impl Design {
                 design: path.clone(),
                 source: Box::new(source),
             })?;
+        spec.camera
+            .validate()
+            .map_err(|e| invalid("camera", "{..}".into(), &e.to_string()))?;
+        let setup = match spec.strikes.frames {
+            None => setup,
+            Some(frames) => {
+                if frames < 3 {
+                    return Err(invalid(
+                        "strikes.frames",
+                        frames.to_string(),
+                        "a recording needs at least 3 frames",
+                    ));
+                }
+                let mut s = setup.spec().clone();
+                s.simulation.duration = frames as f64 / spec.camera.frame_rate_hz;
+                Setup::from_spec(s, resolve(base, &spec.setup))
+                    .map_err(|e| invalid("strikes.frames", frames.to_string(), &e.to_string()))?
+            }
+        };
         if spec.parameters.is_empty() {
             return Err(invalid(
                 "parameter",
@@ -463,9 +488,6 @@ impl Design {
                 "must be >= 0 (N)",
             ));
         }
-        spec.camera
-            .validate()
-            .map_err(|e| invalid("camera", "{..}".into(), &e.to_string()))?;
         let p = &spec.plan;
         if p.budget < 1 {
             return Err(invalid(
