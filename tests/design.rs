@@ -3,38 +3,7 @@
 use beadfit::planning::{run_design, Design};
 use std::path::Path;
 
-/// Twelve polymer beads against a steel wall.
-const SETUP: &str = r#"
-name = "polymer12"
-[[material]]
-name = "polymer"
-density = 1200.0
-youngs_modulus = 2.0e9
-poisson_ratio = 0.4
-[[material]]
-name = "steel"
-density = 7780.0
-youngs_modulus = 210e9
-poisson_ratio = 0.28
-[[damping]]
-pair = ["polymer", "polymer"]
-alpha = 0.25
-[[damping]]
-pair = ["polymer", "steel"]
-alpha = 0.2
-[chain]
-beads = 12
-radius = 9.525e-3
-material = "polymer"
-[striker]
-velocity = 1.3
-[wall]
-material = "steel"
-[simulation]
-duration = 2.0e-3
-rtol = 1e-9
-atol = 1e-9
-"#;
+mod common;
 
 const PARAMETERS: &str = r#"
 [[parameter]]
@@ -50,7 +19,7 @@ design_prior = { distribution = "normal", mean = 0.25, sd = 0.02 }
 "#;
 
 fn write(dir: &Path, rest: &str) -> std::path::PathBuf {
-    std::fs::write(dir.join("setup.toml"), SETUP).unwrap();
+    std::fs::write(dir.join("setup.toml"), common::polymer12_text()).unwrap();
     let path = dir.join("design.toml");
     std::fs::write(
         &path,

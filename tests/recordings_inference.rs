@@ -18,46 +18,15 @@ use rand_distr::{Distribution, Normal};
 use std::ops::ControlFlow;
 use std::path::Path;
 
-const E_TRUE: f64 = 2.0e9;
-const ALPHA_TRUE: f64 = 0.25;
+mod common;
+
+const E_TRUE: f64 = common::POLYMER12_E;
+const ALPHA_TRUE: f64 = common::POLYMER12_ALPHA;
 const TRIGGER_N: f64 = 2.0;
 
 /// Twelve polymer beads against a steel wall.
 fn setup_text() -> String {
-    format!(
-        r#"
-name = "polymer12"
-[[material]]
-name = "polymer"
-density = 1200.0
-youngs_modulus = {E_TRUE}
-poisson_ratio = 0.4
-[[material]]
-name = "steel"
-density = 7780.0
-youngs_modulus = 210e9
-poisson_ratio = 0.28
-[[damping]]
-pair = ["polymer", "polymer"]
-alpha = {ALPHA_TRUE}
-[[damping]]
-pair = ["polymer", "steel"]
-alpha = 0.2
-[chain]
-beads = 12
-radius = 9.525e-3
-material = "polymer"
-[striker]
-velocity = 1.3
-[wall]
-material = "steel"
-[simulation]
-duration = 2.0e-3
-rtol = 1e-9
-atol = 1e-9
-forward_tolerance = 1e-9
-"#
-    )
+    common::polymer12_text()
 }
 
 struct Strike {

@@ -8,6 +8,49 @@ use beadfit::forward::{ForwardModel, Sampling};
 use beadfit::setup::Setup;
 use std::path::Path;
 
+/// Modulus and alpha of the twelve-bead polymer chain ([`polymer12_text`]).
+pub const POLYMER12_E: f64 = 2.0e9;
+/// Tsuji's alpha of its polymer contacts.
+pub const POLYMER12_ALPHA: f64 = 0.25;
+
+/// Twelve polymer beads against a steel wall: a small chain of the paper's protocol.
+pub fn polymer12_text() -> String {
+    format!(
+        r#"
+name = "polymer12"
+[[material]]
+name = "polymer"
+density = 1200.0
+youngs_modulus = {POLYMER12_E}
+poisson_ratio = 0.4
+[[material]]
+name = "steel"
+density = 7780.0
+youngs_modulus = 210e9
+poisson_ratio = 0.28
+[[damping]]
+pair = ["polymer", "polymer"]
+alpha = {POLYMER12_ALPHA}
+[[damping]]
+pair = ["polymer", "steel"]
+alpha = 0.2
+[chain]
+beads = 12
+radius = 9.525e-3
+material = "polymer"
+[striker]
+velocity = 1.3
+[wall]
+material = "steel"
+[simulation]
+duration = 2.0e-3
+rtol = 1e-9
+atol = 1e-9
+forward_tolerance = 1e-9
+"#
+    )
+}
+
 pub fn reference_text(name: &str) -> String {
     std::fs::read_to_string(format!(
         "{}/data/setups/{name}.toml",
