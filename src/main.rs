@@ -673,6 +673,18 @@ fn design_cmd(path: PathBuf, out: PathBuf) -> Result<()> {
     line(&result.chosen);
     line(&result.unconstrained);
     line(&result.every_interface);
+    for p in [
+        &result.chosen,
+        &result.unconstrained,
+        &result.every_interface,
+    ] {
+        if p.min_ess < beadfit::planning::MIN_ESS {
+            eprintln!(
+                "warning: {}: a simulated experiment's importance sample has an effective size of {:.0}",
+                p.label, p.min_ess
+            );
+        }
+    }
     for (name, why) in &result.candidates_left_out {
         eprintln!("warning: candidate {name} left out: {why}");
     }

@@ -1214,7 +1214,7 @@ fn the_posterior_of_a_rate_dependent_restitution_agrees_with_the_fit_s_delta_met
 /// informs E through the speed symmetry (design module docs, "The phase window").
 #[test]
 fn the_information_of_recordings_gives_the_fit_s_covariance() {
-    use beadfit::design::linear::{noise_free_posterior, LinearRecording};
+    use beadfit::design::linear::{noise_free_posterior, LinearRecording, LocalPrior};
     use beadfit::design::{recording_information, recording_jacobian, Strike};
     let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
     let obs = observations(&setup, None);
@@ -1280,10 +1280,9 @@ fn the_information_of_recordings_gives_the_fit_s_covariance() {
             linear.push((LinearRecording::new(&j, sd.powi(-2), true), s.phase));
         }
         // Priors far wider than the posterior (the grid's are flat).
-        let prior = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
-            E_TRUE.powi(-2),
-            12.0,
-        ]));
+        let prior = LocalPrior::centred(nalgebra::DMatrix::from_diagonal(
+            &nalgebra::DVector::from_vec(vec![E_TRUE.powi(-2), 12.0]),
+        ));
         let post = noise_free_posterior(&linear, dt, &prior, 5);
         let post_sd = post.covariance.diagonal().map(f64::sqrt);
         let pr = study.per_recording().unwrap().unwrap();

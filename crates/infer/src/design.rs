@@ -69,7 +69,8 @@ impl Strike {
     }
 }
 
-/// Relative step of the central differences in the shared parameters.
+/// Relative step of the central differences in the shared parameters (absolute at a
+/// parameter at zero).
 pub const PARAMETER_STEP: f64 = 1e-4;
 /// Relative step of the central differences in the speed.
 pub const SPEED_STEP: f64 = 1e-5;
@@ -114,7 +115,8 @@ pub struct SharedSolves {
 pub fn shared_solves(model: &RecordingsModel, x: &[f64]) -> Result<SharedSolves, ForwardError> {
     let mut moved = Vec::with_capacity(x.len());
     for j in 0..x.len() {
-        let step = PARAMETER_STEP * x[j].abs().max(f64::MIN_POSITIVE);
+        // Relative, or absolute at a parameter at zero.
+        let step = PARAMETER_STEP * if x[j] != 0.0 { x[j].abs() } else { 1.0 };
         let (mut up, mut down) = (x.to_vec(), x.to_vec());
         up[j] += step;
         down[j] -= step;
@@ -242,8 +244,12 @@ pub fn marginal_information(full: &DMatrix<f64>, np: usize) -> DMatrix<f64> {
     let d = full.view((np, np), (m, m)).into_owned();
     match d.clone().cholesky() {
         Some(ch) => a - &b * ch.solve(&b.transpose()),
-        // Singular nuisance block (unreachable with positive prior precisions).
-        None => a,
+        // A singular nuisance block (no prior on a nuisance the data do not see): its
+        // pseudo-inverse, the marginalization over the directions the data inform.
+        None => match d.pseudo_inverse(1e-12) {
+            Ok(pinv) => a - &b * pinv * b.transpose(),
+            Err(_) => a,
+        },
     }
 }
 

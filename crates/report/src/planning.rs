@@ -54,7 +54,9 @@ use serde::{Deserialize, Serialize};
 use beadfit_core::dataset::{write_observations_with_correlations, Observations, RecordingSet};
 use beadfit_core::output::{write_file_atomic, write_json_atomic, AtomicDir, OutputError};
 use beadfit_infer::calibrate::study::resolve;
-use beadfit_infer::design::linear::{simulate_plan, LinearRecording, SimulationSummary};
+use beadfit_infer::design::linear::{
+    simulate_plan, LinearRecording, LocalPrior, SimulationSummary,
+};
 use beadfit_infer::design::plan::{Candidate, Constraints, Criterion, PlanError, Problem};
 use beadfit_infer::design::{
     conditional_information, recording_jacobian_with, shared_solves, Strike,
@@ -513,6 +515,13 @@ impl Design {
                 }
             }
         };
+        if p.random_plans >= 1 << 20 {
+            return Err(invalid(
+                "plan.random_plans",
+                p.random_plans.to_string(),
+                "must be below 1048576",
+            ));
+        }
         for (key, v, min) in [
             ("plan.max_repeats", p.max_repeats, 1),
             ("plan.draws", p.draws, 1),
@@ -706,8 +715,8 @@ pub struct DesignResult {
 struct Prepared {
     /// Per draw: the candidates' linear recordings.
     linear: Vec<Vec<LinearRecording>>,
-    /// Per draw: the analysis prior's precision.
-    prior: Vec<DMatrix<f64>>,
+    /// Per draw: the analysis prior about it.
+    prior: Vec<LocalPrior>,
     /// The search problem.
     problem: Problem,
     /// Frame interval, s.
@@ -716,35 +725,42 @@ struct Prepared {
     rows: Vec<usize>,
 }
 
-/// Relative step of the prior's curvature.
+/// Step of the prior's derivatives, as a fraction of its scale (its sd, else the width of
+/// its bounds, else the value).
 const PRIOR_STEP: f64 = 1e-3;
 
-/// The analysis prior's precision at `x` (diagonal): `-d^2 ln p / dx^2` by central
-/// differences, at least that of a normal of the prior's variance over its bounds
-/// (`12 / (hi - lo)^2` for a uniform), so that a flat prior keeps the information
-/// regular.
-fn prior_precision(priors: &[Prior], x: &[f64]) -> DMatrix<f64> {
-    let d = priors.iter().zip(x).map(|(p, &x)| {
-        let h = PRIOR_STEP * x.abs().max(1e-12);
-        let c = -(p.ln_pdf(x + h) - 2.0 * p.ln_pdf(x) + p.ln_pdf(x - h)) / (h * h);
+/// The analysis prior at `x` to second order ([`LocalPrior`]): its gradient and a
+/// diagonal precision `-d^2 ln p / dx^2`, both by central differences, the precision at
+/// least that of a normal of the prior's variance over its bounds (`12 / (hi - lo)^2`
+/// for a uniform), so that a flat prior keeps the information regular.
+fn local_prior(priors: &[Prior], x: &[f64]) -> LocalPrior {
+    let mut precision = DMatrix::zeros(priors.len(), priors.len());
+    let mut gradient = nalgebra::DVector::zeros(priors.len());
+    for (j, (p, &x)) in priors.iter().zip(x).enumerate() {
+        let (lo, hi) = p.support();
+        let width = hi - lo;
+        let scale = match p.sd() {
+            Some(sd) if sd.is_finite() && sd > 0.0 => sd,
+            _ if width.is_finite() && width > 0.0 => width,
+            _ => x.abs().max(1e-12),
+        };
+        // Keep the stencil inside the support.
+        let h = (PRIOR_STEP * scale).min(0.5 * (x - lo)).min(0.5 * (hi - x));
         let floor = match p.sd() {
             Some(sd) if sd.is_finite() && sd > 0.0 => sd.powi(-2),
-            _ => {
-                let (lo, hi) = p.support();
-                if lo.is_finite() && hi.is_finite() {
-                    12.0 / ((hi - lo) * (hi - lo))
-                } else {
-                    0.0
-                }
-            }
+            _ if width.is_finite() && width > 0.0 => 12.0 / (width * width),
+            _ => 0.0,
         };
-        if c.is_finite() {
-            c.max(floor)
-        } else {
-            floor
-        }
-    });
-    DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(priors.len(), d))
+        let (up, mid, down) = (p.ln_pdf(x + h), p.ln_pdf(x), p.ln_pdf(x - h));
+        let c = -(up - 2.0 * mid + down) / (h * h);
+        let g = (up - down) / (2.0 * h);
+        precision[(j, j)] = if c.is_finite() { c.max(floor) } else { floor };
+        gradient[j] = if g.is_finite() && h > 0.0 { g } else { 0.0 };
+    }
+    LocalPrior {
+        precision,
+        gradient,
+    }
 }
 
 /// What the pilot gives.
@@ -873,11 +889,11 @@ fn prepare(design: &Design, obs: &Observations) -> Result<Prepared, DesignError>
         })?;
         cands.push((interface, speed, plan.rows.len()));
     }
-    // The design points: draw 0 from stream 0 of the seed, ...
+    // The design points: draw k from the stream DRAW_STREAM + k of the seed.
     let points: Vec<Vec<f64>> = (0..spec.plan.draws)
         .map(|k| {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.plan.seed);
-            rng.set_stream(1 + k as u64);
+            rng.set_stream(DRAW_STREAM + k as u64);
             design
                 .design_priors
                 .iter()
@@ -892,7 +908,7 @@ fn prepare(design: &Design, obs: &Observations) -> Result<Prepared, DesignError>
     } else {
         f64::INFINITY
     };
-    type Draw = (Vec<DMatrix<f64>>, Vec<LinearRecording>, DMatrix<f64>);
+    type Draw = (Vec<DMatrix<f64>>, Vec<LinearRecording>, LocalPrior);
     let per_draw: Vec<Option<Draw>> = points
         .par_iter()
         .map(|x| {
@@ -917,7 +933,7 @@ fn prepare(design: &Design, obs: &Observations) -> Result<Prepared, DesignError>
                 ));
                 lins.push(LinearRecording::new(&j, speed_precision, window));
             }
-            Some((infos, lins, prior_precision(&design.priors, x)))
+            Some((infos, lins, local_prior(&design.priors, x)))
         })
         .collect();
     let mut information: Vec<Vec<DMatrix<f64>>> = vec![Vec::new(); cands.len()];
@@ -957,7 +973,7 @@ fn prepare(design: &Design, obs: &Observations) -> Result<Prepared, DesignError>
         .collect();
     let problem = Problem {
         candidates,
-        prior_precision: prior.clone(),
+        prior_precision: prior.iter().map(|p| p.precision.clone()).collect(),
         interfaces: design.setup.n_beads() - 1,
         constraints: design.constraints,
     };
@@ -1002,15 +1018,25 @@ fn check_identified(design: &Design, prep: &Prepared) -> Result<(), DesignError>
     Ok(())
 }
 
-/// Draws of the importance sample in the curves' plans (the reported plans use
-/// [`beadfit_infer::design::linear::DRAWS`]).
+/// An importance sample below this effective size is warned of.
+pub const MIN_ESS: f64 = 200.0;
+
+/// First random stream of the design draws (simulated experiment `m` uses stream `m`,
+/// the random plans [`RANDOM_PLAN_STREAM`] on).
+const DRAW_STREAM: u64 = 1 << 32;
+/// First random stream of the random plans: plan `r` of `n` strikes uses
+/// `RANDOM_PLAN_STREAM + n 2^20 + r`.
+const RANDOM_PLAN_STREAM: u64 = 1 << 40;
+
+/// At least `experiments` simulated experiments of `counts`, as many at every design
+/// draw (experiment `m` at draw `m mod draws`).
 fn simulate(prep: &Prepared, counts: &[usize], experiments: usize, seed: u64) -> SimulationSummary {
     let k = prep.prior.len();
     simulate_plan(
         |m| (&prep.linear[m % k][..], &prep.prior[m % k]),
         counts,
         prep.dt,
-        experiments,
+        experiments.div_ceil(k) * k,
         seed,
     )
 }
@@ -1186,7 +1212,7 @@ pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignErr
         let randoms: Vec<Vec<f64>> = (0..spec.plan.random_plans)
             .map(|r| {
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.plan.seed);
-                rng.set_stream((1 << 40) + (n as u64) * 1000 + r as u64);
+                rng.set_stream(RANDOM_PLAN_STREAM + ((n as u64) << 20) + r as u64);
                 let mut counts = vec![0usize; m];
                 let mut placed = 0;
                 while placed < n {

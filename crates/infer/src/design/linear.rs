@@ -26,9 +26,12 @@
 //!
 //! (the per-recording Laplace marginal of [`crate::recordings`], exact in this
 //! model). The posterior of `d` is the Gaussian part times the windows' probabilities,
-//! and a Gaussian prior of precision `P_0` about the truth. Its mean and covariance are
-//! computed by importance sampling from the Gaussian part, refined once from the first
-//! pass's moments when its effective sample size is small.
+//! and the analysis prior to second order about the truth ([`LocalPrior`]). Its mean
+//! and covariance are computed by importance sampling: the first proposal takes each
+//! window as a normal of its variance, widened by 1.5; while the effective sample is
+//! below a quarter of the draws, up to two more passes refit the proposal to the
+//! previous pass's moments (widened by 1.5), and the pass with the largest effective
+//! sample is kept. Without windows the posterior is Gaussian and exact.
 
 use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
@@ -69,17 +72,22 @@ impl LinearRecording {
         a_n.view_mut((0, 0), (n, nn))
             .copy_from(&j.view((0, np), (n, nn)));
         a_n[(n, 0)] = speed_precision.sqrt();
-        let g = (a_n.transpose() * &a_n)
+        let ata = a_n.transpose() * &a_n;
+        let g = ata
+            .clone()
             .try_inverse()
+            .or_else(|| ata.pseudo_inverse(1e-12).ok())
             .unwrap_or_else(|| DMatrix::zeros(nn, nn));
         let gat = &g * a_n.transpose();
         let m = DMatrix::identity(n + 1, n + 1) - &a_n * &gat;
         let cx = a_x.transpose() * &m;
         let free = &cx * &a_x;
-        let (c_phi, b, s) = if window {
+        let s_phi = g[(1.min(nn - 1), 1.min(nn - 1))].max(0.0).sqrt();
+        // A phase the data fix exactly (or a singular block) has no window to speak of.
+        let (c_phi, b, s) = if window && s_phi > 0.0 && s_phi.is_finite() {
             let c = gat.row(1).transpose();
             let b = (gat.row(1) * &a_x).transpose();
-            (Some(c), b, g[(1, 1)].max(0.0).sqrt())
+            (Some(c), b, s_phi)
         } else {
             (None, DVector::zeros(np), 0.0)
         };
@@ -111,6 +119,28 @@ pub struct SimulatedPosterior {
     pub ess: f64,
 }
 
+/// The analysis prior about the truth, to second order: `ln p(x_true + d) = const +
+/// g^T d - d^T P d / 2` (its gradient `g` and precision `P` at the truth), so the prior
+/// pulls the posterior mean where it is informative.
+#[derive(Debug, Clone)]
+pub struct LocalPrior {
+    /// `P`.
+    pub precision: DMatrix<f64>,
+    /// `g`.
+    pub gradient: DVector<f64>,
+}
+
+impl LocalPrior {
+    /// A prior of precision `precision` centred on the truth (`g = 0`).
+    pub fn centred(precision: DMatrix<f64>) -> LocalPrior {
+        let n = precision.nrows();
+        LocalPrior {
+            precision,
+            gradient: DVector::zeros(n),
+        }
+    }
+}
+
 /// Draws of the importance sample per simulated experiment.
 pub const DRAWS: usize = 4000;
 
@@ -121,7 +151,7 @@ pub fn simulate_experiment(
     recordings: &[LinearRecording],
     counts: &[usize],
     dt: f64,
-    prior: &DMatrix<f64>,
+    prior: &LocalPrior,
     seed: u64,
     stream: u64,
 ) -> SimulatedPosterior {
@@ -143,7 +173,7 @@ pub fn simulate_experiment(
 pub fn noise_free_posterior(
     recordings: &[(LinearRecording, f64)],
     dt: f64,
-    prior: &DMatrix<f64>,
+    prior: &LocalPrior,
     seed: u64,
 ) -> SimulatedPosterior {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -158,12 +188,12 @@ pub fn noise_free_posterior(
 fn posterior(
     recordings: &[(&LinearRecording, f64, DVector<f64>)],
     dt: f64,
-    prior: &DMatrix<f64>,
+    prior: &LocalPrior,
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> SimulatedPosterior {
-    let np = prior.nrows();
-    let mut precision = prior.clone();
-    let mut score = DVector::zeros(np);
+    let np = prior.precision.nrows();
+    let mut precision = prior.precision.clone();
+    let mut score = prior.gradient.clone();
     // Per window: a_r, b_r, s_r and the bounds of eta_phi.
     let mut windows: Vec<(f64, &DVector<f64>, f64, f64, f64)> = Vec::new();
     for (rec, phase, eps) in recordings {
@@ -182,6 +212,14 @@ fn posterior(
     };
     let centre = chol.solve(&score);
     let covariance = chol.inverse();
+    if windows.is_empty() {
+        // Gaussian: exact.
+        return SimulatedPosterior {
+            error: centre,
+            covariance,
+            ess: f64::INFINITY,
+        };
+    }
     // ln of the windows' probabilities at d.
     let ln_windows = |d: &DVector<f64>| -> f64 {
         windows
@@ -247,11 +285,17 @@ fn posterior(
             let r = d - &mean;
             cov += &r * r.transpose() * (wi / sum);
         }
-        result = Some(SimulatedPosterior {
-            error: mean.clone(),
-            covariance: cov.clone(),
-            ess,
-        });
+        // Keep the pass with the largest effective sample.
+        if result
+            .as_ref()
+            .is_none_or(|r: &SimulatedPosterior| ess > r.ess)
+        {
+            result = Some(SimulatedPosterior {
+                error: mean.clone(),
+                covariance: cov.clone(),
+                ess,
+            });
+        }
         if ess >= DRAWS as f64 / 4.0 || pass == 2 {
             break;
         }
@@ -283,7 +327,7 @@ pub struct SimulationSummary {
 /// `experiments` simulated experiments of a plan (`counts` of `recordings`), each from
 /// its own stream of `seed` (experiment `m` uses stream `m`, so the result does not
 /// depend on the number of threads); `recordings_of(m)` gives experiment `m`'s
-/// recordings and prior precision (a design draw's).
+/// recordings and prior (a design draw's).
 pub fn simulate_plan<'a, F>(
     recordings_of: F,
     counts: &[usize],
@@ -292,7 +336,7 @@ pub fn simulate_plan<'a, F>(
     seed: u64,
 ) -> SimulationSummary
 where
-    F: Fn(usize) -> (&'a [LinearRecording], &'a DMatrix<f64>) + Sync,
+    F: Fn(usize) -> (&'a [LinearRecording], &'a LocalPrior) + Sync,
 {
     let posts: Vec<SimulatedPosterior> = (0..experiments)
         .into_par_iter()
@@ -329,15 +373,16 @@ mod tests {
             ((r * 5 + c * 3) % 7) as f64 - 3.0 + 0.2 * c as f64
         });
         let rec = LinearRecording::new(&j, 4.0, false);
-        let prior = DMatrix::identity(2, 2) * 1e-3;
+        let prior = LocalPrior::centred(DMatrix::identity(2, 2) * 1e-3);
         let recs = [rec.clone()];
         let s = simulate_plan(|_| (&recs[..], &prior), &[3], 1.0, 4000, 7);
-        let want = (rec.free_information() * 3.0 + &prior)
+        let want = (rec.free_information() * 3.0 + &prior.precision)
             .try_inverse()
             .unwrap();
         for i in 0..2 {
-            assert!((s.expected_covariance[(i, i)] / want[(i, i)] - 1.0).abs() < 1e-3);
-            // The scatter of 4000 means: within 5 % (about 4.5 standard errors).
+            assert!((s.expected_covariance[(i, i)] / want[(i, i)] - 1.0).abs() < 1e-12);
+            // The scatter of 4000 means: within 10 % (about 4.5 standard errors of
+            // the variance).
             assert!(
                 (s.error_covariance[(i, i)] / want[(i, i)] - 1.0).abs() < 0.1,
                 "{} vs {}",
@@ -345,6 +390,31 @@ mod tests {
                 want[(i, i)]
             );
         }
+    }
+
+    #[test]
+    fn an_informative_prior_pulls_the_means_by_its_gradient() {
+        // Gaussian: the error is C (g + A^T M eps), C = (I + P)^-1, so its second
+        // moment is C I C + C g g^T C.
+        let j = DMatrix::from_fn(6, 3, |r, c| {
+            ((r * 3 + c * 5) % 7) as f64 - 3.0 + 0.1 * c as f64
+        });
+        let rec = LinearRecording::new(&j, 4.0, false);
+        let prior = LocalPrior {
+            precision: DMatrix::from_element(1, 1, 2.0),
+            gradient: DVector::from_element(1, 1.5),
+        };
+        let recs = [rec.clone()];
+        let s = simulate_plan(|_| (&recs[..], &prior), &[1], 1.0, 4000, 11);
+        let info = rec.free_information()[(0, 0)];
+        let c = 1.0 / (info + 2.0);
+        let want = c * info * c + (c * 1.5).powi(2);
+        assert!(
+            (s.error_covariance[(0, 0)] / want - 1.0).abs() < 0.1,
+            "{} vs {want}",
+            s.error_covariance[(0, 0)]
+        );
+        assert!((s.expected_covariance[(0, 0)] / c - 1.0).abs() < 1e-12);
     }
 
     #[test]
@@ -361,7 +431,7 @@ mod tests {
             j[(r, 2)] = 50.0;
         }
         let rec = LinearRecording::new(&j, 1e6, true);
-        let prior = DMatrix::identity(1, 1) * 1e-6;
+        let prior = LocalPrior::centred(DMatrix::identity(1, 1) * 1e-6);
         let recs = [rec];
         let s = simulate_plan(|_| (&recs[..], &prior), &[n], dt, 400, 3);
         // The intersection of n intervals: its length L ~ dt Beta(n-1, 2)-like, with

@@ -116,6 +116,14 @@ pub enum PlanError {
         /// Which constraint.
         why: String,
     },
+    /// The budget is more than the candidates can take.
+    #[error("a budget of {budget} strikes is more than the candidates can take ({why})")]
+    TooLarge {
+        /// The budget.
+        budget: usize,
+        /// Why.
+        why: String,
+    },
     /// The candidates cannot meet the constraints at all.
     #[error("the candidates cannot meet the constraints: {0}")]
     Candidates(String),
@@ -180,6 +188,11 @@ impl Problem {
         }
     }
 
+    /// Recordings the candidates at `speed` have room for.
+    fn room(&self, speed: f64) -> usize {
+        self.candidates.iter().filter(|x| x.speed == speed).count() * self.constraints.max_repeats
+    }
+
     /// The speed and section shortfalls of `counts`: recordings the speeds still need,
     /// and sections still unfilmed.
     fn shortfalls(&self, counts: &[usize]) -> (usize, usize) {
@@ -198,6 +211,8 @@ impl Problem {
                 sections[self.section(cand.interface)] = true;
             }
         }
+        // Only a speed with room for `per_speed` recordings can serve.
+        per_speed.retain(|(v, _)| self.room(*v) >= c.per_speed);
         per_speed.sort_by_key(|s| std::cmp::Reverse(s.1));
         let speed: usize = (0..c.min_speeds)
             .map(|i| c.per_speed - per_speed.get(i).map_or(0, |s| s.1).min(c.per_speed))
@@ -261,23 +276,30 @@ impl Problem {
         let mut speeds: Vec<f64> = self.candidates.iter().map(|c| c.speed).collect();
         speeds.sort_by(f64::total_cmp);
         speeds.dedup();
-        if speeds.len() < c.min_speeds {
+        let roomy = speeds
+            .iter()
+            .filter(|&&v| self.room(v) >= c.per_speed)
+            .count();
+        if roomy < c.min_speeds {
             return Err(PlanError::Candidates(format!(
-                "min_speeds = {} but the candidates have {} speed(s)",
+                "min_speeds = {} but {} of the candidates' {} speed(s) have room for per_speed = {} recordings (max_repeats = {} per candidate)",
                 c.min_speeds,
-                speeds.len()
+                roomy,
+                speeds.len(),
+                c.per_speed,
+                c.max_repeats
             )));
         }
-        if c.per_speed > 0 {
-            for &v in &speeds {
-                let room = self.candidates.iter().filter(|x| x.speed == v).count() * c.max_repeats;
-                if room < c.per_speed && speeds.len() == c.min_speeds {
-                    return Err(PlanError::Candidates(format!(
-                        "per_speed = {} but speed {v} m/s has room for {room} recordings",
-                        c.per_speed
-                    )));
-                }
-            }
+        let total = self.candidates.len() * c.max_repeats;
+        if budget > total {
+            return Err(PlanError::TooLarge {
+                budget,
+                why: format!(
+                    "at most {total}: {} candidates, max_repeats = {}",
+                    self.candidates.len(),
+                    c.max_repeats
+                ),
+            });
         }
         for s in 0..c.sections {
             if !self
@@ -322,23 +344,24 @@ impl Problem {
         let mut order = Vec::with_capacity(budget);
         for step in 0..budget {
             let left = budget - step - 1;
-            let mut best: Option<(f64, usize)> = None;
+            let mut best: Option<((u8, f64), usize)> = None;
             for c in 0..m {
                 if counts[c] >= self.constraints.max_repeats {
                     continue;
                 }
                 counts[c] += 1;
                 if self.reachable(&counts, left) {
+                    // A regular information first, then the criterion; while the
+                    // information is singular (a prior without precision), the largest
+                    // trace of the candidate's information.
                     let v = self.criterion(&counts, criterion);
-                    // Before the prior makes the information regular, prefer the
-                    // largest trace of the candidate's information.
-                    let v = if v.is_finite() {
-                        v
+                    let key = if v.is_finite() {
+                        (0, v)
                     } else {
-                        f64::MAX / 2.0 - self.candidates[c].information[0].trace()
+                        (1, -self.candidates[c].information[0].trace())
                     };
-                    if best.is_none_or(|(b, _)| v < b) {
-                        best = Some((v, c));
+                    if best.is_none_or(|(b, _)| key.0 < b.0 || (key.0 == b.0 && key.1 < b.1)) {
+                        best = Some((key, c));
                     }
                 }
                 counts[c] -= 1;
@@ -375,7 +398,8 @@ impl Problem {
                     counts[inn] += 1;
                     if self.shortfalls(counts) == (0, 0) {
                         let v = self.criterion(counts, criterion);
-                        if v < current * (1.0 - 1e-9) && best.is_none_or(|(b, _, _)| v < b) {
+                        if v < current - 1e-9 * current.abs() && best.is_none_or(|(b, _, _)| v < b)
+                        {
                             best = Some((v, out, inn));
                         }
                     }
@@ -502,6 +526,37 @@ mod tests {
                     &free.choose(10, Criterion::DOptimal).unwrap().0,
                     Criterion::DOptimal
                 )
+        );
+    }
+
+    #[test]
+    fn a_speed_without_room_for_its_share_does_not_count_toward_the_speeds() {
+        // Speeds A (two candidates), B (one) and C (two), one strike each: B cannot
+        // take two recordings, so the plan is A twice and C twice, whichever is best.
+        let gs = [
+            (1, 1.0, [1.0, 0.1]),
+            (5, 1.0, [0.2, 1.0]),
+            (9, 2.0, [5.0, 5.0]),
+            (2, 3.0, [1.0, 0.3]),
+            (7, 3.0, [0.3, 1.0]),
+        ];
+        let p = problem(
+            &gs,
+            Constraints {
+                min_speeds: 2,
+                per_speed: 2,
+                sections: 0,
+                max_repeats: 1,
+            },
+        );
+        let (counts, _) = p.choose(4, Criterion::DOptimal).unwrap();
+        assert_eq!(counts, vec![1, 1, 0, 1, 1]);
+        // Five strikes fit (every candidate once), six do not.
+        assert!(p.choose(5, Criterion::DOptimal).is_ok());
+        let e = p.choose(6, Criterion::DOptimal).unwrap_err();
+        assert!(
+            e.to_string().contains("more than the candidates can take"),
+            "{e}"
         );
     }
 

@@ -120,6 +120,19 @@ pub fn write_report(dir: &AtomicDir, result: &DesignResult) -> Result<(), Design
             String::new()
         }
     );
+    let min_ess = [
+        &result.chosen,
+        &result.unconstrained,
+        &result.every_interface,
+    ]
+    .iter()
+    .map(|p| p.min_ess)
+    .fold(f64::INFINITY, f64::min);
+    if min_ess < super::MIN_ESS {
+        md.push_str(&format!(
+            "**Warning:** a simulated experiment's importance sample had an effective size of only {min_ess:.0}; its posterior sd is uncertain.\n\n"
+        ));
+    }
     md.push_str("## Plans\n\n");
     plan_rows(
         &mut md,
