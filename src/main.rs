@@ -673,6 +673,9 @@ fn design_cmd(path: PathBuf, out: PathBuf) -> Result<()> {
     line(&result.chosen);
     line(&result.unconstrained);
     line(&result.every_interface);
+    if let Some(p) = &result.evaluated {
+        line(p);
+    }
     for p in [
         &result.chosen,
         &result.unconstrained,

@@ -196,6 +196,27 @@ fn bad_design_files_are_refused_with_the_key_and_the_value() {
         e.contains("strikes.frames") && e.contains("at least 3 frames"),
         "{e}"
     );
+    // A plan to evaluate must use candidates only.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("mine.csv"),
+        "interface,speed\n3,1.3\n4,2.0\n",
+    )
+    .unwrap();
+    let path = write(
+        dir.path(),
+        &format!("{PARAMETERS}[plan]\nbudget = 4\nmin_speeds = 1\ndraws = 2\nexperiments = 20\nrandom_plans = 1\nevaluate = \"mine.csv\"\n"),
+    );
+    let d = Design::from_path(&path).unwrap();
+    let e = run_design(&d, &dir.path().join("out"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("plan.evaluate")
+            && e.contains("strike 2 (interface 4 at 2 m/s) is not a candidate"),
+        "{e}"
+    );
+    assert!(!dir.path().join("out").exists());
     // Frames per recording set the record's length.
     let dir = tempfile::tempdir().unwrap();
     let path = write(
@@ -223,7 +244,7 @@ fn a_candidate_set_that_cannot_identify_a_parameter_is_named() {
 #[test]
 fn the_shipped_design_files_are_valid() {
     let root = env!("CARGO_MANIFEST_DIR");
-    for name in ["ptfe_chain", "steel_chain"] {
+    for name in ["ptfe_chain", "steel_chain", "ptfe_chain_at_truth"] {
         let d = Design::from_path(format!("{root}/studies/design/{name}.toml")).unwrap();
         assert_eq!(d.targets.len(), 2);
         assert_eq!(d.interfaces.len(), 46);

@@ -2,7 +2,10 @@
 """The design's predicted sds against the scatter of fitted estimates over virtual
 experiments of its chosen plan (run.sh; README.md in this folder).
 
-usage: check.py DESIGN_OUT EXPERIMENTS_DIR [FIT]   (FIT: fit_model, the default, or fit)
+usage: check.py DESIGN_OUT EXPERIMENTS_DIR [FIT [PLAN]]
+  FIT   fit_model (the second pass, the default) or fit
+  PLAN  chosen (default) or evaluated: the design.json plan whose predictions to use
+        (evaluated: `[plan] evaluate`, e.g. ptfe_chain_at_truth.toml's)
 
 Prints, per parameter: the experiments fitted, the predicted expected sd, the rms error
 of the estimates about the truth with its 95 % range (chi-square, n degrees of freedom),
@@ -19,8 +22,9 @@ import sys
 def main():
     design_dir, exp_dir = sys.argv[1], sys.argv[2]
     fit = sys.argv[3] if len(sys.argv) > 3 else "fit_model"
+    plan = sys.argv[4] if len(sys.argv) > 4 else "chosen"
     design = json.load(open(os.path.join(design_dir, "design.json")))
-    predicted = {p["target"]: p for p in design["chosen"]["parameters"]}
+    predicted = {p["target"]: p for p in design[plan]["parameters"]}
     rows = {t: [] for t in predicted}
     for name in sorted(os.listdir(exp_dir)):
         path = os.path.join(exp_dir, name, fit, "fit.json")
@@ -34,7 +38,7 @@ def main():
                     (p["estimate"] - truth[p["target"]], p["sd"], p["ci95"])
                 )
     ok = True
-    print(f"{fit}: predicted (design) against the scatter of the estimates")
+    print(f"{fit}: predicted ({plan} plan of the design) against the scatter of the estimates")
     for t, r in rows.items():
         n = len(r)
         if n < 2:

@@ -31,12 +31,15 @@ one() {
     "$bin" synth "$setup" --protocol per-interface --plan "$design/plan.csv" \
       --velocity-sd "$scatter" --trigger-force "$trigger" --seed "$1" --out "$d" > "$d.synth.log" 2>&1
   fi
-  # Each strike's speed known as the design assumes: its ramp's nominal, sd = scatter.
-  python3 - "$design/plan.csv" "$scatter" > "$d/strikes.csv" <<'PY'
+  # Each strike's speed known as the design assumes: its ramp's nominal, sd = scatter
+  # (the recordings observe kept: one without a usable pulse is left out).
+  python3 - "$design/plan.csv" "$scatter" "$d/observations.csv" > "$d/strikes.csv" <<'PY'
 import csv, sys
+kept = {r["recording"] for r in csv.DictReader(open(sys.argv[3]))}
 print("recording,velocity,sd")
 for r in csv.DictReader(open(sys.argv[1])):
-    print(f'{r["recording"]},{r["speed"]},{sys.argv[2]}')
+    if r["recording"] in kept:
+        print(f'{r["recording"]},{r["speed"]},{sys.argv[2]}')
 PY
   python3 - "$design/design.json" "$trigger" > "$d/study.toml" <<'PY'
 import json, sys

@@ -23,6 +23,7 @@
 //! [plan]
 //! budget = 23             # strikes
 //! criterion = "damping.ptfe.ptfe.alpha"   # a parameter's expected sd, or "d_optimal" (default)
+//! evaluate = "plan.csv"  # optional: a plan of your own, evaluated beside the chosen one
 //! ```
 //!
 //! **Method.** A pilot virtual experiment films every candidate once at the nominal
@@ -171,6 +172,11 @@ pub struct PlanSpec {
     /// Seed of every random draw (design points, the pilot, simulated experiments).
     /// Default 1.
     pub seed: u64,
+    /// A plan to evaluate beside the chosen one (a plan.csv: `interface,speed` rows, one
+    /// per strike, relative to the design file), e.g. the lab's usual protocol. Its
+    /// strikes must be candidates. Default: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub evaluate: Option<PathBuf>,
 }
 
 impl Default for PlanSpec {
@@ -186,6 +192,7 @@ impl Default for PlanSpec {
             experiments: 400,
             random_plans: 10,
             seed: 1,
+            evaluate: None,
         }
     }
 }
@@ -703,6 +710,9 @@ pub struct DesignResult {
     pub unconstrained: PlanReport,
     /// Every candidate interface once at the speed nearest the setup's (the paper's).
     pub every_interface: PlanReport,
+    /// The plan of `[plan] evaluate`, when given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub evaluated: Option<PlanReport>,
     /// Expected sds against strikes.
     pub curve: Vec<CurvePoint>,
     /// Every candidate's value.
@@ -1118,6 +1128,37 @@ fn nominal_speed(design: &Design) -> f64 {
         .unwrap_or(v0)
 }
 
+/// The counts of the plan in `file` (`[plan] evaluate`) over the candidates.
+fn given_counts(design: &Design, prep: &Prepared, file: &Path) -> Result<Vec<usize>, DesignError> {
+    let base = design.path.parent().unwrap_or(Path::new("."));
+    let path = resolve(base, file);
+    let invalid = |reason: String| DesignError::Invalid {
+        path: design.path.clone(),
+        key: "plan.evaluate".into(),
+        value: format!("{:?}", path.display().to_string()),
+        reason,
+    };
+    let plan = beadfit_measure::synth::read_plan(&path).map_err(|e| invalid(e.to_string()))?;
+    let mut counts = vec![0; prep.problem.candidates.len()];
+    for (k, p) in plan.iter().enumerate() {
+        let c = prep
+            .problem
+            .candidates
+            .iter()
+            .position(|c| c.interface == p.interface && c.speed == p.speed)
+            .ok_or_else(|| {
+                invalid(format!(
+                    "strike {} (interface {} at {} m/s) is not a candidate (or the pilot could not observe it)",
+                    k + 1,
+                    p.interface,
+                    p.speed
+                ))
+            })?;
+        counts[c] += 1;
+    }
+    Ok(counts)
+}
+
 /// `n` candidate interfaces spread evenly along the chain at `speed`, once each.
 fn spread_counts(prep: &Prepared, n: usize, speed: f64) -> Option<Vec<usize>> {
     let at: Vec<usize> = (0..prep.problem.candidates.len())
@@ -1178,6 +1219,13 @@ pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignErr
     let chosen_report = report_plan(design, &prep, "chosen", &chosen);
     let free_report = report_plan(design, &prep, "unconstrained optimum", &free);
     let every_report = report_plan(design, &prep, "every interface once", &every);
+    let evaluated = match &spec.plan.evaluate {
+        None => None,
+        Some(file) => {
+            let counts = given_counts(design, &prep, file)?;
+            Some(report_plan(design, &prep, "evaluated plan", &counts))
+        }
+    };
     // Curves against strikes.
     let n_every = every.iter().sum::<usize>();
     let top = budget.max(n_every);
@@ -1280,6 +1328,7 @@ pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignErr
         chosen: chosen_report,
         unconstrained: free_report,
         every_interface: every_report,
+        evaluated,
         curve,
         candidates,
         spec: spec.clone(),

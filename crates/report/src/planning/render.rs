@@ -134,15 +134,15 @@ pub fn write_report(dir: &AtomicDir, result: &DesignResult) -> Result<(), Design
         ));
     }
     md.push_str("## Plans\n\n");
-    plan_rows(
-        &mut md,
-        result,
-        &[
-            &result.chosen,
-            &result.unconstrained,
-            &result.every_interface,
-        ],
-    );
+    let mut plans = vec![
+        &result.chosen,
+        &result.unconstrained,
+        &result.every_interface,
+    ];
+    if let Some(p) = &result.evaluated {
+        plans.push(p);
+    }
+    plan_rows(&mut md, result, &plans);
     let c = &result.constraints;
     md.push_str(&format!(
         "\nThe chosen plan keeps the constraints that let it show the model wrong: at least {} speeds with {} recordings each, and a recording in each of {} stretches of the chain (at most {} strikes of one candidate). The unconstrained optimum is the same search without them: under the scale-free physics it crowds the budget where the information is largest, which cannot reveal a rate-dependent bead or a misfit along the chain.\n\n",
