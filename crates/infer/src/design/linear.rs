@@ -10,7 +10,8 @@
 //! `1 / n`, not `1 / sqrt(n)` (on the twelve-bead polymer chain the curvature at the
 //! truth says 1.32e7 Pa, the fit 9.76e6). So the design's sds are those of simulated
 //! experiments of the model linearized at the design point (Chaloner & Verdinelli 1995,
-//! *Stat. Sci.* 10:273, section 2.3: the expected posterior variance by simulation).
+//! *Stat. Sci.* 10:273: Bayesian design criteria as expected posterior utilities; here
+//! the expected posterior variance, by simulation).
 //!
 //! **The model.** Recording `r`'s whitened observations and its speed's prior,
 //! stacked, are `z = A_x d + A_n eta + eps`, `eps ~ N(0, I)`, with `d = x - x_true`,

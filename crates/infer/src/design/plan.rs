@@ -1,18 +1,20 @@
 //! Choosing recordings under a budget of strikes (`beadfit design`).
 //!
 //! Each candidate recording `c` (an interface filmed in a strike at a nominal speed)
-//! has an expected information `I_c(x_k)` about the shared parameters at each of `K`
-//! points `x_k` drawn from the design prior ([`super::phase_averaged_information`]).
+//! has an information `I_c(x_k)` about the shared parameters at each of `K` points
+//! `x_k` drawn from the design prior ([`super::conditional_information`], the phase
+//! window as a normal of its variance `dt^2 / 12`: a ranking; the reported sds come
+//! from [`super::linear`]).
 //! Recordings are independent given the parameters, so a plan that films candidate `c`
 //! `n_c` times has the information `sum_c n_c I_c(x_k) + P_0(x_k)` (`P_0` the analysis
 //! prior's precision), and its expected posterior covariance is the average over the
 //! draws of its inverse (the Bayesian A-criterion, Chaloner & Verdinelli 1995, *Stat.
-//! Sci.* 10:273, eq. 6): the criterion of one parameter is its expected posterior
+//! Sci.* 10:273): the criterion of one parameter is its expected posterior
 //! variance, D-optimality the average of `-ln det` of the information.
 //!
 //! **Search.** A greedy forward selection adds, one strike at a time, the candidate
 //! that lowers the criterion most, then an exchange pass (Fedorov 1972, *Theory of
-//! Optimal Experiments*, ch. 3) swaps a chosen recording for another while that lowers
+//! Optimal Experiments*) swaps a chosen recording for another while that lowers
 //! it, until no swap does. Both respect the constraints.
 //!
 //! **Constraints: a plan that can show the model is wrong.** Under the scale-free
