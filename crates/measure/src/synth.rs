@@ -44,9 +44,10 @@ use beadfit_model::simulate::{simulate_forces, SimulationError, SimulationSettin
 
 mod per_interface;
 pub use per_interface::{
-    read_plan, recording_name, synthesize_per_interface, write_per_interface_dataset,
-    PerInterfaceDataset, PerInterfaceSettings, PerInterfaceTruth, PlannedStrike, Protocol,
-    RecordingTruth, DEFAULT_TRIGGER_FORCE, REPEAT_STREAM_STRIDE, SENSOR_CONTACT, STRIKE_STREAM,
+    plan_strikes, read_plan, recording_name, synthesize_per_interface, write_per_interface_dataset,
+    PerInterfaceDataset, PerInterfaceSettings, PerInterfaceTruth, PlanName, PlannedStrike,
+    Protocol, RecordingTruth, DEFAULT_TRIGGER_FORCE, REPEAT_STREAM_STRIDE, SENSOR_CONTACT,
+    STRIKE_STREAM,
 };
 
 /// Settings of a virtual experiment. Every field has a default.

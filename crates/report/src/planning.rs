@@ -66,8 +66,8 @@ use beadfit_infer::prior::{Prior, PriorSpec};
 use beadfit_measure::fit_point::FitPoint;
 use beadfit_measure::reduce::{reduce_recordings_at_model, ReduceSettings};
 use beadfit_measure::synth::{
-    synthesize_per_interface, PerInterfaceSettings, PlannedStrike, Protocol, SynthError,
-    SynthSettings,
+    plan_strikes, synthesize_per_interface, PerInterfaceSettings, PlannedStrike, Protocol,
+    SynthError, SynthSettings,
 };
 use beadfit_measure::{CameraSettings, ExtractionSettings};
 use beadfit_model::forward::{ForwardError, Sampling};
@@ -821,7 +821,7 @@ fn pilot(design: &Design) -> Result<Pilot, DesignError> {
         .map_err(|e| pilot_error(SynthError::Reduce(e)))?;
     // Name the candidates by interface and speed (the pilot's names number the
     // design's speeds).
-    let named = |name: &str| match parse_name(design, name) {
+    let named = |name: &str| match candidate_of(design, name) {
         Some((i, v)) => format!("interface {i} at {v} m/s"),
         None => name.to_string(),
     };
@@ -857,13 +857,15 @@ fn pilot(design: &Design) -> Result<Pilot, DesignError> {
     })
 }
 
-/// The interface and speed of a pilot recording, from its name (`v{g}_interface_NN`).
-fn parse_name(design: &Design, name: &str) -> Option<(usize, f64)> {
-    let rest = name.strip_prefix('v')?;
-    let (g, iface) = rest.split_once("_interface_")?;
-    let g: usize = g.parse().ok()?;
-    let iface: usize = iface.parse().ok()?;
-    Some((iface, *design.speeds.get(g.checked_sub(1)?)?))
+/// The interface and speed of a pilot recording, by its name: the pilot films
+/// [`Design::candidate_strikes`] as a plan, named by [`plan_strikes`].
+fn candidate_of(design: &Design, name: &str) -> Option<(usize, f64)> {
+    let strikes = design.candidate_strikes();
+    plan_strikes(&strikes)
+        .iter()
+        .zip(&strikes)
+        .find(|(n, _)| n.name == name)
+        .map(|(_, p)| (p.interface, p.speed))
 }
 
 fn prepare(design: &Design, obs: &Observations) -> Result<Prepared, DesignError> {
@@ -891,9 +893,9 @@ fn prepare(design: &Design, obs: &Observations) -> Result<Prepared, DesignError>
     let np = design.targets.len();
     let mut cands = Vec::new();
     for plan in model.plans() {
-        let (interface, speed) = parse_name(design, &plan.name).ok_or_else(|| {
+        let (interface, speed) = candidate_of(design, &plan.name).ok_or_else(|| {
             model_error(ForwardError::Strike(format!(
-                "pilot recording {:?} is not named v<speed>_interface_<n>",
+                "pilot recording {:?} is not a candidate",
                 plan.name
             )))
         })?;
@@ -1340,21 +1342,22 @@ pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignErr
 /// plan.csv of a plan: one row per strike, `recording,interface,speed` (the names
 /// `beadfit synth --plan` gives them).
 pub fn plan_csv(plan: &PlanReport) -> String {
-    let mut speeds: Vec<f64> = plan.recordings.iter().map(|r| r.speed).collect();
-    speeds.sort_by(f64::total_cmp);
-    speeds.dedup();
+    let strikes: Vec<PlannedStrike> = plan
+        .recordings
+        .iter()
+        .flat_map(|r| {
+            std::iter::repeat_n(
+                PlannedStrike {
+                    interface: r.interface,
+                    speed: r.speed,
+                },
+                r.strikes,
+            )
+        })
+        .collect();
     let mut s = String::from("recording,interface,speed\n");
-    for r in &plan.recordings {
-        let g = speeds.iter().position(|&v| v == r.speed).unwrap_or(0) + 1;
-        for k in 0..r.strikes {
-            let name = format!("v{g}_interface_{:02}", r.interface);
-            let name = if k == 0 {
-                name
-            } else {
-                format!("{name}_{}", k + 1)
-            };
-            s += &format!("{name},{},{}\n", r.interface, r.speed);
-        }
+    for (n, p) in plan_strikes(&strikes).iter().zip(&strikes) {
+        s += &format!("{},{},{}\n", n.name, p.interface, p.speed);
     }
     s
 }

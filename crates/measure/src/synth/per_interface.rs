@@ -473,27 +473,52 @@ struct Job {
 /// one speed is named with `_k` for `k >= 2` and draws from the streams of interface
 /// `n + 2^20 (g - 1) + 2^26 (k - 1)`.
 fn plan_jobs(plan: &[PlannedStrike]) -> Vec<Job> {
+    plan_strikes(plan)
+        .into_iter()
+        .zip(plan)
+        .map(|(s, p)| Job {
+            name: s.name,
+            interface: p.interface,
+            speed: Some(p.speed),
+            stream: p.interface as u64
+                + SPEED_STREAM_STRIDE * s.group as u64
+                + REPEAT_STREAM_STRIDE * s.repeat as u64,
+        })
+        .collect()
+}
+
+/// How a plan's strike is named and which streams it draws from (module docs).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlanName {
+    /// The recording's name, `v{g}_interface_NN` or `v{g}_interface_NN_k`.
+    pub name: String,
+    /// Speed group `g - 1`: the rank of its speed among the plan's distinct speeds.
+    pub group: usize,
+    /// Earlier strikes of the same interface at the same speed (`k - 1`).
+    pub repeat: usize,
+}
+
+/// The names of a plan's strikes, in order (module docs): what `synth --plan` calls
+/// its recordings, and `beadfit design` writes in plan.csv.
+pub fn plan_strikes(plan: &[PlannedStrike]) -> Vec<PlanName> {
     let mut speeds: Vec<f64> = plan.iter().map(|p| p.speed).collect();
     speeds.sort_by(f64::total_cmp);
     speeds.dedup();
     let mut seen: Vec<(usize, usize)> = Vec::new();
     plan.iter()
         .map(|p| {
-            let g = speeds.iter().position(|&v| v == p.speed).unwrap_or(0);
-            let k = seen.iter().filter(|&&x| x == (g, p.interface)).count();
-            seen.push((g, p.interface));
-            let base = format!("v{}_{}", g + 1, recording_name(p.interface));
-            Job {
-                name: if k == 0 {
+            let group = speeds.iter().position(|&v| v == p.speed).unwrap_or(0);
+            let repeat = seen.iter().filter(|&&x| x == (group, p.interface)).count();
+            seen.push((group, p.interface));
+            let base = format!("v{}_{}", group + 1, recording_name(p.interface));
+            PlanName {
+                name: if repeat == 0 {
                     base
                 } else {
-                    format!("{base}_{}", k + 1)
+                    format!("{base}_{}", repeat + 1)
                 },
-                interface: p.interface,
-                speed: Some(p.speed),
-                stream: p.interface as u64
-                    + SPEED_STREAM_STRIDE * g as u64
-                    + REPEAT_STREAM_STRIDE * k as u64,
+                group,
+                repeat,
             }
         })
         .collect()
