@@ -25,6 +25,9 @@
 //!   frame (steel, PTFE and impurity reference setups);
 //! - `<case>/rkn43_<tol>`: the adaptive RKN 4(3) integrator at rtol = atol = tol (the
 //!   three reference setups at [`RKN43_TOLERANCES`], steel also at 1e-5 to 3e-7).
+//! - `<case>/rkn64_<tol>`: the adaptive RKN 6(4) pair of the momentum form at
+//!   rtol = atol = tol ([`RKN64_TOLERANCES`]; the forward model's default `auto` runs it
+//!   at 5e-5 on lightly damped chains, [`crate::simulate::resolve_integrator`]).
 //!
 //!
 //! Effective samples per second of the PTFE posterior ([`posterior_case`], `beadfit bench
@@ -44,7 +47,7 @@ use crate::forward::{forward_settings, Sampling};
 use crate::integrate::IntegratorKind;
 use crate::observe::{contact_observations, ContactObservation, ObservableSettings};
 use crate::setup::{Setup, SetupError};
-use crate::simulate::{simulate_forces, SimulationError, SimulationSettings};
+use crate::simulate::{resolve_integrator, simulate_forces, SimulationError, SimulationSettings};
 
 /// End time of the steel cases: the incident wave reaches the wall of a 47-bead chain.
 pub const STEEL_DURATION: f64 = 1.2e-3;
@@ -240,13 +243,18 @@ pub fn bench_case(
     Ok(BenchCase {
         name: name.to_string(),
         beads: chain.len(),
-        method: method_label(&settings),
+        method: method_label(&resolve_integrator(&chain, &settings)),
         runs: times.len(),
         median_s_per_run: median(times),
         rhs_evaluations: Some(evals),
         arrival_error_s: Some(dt),
         peak_force_rel_error: Some(df),
-        integrator: Some(settings.integrator.name().to_string()),
+        integrator: Some(
+            resolve_integrator(&chain, &settings)
+                .integrator
+                .name()
+                .to_string(),
+        ),
         default_configuration: settings == default,
         meets_accuracy: Some(dt <= ARRIVAL_TARGET_S && df <= PEAK_FORCE_TARGET),
     })
@@ -295,6 +303,9 @@ pub fn methods(base: &SimulationSettings) -> Vec<(String, SimulationSettings)> {
     for tol in [1e-5, 3e-6, 1e-6, 3e-7] {
         v.push((format!("rkn43_{tol:e}"), rkn43_at(base, tol)));
     }
+    for tol in RKN64_TOLERANCES {
+        v.push((format!("rkn64_{tol:e}"), rkn64_at(base, tol)));
+    }
     v.push((
         "dopri5_1e-8".into(),
         SimulationSettings {
@@ -334,6 +345,19 @@ pub const RKN43_TOLERANCES: [f64; 2] = [1e-6, 3e-7];
 pub fn rkn43_at(base: &SimulationSettings, tol: f64) -> SimulationSettings {
     SimulationSettings {
         integrator: IntegratorKind::Rkn43,
+        rtol: tol,
+        atol: tol,
+        ..*base
+    }
+}
+
+/// Tolerances (rtol = atol) of the RKN 6(4) rows.
+pub const RKN64_TOLERANCES: [f64; 4] = [1e-4, 5e-5, 1e-5, 1e-6];
+
+/// `base` with the momentum form's RKN 6(4) at rtol = atol = `tol`.
+pub fn rkn64_at(base: &SimulationSettings, tol: f64) -> SimulationSettings {
+    SimulationSettings {
+        integrator: IntegratorKind::Rkn64,
         rtol: tol,
         atol: tol,
         ..*base
@@ -408,6 +432,11 @@ pub fn suite(
             let variants = [3u32, 4]
                 .into_iter()
                 .map(|k| (format!("rkn4_{k}_per_frame"), rkn4_per_frame(&base, k)))
+                .chain(
+                    RKN64_TOLERANCES
+                        .into_iter()
+                        .map(|tol| (format!("rkn64_{tol:e}"), rkn64_at(&base, tol))),
+                )
                 .chain(
                     RKN43_TOLERANCES
                         .into_iter()
@@ -559,13 +588,18 @@ pub fn forward_solve_case(study_path: &Path, runs: usize) -> Result<BenchCase, B
             study.name().trim_end_matches("_chain")
         ),
         beads: chain.len(),
-        method: method_label(&settings),
+        method: method_label(&resolve_integrator(&chain, &settings)),
         runs: times.len(),
         median_s_per_run: median(times),
         rhs_evaluations: Some(evals),
         arrival_error_s: None,
         peak_force_rel_error: None,
-        integrator: Some(settings.integrator.name().to_string()),
+        integrator: Some(
+            resolve_integrator(&chain, &settings)
+                .integrator
+                .name()
+                .to_string(),
+        ),
         default_configuration: true,
         meets_accuracy: None,
     })

@@ -5,7 +5,10 @@ use beadfit::chain::Chain;
 use beadfit::integrate::IntegratorKind;
 use beadfit::observe::{contact_observations, nesterenko_speed, wave_speed, ContactObservation};
 use beadfit::setup::Setup;
-use beadfit::simulate::{simulate, simulate_forces, SimulationSettings, Trajectory};
+use beadfit::simulate::{
+    resolve_integrator, simulate, simulate_forces, SimulationSettings, Trajectory,
+    AUTO_RKN64_MAX_ALPHA, AUTO_RKN64_TOLERANCE_FACTOR,
+};
 
 fn reference(name: &str) -> Setup {
     let path = format!("{}/data/setups/{name}.toml", env!("CARGO_MANIFEST_DIR"));
@@ -104,6 +107,7 @@ fn standard_linear_solid_chain_balances_energy_with_both_runge_kutta_methods() {
         IntegratorKind::Verlet,
         IntegratorKind::Rkn4,
         IntegratorKind::Rkn43,
+        IntegratorKind::Rkn64,
     ] {
         let s = SimulationSettings {
             integrator,
@@ -112,6 +116,24 @@ fn standard_linear_solid_chain_balances_energy_with_both_runge_kutta_methods() {
         let err = simulate(&chain, &s).unwrap_err().to_string();
         assert!(err.contains("dop853 or dopri5"), "{err}");
     }
+    // rkn64 needs a momentum form, which a clipped Tsuji law has not: refused when read.
+    let steel = format!(
+        "{}/data/setups/steel_chain.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let text = std::fs::read_to_string(&steel).unwrap().replace(
+        "[simulation]",
+        "[simulation]\nintegrator = \"rkn64\"\nclip_tensile = true",
+    );
+    let err = Setup::from_toml_str(&text, "clipped_rkn64.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("clipped_rkn64.toml")
+            && err.contains("simulation.integrator")
+            && err.contains("clip_tensile"),
+        "{err}"
+    );
     let path = format!(
         "{}/data/setups/ptfe_chain_sls.toml",
         env!("CARGO_MANIFEST_DIR")
@@ -222,6 +244,231 @@ fn rkn43_balances_energy_on_the_damped_reference_chains() {
         let d_end = tr.energy.last().unwrap().dissipated;
         assert!(d_end > 1e3 * err * tr.initial_energy, "{name}: D = {d_end}");
     }
+}
+
+#[test]
+fn rkn64_balances_energy_on_the_chains_auto_gives_it() {
+    // At the setups' own tolerance (rtol = atol = 1e-10, as for DOP853 above); D by
+    // Simpson's rule on the dissipated power (integrate::rkn64). Undamped steel to 1e-8.
+    // On the strongly damped PTFE chain, where `auto` takes DOP853, it is 1.6e-6
+    // (studies/integrator/README.md).
+    let mut undamped = reference("steel_chain");
+    undamped
+        .set("damping.chrome_steel.chrome_steel.alpha", 0.0)
+        .unwrap();
+    for (name, setup, bound) in [
+        ("undamped steel_chain", undamped, 1e-8),
+        ("steel_chain", reference("steel_chain"), 1e-6),
+    ] {
+        let chain = Chain::from_setup(&setup).unwrap();
+        let auto = SimulationSettings {
+            integrator: IntegratorKind::Auto,
+            ..setup.spec().simulation
+        };
+        assert_eq!(
+            resolve_integrator(&chain, &auto).integrator,
+            IntegratorKind::Rkn64,
+            "{name}"
+        );
+        let s = SimulationSettings {
+            integrator: IntegratorKind::Rkn64,
+            ..setup.spec().simulation
+        };
+        let tr = simulate(&chain, &s).unwrap();
+        assert_eq!(tr.integrator, "rkn64");
+        let err = tr.max_relative_balance_error();
+        println!("{name} rkn64: |K+P+D-E0|/E0 = {err:e}, {:?}", tr.stats);
+        assert!(err < bound, "{name}: |K+P+D-E0|/E0 = {err:e}");
+        if bound == 1e-6 {
+            let d_end = tr.energy.last().unwrap().dissipated;
+            assert!(d_end > 1e3 * err * tr.initial_energy, "{name}: D = {d_end}");
+        }
+    }
+}
+
+#[test]
+fn auto_takes_rkn64_only_on_lightly_damped_unclipped_tsuji_chains() {
+    let resolved = |setup: &Setup| {
+        let chain = Chain::from_setup(setup).unwrap();
+        let s = SimulationSettings {
+            integrator: IntegratorKind::Auto,
+            ..setup.spec().simulation
+        };
+        let r = resolve_integrator(&chain, &s);
+        (r.integrator, r.rtol / s.rtol, r.atol / s.atol)
+    };
+    let steel = reference("steel_chain");
+    let (kind, rf, af) = resolved(&steel);
+    assert_eq!(kind, IntegratorKind::Rkn64);
+    assert_eq!(
+        (rf, af),
+        (AUTO_RKN64_TOLERANCE_FACTOR, AUTO_RKN64_TOLERANCE_FACTOR)
+    );
+    for name in [
+        "ptfe_chain",
+        "steel_ptfe_impurity",
+        "ptfe_chain_kuwabara_kono",
+        "ptfe_chain_sls",
+    ] {
+        let (kind, rf, _) = resolved(&reference(name));
+        assert_eq!((kind, rf), (IntegratorKind::Dop853, 1.0), "{name}");
+    }
+    // A file's setup decides from its largest alpha, the wall's included.
+    let read_with = |alpha: f64, wall: Option<f64>| {
+        let mut spec = steel.spec().clone();
+        spec.dampings[0].alpha = Some(alpha);
+        spec.wall.alpha = wall;
+        spec.simulation.forward_auto_choice = None;
+        Setup::from_spec(spec, steel.path()).unwrap()
+    };
+    let a = AUTO_RKN64_MAX_ALPHA;
+    assert_eq!(resolved(&read_with(a, None)).0, IntegratorKind::Rkn64);
+    assert_eq!(
+        resolved(&read_with(a * 1.05, None)).0,
+        IntegratorKind::Dop853
+    );
+    assert_eq!(
+        resolved(&read_with(0.01, Some(a * 1.05))).0,
+        IntegratorKind::Dop853
+    );
+    // and keeps the choice through parameter changes: a fit never switches method.
+    let mut moved = steel.clone();
+    moved
+        .set("damping.chrome_steel.chrome_steel.alpha", 0.3)
+        .unwrap();
+    assert_eq!(resolved(&moved).0, IntegratorKind::Rkn64);
+    let mut impurity = reference("steel_ptfe_impurity");
+    impurity
+        .set("damping.chrome_steel.ptfe.alpha", 0.01)
+        .unwrap();
+    assert_eq!(resolved(&impurity).0, IntegratorKind::Dop853);
+    // A clipped law has no momentum form.
+    let mut spec = steel.spec().clone();
+    spec.simulation.clip_tensile = true;
+    spec.simulation.forward_auto_choice = None;
+    let clipped = Setup::from_spec(spec, steel.path()).unwrap();
+    assert_eq!(resolved(&clipped).0, IntegratorKind::Dop853);
+    // Settings without a setup's choice decide from the system.
+    let chain = Chain::from_setup(&impurity).unwrap();
+    let free = SimulationSettings {
+        integrator: IntegratorKind::Auto,
+        forward_auto_choice: None,
+        ..impurity.spec().simulation
+    };
+    assert_eq!(
+        resolve_integrator(&chain, &free).integrator,
+        IntegratorKind::Rkn64
+    );
+    // An explicit integrator is kept.
+    let chain = Chain::from_setup(&steel).unwrap();
+    let dop = SimulationSettings {
+        integrator: IntegratorKind::Dop853,
+        ..steel.spec().simulation
+    };
+    assert_eq!(resolve_integrator(&chain, &dop), dop);
+}
+
+#[test]
+fn the_default_forward_model_meets_the_accuracy_on_the_references_and_other_chains() {
+    // The forward model's default configuration (`forward_integrator = "auto"` at the
+    // default `forward_tolerance`), sampled at the camera rate to the end of each bench
+    // case, against the converged reference of `beadfit bench` (DOP853 at 1e-13):
+    // arrivals within 10 ns, peak forces within 1e-4. Besides the three reference setups,
+    // two chains `auto` gives the RKN 6(4) pair and no threshold was read from: a
+    // nylon-like uniform chain (E = 3 GPa, 1140 kg/m^3, alpha = 0.02, struck at 0.7
+    // m/s) and the impurity chain with its steel-PTFE alpha lowered to 0.015.
+    use beadfit::bench::{
+        default_configuration, observation_errors, reference_settings, run_observables,
+        IMPURITY_DURATION, PTFE_DURATION, STEEL_DURATION,
+    };
+    let steel = reference("steel_chain");
+    let mut nylon = steel.spec().clone();
+    for m in nylon
+        .materials
+        .iter_mut()
+        .filter(|m| m.name == "chrome_steel")
+    {
+        m.density = 1140.0;
+        m.youngs_modulus = 3.0e9;
+        m.poisson_ratio = 0.40;
+    }
+    nylon.dampings[0].alpha = Some(0.02);
+    nylon.striker.velocity = 0.7;
+    nylon.simulation.forward_auto_choice = None;
+    let nylon = Setup::from_spec(nylon, steel.path()).unwrap();
+    let impurity = reference("steel_ptfe_impurity");
+    let mut light = impurity.spec().clone();
+    for d in light.dampings.iter_mut().filter(|d| d.alpha == Some(0.118)) {
+        d.alpha = Some(0.015);
+    }
+    light.simulation.forward_auto_choice = None;
+    let light = Setup::from_spec(light, impurity.path()).unwrap();
+    for (name, setup, duration, method) in [
+        ("steel", steel, STEEL_DURATION, "rkn64"),
+        ("ptfe", reference("ptfe_chain"), PTFE_DURATION, "dop853"),
+        (
+            "impurity",
+            reference("steel_ptfe_impurity"),
+            IMPURITY_DURATION,
+            "dop853",
+        ),
+        ("nylon-like", nylon, 3.0 * STEEL_DURATION, "rkn64"),
+        ("light impurity", light, IMPURITY_DURATION, "rkn64"),
+    ] {
+        let chain = Chain::from_setup(&setup).unwrap();
+        let obs = setup.spec().observables;
+        let base = SimulationSettings {
+            duration,
+            ..default_configuration(&setup)
+        };
+        assert_eq!(base.integrator, IntegratorKind::Auto);
+        assert_eq!(resolve_integrator(&chain, &base).integrator.name(), method);
+        let (reference, _) = run_observables(&chain, &reference_settings(&base), &obs).unwrap();
+        let (o, evals) = run_observables(&chain, &base, &obs).unwrap();
+        assert!(reference.len() >= 20, "{name}: {} pulses", reference.len());
+        assert_eq!(o.len(), reference.len(), "{name}");
+        let (dt, df) = observation_errors(&o, &reference);
+        println!("{name} ({method}): arrival {dt:e} s, peak {df:e}, {evals} evaluations");
+        assert!(dt < 10e-9, "{name}: arrival times differ by {dt:e} s");
+        assert!(df < 1e-4, "{name}: peak forces differ by {df:e}");
+    }
+}
+
+#[test]
+fn rkn64_meets_the_forward_accuracy_on_the_steel_chain_with_fewer_evaluations() {
+    // The lightly damped steel chain (alpha = 0.01) at the forward model's sampling,
+    // against `beadfit bench`'s converged reference: at rtol = atol = 3e-5 arrivals
+    // within 10 ns and peak forces within 1e-4 with fewer force evaluations than
+    // DOP853 at the default 1e-6 (measured: 0.42 ns, 6.9e-6, 1,360 against 1,927).
+    use beadfit::bench::{
+        observation_errors, reference_settings, rkn64_at, run_observables, STEEL_DURATION,
+    };
+    use beadfit::forward::{forward_settings, Sampling};
+    let setup = reference("steel_chain");
+    let chain = Chain::from_setup(&setup).unwrap();
+    let obs = setup.spec().observables;
+    let base = SimulationSettings {
+        duration: STEEL_DURATION,
+        ..forward_settings(&setup.spec().simulation, &Sampling::default())
+    };
+    let (reference, _) = run_observables(&chain, &reference_settings(&base), &obs).unwrap();
+    let (o, evals) = run_observables(&chain, &rkn64_at(&base, 3e-5), &obs).unwrap();
+    let dop853 = SimulationSettings {
+        integrator: IntegratorKind::Dop853,
+        ..base
+    };
+    let (_, dop853_evals) = run_observables(&chain, &dop853, &obs).unwrap();
+    assert_eq!(o.len(), reference.len());
+    let (dt, df) = observation_errors(&o, &reference);
+    println!(
+        "steel rkn64: arrival {dt:e} s, peak {df:e}, {evals} evaluations (dop853 {dop853_evals})"
+    );
+    assert!(dt < 10e-9, "arrival times differ by {dt:e} s");
+    assert!(df < 1e-4, "peak forces differ by {df:e}");
+    assert!(
+        evals < dop853_evals,
+        "{evals} evaluations against {dop853_evals}"
+    );
 }
 
 #[test]
@@ -451,6 +698,7 @@ output_interval = 1.0e-7
         IntegratorKind::Verlet,
         IntegratorKind::Rkn4,
         IntegratorKind::Rkn43,
+        IntegratorKind::Rkn64,
     ] {
         let s = SimulationSettings {
             integrator,

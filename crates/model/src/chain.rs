@@ -426,6 +426,177 @@ impl Chain {
     }
 }
 
+impl Chain {
+    /// [`Chain::momentum_parts_kernel`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn momentum_parts_avx2<const KK: bool>(
+        &self,
+        u: &[f64],
+        f: &mut [f64],
+        shift: &mut [f64],
+        active: usize,
+    ) {
+        self.momentum_parts_kernel::<KK>(u, f, shift, active)
+    }
+
+    /// The momentum form of eq. 5 ([`MechanicalSystem::has_momentum_form`]; MODEL.md
+    /// "Contact law"): Tsuji's damping force is `d/dt G` with `G = 4/5 c delta^(5/4)`,
+    /// Kuwabara-Kono's with `G = 2/3 c delta^(3/2)`, so
+    /// `u_i'' = f_i + d/dt H_i` with the elastic accelerations
+    /// `f_i = (F^el_{i-1} - F^el_i) / m_i` (`F^el_{-1}` the precompression) and the shift
+    /// `H_i = (G_{i-1} - G_i) / m_i` (`G_{-1} = 0`), for beads `0..active` (bead
+    /// `active`, if any, at rest). Chunked as [`Chain::accelerations_kernel`]: the
+    /// chunk's contact values into stack buffers (a loop without branches or carried
+    /// values, which vectorizes), then the beads' differences.
+    #[inline(always)]
+    fn momentum_parts_kernel<const KK: bool>(
+        &self,
+        u: &[f64],
+        f: &mut [f64],
+        shift: &mut [f64],
+        active: usize,
+    ) {
+        let n = self.len();
+        let contacts = active.clamp(1, n);
+        let interior = contacts.min(n - 1);
+        let g_factor = if KK { 2.0 / 3.0 } else { 0.8 };
+        let (u, f, shift) = (&u[..n], &mut f[..contacts], &mut shift[..contacts]);
+        let (hz, dp, im) = (
+            &self.hertz[..contacts],
+            &self.damping[..contacts],
+            &self.inv_mass[..contacts],
+        );
+        let value = |delta: f64, hz: f64, dp: f64| {
+            let d = if delta > NEGLIGIBLE_OVERLAP {
+                delta
+            } else {
+                0.0
+            };
+            let s = d.sqrt();
+            let weight = if KK { s } else { s.sqrt() };
+            (hz * d * s, g_factor * dp * d * weight)
+        };
+        // el[0], g[0]: the values before the chunk's first bead.
+        let mut el = [0.0; FORCE_CHUNK + 1];
+        let mut g = [0.0; FORCE_CHUNK + 1];
+        el[0] = self.precompression;
+        let mut start = 0;
+        while start < interior {
+            let len = (interior - start).min(FORCE_CHUNK);
+            let chunk = start..start + len;
+            {
+                let (ul, ur) = (&u[chunk.clone()], &u[start + 1..start + 1 + len]);
+                let (hz, dp) = (&hz[chunk.clone()], &dp[chunk.clone()]);
+                let (e, gg) = (&mut el[1..=len], &mut g[1..=len]);
+                for k in 0..len {
+                    (e[k], gg[k]) = value(ul[k] - ur[k], hz[k], dp[k]);
+                }
+            }
+            {
+                let (f, shift, im) = (&mut f[chunk.clone()], &mut shift[chunk.clone()], &im[chunk]);
+                for k in 0..len {
+                    f[k] = (el[k] - el[k + 1]) * im[k];
+                    shift[k] = (g[k] - g[k + 1]) * im[k];
+                }
+            }
+            el[0] = el[len];
+            g[0] = g[len];
+            start += len;
+        }
+        if contacts == n {
+            let (e, gg) = value(u[n - 1], hz[n - 1], dp[n - 1]);
+            f[n - 1] = (el[0] - e) * im[n - 1];
+            shift[n - 1] = (g[0] - gg) * im[n - 1];
+        }
+    }
+
+    /// [`Chain::damping_kernel`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn damping_avx2<const KK: bool>(
+        &self,
+        u: &[f64],
+        v: &[f64],
+        d: &mut [f64],
+        active: usize,
+    ) -> f64 {
+        self.damping_kernel::<KK>(u, v, d, active)
+    }
+
+    /// The damping accelerations `(F^d_{i-1} - F^d_i) / m_i` of beads `0..active`,
+    /// `F^d = c delta^(1/4) delta'` (Tsuji) or `c delta^(1/2) delta'` (Kuwabara-Kono;
+    /// the frozen bead `active` and the wall at rest); returns the dissipated power
+    /// `sum F^d delta'`, summed in four lanes as in [`Chain::accelerations_kernel`].
+    #[inline(always)]
+    fn damping_kernel<const KK: bool>(
+        &self,
+        u: &[f64],
+        v: &[f64],
+        d: &mut [f64],
+        active: usize,
+    ) -> f64 {
+        let n = self.len();
+        let contacts = active.clamp(1, n);
+        let interior = contacts.min(n - 1);
+        let (u, v, d) = (&u[..n], &v[..n], &mut d[..contacts]);
+        let (dp, im) = (&self.damping[..contacts], &self.inv_mass[..contacts]);
+        let force = |delta: f64, rate: f64, dp: f64| {
+            let x = if delta > NEGLIGIBLE_OVERLAP {
+                delta
+            } else {
+                0.0
+            };
+            let s = x.sqrt();
+            dp * (if KK { s } else { s.sqrt() }) * rate
+        };
+        let mut fd = [0.0; FORCE_CHUNK + 1];
+        let mut powers = [0.0; FORCE_CHUNK];
+        let mut acc = [0.0; 4];
+        let mut power = 0.0;
+        let mut start = 0;
+        while start < interior {
+            let len = (interior - start).min(FORCE_CHUNK);
+            let chunk = start..start + len;
+            {
+                let (ul, ur) = (&u[chunk.clone()], &u[start + 1..start + 1 + len]);
+                let (vl, vr) = (&v[chunk.clone()], &v[start + 1..start + 1 + len]);
+                let dp = &dp[chunk.clone()];
+                let (f, p) = (&mut fd[1..=len], &mut powers[..len]);
+                for k in 0..len {
+                    let rate = vl[k] - vr[k];
+                    f[k] = force(ul[k] - ur[k], rate, dp[k]);
+                    p[k] = f[k] * rate;
+                }
+            }
+            {
+                let (d, im) = (&mut d[chunk.clone()], &im[chunk]);
+                for k in 0..len {
+                    d[k] = (fd[k] - fd[k + 1]) * im[k];
+                }
+            }
+            let full = len / 4 * 4;
+            for p in powers[..full].chunks_exact(4) {
+                for (acc, p) in acc.iter_mut().zip(p) {
+                    *acc += p;
+                }
+            }
+            for p in &powers[full..len] {
+                power += p;
+            }
+            fd[0] = fd[len];
+            start += len;
+        }
+        power += (acc[0] + acc[1]) + (acc[2] + acc[3]);
+        if contacts == n {
+            let f = force(u[n - 1], v[n - 1], dp[n - 1]);
+            power += f * v[n - 1];
+            d[n - 1] = (fd[0] - f) * im[n - 1];
+        }
+        power
+    }
+}
+
 /// Contacts per chunk of [`Chain::accelerations_kernel`] (a multiple of 4; the reference
 /// chains fit in one).
 const FORCE_CHUNK: usize = 64;
@@ -535,6 +706,65 @@ impl MechanicalSystem for Chain {
         }
     }
 
+    /// Tsuji's and Kuwabara-Kono's laws, unclipped ([`Chain::momentum_parts_kernel`]).
+    fn has_momentum_form(&self) -> bool {
+        !self.law.clip_tensile
+            && matches!(
+                self.law.kind,
+                ContactLawKind::Tsuji | ContactLawKind::KuwabaraKono
+            )
+    }
+
+    /// Tsuji's law with a momentum form: the largest `alpha_k` (the wall's included).
+    fn tsuji_alpha_max(&self) -> Option<f64> {
+        if !(self.has_momentum_form() && self.law.kind == ContactLawKind::Tsuji) {
+            return None;
+        }
+        let max = self.alpha.iter().copied().fold(0.0f64, f64::max);
+        (max.is_finite() && self.alpha.iter().all(|a| a.is_finite())).then_some(max)
+    }
+
+    fn momentum_parts(&self, u: &[f64], f: &mut [f64], shift: &mut [f64], active: usize) {
+        let kk = self.law.kind == ContactLawKind::KuwabaraKono;
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
+            // function is that the CPU supports AVX2, checked on the line above.
+            return unsafe {
+                if kk {
+                    self.momentum_parts_avx2::<true>(u, f, shift, active)
+                } else {
+                    self.momentum_parts_avx2::<false>(u, f, shift, active)
+                }
+            };
+        }
+        if kk {
+            self.momentum_parts_kernel::<true>(u, f, shift, active)
+        } else {
+            self.momentum_parts_kernel::<false>(u, f, shift, active)
+        }
+    }
+
+    fn damping_accelerations(&self, u: &[f64], v: &[f64], d: &mut [f64], active: usize) -> f64 {
+        let kk = self.law.kind == ContactLawKind::KuwabaraKono;
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above.
+            return unsafe {
+                if kk {
+                    self.damping_avx2::<true>(u, v, d, active)
+                } else {
+                    self.damping_avx2::<false>(u, v, d, active)
+                }
+            };
+        }
+        if kk {
+            self.damping_kernel::<true>(u, v, d, active)
+        } else {
+            self.damping_kernel::<false>(u, v, d, active)
+        }
+    }
+
     fn internal_dof(&self) -> usize {
         Chain::internal_dof(self)
     }
@@ -614,6 +844,83 @@ impl MechanicalSystem for Chain {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The momentum form's parts ([`MechanicalSystem::momentum_parts`],
+    /// [`MechanicalSystem::damping_accelerations`]) against eq. 5 as the other
+    /// integrators evaluate it: `f + d/dt H` is the acceleration, `d/dt H` the time
+    /// derivative of the shift along the velocities (central differences), and the
+    /// power the same, for Tsuji's and Kuwabara-Kono's laws, with the whole chain and a
+    /// window active, with precompression.
+    #[test]
+    fn the_momentum_form_is_eq_5() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/setups/");
+        for (file, precompression) in [
+            ("ptfe_chain.toml", 0.0),
+            ("ptfe_chain_kuwabara_kono.toml", 0.0),
+            ("steel_ptfe_impurity.toml", 3.0),
+        ] {
+            let mut setup = Setup::from_path(format!("{dir}{file}")).unwrap();
+            setup.set("chain.precompression", precompression).unwrap();
+            let chain = Chain::from_setup(&setup).unwrap();
+            assert!(chain.has_momentum_form(), "{file}");
+            let n = chain.len();
+            let rest = chain.initial_displacement();
+            let scale = chain.impact_overlap();
+            // A compressed, moving state: every contact but a few closed.
+            let u: Vec<f64> = (0..n)
+                .map(|i| {
+                    rest[i]
+                        + scale * (0.9 - 0.6 * (i as f64 * 0.37).sin()) * (n - i) as f64 / n as f64
+                })
+                .collect();
+            let v: Vec<f64> = (0..n).map(|i| 0.3 * (i as f64 * 0.81).cos()).collect();
+            for active in [n, n / 2] {
+                let (mut a, mut f, mut h, mut d) =
+                    (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                let mut v_window = v.clone();
+                v_window[active..].fill(0.0);
+                let mut u_window = u.clone();
+                u_window[active..].copy_from_slice(&rest[active..]);
+                let p_full = chain.accelerations_active(0.0, &u_window, &v_window, &mut a, active);
+                chain.momentum_parts(&u_window, &mut f, &mut h, active);
+                let p = chain.damping_accelerations(&u_window, &v_window, &mut d, active);
+                let a_scale = a[..active].iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                for i in 0..active {
+                    assert!(
+                        (f[i] + d[i] - a[i]).abs() <= 1e-12 * a_scale,
+                        "{file}, bead {i}: {} + {} vs {}",
+                        f[i],
+                        d[i],
+                        a[i]
+                    );
+                }
+                assert!(
+                    (p - p_full).abs() <= 1e-12 * p_full.abs(),
+                    "{file}: {p} vs {p_full}"
+                );
+                // d/dt H(u + s v) at s = 0.
+                let eps = 1e-4 * scale / 0.3;
+                let shifted = |sign: f64| {
+                    let us: Vec<f64> = (0..n)
+                        .map(|i| u_window[i] + sign * eps * v_window[i])
+                        .collect();
+                    let (mut f, mut h) = (vec![0.0; n], vec![0.0; n]);
+                    chain.momentum_parts(&us, &mut f, &mut h, active);
+                    h
+                };
+                let (hp, hm) = (shifted(1.0), shifted(-1.0));
+                let d_scale = d[..active].iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                for i in 0..active {
+                    let fd = (hp[i] - hm[i]) / (2.0 * eps);
+                    assert!(
+                        (fd - d[i]).abs() <= 1e-4 * d_scale,
+                        "{file}, bead {i}: dH/dt {fd} vs {}",
+                        d[i]
+                    );
+                }
+            }
+        }
+    }
 
     /// A precompressed standard-linear-solid chain starts relaxed (`w = g`): at rest it
     /// feels no net force and its internal state does not move.

@@ -40,10 +40,12 @@ impl Default for Sampling {
 /// The simulation settings of a prediction: `setup`'s settings, sampled at the camera's
 /// frame interval (the simulated observables are computed from the motion sampled as the
 /// camera samples it), with the adaptive integrators at the setup's `forward_tolerance`
-/// and `forward_dense_output` (see [`SimulationSettings::forward_tolerance`]).
+/// and `forward_dense_output`, with `forward_integrator` (see
+/// [`SimulationSettings::forward_tolerance`], [`SimulationSettings::forward_integrator`]).
 pub fn forward_settings(setup: &SimulationSettings, sampling: &Sampling) -> SimulationSettings {
     SimulationSettings {
         output_interval: 1.0 / sampling.frame_rate,
+        integrator: setup.forward_integrator,
         rtol: setup.forward_tolerance,
         atol: setup.forward_tolerance,
         dense_output: setup.forward_dense_output,

@@ -370,6 +370,7 @@ impl RecordingsModel {
                 Some(steps) => frame / steps,
                 None => storage_step(&chain, frame, fastest),
             },
+            integrator: base.forward_integrator,
             rtol: base.forward_tolerance,
             atol: base.forward_tolerance,
             dense_output: base.forward_dense_output,

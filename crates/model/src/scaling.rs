@@ -309,6 +309,11 @@ impl crate::integrate::Observer for Recorder<'_> {
         self.sample_active(t, u, v, dissipated, u.len())
     }
 
+    /// Records the motion only.
+    fn needs_dissipation(&self) -> bool {
+        false
+    }
+
     fn sample_active(
         &mut self,
         t: f64,

@@ -7,6 +7,25 @@ use serde::{Deserialize, Serialize};
 use crate::integrate::rk::{DenseOutput, RkSettings};
 use crate::integrate::IntegratorKind;
 
+/// Largest Tsuji alpha at which `auto` chooses the RKN 6(4) pair ([`resolve_integrator`]).
+///
+/// The pair integrates the damping's share to low order (crate::integrate::rkn64,
+/// studies/integrator/README.md), so its error grows with the damping: on the steel
+/// reference chain at tolerance 5e-5 arrivals are within 0.29 ns (alpha = 0.01), 1.1 ns
+/// (0.02), 1.8 ns (0.04) and 6.7 ns with peak forces 1.5e-4 off (0.1) of the converged
+/// solution. By the chain's scaling symmetry (MODEL.md) a uniform chain's error in units
+/// of its own time and force scales depends on alpha alone, not on the material or the
+/// striker's speed; 0.02 leaves a factor of about 9 on the required 10 ns at steel's
+/// scales, room for a chain five times slower.
+pub const AUTO_RKN64_MAX_ALPHA: f64 = 0.02;
+
+/// `auto`'s RKN 6(4) runs at this multiple of the setting's `rtol` and `atol` (the forward
+/// model's `forward_tolerance`, 1e-6 by default, gives 5e-5): its error estimate is of
+/// fourth order where DOP853's is of seventh, and at 50x the tolerance it reaches
+/// DOP853's accuracy at 1e-6 on the steel chain (0.29 ns and 8.9e-6 against 0.57 ns and
+/// 1.3e-5, `beadfit bench`).
+pub const AUTO_RKN64_TOLERANCE_FACTOR: f64 = 50.0;
+
 /// Largest number of stored values (samples x beads) a simulation may produce.
 pub const MAX_STORED_VALUES: usize = 200_000_000;
 
@@ -41,9 +60,11 @@ pub struct SimulationSettings {
     pub duration: f64,
     /// Output sampling interval, s. Default 1.0e-6.
     pub output_interval: f64,
-    /// Integrator: `"dop853"` (default), `"dopri5"`, `"verlet"`, `"rkn4"` or `"rkn43"`
-    /// (adaptive Runge-Kutta 4(3) in Nyström form, [`crate::integrate::rkn43::Rkn43`]; `rtol`, `atol` and
-    /// `forward_tolerance` apply to it as to the other adaptive methods).
+    /// Integrator: `"dop853"` (default), `"dopri5"`, `"verlet"`, `"rkn4"`, `"rkn43"`
+    /// (adaptive Runge-Kutta 4(3) in Nyström form, [`crate::integrate::rkn43::Rkn43`]) or
+    /// `"rkn64"` (adaptive Runge-Kutta-Nyström 6(4) of the momentum form,
+    /// [`crate::integrate::rkn64::Rkn64`]; unclipped Tsuji and Kuwabara-Kono laws);
+    /// `rtol`, `atol` and `forward_tolerance` apply to the adaptive methods.
     pub integrator: IntegratorKind,
     /// Relative tolerance of the adaptive integrators. Default 1e-10.
     pub rtol: f64,
@@ -78,6 +99,18 @@ pub struct SimulationSettings {
     /// `beadfit bench` prints the accuracy reached). Set it to `rtol` to predict with the
     /// setup's own tolerance.
     pub forward_tolerance: f64,
+    /// Integrator of the forward model's predictions (fits, posteriors, `beadfit
+    /// bench`), in place of `integrator`, which stays that of `beadfit simulate` and
+    /// `beadfit synth`. Default `"auto"`: the RKN 6(4) pair of the momentum form on
+    /// lightly damped Tsuji chains (every alpha <= 0.02, e.g. the steel chain), DOP853
+    /// otherwise ([`crate::simulate::resolve_integrator`]); any integrator name forces it.
+    pub forward_integrator: IntegratorKind,
+    /// What `auto` resolves to for this setup, decided once from the setup file's own
+    /// alphas when the setup is read ([`crate::setup::Setup::from_spec`]) and kept
+    /// through parameter changes ([`crate::simulate::resolve_integrator`]). Not a file
+    /// key; `None` until a setup sets it.
+    #[serde(skip)]
+    pub forward_auto_choice: Option<IntegratorKind>,
     /// Dense output of the adaptive integrators (samples between steps):
     /// `"method"` (default; DOP853's 7th-order extension) or `"hermite"` (no extra force
     /// evaluations; see [`DenseOutput`]).
@@ -115,6 +148,8 @@ impl Default for SimulationSettings {
             rkn_step: 3.1e-6,
             clip_tensile: false,
             forward_tolerance: 1e-6,
+            forward_integrator: IntegratorKind::Auto,
+            forward_auto_choice: None,
             dense_output: DenseOutput::Method,
             forward_dense_output: DenseOutput::Method,
             forward_early_stop: false,

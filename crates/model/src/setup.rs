@@ -387,12 +387,42 @@ impl Setup {
 
     /// Checks an in-memory spec; `path` is used in messages.
     pub fn from_spec(spec: SetupSpec, path: impl AsRef<Path>) -> Result<Self, SetupError> {
-        let setup = Setup {
+        let mut setup = Setup {
             spec,
             path: path.as_ref().to_path_buf(),
         };
+        if setup.spec.simulation.forward_auto_choice.is_none() {
+            setup.spec.simulation.forward_auto_choice = Some(setup.auto_choice());
+        }
         setup.validate()?;
         Ok(setup)
+    }
+
+    /// What the `auto` integrator is for this setup (see
+    /// [`crate::simulate::resolve_integrator`]): `rkn64` under Tsuji's unclipped law when
+    /// every alpha the file gives (its `[[damping]]` pairs and the wall's) is at most
+    /// [`crate::settings::AUTO_RKN64_MAX_ALPHA`], `dop853` otherwise.
+    pub fn auto_choice(&self) -> crate::integrate::IntegratorKind {
+        use crate::integrate::IntegratorKind as K;
+        let law = self.contact_law();
+        if law.clip_tensile || law.kind != crate::contact::ContactLawKind::Tsuji {
+            return K::Dop853;
+        }
+        let alphas: Vec<f64> = self
+            .spec
+            .dampings
+            .iter()
+            .filter_map(|d| d.alpha)
+            .chain(self.spec.wall.parameter(law.kind))
+            .collect();
+        let light = alphas
+            .iter()
+            .all(|a| a.is_finite() && *a <= crate::settings::AUTO_RKN64_MAX_ALPHA);
+        if light {
+            K::Rkn64
+        } else {
+            K::Dop853
+        }
     }
 
     /// The setup as written (after any [`Setup::set`]).
@@ -721,19 +751,34 @@ impl Setup {
         s.simulation.validate().map_err(|(key, value, reason)| {
             self.invalid(format!("simulation.{key}"), value, &reason)
         })?;
-        if law.has_internal_state()
-            && !matches!(
-                s.simulation.integrator,
-                crate::integrate::IntegratorKind::Dop853 | crate::integrate::IntegratorKind::Dopri5
-            )
-        {
-            return Err(self.invalid(
-                "simulation.integrator",
-                format!("\"{}\"", s.simulation.integrator.name()),
-                &format!(
-                    "the `{law}` contact law carries an internal variable per contact, which only dop853 and dopri5 integrate"
-                ),
-            ));
+        use crate::integrate::IntegratorKind as K;
+        for (key, kind) in [
+            ("simulation.integrator", s.simulation.integrator),
+            (
+                "simulation.forward_integrator",
+                s.simulation.forward_integrator,
+            ),
+        ] {
+            // `auto` resolves to dop853 wherever rkn64 does not apply.
+            if law.has_internal_state() && !matches!(kind, K::Dop853 | K::Dopri5 | K::Auto) {
+                return Err(self.invalid(
+                    key,
+                    format!("\"{}\"", kind.name()),
+                    &format!(
+                        "the `{law}` contact law carries an internal variable per contact, which only dop853 and dopri5 integrate"
+                    ),
+                ));
+            }
+            if kind == K::Rkn64 && (law.has_internal_state() || s.simulation.clip_tensile) {
+                return Err(self.invalid(
+                    key,
+                    "\"rkn64\"".to_string(),
+                    &format!(
+                        "rkn64 integrates the momentum form of an unclipped Tsuji or Kuwabara-Kono law; the `{law}` law{} has none (use dop853)",
+                        if s.simulation.clip_tensile { " with clip_tensile" } else { "" }
+                    ),
+                ));
+            }
         }
         s.observables
             .validate(c.beads)

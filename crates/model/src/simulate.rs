@@ -12,6 +12,7 @@ use crate::chain::Chain;
 use crate::integrate::rk::{Dop853, Dopri5};
 use crate::integrate::rkn::Rkn4;
 use crate::integrate::rkn43::Rkn43;
+use crate::integrate::rkn64::Rkn64;
 use crate::integrate::verlet::VelocityVerlet;
 use crate::integrate::{
     IntegrateError, Integrator, IntegratorKind, IntegratorStats, MechanicalSystem, Observer,
@@ -212,13 +213,58 @@ impl Observer for TrajectoryRecorder<'_> {
     }
 }
 
-/// Runs the configured integrator on any system with any observer.
+pub use crate::settings::{AUTO_RKN64_MAX_ALPHA, AUTO_RKN64_TOLERANCE_FACTOR};
+
+/// The settings `run_integrator` uses for `system`: `settings` itself unless its
+/// integrator is `auto`, which becomes
+/// - `rkn64` at [`AUTO_RKN64_TOLERANCE_FACTOR`] times `rtol` and `atol` where the system
+///   has a momentum form under Tsuji's law and every contact's alpha is at most
+///   [`AUTO_RKN64_MAX_ALPHA`] ([`MechanicalSystem::tsuji_alpha_max`]): the lightly damped
+///   chains, where it needs about half of DOP853's force evaluations;
+/// - `dop853` at `rtol` and `atol` otherwise (strongly damped chains such as PTFE and
+///   the PTFE impurity, other laws, clipped forces, the standard linear solid).
+///
+/// A setup makes the choice once, from its file's own alphas
+/// ([`SimulationSettings::forward_auto_choice`]), and keeps it through parameter changes
+/// ([`crate::setup::Setup::set`]): a fit or a posterior never changes method halfway,
+/// which would put a step of the integrators' difference (about 1 ns) into its
+/// objective. Settings without that choice decide from `system`.
+pub fn resolve_integrator<S: MechanicalSystem>(
+    system: &S,
+    settings: &SimulationSettings,
+) -> SimulationSettings {
+    if settings.integrator != IntegratorKind::Auto {
+        return *settings;
+    }
+    let choice = settings
+        .forward_auto_choice
+        .unwrap_or_else(|| match system.tsuji_alpha_max() {
+            Some(alpha) if alpha <= AUTO_RKN64_MAX_ALPHA => IntegratorKind::Rkn64,
+            _ => IntegratorKind::Dop853,
+        });
+    match choice {
+        IntegratorKind::Rkn64 if system.has_momentum_form() => SimulationSettings {
+            integrator: IntegratorKind::Rkn64,
+            rtol: settings.rtol * AUTO_RKN64_TOLERANCE_FACTOR,
+            atol: settings.atol * AUTO_RKN64_TOLERANCE_FACTOR,
+            ..*settings
+        },
+        _ => SimulationSettings {
+            integrator: IntegratorKind::Dop853,
+            ..*settings
+        },
+    }
+}
+
+/// Runs the configured integrator on any system with any observer (`auto` resolved by
+/// [`resolve_integrator`]).
 pub fn run_integrator<S: MechanicalSystem, O: crate::integrate::Observer>(
     system: &S,
     settings: &SimulationSettings,
     problem: &Problem,
     observer: &mut O,
 ) -> Result<(&'static str, IntegratorStats), IntegrateError> {
+    let settings = &resolve_integrator(system, settings);
     match settings.integrator {
         IntegratorKind::Dop853 => {
             let i = Dop853::new(settings.rk());
@@ -242,6 +288,11 @@ pub fn run_integrator<S: MechanicalSystem, O: crate::integrate::Observer>(
             let i = Rkn43::new(settings.rk());
             Ok((i.name(), i.integrate(system, problem, observer)?))
         }
+        IntegratorKind::Rkn64 => {
+            let i = Rkn64::new(settings.rk());
+            Ok((i.name(), i.integrate(system, problem, observer)?))
+        }
+        IntegratorKind::Auto => unreachable!("resolve_integrator resolves auto"),
     }
 }
 
@@ -486,6 +537,11 @@ struct ForceRecorder<'a> {
 impl Observer for ForceRecorder<'_> {
     fn sample(&mut self, t: f64, u: &[f64], v: &[f64], d: f64) -> ControlFlow<()> {
         self.sample_active(t, u, v, d, u.len())
+    }
+
+    /// Records displacements and elastic forces only.
+    fn needs_dissipation(&self) -> bool {
+        false
     }
 
     fn sample_active(

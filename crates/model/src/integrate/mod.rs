@@ -11,7 +11,10 @@
 //! - [`rkn::Rkn4`]: fixed-step fourth-order Runge-Kutta-Nyström for `u'' = a(t, u, u')`
 //!   (Abramowitz & Stegun 25.5.20), its step dividing the output interval;
 //! - [`rkn43::Rkn43`]: adaptive Runge-Kutta 4(3) in Nyström form with an FSAL error
-//!   estimate and quintic Hermite dense output (Hairer et al. II.1, II.4, II.6).
+//!   estimate and quintic Hermite dense output (Hairer et al. II.1, II.4, II.6);
+//! - [`rkn64::Rkn64`]: adaptive Runge-Kutta-Nyström 6(4) (Dormand & Prince 1987) of a
+//!   system's momentum form, in which no force depends on a velocity (Tsuji's and
+//!   Kuwabara-Kono's damping are time derivatives), with quintic Hermite dense output.
 //!
 //! All report the state at a uniform grid of output times (`t = j * interval`, including
 //! `t = 0`) to an [`Observer`], which may stop the run early. The adaptive methods
@@ -24,6 +27,7 @@
 pub mod rk;
 pub mod rkn;
 pub mod rkn43;
+pub mod rkn64;
 pub mod verlet;
 
 use serde::{Deserialize, Serialize};
@@ -85,6 +89,35 @@ pub trait MechanicalSystem {
         active: usize,
     ) -> f64 {
         self.accelerations_active(t, u, v, a, active)
+    }
+    /// Whether the system has a **momentum form** ([`rkn64`]): every velocity-dependent
+    /// force is the time derivative of a function of the displacements,
+    /// `F^d(u, u') = d/dt G(u)`, so that `u'' = f(u) + d/dt H(u)` with `f = M^-1 F^el`
+    /// and `H = M^-1 G`. Default false.
+    fn has_momentum_form(&self) -> bool {
+        false
+    }
+    /// The momentum form's elastic accelerations `f(u)` and shift `H(u)` of DOFs
+    /// `0..active` ([`MechanicalSystem::has_momentum_form`]). Must not allocate. Default
+    /// (no velocity-dependent force): `H = 0` and `f` the accelerations at rest.
+    fn momentum_parts(&self, u: &[f64], f: &mut [f64], shift: &mut [f64], active: usize) {
+        shift[..active].fill(0.0);
+        self.accelerations_active(0.0, u, shift, f, active);
+        shift[..active].fill(0.0);
+    }
+    /// The velocity-dependent accelerations `d/dt H(u) = M^-1 F^d(u, v)` of DOFs
+    /// `0..active` at velocities `v`, into `d`; returns the dissipated power. Must not
+    /// allocate. Default: none (zero).
+    fn damping_accelerations(&self, _u: &[f64], _v: &[f64], d: &mut [f64], active: usize) -> f64 {
+        d[..active].fill(0.0);
+        0.0
+    }
+    /// The largest Tsuji damping parameter alpha of the contacts (MODEL.md, "Contact
+    /// law"), where the system has a momentum form under Tsuji's law; `None` otherwise
+    /// (another law, a clipped one, or no contacts). The `auto` integrator's criterion
+    /// ([`crate::simulate::resolve_integrator`]). Default `None`.
+    fn tsuji_alpha_max(&self) -> Option<f64> {
+        None
     }
     /// Characteristic scales for error control.
     fn scales(&self) -> Scales;
@@ -160,6 +193,13 @@ pub trait Observer {
     /// Called with time, displacements, velocities and the dissipated energy so far.
     /// Return `ControlFlow::Break(())` to stop the integration.
     fn sample(&mut self, t: f64, u: &[f64], v: &[f64], dissipated: f64) -> ControlFlow<()>;
+    /// Whether the observer reads the dissipated energy. An integrator that computes it
+    /// apart from the motion (`rkn64`, by Simpson's rule on the dissipated power, one
+    /// more damping evaluation per step) may skip it for an observer that does not, and
+    /// then passes NaN. Default true.
+    fn needs_dissipation(&self) -> bool {
+        true
+    }
     /// [`Observer::sample`] with the integrator's active window: DOFs `active..` are
     /// exactly at rest in their initial state (see [`MechanicalSystem::active_dof`]), so
     /// an observer may skip them. Default: ignores `active`.
@@ -288,6 +328,12 @@ pub enum IntegratorKind {
     Rkn4,
     /// Runge-Kutta 4(3) in Nyström form, adaptive, Hermite dense output.
     Rkn43,
+    /// Runge-Kutta-Nyström 6(4) of the momentum form, adaptive, with its own dense
+    /// output (Tsuji's and Kuwabara-Kono's laws, unclipped).
+    Rkn64,
+    /// The forward model's default: `rkn64` where the chain's damping is light enough for
+    /// its accuracy, `dop853` otherwise (the rule: [`crate::simulate::resolve_integrator`]).
+    Auto,
 }
 
 impl IntegratorKind {
@@ -299,6 +345,8 @@ impl IntegratorKind {
             IntegratorKind::Verlet => "verlet",
             IntegratorKind::Rkn4 => "rkn4",
             IntegratorKind::Rkn43 => "rkn43",
+            IntegratorKind::Rkn64 => "rkn64",
+            IntegratorKind::Auto => "auto",
         }
     }
 }
@@ -335,6 +383,17 @@ pub(crate) mod harness {
         }
         fn accelerations(&self, _t: f64, u: &[f64], v: &[f64], a: &mut [f64]) -> f64 {
             a[0] = (-self.k * u[0] - self.c * v[0]) / self.m;
+            self.c * v[0] * v[0]
+        }
+        fn has_momentum_form(&self) -> bool {
+            true
+        }
+        fn momentum_parts(&self, u: &[f64], f: &mut [f64], shift: &mut [f64], _active: usize) {
+            f[0] = -self.k * u[0] / self.m;
+            shift[0] = -self.c * u[0] / self.m;
+        }
+        fn damping_accelerations(&self, _u: &[f64], v: &[f64], d: &mut [f64], _a: usize) -> f64 {
+            d[0] = -self.c * v[0] / self.m;
             self.c * v[0] * v[0]
         }
         fn scales(&self) -> Scales {
@@ -388,6 +447,7 @@ mod tests {
     use super::rk::{Dop853, Dopri5, RkSettings};
     use super::rkn::Rkn4;
     use super::rkn43::Rkn43;
+    use super::rkn64::Rkn64;
     use super::verlet::VelocityVerlet;
     use super::*;
 
@@ -575,6 +635,85 @@ mod tests {
         assert!(ratio > 4.0 && ratio < 7.5, "step ratio {ratio}");
         // Four evaluations per attempted step plus the first one (FSAL).
         assert_eq!(sl.rhs_evaluations, 4 * (sl.steps + sl.rejected_steps) + 1);
+    }
+
+    #[test]
+    fn rkn64_is_of_sixth_order_undamped_and_third_in_the_damping() {
+        // Undamped, the method is Dormand & Prince's 6(4) pair: from rtol = atol = 1e-6 to
+        // 1e-9 the steps grow about 1000^(1/5) = 4x (measured 3.7x) and the error falls
+        // by about 4^6 (measured 750x). Linear damping c x' = d/dt (c x) is a momentum
+        // form with H = -c x / m; the H integrals are weighted by h where the Nyström
+        // part has h^2, so the stages' errors enter one order lower: measured 67x for
+        // the same steps, an order of about 3 (module docs).
+        let mk = |t: f64| {
+            Rkn64::new(RkSettings {
+                rtol: t,
+                atol: t,
+                ..RkSettings::default()
+            })
+        };
+        let undamped = osc(0.0);
+        let t_end = 10.0 * undamped.scales().time;
+        let (el, enl, sl) = oscillator_errors(&mk(1e-6), &undamped, t_end);
+        let (et, ent, st) = oscillator_errors(&mk(1e-9), &undamped, t_end);
+        let ratio = st.steps as f64 / sl.steps as f64;
+        assert!(ratio > 2.5 && ratio < 6.0, "undamped step ratio {ratio}");
+        assert!(el / et > 300.0, "undamped error {el} -> {et}");
+        assert!(ent < enl / 100.0 && ent < 1e-8, "energy {enl} -> {ent}");
+        let damped = osc(2.0 * 0.05 * (4.0e6f64 * 0.028).sqrt());
+        let (el, enl, sl) = oscillator_errors(&mk(1e-6), &damped, t_end);
+        let (et, ent, st) = oscillator_errors(&mk(1e-9), &damped, t_end);
+        let ratio = st.steps as f64 / sl.steps as f64;
+        assert!(ratio > 2.5 && ratio < 6.0, "damped step ratio {ratio}");
+        let order = (el / et).ln() / ratio.ln();
+        assert!(
+            order > 2.5 && et < 1e-7,
+            "damped: error {el} -> {et}, order {order}"
+        );
+        assert!(
+            ent < enl / 30.0 && ent < 1e-7,
+            "energy balance {enl} -> {ent}"
+        );
+        // Five evaluations per attempted step, one more (the damping at the end and at
+        // the middle) per accepted step, one at the start.
+        assert_eq!(
+            sl.rhs_evaluations,
+            5 * (sl.steps + sl.rejected_steps) + sl.steps + 1
+        );
+    }
+
+    #[test]
+    fn rkn64_refuses_a_system_without_a_momentum_form() {
+        /// The damped oscillator without its momentum form.
+        struct Plain(Oscillator);
+        impl MechanicalSystem for Plain {
+            fn dof(&self) -> usize {
+                1
+            }
+            fn accelerations(&self, t: f64, u: &[f64], v: &[f64], a: &mut [f64]) -> f64 {
+                self.0.accelerations(t, u, v, a)
+            }
+            fn scales(&self) -> Scales {
+                self.0.scales()
+            }
+            fn energy(&self, u: &[f64], v: &[f64]) -> f64 {
+                self.0.energy(u, v)
+            }
+        }
+        let (u0, v0) = ([0.0], [1.5]);
+        let p = Problem {
+            u0: &u0,
+            v0: &v0,
+            z0: &[],
+            t_end: 1e-2,
+            interval: 1e-4,
+        };
+        let never = &mut |_: f64, _: &[f64], _: &[f64], _: f64| ControlFlow::Continue(());
+        let r = Rkn64::default().integrate(&Plain(osc(1.0)), &p, never);
+        assert!(
+            matches!(&r, Err(IntegrateError::InvalidRequest(m)) if m.contains("momentum form")),
+            "{r:?}"
+        );
     }
 
     #[test]

@@ -427,7 +427,7 @@ fn dense(b: &mut Buffers, m: usize, h: f64, theta: f64) {
 /// Cubic Hermite interpolation on [0, h] of x from values `x0, x1` and slopes `d0, d1`
 /// (HNW II.6, eq. 6.7).
 #[inline(always)]
-fn hermite_cubic(x0: f64, x1: f64, d0: f64, d1: f64, h: f64, theta: f64) -> f64 {
+pub(super) fn hermite_cubic(x0: f64, x1: f64, d0: f64, d1: f64, h: f64, theta: f64) -> f64 {
     let t1 = theta - 1.0;
     (1.0 - theta) * x0
         + theta * x1
