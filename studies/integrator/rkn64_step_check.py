@@ -1,8 +1,7 @@
-"""One step of the branch's RKN 6(4) for the momentum form (wip/rkn64-momentum-form),
+"""One step of beadfit's RKN 6(4) for the momentum form (`integrator = "rkn64"`),
 against the exact solution: local displacement error and the two error estimates.
 
-    git show wip/rkn64-momentum-form:crates/model/src/integrate/rkn64.rs > /tmp/rkn64.rs
-    python3 rkn64_step_check.py /tmp/rkn64.rs
+    python3 rkn64_step_check.py ../../crates/model/src/integrate/rkn64.rs
 
 Needs numpy and scipy. Prints, per step length, the local error of u and the estimates
 `h^2 sum BT_j F_j` (the Nystrom pair's) and `WE . (h D0, H_j)` (the damping
