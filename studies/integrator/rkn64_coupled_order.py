@@ -18,30 +18,21 @@ With H = 0 the method is of order 6 (local error from h^7), the check of the mac
 README.md, "What limits the sixth-order pair on PTFE", quotes its output.
 """
 
-import re
 import sys
 
 import numpy as np
 from scipy.optimize import least_squares
+
+from rkn64_step_check import rust_constants
 
 K = 7  # series order
 D = 2  # components
 
 
 def constants(path):
-    src = open(path).read()
-
-    def const(name):
-        m = re.search(r"pub const " + name + r":[^=]*=\s*(\[.*?\]);\n", src, re.S)
-        body = m.group(1).replace("_", "")
-        body = re.sub(
-            r"\[0\.0;\s*(\d+)\]", lambda mm: "[" + ",".join(["0.0"] * int(mm.group(1))) + "]", body
-        )
-        return eval(body)  # numeric literals only
-
-    c = np.array(const("C"))
-    a = np.array([r + [0.0] * (5 - len(r)) for r in const("A")])
-    return c, a, np.array(const("B")), np.array(const("BP")), [np.array(r) for r in const("W")]
+    k = rust_constants(path, ["C", "A", "B", "BP", "W"])
+    a = np.array([r + [0.0] * (5 - len(r)) for r in k["A"]])
+    return np.array(k["C"]), a, np.array(k["B"]), np.array(k["BP"]), [np.array(r) for r in k["W"]]
 
 
 def smul(a, b):

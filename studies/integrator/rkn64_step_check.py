@@ -17,7 +17,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 
-def constants(path):
+def rust_constants(path, names):
+    """The `pub const` arrays `names` of a Rust source file, as nested lists."""
     src = open(path).read()
 
     def const(name):
@@ -28,7 +29,11 @@ def constants(path):
         )
         return eval(body)  # numeric literals only
 
-    return {k: const(k) for k in ["C", "A", "B", "BT", "W", "WE"]}
+    return {k: const(k) for k in names}
+
+
+def constants(path):
+    return rust_constants(path, ["C", "A", "B", "BT", "W", "WE"])
 
 
 def step(k, f, H, dH, u, v, h):
