@@ -47,7 +47,9 @@ use crate::forward::{forward_settings, Sampling};
 use crate::integrate::IntegratorKind;
 use crate::observe::{contact_observations, ContactObservation, ObservableSettings};
 use crate::setup::{Setup, SetupError};
-use crate::simulate::{resolve_integrator, simulate_forces, SimulationError, SimulationSettings};
+use crate::simulate::{
+    resolve_integrator, simulate_forces, simulate_forces_for, SimulationError, SimulationSettings,
+};
 
 /// End time of the steel cases: the incident wave reaches the wall of a 47-bead chain.
 pub const STEEL_DURATION: f64 = 1.2e-3;
@@ -562,8 +564,9 @@ pub fn log_density_case_with(
 
 /// Times the forward solve alone of a study's log density: the chain of the study's setup
 /// at its starting point integrated and recorded as a prediction does
-/// ([`simulate_forces`] with the forward model's settings at the default camera rate),
-/// without the observables and the likelihood.
+/// ([`simulate_forces_for`] with the forward model's settings at the default camera rate
+/// and what its predictions record, [`crate::forward::ForwardModel::record_options`]), without the
+/// observables and the likelihood.
 pub fn forward_solve_case(study_path: &Path, runs: usize) -> Result<BenchCase, BenchError> {
     let err = |message: String| study_error(study_path, message);
     let study = load_study(study_path)?;
@@ -573,11 +576,12 @@ pub fn forward_solve_case(study_path: &Path, runs: usize) -> Result<BenchCase, B
         .map_err(|e| err(e.to_string()))?;
     let chain = Chain::from_setup(&setup)?;
     let settings = default_configuration(&setup);
+    let options = model.record_options(&setup);
     let mut times = Vec::with_capacity(runs);
     let mut evals = 0;
     for _ in 0..runs.max(1) {
         let start = CpuTimer::start();
-        let rec = simulate_forces(&chain, &settings)?;
+        let rec = simulate_forces_for(&chain, &settings, None, options)?;
         times.push(start.elapsed_s());
         evals = rec.stats.rhs_evaluations;
         std::hint::black_box(rec);

@@ -2,6 +2,7 @@
 
 use approx::assert_relative_eq;
 use beadfit::chain::Chain;
+use beadfit::integrate::rk::DenseOutput;
 use beadfit::integrate::IntegratorKind;
 use beadfit::observe::{contact_observations, nesterenko_speed, wave_speed, ContactObservation};
 use beadfit::setup::Setup;
@@ -851,37 +852,91 @@ fn the_active_window_changes_nothing() {
 
 #[test]
 fn the_force_record_stores_only_the_moving_part_and_equals_the_full_trajectory() {
-    // A 200-bead steel chain over 0.6 ms: the wave reaches about 25 beads.
+    // A 200-bead steel chain over 0.6 ms: the wave reaches about 25 beads. The record's
+    // observer reads no velocities (the dense outputs then compute displacements only),
+    // the trajectory's does: each method's displacements must be the same bits.
+    use beadfit::simulate::{simulate_forces_for, RecordOptions};
     let steel = reference("steel_chain");
     let mut spec = steel.spec().clone();
     spec.chain.beads = 200;
     spec.simulation.duration = 0.6e-3;
     spec.simulation.output_interval = 9e-6;
-    let setup = Setup::from_spec(spec, steel.path()).unwrap();
-    let chain = Chain::from_setup(&setup).unwrap();
-    let settings = setup.spec().simulation;
-    let tr = simulate(&chain, &settings).unwrap();
-    let rec = simulate_forces(&chain, &settings).unwrap();
-    assert_eq!(rec.samples(), tr.len());
-    assert!(
-        rec.reached() > 10 && rec.reached() < 60,
-        "{}",
-        rec.reached()
-    );
-    // The same integration and the same arithmetic: bit-identical series, including
-    // the contacts and beads past the stored window.
     let bits = |x: Vec<f64>| x.into_iter().map(f64::to_bits).collect::<Vec<_>>();
-    for k in 0..chain.len() {
-        assert_eq!(
-            bits(rec.force_series(k)),
-            bits(tr.column(&tr.elastic_force, k)),
-            "contact {k}"
+    for (integrator, dense) in [
+        (IntegratorKind::Dop853, DenseOutput::Method),
+        (IntegratorKind::Dop853, DenseOutput::Hermite),
+        (IntegratorKind::Dopri5, DenseOutput::Method),
+        (IntegratorKind::Rkn64, DenseOutput::Method),
+    ] {
+        let mut spec = spec.clone();
+        spec.simulation.integrator = integrator;
+        spec.simulation.dense_output = dense;
+        let setup = Setup::from_spec(spec, steel.path()).unwrap();
+        let chain = Chain::from_setup(&setup).unwrap();
+        let settings = setup.spec().simulation;
+        let tr = simulate(&chain, &settings).unwrap();
+        let rec = simulate_forces(&chain, &settings).unwrap();
+        assert_eq!(rec.samples(), tr.len());
+        assert!(
+            rec.reached() > 10 && rec.reached() < 60,
+            "{}",
+            rec.reached()
         );
-        assert_eq!(
-            bits(rec.displacement_series(k)),
-            bits(tr.column(&tr.displacement, k)),
-            "bead {k}"
-        );
+        // The same integration and the same arithmetic: bit-identical series, including
+        // the contacts and beads past the stored window.
+        for k in 0..chain.len() {
+            assert_eq!(
+                bits(rec.force_series(k)),
+                bits(tr.column(&tr.elastic_force, k)),
+                "{integrator:?} {dense:?}: contact {k}"
+            );
+            assert_eq!(
+                bits(rec.displacement_series(k).unwrap()),
+                bits(tr.column(&tr.displacement, k)),
+                "{integrator:?} {dense:?}: bead {k}"
+            );
+        }
+        // Without displacements: the same forces, and no displacement series. Its
+        // buffers are the dropped records' (this thread has made several): reused
+        // memory, none of their values.
+        let lean = simulate_forces_for(
+            &chain,
+            &settings,
+            None,
+            RecordOptions {
+                displacements: false,
+            },
+        )
+        .unwrap();
+        assert!(!lean.has_displacements() && lean.displacement_series(0).is_none());
+        for k in 0..chain.len() {
+            assert_eq!(bits(lean.force_series(k)), bits(rec.force_series(k)));
+        }
+    }
+}
+
+#[test]
+fn a_force_record_on_reused_buffers_is_the_one_made_on_new_ones() {
+    // A long PTFE record, dropped, then a short steel one on its buffers, against the
+    // steel record made first on a thread of its own (new buffers).
+    let record = |name: &str| {
+        let setup = reference(name);
+        let chain = Chain::from_setup(&setup).unwrap();
+        simulate_forces(&chain, &setup.spec().simulation).unwrap()
+    };
+    let fresh = std::thread::spawn(move || {
+        let rec = record("steel_chain");
+        (0..rec.n)
+            .map(|k| (rec.force_series(k), rec.displacement_series(k).unwrap()))
+            .collect::<Vec<_>>()
+    })
+    .join()
+    .unwrap();
+    drop(record("ptfe_chain"));
+    let reused = record("steel_chain");
+    for (k, (f, u)) in fresh.iter().enumerate() {
+        assert_eq!(&reused.force_series(k), f, "contact {k}");
+        assert_eq!(&reused.displacement_series(k).unwrap(), u, "bead {k}");
     }
 }
 
@@ -892,7 +947,7 @@ fn early_stop_ends_the_run_once_the_needed_pulses_are_final_with_the_same_pulses
     // down stay slightly compressed behind the wave, so their pulses' bases (the lowest
     // force after the pulse) depend on the whole record: needing them all, no stop.
     use beadfit::forward::{forward_settings, Sampling};
-    use beadfit::simulate::{simulate_forces_for, PulseNeeds};
+    use beadfit::simulate::{simulate_forces_for, PulseNeeds, RecordOptions};
     let setup = reference("steel_chain");
     let chain = Chain::from_setup(&setup).unwrap();
     let obs = setup.spec().observables;
@@ -906,7 +961,13 @@ fn early_stop_ends_the_run_once_the_needed_pulses_are_final_with_the_same_pulses
         observables: obs,
     };
     let full = simulate_forces(&chain, &settings).unwrap();
-    let early = simulate_forces_for(&chain, &settings, Some(&needs(0..6))).unwrap();
+    let early = simulate_forces_for(
+        &chain,
+        &settings,
+        Some(&needs(0..6)),
+        RecordOptions::default(),
+    )
+    .unwrap();
     assert!(!full.stats.stopped_early);
     assert!(early.stats.stopped_early);
     assert!(
@@ -919,7 +980,13 @@ fn early_stop_ends_the_run_once_the_needed_pulses_are_final_with_the_same_pulses
     assert_eq!(b.len(), 6);
     // Identical, not merely close: the stop rule guarantees the same samples decide.
     assert_eq!(a, b);
-    let all = simulate_forces_for(&chain, &settings, Some(&needs(0..chain.len()))).unwrap();
+    let all = simulate_forces_for(
+        &chain,
+        &settings,
+        Some(&needs(0..chain.len())),
+        RecordOptions::default(),
+    )
+    .unwrap();
     assert!(!all.stats.stopped_early);
     assert_eq!(pulses(&all, chain.len()), pulses(&full, chain.len()));
 }

@@ -303,8 +303,9 @@ pub fn synthesize(nominal: &Setup, settings: &SynthSettings) -> Result<Dataset, 
     for iface in 1..n {
         let truth_pair = DisplacementTraces::new(
             time.clone(),
-            rec.displacement_series(iface - 1),
-            rec.displacement_series(iface),
+            // `simulate_forces` records the displacements.
+            rec.displacement_series(iface - 1).unwrap_or_default(),
+            rec.displacement_series(iface).unwrap_or_default(),
         )
         .map_err(|e| SynthError::Settings(e.to_string()))?;
         let camera = Camera::new(

@@ -273,6 +273,26 @@ impl Chain {
     /// of the first `out.len()` contacts (zero at or below [`NEGLIGIBLE_OVERLAP`], as in
     /// the dynamics).
     pub fn elastic_forces(&self, u: &[f64], out: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
+            // function is that the CPU supports AVX2, checked on the line above.
+            return unsafe { self.elastic_forces_avx2(u, out) };
+        }
+        self.elastic_forces_kernel(u, out)
+    }
+
+    /// [`Chain::elastic_forces_kernel`] compiled for AVX2: 4-lane square roots and
+    /// products, each correctly rounded as in the baseline build, so the same values.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn elastic_forces_avx2(&self, u: &[f64], out: &mut [f64]) {
+        self.elastic_forces_kernel(u, out)
+    }
+
+    /// The body of [`Chain::elastic_forces`].
+    #[inline(always)]
+    fn elastic_forces_kernel(&self, u: &[f64], out: &mut [f64]) {
         // Without a branch, so the loop vectorizes: an open contact is evaluated at
         // d = 0, where `A d sqrt(d)` is exactly +0 for the validated, finite A >= 0.
         #[inline(always)]

@@ -12,7 +12,9 @@ use crate::chain::Chain;
 use serde::{Deserialize, Serialize};
 
 use crate::setup::{Setup, SetupError};
-use crate::simulate::{simulate_forces_for, PulseNeeds, SimulationError, SimulationSettings};
+use crate::simulate::{
+    simulate_forces_for, PulseNeeds, RecordOptions, SimulationError, SimulationSettings,
+};
 use beadfit_core::dataset::{ObservationKind, Observations};
 use beadfit_core::observe::{
     incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series,
@@ -141,6 +143,13 @@ struct Wanted {
     beads: Vec<bool>,
 }
 
+impl Wanted {
+    /// Whether any bead's displacement is wanted.
+    fn any_bead(&self) -> bool {
+        self.beads.iter().any(|&b| b)
+    }
+}
+
 /// Observables computed from one simulation, indexed for lookup.
 #[derive(Debug, Clone, Default)]
 pub struct SimulatedObservables {
@@ -242,6 +251,14 @@ impl ForwardModel {
         w
     }
 
+    /// What a prediction's record stores ([`ForwardModel::predict`]): displacements only
+    /// when an observation is a displacement peak or its time.
+    pub fn record_options(&self, setup: &Setup) -> RecordOptions {
+        RecordOptions {
+            displacements: self.wanted(setup).any_bead(),
+        }
+    }
+
     /// The incident pulses the requested observations need, or None if they need more
     /// (peak displacements and their times are read from the whole run).
     fn pulse_needs(&self, setup: &Setup) -> Option<PulseNeeds> {
@@ -284,7 +301,10 @@ impl ForwardModel {
         } else {
             None
         };
-        let rec = simulate_forces_for(&chain, &settings, needs.as_ref())?;
+        let options = RecordOptions {
+            displacements: wanted.is_none_or(Wanted::any_bead),
+        };
+        let rec = simulate_forces_for(&chain, &settings, needs.as_ref(), options)?;
         let obs_settings = setup.spec().observables;
         let dt = rec.interval;
         // Contacts and beads the motion never reached have constant series: no pulse, and
@@ -330,7 +350,8 @@ impl ForwardModel {
                 if i >= reached {
                     return Some((0.0, 0.0));
                 }
-                let u = rec.displacement_series(i);
+                // Recorded whenever a bead is wanted (`options`).
+                let u = rec.displacement_series(i)?;
                 peak_parabolic(Series {
                     t0: 0.0,
                     dt,

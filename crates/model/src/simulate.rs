@@ -313,7 +313,8 @@ pub struct ForceRecord {
     pub stats: IntegratorStats,
     /// Elastic forces of the stored rows, concatenated, N.
     elastic_force: Vec<f64>,
-    /// Displacements from the start position of the stored rows, concatenated, m.
+    /// Displacements from the start position of the stored rows, concatenated, m (empty
+    /// when the run did not record them, [`RecordOptions::displacements`]).
     displacement: Vec<f64>,
     /// Start of each row in the concatenated arrays.
     row_start: Vec<usize>,
@@ -386,10 +387,82 @@ impl ForceRecord {
         out
     }
 
-    /// The displacement series of bead i (0-based).
-    pub fn displacement_series(&self, i: usize) -> Vec<f64> {
-        self.series(&self.displacement, i, 0.0)
+    /// Whether the run recorded displacements ([`RecordOptions::displacements`]).
+    pub fn has_displacements(&self) -> bool {
+        self.displacement.len() == self.elastic_force.len()
     }
+
+    /// The displacement series of bead i (0-based); None for a record made without
+    /// displacements ([`RecordOptions::displacements`]).
+    pub fn displacement_series(&self, i: usize) -> Option<Vec<f64>> {
+        self.has_displacements()
+            .then(|| self.series(&self.displacement, i, 0.0))
+    }
+}
+
+impl Drop for ForceRecord {
+    /// Hands the record's two large buffers to the next record made on this thread
+    /// ([`spare_buffer`]).
+    fn drop(&mut self) {
+        for buffer in [
+            std::mem::take(&mut self.elastic_force),
+            std::mem::take(&mut self.displacement),
+        ] {
+            keep_spare_buffer(buffer);
+        }
+    }
+}
+
+/// Largest number of buffers a thread keeps for the next records ([`spare_buffer`]): the
+/// two of one record.
+const SPARE_BUFFERS: usize = 2;
+
+/// Largest buffer kept for reuse, values (8 MB; a thread keeps at most 16 MB). A larger
+/// record's integration costs far more than the page faults of a new buffer.
+const SPARE_BUFFER_MAX_VALUES: usize = 1_000_000;
+
+thread_local! {
+    /// Emptied buffers of this thread's dropped records.
+    static SPARE: std::cell::RefCell<Vec<Vec<f64>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// An empty buffer for up to `values` values (at most [`SPARE_BUFFER_MAX_VALUES`] reserved
+/// ahead; it grows beyond): the largest spare one of this thread's dropped records, else a
+/// new one. A record's buffers are hundreds of kB, which the allocator maps from the
+/// kernel and gives back on every run: a loop of the PTFE study's forward solves took
+/// about 200 page faults per solve and spent a fifth of its time in the kernel, where a
+/// reused buffer has none. Only memory is reused: no value of one run reaches another
+/// (test `a_force_record_on_reused_buffers_is_the_one_made_on_new_ones`).
+fn spare_buffer(values: usize) -> Vec<f64> {
+    let want = values.min(SPARE_BUFFER_MAX_VALUES);
+    let reused = SPARE.with(|spare| {
+        let mut spare = spare.borrow_mut();
+        let best = (0..spare.len()).max_by_key(|&i| spare[i].capacity())?;
+        Some(spare.swap_remove(best))
+    });
+    match reused {
+        Some(mut buffer) => {
+            buffer.reserve(want);
+            buffer
+        }
+        None => Vec::with_capacity(want),
+    }
+}
+
+/// Keeps `buffer`, emptied, for [`spare_buffer`] (if it is not too large and the thread
+/// does not hold [`SPARE_BUFFERS`] already).
+fn keep_spare_buffer(mut buffer: Vec<f64>) {
+    if buffer.capacity() == 0 || buffer.capacity() > SPARE_BUFFER_MAX_VALUES {
+        return;
+    }
+    buffer.clear();
+    // `try_with`: a record dropped while the thread's storage is torn down frees its buffer.
+    let _ = SPARE.try_with(|spare| {
+        let mut spare = spare.borrow_mut();
+        if spare.len() < SPARE_BUFFERS {
+            spare.push(buffer);
+        }
+    });
 }
 
 /// The incident pulses a run must deliver; once they are all final the run may stop
@@ -531,6 +604,8 @@ struct ForceRecorder<'a> {
     chain: &'a Chain,
     u0: &'a [f64],
     rec: ForceRecord,
+    /// Record displacements ([`RecordOptions::displacements`]).
+    displacements: bool,
     stop: Option<EarlyStop>,
 }
 
@@ -541,6 +616,11 @@ impl Observer for ForceRecorder<'_> {
 
     /// Records displacements and elastic forces only.
     fn needs_dissipation(&self) -> bool {
+        false
+    }
+
+    /// Records displacements and elastic forces only.
+    fn needs_velocities(&self) -> bool {
         false
     }
 
@@ -561,8 +641,10 @@ impl Observer for ForceRecorder<'_> {
         // the wall); contacts m.. join beads at rest.
         self.chain
             .elastic_forces(u, &mut rec.elastic_force[start..]);
-        rec.displacement
-            .extend(u[..m].iter().zip(&self.u0[..m]).map(|(a, b)| a - b));
+        if self.displacements {
+            rec.displacement
+                .extend(u[..m].iter().zip(&self.u0[..m]).map(|(a, b)| a - b));
+        }
         let done = self.stop.as_mut().is_some_and(|stop| stop.done(rec));
         if done {
             ControlFlow::Break(())
@@ -572,12 +654,29 @@ impl Observer for ForceRecorder<'_> {
     }
 }
 
+/// What a [`ForceRecord`] stores besides the elastic forces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecordOptions {
+    /// Record the beads' displacements (default true). Without them a record takes half
+    /// the memory and time to store: the forward model skips them when no observation is a
+    /// displacement peak.
+    pub displacements: bool,
+}
+
+impl Default for RecordOptions {
+    fn default() -> Self {
+        RecordOptions {
+            displacements: true,
+        }
+    }
+}
+
 /// Integrates `chain` and records only elastic forces and displacements.
 pub fn simulate_forces(
     chain: &Chain,
     settings: &SimulationSettings,
 ) -> Result<ForceRecord, SimulationError> {
-    simulate_forces_for(chain, settings, None)
+    simulate_forces_for(chain, settings, None, RecordOptions::default())
 }
 
 /// [`simulate_forces`], stopped as soon as every incident pulse in `needs` is final
@@ -585,11 +684,12 @@ pub fn simulate_forces(
 /// initial energy E0 plus [`ENERGY_BOUND_MARGIN`]): the record
 /// then ends early, and those pulses are exactly the full run's. No early stop for a
 /// precompressed chain or with `needs` = None. Other series of a stopped record are
-/// truncated.
+/// truncated. `options` says what the record stores besides the forces.
 pub fn simulate_forces_for(
     chain: &Chain,
     settings: &SimulationSettings,
     needs: Option<&PulseNeeds>,
+    options: RecordOptions,
 ) -> Result<ForceRecord, SimulationError> {
     let n = chain.len();
     let u0 = chain.initial_displacement();
@@ -618,11 +718,16 @@ pub fn simulate_forces_for(
             n,
             interval: settings.output_interval,
             stats: IntegratorStats::default(),
-            elastic_force: Vec::new(),
-            displacement: Vec::new(),
+            elastic_force: spare_buffer(values),
+            displacement: if options.displacements {
+                spare_buffer(values)
+            } else {
+                Vec::new()
+            },
             row_start: Vec::with_capacity(problem.n_samples()),
             rest_force,
         },
+        displacements: options.displacements,
         stop: needs.and_then(|n| EarlyStop::new(chain, n)),
     };
     let (_, stats) = run_integrator(chain, settings, &problem, &mut recorder)?;

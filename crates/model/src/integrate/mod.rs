@@ -200,6 +200,13 @@ pub trait Observer {
     fn needs_dissipation(&self) -> bool {
         true
     }
+    /// Whether the observer reads the velocities. The dense outputs of the adaptive
+    /// methods (DOP853, Dopri5, RKN 6(4), the Hermite interpolant) then compute the
+    /// displacements only, and pass NaN velocities at the samples between steps. Default
+    /// true.
+    fn needs_velocities(&self) -> bool {
+        true
+    }
     /// [`Observer::sample`] with the integrator's active window: DOFs `active..` are
     /// exactly at rest in their initial state (see [`MechanicalSystem::active_dof`]), so
     /// an observer may skip them. Default: ignores `active`.
@@ -778,6 +785,80 @@ mod tests {
         assert!(stats.stopped_early);
         assert_eq!(n, 10);
         assert_eq!(stats.samples, 10);
+    }
+
+    /// Records `(t, u, v)`; reads velocities and dissipation only when `full`.
+    struct Tracer {
+        full: bool,
+        rows: Vec<(f64, f64, f64)>,
+    }
+
+    impl Observer for Tracer {
+        fn sample(&mut self, t: f64, u: &[f64], v: &[f64], _d: f64) -> ControlFlow<()> {
+            self.rows.push((t, u[0], v[0]));
+            ControlFlow::Continue(())
+        }
+        fn needs_dissipation(&self) -> bool {
+            self.full
+        }
+        fn needs_velocities(&self) -> bool {
+            self.full
+        }
+    }
+
+    #[test]
+    fn an_observer_without_velocities_gets_the_same_displacements_and_nan_velocities() {
+        let o = osc(0.3);
+        let (u0, v0) = ([0.0], [1.5]);
+        let p = Problem {
+            u0: &u0,
+            v0: &v0,
+            z0: &[],
+            t_end: 20.0,
+            interval: 0.07,
+        };
+        let s = RkSettings {
+            rtol: 1e-8,
+            atol: 1e-8,
+            ..RkSettings::default()
+        };
+        let hermite = RkSettings {
+            dense_output: rk::DenseOutput::Hermite,
+            ..s
+        };
+        let run = |full: bool, which: usize| {
+            let mut obs = Tracer {
+                full,
+                rows: Vec::new(),
+            };
+            match which {
+                0 => Dop853::new(s).integrate(&o, &p, &mut obs),
+                1 => Dop853::new(hermite).integrate(&o, &p, &mut obs),
+                2 => Dopri5::new(s).integrate(&o, &p, &mut obs),
+                _ => Rkn64::new(s).integrate(&o, &p, &mut obs),
+            }
+            .unwrap();
+            obs.rows
+        };
+        for which in 0..4 {
+            let (full, lean) = (run(true, which), run(false, which));
+            assert_eq!(full.len(), lean.len());
+            assert!(full.len() > 200);
+            for (j, (a, b)) in full.iter().zip(&lean).enumerate() {
+                assert_eq!(
+                    (a.0, a.1.to_bits()),
+                    (b.0, b.1.to_bits()),
+                    "method {which}, sample {j}"
+                );
+                assert!(a.2.is_finite(), "method {which}, sample {j}");
+                // Sample 0 is the initial state, given; the others are interpolated.
+                assert!(
+                    j == 0 || b.2.is_nan(),
+                    "method {which}, sample {j}: {}",
+                    b.2
+                );
+            }
+        }
     }
 
     #[test]

@@ -151,6 +151,8 @@ struct Workspace {
     m: usize,
     /// Internal state variables (all integrated, whatever the window).
     nz: usize,
+    /// Whether the dense output computes velocities ([`Observer::needs_velocities`]).
+    dense_velocities: bool,
 }
 
 impl Workspace {
@@ -186,6 +188,7 @@ impl Workspace {
             rtol: s.rtol,
             m: n,
             nz,
+            dense_velocities: true,
         }
     }
 
@@ -194,6 +197,17 @@ impl Workspace {
     fn active_ranges(&self) -> [std::ops::Range<usize>; 3] {
         let (n, m) = (self.n, self.m);
         [0..m, n..n + m, 2 * n..2 * n + 1 + self.nz]
+    }
+
+    /// The components the dense output computes: [`Workspace::active_ranges`] without the
+    /// velocities for an observer that does not read them.
+    #[inline]
+    fn dense_ranges(&self) -> [std::ops::Range<usize>; 3] {
+        let mut r = self.active_ranges();
+        if !self.dense_velocities {
+            r[1] = self.n..self.n;
+        }
+        r
     }
 
     /// dy = f(t, y) for y = [u, v, D, z], on the active window `m` (the other components
@@ -211,23 +225,32 @@ impl Workspace {
         };
     }
 
-    /// tmp = y + h * sum_j a[j] k[j]; then k[slot] = f(t + c h, tmp).
+    /// tmp = y + h * sum_j a[j] k[j]; then k[slot] = f(t + c h, tmp). The stage's
+    /// velocities are written straight into `k[slot]`'s displacement derivatives, which
+    /// they are (`u' = v`), and read from there by the force evaluation: `tmp`'s
+    /// velocities are not written. The same values as [`Workspace::rhs`] on a full `tmp`,
+    /// without copying the velocities once per stage. Beyond the window `k[slot]` holds
+    /// zeros (the window only grows), the velocities of beads at rest.
     #[inline]
     fn stage<S: MechanicalSystem>(&mut self, sys: &S, t: f64, h: f64, a: &[f64], slot: usize) {
         let w = Weights::new(a, h);
-        for r in self.active_ranges() {
-            lincomb(
-                &mut self.tmp,
-                Some(&self.y),
-                &self.k,
-                self.dim,
-                r,
-                w.as_slice(),
-            );
+        let (n, m, dim) = (self.n, self.m, self.dim);
+        let [ru, rv, rz] = self.active_ranges();
+        for r in [ru, rz] {
+            lincomb(&mut self.tmp, Some(&self.y), &self.k, dim, r, w.as_slice());
         }
-        let dim = self.dim;
-        let (_, after) = self.k.split_at_mut(slot * dim);
-        Self::rhs(sys, self.n, self.m, t, &self.tmp, &mut after[..dim]);
+        let (before, after) = self.k.split_at_mut(slot * dim);
+        let out = &mut after[..dim];
+        lincomb_to(out, 0, Some(&self.y), before, dim, rv, w.as_slice());
+        let (v, rest) = out.split_at_mut(n);
+        let (dv, rest) = rest.split_at_mut(n);
+        let (dd, dz) = rest.split_at_mut(1);
+        let u = &self.tmp[..n];
+        dd[0] = if dz.is_empty() {
+            sys.accelerations_active(t, u, v, dv, m)
+        } else {
+            sys.accelerations_internal(t, u, v, &self.tmp[2 * n + 1..], dv, dz, m)
+        };
     }
 
     /// y_new = y + h * sum_j b[j] k[j].
@@ -313,8 +336,10 @@ impl Weights {
     }
 }
 
-/// Lanes of [`lincomb`]'s blocks.
-const LANES: usize = 8;
+/// Lanes of [`lincomb`]'s blocks: four AVX2 registers, so that four sums run side by side
+/// (one register's sum waits on its previous addition; with 8 lanes, two registers, the
+/// PTFE chain's forward solve took about 6 % longer).
+const LANES: usize = 16;
 
 /// `out[i] = base[i] + sum_(j, c) c * k[j * dim + i]` over `range` (`base` zero if `None`),
 /// the terms added in the order of `w` (so the result is that of one `axpy` per stage).
@@ -334,13 +359,30 @@ fn lincomb(
     range: std::ops::Range<usize>,
     w: &[(usize, f64)],
 ) {
+    let start = range.start;
+    lincomb_to(out, start, base, k, dim, range, w)
+}
+
+/// [`lincomb`] into `out[out_start..]` instead of `out[range]`: component `i` of `range`
+/// goes to `out[out_start + i - range.start]` (`base` and `k` are indexed by `i`). `k`
+/// holds at least the slots `w` names.
+#[inline]
+fn lincomb_to(
+    out: &mut [f64],
+    out_start: usize,
+    base: Option<&[f64]>,
+    k: &[f64],
+    dim: usize,
+    range: std::ops::Range<usize>,
+    w: &[(usize, f64)],
+) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
         // function is that the CPU supports AVX2, checked on the line above.
-        return unsafe { lincomb_avx2(out, base, k, dim, range, w) };
+        return unsafe { lincomb_avx2(out, out_start, base, k, dim, range, w) };
     }
-    lincomb_kernel(out, base, k, dim, range, w)
+    lincomb_kernel(out, out_start, base, k, dim, range, w)
 }
 
 /// [`lincomb_kernel`] compiled for AVX2 (see [`lincomb`]).
@@ -348,53 +390,59 @@ fn lincomb(
 #[target_feature(enable = "avx2")]
 fn lincomb_avx2(
     out: &mut [f64],
+    out_start: usize,
     base: Option<&[f64]>,
     k: &[f64],
     dim: usize,
     range: std::ops::Range<usize>,
     w: &[(usize, f64)],
 ) {
-    lincomb_kernel(out, base, k, dim, range, w)
+    lincomb_kernel(out, out_start, base, k, dim, range, w)
 }
 
-/// The body of [`lincomb`].
+/// The body of [`lincomb_to`].
 #[inline(always)]
 fn lincomb_kernel(
     out: &mut [f64],
+    out_start: usize,
     base: Option<&[f64]>,
     k: &[f64],
     dim: usize,
     range: std::ops::Range<usize>,
     w: &[(usize, f64)],
 ) {
-    let mut i = range.start;
-    while i + LANES <= range.end {
-        lincomb_block(out, base, k, dim, i, w);
+    let len = range.end - range.start;
+    let out = &mut out[out_start..out_start + len];
+    let base = base.map(|b| &b[range.clone()]);
+    let mut i = 0;
+    while i + LANES <= len {
+        lincomb_block(out, base, k, dim, range.start, i, w);
         i += LANES;
     }
-    if i < range.end && range.end - range.start >= LANES {
-        // The last partial block: recompute a full block ending at `range.end` (the
+    if i < len && len >= LANES {
+        // The last partial block: recompute a full block ending at the range's end (the
         // overlap gets the same values again; `out` and `base` are different buffers).
-        let i = range.end - LANES;
-        lincomb_block(out, base, k, dim, i, w);
+        lincomb_block(out, base, k, dim, range.start, len - LANES, w);
         return;
     }
-    for i in i..range.end {
+    for i in i..len {
         let mut acc = base.map_or(0.0, |b| b[i]);
         for &(j, c) in w {
-            acc += c * k[j * dim + i];
+            acc += c * k[j * dim + range.start + i];
         }
         out[i] = acc;
     }
 }
 
-/// One block of [`lincomb`]: components `i..i + LANES`.
+/// One block of [`lincomb_kernel`]: components `i..i + LANES` of the range starting at
+/// `start` (`out` and `base` sliced to the range, `k` not).
 #[inline(always)]
 fn lincomb_block(
     out: &mut [f64],
     base: Option<&[f64]>,
     k: &[f64],
     dim: usize,
+    start: usize,
     i: usize,
     w: &[(usize, f64)],
 ) {
@@ -403,9 +451,8 @@ fn lincomb_block(
         acc.copy_from_slice(&b[i..i + LANES]);
     }
     for &(j, c) in w {
-        let kj: &[f64; LANES] = k[j * dim + i..j * dim + i + LANES]
-            .try_into()
-            .expect("a block of LANES");
+        let at = j * dim + start + i;
+        let kj: &[f64; LANES] = k[at..at + LANES].try_into().expect("a block of LANES");
         for l in 0..LANES {
             acc[l] += c * kj[l];
         }
@@ -441,8 +488,10 @@ fn hermite_eval(ws: &Workspace, fsal: usize, theta: f64, h: f64, out: &mut [f64]
         // u' = v is k[.][i], u'' = a is k[.][n + i].
         out[i] = q0 * y[i] + q1 * k0[i] + q2 * k0[n + i] + q3 * y1[i] + q4 * k1[i] + q5 * k1[n + i];
     }
-    for i in n..n + m {
-        out[i] = c0 * y[i] + c1 * k0[i] + c2 * y1[i] + c3 * k1[i];
+    if ws.dense_velocities {
+        for i in n..n + m {
+            out[i] = c0 * y[i] + c1 * k0[i] + c2 * y1[i] + c3 * k1[i];
+        }
     }
     for d in 2 * n..dim {
         out[d] = c0 * y[d] + c1 * k0[d] + c2 * y1[d] + c3 * k1[d];
@@ -490,6 +539,11 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
     let mut stats = IntegratorStats::default();
     let n_samples = p.n_samples();
     let mut out = ws.y.clone();
+    ws.dense_velocities = obs.needs_velocities();
+    if !ws.dense_velocities {
+        // Velocities the dense output does not compute: never a stale value.
+        out[n..2 * n].fill(f64::NAN);
+    }
 
     // Sample 0: the initial state.
     stats.samples = 1;
@@ -702,10 +756,14 @@ impl Method for Dp5Method {
         for s in 1..7 {
             ws.stage(sys, t + DP5_C[s] * h, h, &DP5_A[s][..s], s);
         }
-        // The 7th stage point is y_new itself (FSAL): tmp holds its active part.
-        for r in ws.active_ranges() {
+        // The 7th stage point is y_new itself (FSAL): tmp holds its active displacements,
+        // D and internal state, k[6] its velocities (see [`Workspace::stage`]).
+        let [ru, rv, rz] = ws.active_ranges();
+        for r in [ru, rz] {
             ws.y_new[r.clone()].copy_from_slice(&ws.tmp[r]);
         }
+        let k6 = 6 * ws.dim;
+        ws.y_new[rv.clone()].copy_from_slice(&ws.k[k6..k6 + rv.len()]);
         let (sq, _) = ws.weighted_sq(&DP5_E, &[]);
         h.abs() * sq.sqrt()
     }
@@ -713,7 +771,7 @@ impl Method for Dp5Method {
     fn dense_prepare<S: MechanicalSystem>(ws: &mut Workspace, _sys: &S, _t: f64, h: f64) {
         // rcont2..rcont5 of `dopri5.f` in dense[0..4]; rcont1 (= y) is read from ws.y.
         let dim = ws.dim;
-        for r in ws.active_ranges() {
+        for r in ws.dense_ranges() {
             let (k0, k6) = (&ws.k[r.clone()], &ws.k[6 * dim + r.start..6 * dim + r.end]);
             for (o, i) in r.clone().enumerate() {
                 let ydiff = ws.y_new[i] - ws.y[i];
@@ -739,7 +797,7 @@ impl Method for Dp5Method {
         let dim = ws.dim;
         let th1 = 1.0 - theta;
         let r = &ws.dense;
-        for range in ws.active_ranges() {
+        for range in ws.dense_ranges() {
             for i in range {
                 out[i] = ws.y[i]
                     + theta
@@ -1011,7 +1069,7 @@ impl Method for D853Method {
             ws.stage(sys, t + D8_C[s] * h, h, &D8_A[s][..s], s);
         }
         let dim = ws.dim;
-        for r in ws.active_ranges() {
+        for r in ws.dense_ranges() {
             for i in r.clone() {
                 let dy = ws.y_new[i] - ws.y[i];
                 let (f_old, f_new) = (ws.k[i], ws.k[12 * dim + i]);
@@ -1051,7 +1109,7 @@ fn d853_dense_eval_avx2(ws: &Workspace, theta: f64, out: &mut [f64]) {
 fn d853_dense_eval(ws: &Workspace, theta: f64, out: &mut [f64]) {
     let dim = ws.dim;
     let th1 = 1.0 - theta;
-    for range in ws.active_ranges() {
+    for range in ws.dense_ranges() {
         // The seven coefficient vectors over `range`, all sliced to the length of `out` so
         // the loop below has no bounds checks and vectorizes.
         let out = &mut out[range.clone()];

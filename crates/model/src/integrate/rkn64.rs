@@ -589,6 +589,9 @@ impl Rkn64 {
         p.check(n)?;
         Problem::refuse_internal(sys, self.name())?;
         let needs_dissipation = obs.needs_dissipation();
+        // The Simpson midpoint writes velocities into the output buffer: with it, the
+        // samples' velocities are computed too, so that none is a stale value.
+        let needs_velocities = obs.needs_velocities() || needs_dissipation;
         if !sys.has_momentum_form() {
             return Err(IntegrateError::InvalidRequest(
                 "rkn64 integrates a momentum form (every velocity-dependent force the time \
@@ -619,7 +622,12 @@ impl Rkn64 {
             d_new: zeros.clone(),
             end_gap: zeros.clone(),
             out_u: p.u0.to_vec(),
-            out_v: p.v0.to_vec(),
+            // Never read by an observer that needs no velocities: NaN, not stale values.
+            out_v: if needs_velocities {
+                p.v0.to_vec()
+            } else {
+                vec![f64::NAN; n]
+            },
         };
         let mut m = sys.active_dof(&b.u, &b.v, 1);
         stats.samples = 1;
@@ -687,7 +695,7 @@ impl Rkn64 {
             let p_end = sys.damping_accelerations(&b.u_new, &b.v_new, &mut b.d_new, m);
             end_gap(&mut b, m, h);
             let d_new = if needs_dissipation {
-                dense(&mut b, m, h, 0.5);
+                dense(&mut b, m, h, 0.5, true);
                 // The middle's damping accelerations are not needed: q is free scratch.
                 let p_mid = sys.damping_accelerations(&b.out_u, &b.out_v, &mut b.q, m);
                 stats.rhs_evaluations += 1;
@@ -710,7 +718,7 @@ impl Rkn64 {
                     break;
                 }
                 let theta = ((ts - t) / h).clamp(0.0, 1.0);
-                dense(&mut b, m, h, theta);
+                dense(&mut b, m, h, theta, needs_velocities);
                 let d_out = hermite_cubic(dissipated, d_new, p0, p_end, h, theta);
                 stats.samples += 1;
                 next_sample += 1;
@@ -823,18 +831,31 @@ fn end_gap(b: &mut Buffers, m: usize, h: f64) {
     b.end_gap = gap;
 }
 
-/// The step's dense output at `theta` into `out_u`, `out_v` (module docs): the
-/// polynomial of the stages plus `theta^7` times the end gap, and its derivative.
+/// The step's dense output at `theta` into `out_u` and, with `velocities`, `out_v`
+/// (module docs): the polynomial of the stages plus `theta^7` times the end gap, and its
+/// derivative.
 #[inline(always)]
-fn dense(b: &mut Buffers, m: usize, h: f64, theta: f64) {
+fn dense(b: &mut Buffers, m: usize, h: f64, theta: f64, velocities: bool) {
     let w = dense_weights(h, theta);
     let t6 = theta.powi(6);
     let (gu, gv) = (t6 * theta, 7.0 * t6 / h);
     let (mut ou, mut ov) = (std::mem::take(&mut b.out_u), std::mem::take(&mut b.out_v));
-    dense_poly(b, &w, m, theta * h, &mut ou, Some(&mut ov));
-    for k in 0..m {
-        ou[k] += gu * b.end_gap[k];
-        ov[k] += gv * b.end_gap[k];
+    dense_poly(
+        b,
+        &w,
+        m,
+        theta * h,
+        &mut ou,
+        velocities.then_some(&mut ov[..]),
+    );
+    let gap = &b.end_gap[..m];
+    for (o, g) in ou[..m].iter_mut().zip(gap) {
+        *o += gu * g;
+    }
+    if velocities {
+        for (o, g) in ov[..m].iter_mut().zip(gap) {
+            *o += gv * g;
+        }
     }
     b.out_u = ou;
     b.out_v = ov;
