@@ -21,7 +21,10 @@
 //! sampler starts them at the fit's `sqrt(chi^2_k / n_k)`.
 //!
 //! **Derived quantities** stored with every draw: the restitution coefficient e(alpha)
-//! of every calibrated alpha (`restitution.<target>`), then the posterior-predictive value
+//! of every calibrated alpha (`restitution.<target>`; interpolated on the parameter's
+//! bounds within 1e-10 where the interpolant converges,
+//! [`beadfit_model::restitution::RestitutionCurve`], as it does for Tsuji's law on
+//! [0, 1.9]; computed directly otherwise), then the posterior-predictive value
 //! of every observation (`predicted.<kind>.<index>`; in `per_recording` mode at the
 //! draw's own speed, phase and trigger delay of each recording, so that it is a draw of
 //! the prediction from the joint posterior), which the posterior predictive checks
@@ -343,6 +346,10 @@ pub struct Posterior {
     priors: Vec<crate::prior::Prior>,
     transforms: Vec<Transform>,
     alphas: Vec<usize>,
+    /// Per entry of `alphas`: e(alpha) interpolated on the parameter's bounds, where it
+    /// converges ([`beadfit_model::restitution::RestitutionCurve`]); e is computed
+    /// directly elsewhere.
+    restitution_curves: Vec<Option<beadfit_model::restitution::RestitutionCurve>>,
     likelihood: Likelihood,
     law: beadfit_model::contact::ContactLaw,
     names: ColumnNames,
@@ -411,6 +418,14 @@ impl Posterior {
             }
             derived.extend((1..=pr.model().plans().len()).map(log_lik_name));
         }
+        let law = study.setup.contact_law();
+        let restitution_curves = alphas
+            .iter()
+            .map(|&i| {
+                let [lo, hi] = study.parameters[i].bounds;
+                beadfit_model::restitution::RestitutionCurve::new(law, lo.max(0.0), hi)
+            })
+            .collect();
         Ok(Posterior {
             model,
             per_recording,
@@ -420,8 +435,9 @@ impl Posterior {
             priors: study.parameters.iter().map(|p| p.prior.clone()).collect(),
             transforms,
             alphas,
+            restitution_curves,
             likelihood,
-            law: study.setup.contact_law(),
+            law,
             names: ColumnNames::new(study.targets(), derived),
             n_model: study.parameters.len(),
             scale_of: vec![None; study.observations.len()],
@@ -611,13 +627,21 @@ impl LogDensity for Posterior {
         if !lp.is_finite() {
             return Ok(Evaluation::outside_support());
         }
-        let mut blob: Vec<f64> = self
-            .alphas
-            .iter()
-            .map(|&i| {
-                beadfit_model::restitution::restitution(x[i].max(0.0), self.law).unwrap_or(f64::NAN)
-            })
-            .collect();
+        let mut blob: Vec<f64> =
+            self.alphas
+                .iter()
+                .zip(&self.restitution_curves)
+                .map(|(&i, curve)| {
+                    let alpha = x[i].max(0.0);
+                    match curve {
+                        Some(c) if (c.interval()[0]..=c.interval()[1]).contains(&alpha) => {
+                            c.eval(alpha)
+                        }
+                        _ => beadfit_model::restitution::restitution(alpha, self.law)
+                            .unwrap_or(f64::NAN),
+                    }
+                })
+                .collect();
         blob.extend(pred);
         blob.extend(recording_draws.into_iter().flatten());
         blob.extend(log_lik);

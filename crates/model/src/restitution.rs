@@ -516,6 +516,130 @@ pub fn alpha_from_restitution(e: f64, law: ContactLaw) -> Result<f64, Restitutio
         .ok_or_else(|| RestitutionError::Root("no estimate returned".into()))
 }
 
+/// e(alpha) of one law on an interval of alpha, interpolated: for a posterior that stores
+/// e with every draw, where [`restitution`] (two refined collision integrations at rtol
+/// 1e-13, about 0.4 ms) would cost a third of the PTFE study's log density.
+///
+/// **Method.** Barycentric interpolation at the `N + 1` Chebyshev points of the second
+/// kind mapped onto `[lo, hi]`, weights `(-1)^j`, halved at the ends (Berrut & Trefethen,
+/// "Barycentric Lagrange interpolation", *SIAM Review* 46 (2004) 501-517, eq. 5.2):
+/// `p(x) = sum_j w_j e_j / (x - x_j) / sum_j w_j / (x - x_j)`. `N` starts at 16 and
+/// doubles, each grid containing the previous one, until the interpolant on `N + 1`
+/// points matches e within [`RestitutionCurve::TOLERANCE`] at the `N` points of the
+/// next grid, which lie between its nodes; that interpolant is kept. e(alpha) is smooth
+/// where the bodies separate, so a
+/// few tens of points suffice (on Tsuji's law over [0, 1], the study bounds of PTFE: see
+/// the tests); an interval where it is not (near alpha = 2 unclipped, where the rebound
+/// vanishes) gives no curve, and the caller computes e directly.
+#[derive(Debug, Clone)]
+pub struct RestitutionCurve {
+    lo: f64,
+    hi: f64,
+    /// The nodes in alpha.
+    nodes: Vec<f64>,
+    /// e at the nodes.
+    values: Vec<f64>,
+    /// Barycentric weights.
+    weights: Vec<f64>,
+}
+
+impl RestitutionCurve {
+    /// Largest gap allowed between the interpolant and e at the check points: 1e-10, ten
+    /// times the accuracy of [`restitution`] itself (module docs of [`collide`]).
+    pub const TOLERANCE: f64 = 1e-10;
+
+    /// Largest grid kept: 256 intervals (with its check, 513 evaluations of
+    /// [`restitution`], about 0.2 s).
+    pub const MAX_INTERVALS: usize = 256;
+
+    /// The curve of `law` on `[lo, hi]` (finite, `0 <= lo < hi`), or None if the
+    /// interpolant does not converge within [`RestitutionCurve::MAX_INTERVALS`] or e is
+    /// not defined everywhere on the grid.
+    pub fn new(law: ContactLaw, lo: f64, hi: f64) -> Option<Self> {
+        if !(lo.is_finite() && hi.is_finite() && lo >= 0.0 && hi > lo) {
+            return None;
+        }
+        let node = |j: usize, n: usize| {
+            let x = (std::f64::consts::PI * j as f64 / n as f64).cos();
+            0.5 * (hi + lo) + 0.5 * (hi - lo) * x
+        };
+        let e = |alpha: f64| restitution(alpha, law).ok().filter(|e| e.is_finite());
+        let mut n = 16;
+        let mut values: Vec<f64> = (0..=n).map(|j| e(node(j, n))).collect::<Option<_>>()?;
+        while n <= Self::MAX_INTERVALS {
+            let curve = Self::on_grid(lo, hi, n, values.clone(), node);
+            // The finer grid: the old points at even indices, new ones at odd.
+            let mut finer = Vec::with_capacity(2 * n + 1);
+            let mut worst: f64 = 0.0;
+            for j in 0..=2 * n {
+                if j % 2 == 0 {
+                    finer.push(values[j / 2]);
+                } else {
+                    let alpha = node(j, 2 * n);
+                    let v = e(alpha)?;
+                    worst = worst.max((curve.eval(alpha) - v).abs());
+                    finer.push(v);
+                }
+            }
+            if worst <= Self::TOLERANCE {
+                return Some(curve);
+            }
+            n *= 2;
+            values = finer;
+        }
+        None
+    }
+
+    fn on_grid(
+        lo: f64,
+        hi: f64,
+        n: usize,
+        values: Vec<f64>,
+        node: impl Fn(usize, usize) -> f64,
+    ) -> Self {
+        let weights = (0..=n)
+            .map(|j| {
+                let w = if j % 2 == 0 { 1.0 } else { -1.0 };
+                if j == 0 || j == n {
+                    0.5 * w
+                } else {
+                    w
+                }
+            })
+            .collect();
+        RestitutionCurve {
+            lo,
+            hi,
+            nodes: (0..=n).map(|j| node(j, n)).collect(),
+            values,
+            weights,
+        }
+    }
+
+    /// The interval `[lo, hi]`.
+    pub fn interval(&self) -> [f64; 2] {
+        [self.lo, self.hi]
+    }
+
+    /// e at `alpha` (in [`RestitutionCurve::interval`]; NaN outside it).
+    pub fn eval(&self, alpha: f64) -> f64 {
+        if !(alpha >= self.lo && alpha <= self.hi) {
+            return f64::NAN;
+        }
+        let (mut num, mut den) = (0.0, 0.0);
+        for ((&x, &v), &w) in self.nodes.iter().zip(&self.values).zip(&self.weights) {
+            let d = alpha - x;
+            if d == 0.0 {
+                return v;
+            }
+            let c = w / d;
+            num += c * v;
+            den += c;
+        }
+        num / den
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -735,5 +859,39 @@ mod tests {
             collision_restitution(1.0, 1.0, 0.5, 1.0, law),
             Err(RestitutionError::TwoParameterLaw { .. })
         ));
+    }
+
+    #[test]
+    fn the_interpolated_curve_matches_e_on_tsuji_s_law() {
+        for clip_tensile in [false, true] {
+            let law = ContactLaw {
+                clip_tensile,
+                ..ContactLaw::default()
+            };
+            let curve = RestitutionCurve::new(law, 0.0, 1.0).expect("converges on [0, 1]");
+            assert!(curve.nodes.len() <= RestitutionCurve::MAX_INTERVALS + 1);
+            // Points off every grid the construction saw (an irrational step).
+            let mut worst: f64 = 0.0;
+            for k in 0..40 {
+                let alpha = (k as f64 * 0.618_033_988_749_895).fract();
+                let direct = restitution(alpha, law).unwrap();
+                worst = worst.max((curve.eval(alpha) - direct).abs());
+            }
+            assert!(
+                worst < RestitutionCurve::TOLERANCE,
+                "clip {clip_tensile}: {worst:e}"
+            );
+            assert_eq!(curve.eval(0.0), restitution(0.0, law).unwrap());
+            assert!(curve.eval(1.5).is_nan() && curve.eval(-0.1).is_nan());
+        }
+    }
+
+    #[test]
+    fn no_curve_where_e_is_not_smooth_or_not_defined() {
+        // Unclipped, the rebound vanishes near alpha = 2 and the bodies stay together
+        // past it: no interpolant, the caller computes e directly.
+        assert!(RestitutionCurve::new(ContactLaw::default(), 1.5, 3.0).is_none());
+        assert!(RestitutionCurve::new(ContactLaw::default(), 0.0, f64::INFINITY).is_none());
+        assert!(RestitutionCurve::new(ContactLaw::default(), 0.5, 0.5).is_none());
     }
 }
