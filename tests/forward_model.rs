@@ -912,6 +912,13 @@ fn the_force_record_stores_only_the_moving_part_and_equals_the_full_trajectory()
         for k in 0..chain.len() {
             assert_eq!(bits(lean.force_series(k)), bits(rec.force_series(k)));
         }
+        // All columns in one pass (and in blocks of samples): the same series, past the
+        // window too.
+        let columns = rec.force_series_all(chain.len());
+        assert_eq!(columns.len(), chain.len());
+        for k in 0..chain.len() {
+            assert_eq!(bits(columns.column(k).to_vec()), bits(rec.force_series(k)));
+        }
     }
 }
 

@@ -311,14 +311,13 @@ impl ForwardModel {
         // a displacement peak of 0 at t = 0 (what `incident_pulse` and `peak_parabolic`
         // return for a constant series), without extracting them.
         let reached = rec.reached();
-        let mut columns = rec.force_series_all(reached).into_iter();
+        let mut columns = rec.force_series_all(reached);
         let contacts: Vec<Option<ContactObservation>> = (0..rec.n)
             .map(|k| {
-                let column = columns.next();
                 if k >= reached || wanted.is_some_and(|w| !w.contacts[k]) {
                     return None;
                 }
-                let mut f = column?;
+                let f = columns.column_mut(k);
                 let ratio = self
                     .nominal_hertz
                     .get(k)
@@ -330,7 +329,7 @@ impl ForwardModel {
                     Series {
                         t0: 0.0,
                         dt,
-                        values: &f,
+                        values: f,
                     },
                     &obs_settings,
                 )

@@ -367,24 +367,39 @@ impl ForceRecord {
 
     /// The force series of contacts `0..m` in one pass over the record: the same values as
     /// [`ForceRecord::force_series`] of each contact, read row by row instead of one
-    /// strided column at a time (one pass over the record instead of `m`). One vector per
-    /// contact: small allocations that the allocator reuses, where one large block would
-    /// be mapped and unmapped by the kernel on every run.
-    pub fn force_series_all(&self, m: usize) -> Vec<Vec<f64>> {
+    /// strided column at a time (one pass over the record instead of `m`), in blocks of 8
+    /// samples so that each column is written a cache line at a time. In one buffer, which
+    /// this thread's next columns reuse ([`spare_buffer`]): 47 vectors of 8 kB each
+    /// made the allocator grow and trim its heap on every PTFE log density.
+    pub fn force_series_all(&self, m: usize) -> ForceColumns {
+        const BLOCK: usize = 8;
         let m = m.min(self.n);
         let samples = self.samples();
-        let mut out: Vec<Vec<f64>> = (0..m).map(|_| Vec::with_capacity(samples)).collect();
-        for j in 0..samples {
-            let (start, len) = (self.row_start[j], self.row_len(j).min(m));
-            let row = &self.elastic_force[start..start + len];
-            for (column, &f) in out.iter_mut().zip(row) {
-                column.push(f);
+        let mut data = spare_buffer(m * samples);
+        data.resize(m * samples, 0.0);
+        let rest = &self.rest_force[..m];
+        let mut j0 = 0;
+        while j0 < samples {
+            let j1 = (j0 + BLOCK).min(samples);
+            // The block's rows, each cut to the columns wanted.
+            let rows: [&[f64]; BLOCK] = std::array::from_fn(|b| {
+                let j = j0 + b;
+                if j < j1 {
+                    let start = self.row_start[j];
+                    &self.elastic_force[start..start + self.row_len(j).min(m)]
+                } else {
+                    &[]
+                }
+            });
+            for (k, &r) in rest.iter().enumerate() {
+                let column = &mut data[k * samples + j0..k * samples + j1];
+                for (x, row) in column.iter_mut().zip(&rows) {
+                    *x = row.get(k).copied().unwrap_or(r);
+                }
             }
-            for (column, &rest) in out[len..].iter_mut().zip(&self.rest_force[len..m]) {
-                column.push(rest);
-            }
+            j0 = j1;
         }
-        out
+        ForceColumns { samples, data }
     }
 
     /// Whether the run recorded displacements ([`RecordOptions::displacements`]).
@@ -413,11 +428,48 @@ impl Drop for ForceRecord {
     }
 }
 
-/// Largest number of buffers a thread keeps for the next records ([`spare_buffer`]): the
-/// two of one record.
-const SPARE_BUFFERS: usize = 2;
+/// Force series of contacts `0..m`, one column per contact ([`ForceRecord::force_series_all`]).
+#[derive(Debug)]
+pub struct ForceColumns {
+    samples: usize,
+    /// Column-major: contact k's series at `k * samples..(k + 1) * samples`.
+    data: Vec<f64>,
+}
 
-/// Largest buffer kept for reuse, values (8 MB; a thread keeps at most 16 MB). A larger
+impl ForceColumns {
+    /// Number of contacts.
+    pub fn len(&self) -> usize {
+        self.data.len().checked_div(self.samples).unwrap_or(0)
+    }
+
+    /// Whether there are no columns.
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    /// Contact k's force series (0-based).
+    pub fn column(&self, k: usize) -> &[f64] {
+        &self.data[k * self.samples..(k + 1) * self.samples]
+    }
+
+    /// Contact k's force series, to rescale in place.
+    pub fn column_mut(&mut self, k: usize) -> &mut [f64] {
+        &mut self.data[k * self.samples..(k + 1) * self.samples]
+    }
+}
+
+impl Drop for ForceColumns {
+    /// Hands the buffer to the next columns or record made on this thread.
+    fn drop(&mut self) {
+        keep_spare_buffer(std::mem::take(&mut self.data));
+    }
+}
+
+/// Largest number of buffers a thread keeps for the next records ([`spare_buffer`]): the
+/// two of one record and its force columns ([`ForceRecord::force_series_all`]).
+const SPARE_BUFFERS: usize = 3;
+
+/// Largest buffer kept for reuse, values (8 MB; a thread keeps at most 24 MB). A larger
 /// record's integration costs far more than the page faults of a new buffer.
 const SPARE_BUFFER_MAX_VALUES: usize = 1_000_000;
 
