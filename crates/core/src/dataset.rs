@@ -345,7 +345,7 @@ pub enum DatasetError {
         /// The second.
         second: PathBuf,
     },
-    /// A row of `correlations.csv` that breaks a rule (see [`correlations`]).
+    /// A row of `correlations.csv` that breaks a rule (see `correlations`).
     #[error("{}: line {line}: {value:?}: {reason}", .path.display())]
     InvalidCorrelation {
         /// The file.
@@ -1034,7 +1034,7 @@ impl Observations {
     }
 
     /// The same observations with the correlations `list` between their errors
-    /// (replacing any; see [`correlations`]).
+    /// (replacing any; see `correlations`).
     ///
     /// # Errors
     /// [`ObservationError::Correlation`] for a pair out of range, of a row with itself,

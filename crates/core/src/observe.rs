@@ -17,7 +17,7 @@
 //!   linear interpolation between the two samples that bracket the half level, walking
 //!   out from the peak (the paper's operator), then refined by the weighted straight line
 //!   through the samples within `crossing_fit_half_width` of it, on its side of the peak
-//!   ([`refined_crossing`]).
+//!   (`refined_crossing`).
 //!   Walking out from the peak stops at the *innermost* of the crossings that noise makes
 //!   on a shallow flank, so the bracketing crossing is biased towards the peak, most on
 //!   the long falling flank of a broad, damped pulse: on the PTFE reference it made the

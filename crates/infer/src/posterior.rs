@@ -31,7 +31,7 @@
 //! ([`crate::ppc`], ppc.csv) and the report's bands use.
 //!
 //! **Start.** From draws of the Laplace approximation at the least-squares optimum (the
-//! fit's covariance, widened by the noise scales; see [`laplace_start`]), or from prior
+//! fit's covariance, widened by the noise scales; see `laplace_start`), or from prior
 //! draws (`init = "prior"`).
 
 use rand::Rng;
@@ -1018,7 +1018,7 @@ fn refit_high_k(
     Ok(())
 }
 
-/// Seed offset between the exact leave-one-out refits of [`refit_high_k`] (recording `r`
+/// Seed offset between the exact leave-one-out refits of `refit_high_k` (recording `r`
 /// uses the study's seed plus `(r + 1)` times this).
 pub const LOO_REFIT_SEED_STRIDE: u64 = 0x9E37_79B9_7F4A_7C15;
 

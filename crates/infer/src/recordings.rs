@@ -681,11 +681,11 @@ impl PerRecording {
     /// Prepares the searches for a sampler that spends its time near `x` (a fitted
     /// point): every recording's search starts at its mode at `x` instead of at the
     /// speed terms' and the phase window's centres, and a rejected step within
-    /// [`GN_STALL`] of the mode ends it. Near `x` a search then takes 2-3 predictions
+    /// `GN_STALL` of the mode ends it. Near `x` a search then takes 2-3 predictions
     /// instead of about 14 (13 of them rejected trial steps at the derivatives' noise
     /// floor); the log marginal changes by about 1e-6, far below what a sampler feels.
     /// (The fit keeps the full search: its finite differences in the shared parameters
-    /// need the modes to [`GN_TOLERANCE`].) A recording whose search fails at `x`
+    /// need the modes to `GN_TOLERANCE`.) A recording whose search fails at `x`
     /// starts at the centres.
     pub fn sample_near(&mut self, x: &[f64]) {
         if x.len() != self.n_params() {

@@ -45,7 +45,7 @@
 //! correlation over the replicas in which both lie in their bulk, referred to the
 //! sigmas (the floors are independent); pairs without a common bead are independent
 //! by construction and left out. A matrix that sampling noise makes indefinite is
-//! shrunk toward the identity ([`CORRELATION_SHRINK`]). They are written to the
+//! shrunk toward the identity (`CORRELATION_SHRINK`). They are written to the
 //! observations' companion file ([`beadfit_core::dataset::correlations_path_for`]),
 //! which a study reads by default. On 20 PTFE virtual experiments (0.17 um noise) the
 //! bootstrap's mean correlations of neighbouring peak forces, of neighbouring arrivals

@@ -685,7 +685,7 @@ impl MechanicalSystem for Chain {
     /// Eq. 5 for beads `0..active`; bead `active` (if any) is at rest in its initial state.
     ///
     /// On x86-64 CPUs with AVX2 (detected at run time) the same code runs compiled for
-    /// AVX2's 4-lane vectors ([`Chain::accelerations_avx2`]); without FMA, so every
+    /// AVX2's 4-lane vectors (`Chain::accelerations_avx2`); without FMA, so every
     /// operation is the same IEEE add, multiply or square root and the results are
     /// bit-identical to the baseline (SSE2) build.
     #[inline]
@@ -726,7 +726,7 @@ impl MechanicalSystem for Chain {
         }
     }
 
-    /// Tsuji's and Kuwabara-Kono's laws, unclipped ([`Chain::momentum_parts_kernel`]).
+    /// Tsuji's and Kuwabara-Kono's laws, unclipped (`Chain::momentum_parts_kernel`).
     fn has_momentum_form(&self) -> bool {
         !self.law.clip_tensile
             && matches!(

@@ -545,7 +545,7 @@ pub struct RestitutionCurve {
 
 impl RestitutionCurve {
     /// Largest gap allowed between the interpolant and e at the check points: 1e-10, ten
-    /// times the accuracy of [`restitution`] itself (module docs of [`collide`]).
+    /// times the accuracy of [`restitution`] itself (module docs of `collide`).
     pub const TOLERANCE: f64 = 1e-10;
 
     /// Largest grid kept: 256 intervals (with its check, 513 evaluations of

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::integrate::rk::{DenseOutput, RkSettings};
 use crate::integrate::IntegratorKind;
 
-/// Largest Tsuji alpha at which `auto` chooses the RKN 6(4) pair ([`resolve_integrator`]).
+/// Largest Tsuji alpha at which `auto` chooses the RKN 6(4) pair ([`crate::simulate::resolve_integrator`]).
 ///
 /// The pair integrates the damping's share to low order (crate::integrate::rkn64,
 /// studies/integrator/README.md), so its error grows with the damping: on the steel

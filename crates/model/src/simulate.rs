@@ -369,7 +369,7 @@ impl ForceRecord {
     /// [`ForceRecord::force_series`] of each contact, read row by row instead of one
     /// strided column at a time (one pass over the record instead of `m`), in blocks of 8
     /// samples so that each column is written a cache line at a time. In one buffer, which
-    /// this thread's next columns reuse ([`spare_buffer`]): 47 vectors of 8 kB each
+    /// this thread's next columns reuse (`spare_buffer`): 47 vectors of 8 kB each
     /// made the allocator grow and trim its heap on every PTFE log density.
     pub fn force_series_all(&self, m: usize) -> ForceColumns {
         const BLOCK: usize = 8;
@@ -417,7 +417,7 @@ impl ForceRecord {
 
 impl Drop for ForceRecord {
     /// Hands the record's two large buffers to the next record made on this thread
-    /// ([`spare_buffer`]).
+    /// (`spare_buffer`).
     fn drop(&mut self) {
         for buffer in [
             std::mem::take(&mut self.elastic_force),
@@ -733,7 +733,7 @@ pub fn simulate_forces(
 
 /// [`simulate_forces`], stopped as soon as every incident pulse in `needs` is final
 /// ([`beadfit_core::observe::incident_pulse_is_final`], with the future forces bounded by the
-/// initial energy E0 plus [`ENERGY_BOUND_MARGIN`]): the record
+/// initial energy E0 plus `ENERGY_BOUND_MARGIN`): the record
 /// then ends early, and those pulses are exactly the full run's. No early stop for a
 /// precompressed chain or with `needs` = None. Other series of a stopped record are
 /// truncated. `options` says what the record stores besides the forces.

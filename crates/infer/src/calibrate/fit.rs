@@ -186,7 +186,7 @@ const RESTITUTION_STEP_SDS: f64 = 0.1;
 
 /// e(V) of every distinct contact kind of `targets = values` applied to `setup`, at each
 /// of `speeds`, with sds from `cov` (the targets' covariance) by the delta method:
-/// `sd^2 = g^T C g`, `g` by central differences of [`RESTITUTION_STEP_SDS`] sd (a
+/// `sd^2 = g^T C g`, `g` by central differences of `RESTITUTION_STEP_SDS` sd (a
 /// target with zero sd is skipped). The setup is struck at each speed before the chain
 /// is built, so `[speed_dependence]` fields take their values there. Empty where a
 /// collision fails.

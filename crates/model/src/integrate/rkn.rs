@@ -61,7 +61,7 @@ impl Integrator for Rkn4 {
     }
 
     /// On x86-64 CPUs with AVX2 (detected at run time) the whole integration runs compiled
-    /// for AVX2 ([`Rkn4::integrate_avx2`]): 4-lane vectors in the stage loops, no FMA, so
+    /// for AVX2 (`Rkn4::integrate_avx2`): 4-lane vectors in the stage loops, no FMA, so
     /// every value is the same IEEE sum and product as in the baseline (SSE2) build.
     fn integrate<S: MechanicalSystem, O: Observer>(
         &self,
