@@ -627,21 +627,20 @@ impl LogDensity for Posterior {
         if !lp.is_finite() {
             return Ok(Evaluation::outside_support());
         }
-        let mut blob: Vec<f64> =
-            self.alphas
-                .iter()
-                .zip(&self.restitution_curves)
-                .map(|(&i, curve)| {
-                    let alpha = x[i].max(0.0);
-                    match curve {
-                        Some(c) if (c.interval()[0]..=c.interval()[1]).contains(&alpha) => {
-                            c.eval(alpha)
-                        }
-                        _ => beadfit_model::restitution::restitution(alpha, self.law)
-                            .unwrap_or(f64::NAN),
-                    }
-                })
-                .collect();
+        let mut blob: Vec<f64> = self
+            .alphas
+            .iter()
+            .zip(&self.restitution_curves)
+            .map(|(&i, curve)| {
+                let alpha = x[i].max(0.0);
+                curve
+                    .as_ref()
+                    .and_then(|c| c.eval(alpha))
+                    .unwrap_or_else(|| {
+                        beadfit_model::restitution::restitution(alpha, self.law).unwrap_or(f64::NAN)
+                    })
+            })
+            .collect();
         blob.extend(pred);
         blob.extend(recording_draws.into_iter().flatten());
         blob.extend(log_lik);

@@ -577,7 +577,8 @@ impl RestitutionCurve {
                 } else {
                     let alpha = node(j, 2 * n);
                     let v = e(alpha)?;
-                    worst = worst.max((curve.eval(alpha) - v).abs());
+                    let p = curve.eval(alpha).expect("a grid point is in the interval");
+                    worst = worst.max((p - v).abs());
                     finer.push(v);
                 }
             }
@@ -616,27 +617,22 @@ impl RestitutionCurve {
         }
     }
 
-    /// The interval `[lo, hi]`.
-    pub fn interval(&self) -> [f64; 2] {
-        [self.lo, self.hi]
-    }
-
-    /// e at `alpha` (in [`RestitutionCurve::interval`]; NaN outside it).
-    pub fn eval(&self, alpha: f64) -> f64 {
+    /// e at `alpha`; None outside the curve's interval `[lo, hi]`.
+    pub fn eval(&self, alpha: f64) -> Option<f64> {
         if !(alpha >= self.lo && alpha <= self.hi) {
-            return f64::NAN;
+            return None;
         }
         let (mut num, mut den) = (0.0, 0.0);
         for ((&x, &v), &w) in self.nodes.iter().zip(&self.values).zip(&self.weights) {
             let d = alpha - x;
             if d == 0.0 {
-                return v;
+                return Some(v);
             }
             let c = w / d;
             num += c * v;
             den += c;
         }
-        num / den
+        Some(num / den)
     }
 }
 
@@ -875,14 +871,14 @@ mod tests {
             for k in 0..40 {
                 let alpha = (k as f64 * 0.618_033_988_749_895).fract();
                 let direct = restitution(alpha, law).unwrap();
-                worst = worst.max((curve.eval(alpha) - direct).abs());
+                worst = worst.max((curve.eval(alpha).unwrap() - direct).abs());
             }
             assert!(
                 worst < RestitutionCurve::TOLERANCE,
                 "clip {clip_tensile}: {worst:e}"
             );
-            assert_eq!(curve.eval(0.0), restitution(0.0, law).unwrap());
-            assert!(curve.eval(1.5).is_nan() && curve.eval(-0.1).is_nan());
+            assert_eq!(curve.eval(0.0), Some(restitution(0.0, law).unwrap()));
+            assert!(curve.eval(1.5).is_none() && curve.eval(-0.1).is_none());
         }
     }
 

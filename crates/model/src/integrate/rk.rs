@@ -74,7 +74,35 @@ impl Default for RkSettings {
     }
 }
 
+/// The step limits of one adaptive integration ([`RkSettings::step_bounds`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct StepBounds {
+    /// First step, s: `initial_step`, else 1e-3 of the system's time scale, at most
+    /// `max_step` and the run's length.
+    pub(crate) first: f64,
+    /// Largest step, s (`max_step`, else unlimited).
+    pub(crate) max: f64,
+    /// Smallest step before the run fails: 1e-14 of the larger of the time scale and
+    /// 1e-6 of the run's length.
+    pub(crate) min: f64,
+}
+
 impl RkSettings {
+    /// The step limits of a run of length `t_end` on a system of time scale `time_scale`
+    /// (the same for every adaptive method).
+    pub(crate) fn step_bounds(&self, time_scale: f64, t_end: f64) -> StepBounds {
+        let max = self.max_step.unwrap_or(f64::INFINITY);
+        StepBounds {
+            first: self
+                .initial_step
+                .unwrap_or(1e-3 * time_scale)
+                .min(max)
+                .min(t_end),
+            max,
+            min: 1e-14 * time_scale.max(t_end * 1e-6),
+        }
+    }
+
     /// Checks the settings; returns (key, value, reason) on error.
     pub fn validate(&self) -> Result<(), (String, String, String)> {
         let pos = |k: &str, x: f64| {
@@ -559,12 +587,11 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
         return Ok(stats);
     }
 
-    let max_step = settings.max_step.unwrap_or(f64::INFINITY);
-    let mut h = settings
-        .initial_step
-        .unwrap_or(1e-3 * scales.time)
-        .min(max_step)
-        .min(p.t_end);
+    let StepBounds {
+        first: mut h,
+        max: max_step,
+        min: h_min,
+    } = settings.step_bounds(scales.time, p.t_end);
     let mut t = 0.0;
     {
         let dim = ws.dim;
@@ -575,7 +602,6 @@ fn drive<M: Method, S: MechanicalSystem, O: Observer>(
     stats.rhs_evaluations += 1;
     let mut just_rejected = false;
     let exponent = -1.0 / (M::ERROR_ORDER + 1.0);
-    let h_min = 1e-14 * scales.time.max(p.t_end * 1e-6);
 
     while t < p.t_end {
         if stats.steps + stats.rejected_steps >= settings.max_steps {

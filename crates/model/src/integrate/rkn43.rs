@@ -191,13 +191,11 @@ impl Rkn43 {
         if next_sample >= n_samples {
             return Ok(stats);
         }
-        let max_step = s.max_step.unwrap_or(f64::INFINITY);
-        let mut h = s
-            .initial_step
-            .unwrap_or(1e-3 * scales.time)
-            .min(max_step)
-            .min(p.t_end);
-        let h_min = 1e-14 * scales.time.max(p.t_end * 1e-6);
+        let super::rk::StepBounds {
+            first: mut h,
+            max: max_step,
+            min: h_min,
+        } = s.step_bounds(scales.time, p.t_end);
         let mut t = 0.0;
         let mut dissipated = 0.0;
         let mut p1 = sys.accelerations_active(t, &b.u, &b.v, &mut b.a1, m);
