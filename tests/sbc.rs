@@ -64,8 +64,9 @@ fn sbc_of_e_and_alpha_on_a_ten_bead_chain_gives_uniform_ranks() {
             steps: 150,
             // The shipped studies' move mixture, so SBC checks the sampler they run.
             moves: vec![
-                Move::differential_evolution().with_weight(0.8),
-                Move::stretch(2.0).with_weight(0.2),
+                Move::differential_evolution().with_weight(0.4),
+                Move::stretch(2.0).with_weight(0.1),
+                Move::independence().with_weight(0.5),
             ],
             ..RunConfig::default()
         },

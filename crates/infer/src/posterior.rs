@@ -128,12 +128,27 @@ pub const STUDY_WARMUP_PRIOR: u64 = 1000;
 /// bounds it.
 pub const STUDY_MAX_STEPS: u64 = 20_000;
 
+/// The studies' default move mixture, `(kind, weight)`, each move with its own defaults.
+///
+/// Half independence proposals (a Student-t fitted to the second half of warmup,
+/// [`crate::sample::Move::Independence`]), half local moves: on near-Gaussian posteriors
+/// the independence proposals give nearly independent draws, and the local moves
+/// (differential evolution, with stretch moves for curved posteriors) keep the run
+/// exploring where the fitted Student-t does not fit. Autocorrelation times: about 6 steps
+/// on the PTFE posterior (bulk ESS 4475 against 1215 for 80 % differential evolution and
+/// 20 % stretch at the same 450 steps, `beadfit bench --posterior`), 4 against 18 on a 5-D
+/// Gaussian (`sample::tests::reference`).
+pub const STUDY_MOVES: [(&str, f64); 3] = [
+    ("differential_evolution", 0.4),
+    ("stretch", 0.1),
+    ("independence", 0.5),
+];
+
 /// The study-level defaults of `[sample]`, the sampler's settings validated on beadfit's
 /// posteriors (the generic [`RunConfig`] defaults stay emcee's: stretch move, fixed
 /// length). Only keys the table does not name are filled in:
-/// - `moves`: 80 % differential evolution, 20 % stretch (autocorrelation time ~15 steps on
-///   the PTFE posterior against ~47 for the stretch move alone; a 5-D Gaussian test in
-///   `sample::tests::reference`);
+/// - `moves`: 50 % independence proposals from a Student-t fitted to the second half of
+///   warmup, 40 % differential evolution, 10 % stretch ([`STUDY_MOVES`]);
 /// - `warmup`: [`STUDY_WARMUP_FIT`] or [`STUDY_WARMUP_PRIOR`];
 /// - `steps`: [`STUDY_MAX_STEPS`], a maximum;
 /// - `stop`: [`crate::sample::StopRule`]'s defaults (bulk ESS at least 1000, R-hat at most
@@ -147,16 +162,16 @@ fn study_defaults(
     target_ess: Option<f64>,
 ) -> Result<(), String> {
     if !table.contains_key("moves") {
-        let mut de = toml::Table::new();
-        de.insert("kind".into(), "differential_evolution".into());
-        de.insert("weight".into(), 0.8.into());
-        let mut st = toml::Table::new();
-        st.insert("kind".into(), "stretch".into());
-        st.insert("weight".into(), 0.2.into());
-        table.insert(
-            "moves".into(),
-            toml::Value::Array(vec![toml::Value::Table(de), toml::Value::Table(st)]),
-        );
+        let moves = STUDY_MOVES
+            .iter()
+            .map(|&(kind, weight)| {
+                let mut m = toml::Table::new();
+                m.insert("kind".into(), kind.into());
+                m.insert("weight".into(), weight.into());
+                toml::Value::Table(m)
+            })
+            .collect();
+        table.insert("moves".into(), toml::Value::Array(moves));
     }
     if !table.contains_key("warmup") {
         let w = match init {
@@ -1459,15 +1474,15 @@ mod tests {
         assert_eq!(run.warmup, STUDY_WARMUP_FIT);
         assert_eq!(run.steps, STUDY_MAX_STEPS);
         assert_eq!(run.stop, Some(crate::sample::StopRule::default()));
-        assert_eq!(run.moves.len(), 2);
-        assert!(matches!(
-            run.moves[0],
-            crate::sample::Move::DifferentialEvolution { weight, .. } if weight == 0.8
-        ));
-        assert!(matches!(
-            run.moves[1],
-            crate::sample::Move::Stretch { weight, .. } if weight == 0.2
-        ));
+        use crate::sample::Move;
+        assert_eq!(
+            run.moves,
+            vec![
+                Move::differential_evolution().with_weight(0.4),
+                Move::stretch(2.0).with_weight(0.1),
+                Move::independence().with_weight(0.5),
+            ]
+        );
         assert_eq!(
             run_of("", InitKind::Prior).unwrap().warmup,
             STUDY_WARMUP_PRIOR

@@ -103,6 +103,10 @@ pub struct ChainCheckpoint {
     /// Bit-exact copies of `stats.failures[i].point`.
     #[serde(with = "exact_f64::nested")]
     pub failure_points: Vec<Vec<f64>>,
+    /// Moments of the warmup positions the independence move fits its proposal to
+    /// ([`crate::sample::independence`]); absent without an independence move.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub independence_moments: Option<super::independence::WarmupMoments>,
 }
 
 /// The full state of a [`crate::sample::Sampler`].

@@ -128,6 +128,14 @@ pub fn default_walkers(dim: usize) -> usize {
 pub const DEFAULT_STRETCH_A: f64 = 2.0;
 /// Default relative jitter of the differential-evolution scale (emcee `DEMove`, `sigma`).
 pub const DEFAULT_DE_SIGMA: f64 = 1.0e-5;
+/// Default degrees of freedom of the independence move's Student-t proposal.
+pub const DEFAULT_INDEPENDENCE_DOF: f64 = 8.0;
+/// Default factor on the independence move's proposal scale (on the warmup's standard
+/// deviations).
+pub const DEFAULT_INDEPENDENCE_SCALE: f64 = 1.2;
+/// Fewest warmup positions per dimension from which the independence move fits its
+/// proposal: the second half of warmup must hold at least `10 dim` walker positions.
+pub const MIN_INDEPENDENCE_POINTS_PER_DIM: u64 = 10;
 
 fn default_a() -> f64 {
     DEFAULT_STRETCH_A
@@ -137,6 +145,12 @@ fn default_sigma() -> f64 {
 }
 fn default_weight() -> f64 {
     1.0
+}
+fn default_dof() -> f64 {
+    DEFAULT_INDEPENDENCE_DOF
+}
+fn default_independence_scale() -> f64 {
+    DEFAULT_INDEPENDENCE_SCALE
 }
 
 /// One proposal move of the affine-invariant ensemble sampler and its mixture weight.
@@ -168,6 +182,35 @@ pub enum Move {
         #[serde(default = "default_weight")]
         weight: f64,
     },
+    /// Independence Metropolis-Hastings move (Tierney 1994, Sec. 2.3.3; Robert & Casella
+    /// 2004, Sec. 7.4) from a multivariate Student-t fitted to this ensemble's warmup:
+    /// `y = mu + scale L z sqrt(dof / w)`, `z ~ N(0, I)`, `w ~ chi^2(dof)`, with `mu` and
+    /// `L L^T` the mean and covariance of the ensemble's walker positions over the second
+    /// half of warmup, accepted with probability `min(1, p(y) q(x) / (p(x) q(y)))`.
+    ///
+    /// The proposal is fixed once sampling starts (it never adapts to sampled draws), so
+    /// every update is an ordinary Metropolis-Hastings step for its walker and the ensemble's
+    /// product target is kept exactly. During warmup the move is not used (the other moves
+    /// of the mixture are, by their weights), so a mixture with an independence move needs
+    /// another move and a warmup whose second half holds at least
+    /// [`MIN_INDEPENDENCE_POINTS_PER_DIM`] positions per dimension.
+    ///
+    /// On a near-Gaussian posterior most proposals are accepted and consecutive draws are
+    /// nearly independent; the Student-t's heavier tails keep the ratio `p / q` bounded
+    /// where the target's tails are Gaussian (the chain is then uniformly ergodic, Mengersen
+    /// & Tweedie 1996). Mixed with local moves it serves curved posteriors too, at lower
+    /// acceptance.
+    Independence {
+        /// Degrees of freedom of the Student-t proposal (finite, >= 1). Default 8.
+        #[serde(default = "default_dof")]
+        dof: f64,
+        /// Factor on the fitted covariance's square root (finite, > 0). Default 1.2.
+        #[serde(default = "default_independence_scale")]
+        scale: f64,
+        /// Mixture weight (> 0). Default 1.
+        #[serde(default = "default_weight")]
+        weight: f64,
+    },
 }
 
 impl Default for Move {
@@ -195,12 +238,23 @@ impl Move {
         }
     }
 
+    /// An independence move with the default proposal (Student-t with
+    /// [`DEFAULT_INDEPENDENCE_DOF`] degrees of freedom, scale factor
+    /// [`DEFAULT_INDEPENDENCE_SCALE`]) and weight 1.
+    pub fn independence() -> Self {
+        Self::Independence {
+            dof: DEFAULT_INDEPENDENCE_DOF,
+            scale: DEFAULT_INDEPENDENCE_SCALE,
+            weight: 1.0,
+        }
+    }
+
     /// The same move with another mixture weight.
     pub fn with_weight(mut self, w: f64) -> Self {
         match &mut self {
-            Self::Stretch { weight, .. } | Self::DifferentialEvolution { weight, .. } => {
-                *weight = w
-            }
+            Self::Stretch { weight, .. }
+            | Self::DifferentialEvolution { weight, .. }
+            | Self::Independence { weight, .. } => *weight = w,
         }
         self
     }
@@ -208,8 +262,16 @@ impl Move {
     /// The mixture weight.
     pub fn weight(&self) -> f64 {
         match self {
-            Self::Stretch { weight, .. } | Self::DifferentialEvolution { weight, .. } => *weight,
+            Self::Stretch { weight, .. }
+            | Self::DifferentialEvolution { weight, .. }
+            | Self::Independence { weight, .. } => *weight,
         }
+    }
+
+    /// Whether the move is usable during warmup (every move but the independence move,
+    /// whose proposal is fitted to the warmup).
+    pub fn used_in_warmup(&self) -> bool {
+        !matches!(self, Self::Independence { .. })
     }
 
     /// A short human-readable description, e.g. `stretch(a=2, weight=1)`.
@@ -224,6 +286,9 @@ impl Move {
                 Some(g) => format!("de(gamma0={g}, sigma={sigma}, weight={weight})"),
                 None => format!("de(gamma0=2.38/sqrt(2d), sigma={sigma}, weight={weight})"),
             },
+            Self::Independence { dof, scale, weight } => {
+                format!("independence(dof={dof}, scale={scale}, weight={weight})")
+            }
         }
     }
 }
@@ -339,6 +404,50 @@ pub enum ConfigError {
         /// The jitter.
         sigma: f64,
     },
+    /// Independence-move `dof` not finite or below 1.
+    #[error("move {index}: independence dof = {dof} must be finite and >= 1")]
+    InvalidIndependenceDof {
+        /// Index in `moves`.
+        index: usize,
+        /// The degrees of freedom.
+        dof: f64,
+    },
+    /// Independence-move `scale` not finite or not > 0.
+    #[error("move {index}: independence scale = {scale} must be finite and > 0")]
+    InvalidIndependenceScale {
+        /// Index in `moves`.
+        index: usize,
+        /// The scale.
+        scale: f64,
+    },
+    /// A mixture of independence moves only: warmup, which fits their proposal, has no
+    /// move to run.
+    #[error(
+        "the moves are all independence moves, which warmup does not use (it fits their \
+         proposal): add a stretch or differential_evolution move"
+    )]
+    IndependenceOnly,
+    /// The second half of warmup holds too few walker positions to fit the independence
+    /// move's proposal.
+    #[error(
+        "an independence move fits its proposal to the second half of warmup: {warmup} warmup \
+         iterations x {walkers} walkers give {points} positions, fewer than the {needed} \
+         ({per_dim} per dimension, dimension {dim}) it needs; raise warmup or walkers"
+    )]
+    IndependenceWarmupTooShort {
+        /// Warmup iterations.
+        warmup: u64,
+        /// Walkers per ensemble.
+        walkers: usize,
+        /// Positions in the second half of warmup.
+        points: u64,
+        /// Positions needed.
+        needed: u64,
+        /// Positions needed per dimension.
+        per_dim: u64,
+        /// Dimension.
+        dim: usize,
+    },
     /// `max_init_attempts` is zero.
     #[error("max_init_attempts must be at least 1 (got 0)")]
     ZeroInitAttempts,
@@ -367,6 +476,12 @@ impl RunConfig {
     /// Total iterations: `warmup + steps`.
     pub fn total_iterations(&self) -> u64 {
         self.warmup + self.steps
+    }
+
+    /// The warmup iterations after which the ensemble's positions enter the independence
+    /// move's fit: the second half of warmup (0-based iteration indices).
+    pub fn independence_fit_iterations(&self) -> std::ops::Range<u64> {
+        self.warmup / 2..self.warmup
     }
 
     /// Checks the configuration for a `dim`-dimensional density.
@@ -458,6 +573,31 @@ impl RunConfig {
                         return Err(ConfigError::InvalidDeSigma { index, sigma });
                     }
                 }
+                Move::Independence { dof, scale, .. } => {
+                    if !(dof.is_finite() && dof >= 1.0) {
+                        return Err(ConfigError::InvalidIndependenceDof { index, dof });
+                    }
+                    if !(scale.is_finite() && scale > 0.0) {
+                        return Err(ConfigError::InvalidIndependenceScale { index, scale });
+                    }
+                }
+            }
+        }
+        if self.moves.iter().any(|m| !m.used_in_warmup()) {
+            if !self.moves.iter().any(Move::used_in_warmup) {
+                return Err(ConfigError::IndependenceOnly);
+            }
+            let points = self.independence_fit_iterations().count() as u64 * walkers as u64;
+            let needed = MIN_INDEPENDENCE_POINTS_PER_DIM * dim as u64;
+            if points < needed {
+                return Err(ConfigError::IndependenceWarmupTooShort {
+                    warmup: self.warmup,
+                    walkers,
+                    points,
+                    needed,
+                    per_dim: MIN_INDEPENDENCE_POINTS_PER_DIM,
+                    dim,
+                });
             }
         }
         self.check_json_round_trip()
@@ -642,5 +782,62 @@ mod tests {
             c.validate(d),
             Err(ConfigError::NoStoredDraws { steps: 3, thin: 5 })
         );
+    }
+
+    #[test]
+    fn an_independence_move_needs_a_local_move_and_enough_warmup() {
+        let d = 3;
+        let with = |moves: Vec<Move>, warmup: u64| RunConfig {
+            warmup,
+            moves,
+            ..Default::default()
+        };
+        let mixture = || vec![Move::stretch(2.0), Move::independence()];
+        assert_eq!(
+            with(vec![Move::independence()], 100).validate(d),
+            Err(ConfigError::IndependenceOnly)
+        );
+        // Default walkers for d = 3: 16; the fit takes iterations warmup/2..warmup and needs
+        // 30 positions: warmup 3 gives 2 x 16, warmup 2 only 16.
+        assert_eq!(with(mixture(), 3).validate(d), Ok(()));
+        for warmup in [0, 2] {
+            assert_eq!(
+                with(mixture(), warmup).validate(d),
+                Err(ConfigError::IndependenceWarmupTooShort {
+                    warmup,
+                    walkers: 16,
+                    points: 16 * (warmup - warmup / 2),
+                    needed: 30,
+                    per_dim: 10,
+                    dim: 3,
+                })
+            );
+        }
+        let bad = Move::Independence {
+            dof: 0.5,
+            scale: 1.0,
+            weight: 1.0,
+        };
+        assert_eq!(
+            with(vec![Move::stretch(2.0), bad], 100).validate(d),
+            Err(ConfigError::InvalidIndependenceDof { index: 1, dof: 0.5 })
+        );
+        let bad = Move::Independence {
+            dof: 4.0,
+            scale: 0.0,
+            weight: 1.0,
+        };
+        assert_eq!(
+            with(vec![Move::stretch(2.0), bad], 100).validate(d),
+            Err(ConfigError::InvalidIndependenceScale {
+                index: 1,
+                scale: 0.0
+            })
+        );
+        // A study file names the move by its kind, with defaults.
+        let c: RunConfig =
+            serde_json::from_str(r#"{"moves": [{"kind": "independence", "weight": 0.5}]}"#)
+                .unwrap();
+        assert_eq!(c.moves, vec![Move::independence().with_weight(0.5)]);
     }
 }

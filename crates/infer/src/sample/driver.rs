@@ -255,6 +255,8 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                 iteration: cc.iteration,
                 stats,
                 max_failure_records: cp.config.max_failure_records,
+                moments: cc.independence_moments,
+                fitted: None,
             });
         }
         let trail = if cp.config.stop.is_some() {
@@ -360,10 +362,15 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
         let (phase, stored) = self.classify(iteration);
         let density = self.density;
         let moves = &self.config.moves;
+        let fit = moves.iter().any(|m| !m.used_in_warmup())
+            && self
+                .config
+                .independence_fit_iterations()
+                .contains(&iteration);
         let results: Vec<Result<(), SampleError>> = self
             .chains
             .par_iter_mut()
-            .map(|c| c.step(density, moves, phase))
+            .map(|c| c.step(density, moves, phase, fit))
             .collect();
         results.into_iter().collect::<Result<(), _>>()?;
         Ok(Some(IterationInfo {
@@ -428,6 +435,7 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                     accepted: c.accepted.clone(),
                     stats: c.stats.clone(),
                     failure_points: c.stats.failures.iter().map(|f| f.point.clone()).collect(),
+                    independence_moments: c.moments.clone(),
                 })
                 .collect(),
             trail: if self.config.stop.is_some() {

@@ -22,6 +22,7 @@ use super::config::Move;
 use super::counts::{ChainStats, FailureRecord, Phase};
 use super::density::{Evaluation, LogDensity, LogDensityError};
 use super::error::SampleError;
+use super::independence::{FittedProposal, WarmupMoments};
 use super::moves::{choose_move, propose};
 use super::SampleRng;
 
@@ -122,6 +123,12 @@ pub struct EnsembleState {
     pub(crate) iteration: u64,
     pub(crate) stats: ChainStats,
     pub(crate) max_failure_records: usize,
+    /// Moments of the positions the independence move fits its proposal to (second half of
+    /// warmup); `None` while none were added.
+    pub(crate) moments: Option<WarmupMoments>,
+    /// The independence move's proposal, fitted from `moments` at its first use (not
+    /// stored: a checkpoint stores `moments`, from which the same fit follows).
+    pub(crate) fitted: Option<FittedProposal>,
 }
 
 /// The RNG of ensemble `chain`: `ChaCha8Rng::seed_from_u64(seed)` on stream `chain`.
@@ -308,23 +315,40 @@ impl EnsembleState {
             iteration: 0,
             stats: ChainStats::new(walkers),
             max_failure_records,
+            moments: None,
+            fitted: None,
         })
     }
 
     /// Advances the ensemble by one iteration: one move is chosen from the mixture, then the
     /// first and the second half-ensemble are updated in turn (Foreman-Mackey et al. 2013,
-    /// Algorithm 3). Rejections are counted under `phase`.
+    /// Algorithm 3). Rejections are counted under `phase`. With `fit`, the walkers'
+    /// positions after the iteration are added to the moments the independence move
+    /// fits its proposal to ([`crate::sample::independence`]).
     pub fn step<D: LogDensity + ?Sized>(
         &mut self,
         density: &D,
         moves: &[Move],
         phase: Phase,
+        fit: bool,
     ) -> Result<(), SampleError> {
         let dim = self.dim;
         let half = self.walkers / 2;
         let blob_len = density.blob_len();
         let iteration = self.iteration;
-        let mv = choose_move(moves, &mut self.rng).clone();
+        let mv = choose_move(moves, &mut self.rng, phase == Phase::Warmup).clone();
+        let independence = match mv {
+            Move::Independence { dof, scale, .. } => {
+                let chi = rand_distr::ChiSquared::new(dof).map_err(|e| {
+                    SampleError::IndependenceProposal {
+                        chain: self.chain,
+                        reason: format!("dof = {dof}: {e}"),
+                    }
+                })?;
+                Some((self.fitted_proposal()?, dof, scale, chi))
+            }
+            _ => None,
+        };
 
         let mut proposals = vec![0.0; half * dim];
         let mut log_factor = vec![0.0; half];
@@ -339,13 +363,14 @@ impl EnsembleState {
             {
                 let complement = &self.positions[other.start * dim..other.end * dim];
                 for (i, k) in active.clone().enumerate() {
-                    log_factor[i] = propose(
-                        &mv,
-                        &mut self.rng,
-                        &self.positions[k * dim..(k + 1) * dim],
-                        complement,
-                        &mut proposals[i * dim..(i + 1) * dim],
-                    );
+                    let x = &self.positions[k * dim..(k + 1) * dim];
+                    let out = &mut proposals[i * dim..(i + 1) * dim];
+                    log_factor[i] = match &independence {
+                        Some((q, dof, scale, chi)) => {
+                            q.propose(&mut self.rng, x, *dof, *scale, chi, out)
+                        }
+                        None => propose(&mv, &mut self.rng, x, complement, out),
+                    };
                     log_u[i] = self.rng.random::<f64>().ln();
                 }
             }
@@ -406,8 +431,42 @@ impl EnsembleState {
             Phase::Warmup => self.stats.warmup.iterations += 1,
             Phase::Sampling => self.stats.sampling.iterations += 1,
         }
+        if fit {
+            self.moments
+                .get_or_insert_with(|| WarmupMoments::new(dim))
+                .add(&self.positions);
+        }
         self.iteration += 1;
         Ok(())
+    }
+
+    /// The independence move's proposal, fitted from the warmup's moments at its first use.
+    fn fitted_proposal(&mut self) -> Result<FittedProposal, SampleError> {
+        if let Some(fitted) = &self.fitted {
+            return Ok(fitted.clone());
+        }
+        {
+            let moments =
+                self.moments
+                    .as_ref()
+                    .ok_or_else(|| SampleError::IndependenceProposal {
+                        chain: self.chain,
+                        reason: "no warmup positions were recorded to fit it to".into(),
+                    })?;
+            let fitted = FittedProposal::fit(moments).map_err(|reason| {
+                SampleError::IndependenceProposal {
+                    chain: self.chain,
+                    reason,
+                }
+            })?;
+            self.fitted = Some(fitted.clone());
+            Ok(fitted)
+        }
+    }
+
+    /// The independence move's fitted proposal, once sampling has used it.
+    pub fn independence_proposal(&self) -> Option<&FittedProposal> {
+        self.fitted.as_ref()
     }
 
     /// Ensemble index (also its RNG stream).

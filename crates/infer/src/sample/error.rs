@@ -80,6 +80,14 @@ pub enum SampleError {
         /// The common value.
         value: f64,
     },
+    /// The independence move's proposal could not be fitted to the warmup.
+    #[error("chain {chain}: the independence move's proposal: {reason}")]
+    IndependenceProposal {
+        /// Ensemble index.
+        chain: usize,
+        /// Why.
+        reason: String,
+    },
     /// The log density reported a fatal failure.
     #[error(
         "fatal log-density failure in chain {chain}, walker {walker} ({}) at {point:?}",

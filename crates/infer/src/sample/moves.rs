@@ -11,29 +11,42 @@ use rand_distr::StandardNormal;
 
 use super::config::Move;
 
-/// Picks one move of the mixture with probability proportional to its weight.
-/// A single move consumes no random number.
-pub(crate) fn choose_move<'m, R: Rng + ?Sized>(moves: &'m [Move], rng: &mut R) -> &'m Move {
-    if moves.len() == 1 {
-        return &moves[0];
+/// Picks one move of the mixture with probability proportional to its weight; in warmup
+/// only among the moves [`Move::used_in_warmup`] (the validated configuration has one).
+/// A single candidate consumes no random number.
+pub(crate) fn choose_move<'m, R: Rng + ?Sized>(
+    moves: &'m [Move],
+    rng: &mut R,
+    warmup: bool,
+) -> &'m Move {
+    let usable = |m: &&Move| !warmup || m.used_in_warmup();
+    let candidates = moves.iter().filter(usable).count();
+    let last = moves
+        .iter()
+        .rfind(usable)
+        .unwrap_or(&moves[moves.len() - 1]);
+    if candidates <= 1 {
+        return last;
     }
-    let total: f64 = moves.iter().map(Move::weight).sum();
+    let total: f64 = moves.iter().filter(usable).map(Move::weight).sum();
     let u = rng.random::<f64>() * total;
     let mut cumulative = 0.0;
-    for m in moves {
+    for m in moves.iter().filter(usable) {
         cumulative += m.weight();
         if u < cumulative {
             return m;
         }
     }
     // Only reachable through rounding when u is within an ulp of `total`.
-    &moves[moves.len() - 1]
+    last
 }
 
 /// Writes a proposal for walker `x` into `out` and returns the log acceptance factor
 /// (`(d-1) ln z` for the stretch move, 0 for the symmetric DE move).
 ///
-/// `complement` holds the other half's positions, `dim` values per walker.
+/// `complement` holds the other half's positions, `dim` values per walker. The
+/// independence move's proposals are drawn by its fitted proposal
+/// ([`super::independence::FittedProposal::propose`]), not here.
 pub(crate) fn propose<R: Rng + ?Sized>(
     mv: &Move,
     rng: &mut R,
@@ -73,6 +86,9 @@ pub(crate) fn propose<R: Rng + ?Sized>(
                 *o = xk + gamma * (a - b);
             }
             0.0
+        }
+        Move::Independence { .. } => {
+            unreachable!("independence proposals are drawn by FittedProposal::propose")
         }
     }
 }
@@ -146,9 +162,27 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let n = 40_000;
         let stretch = (0..n)
-            .filter(|_| matches!(choose_move(&moves, &mut rng), Move::Stretch { .. }))
+            .filter(|_| matches!(choose_move(&moves, &mut rng, false), Move::Stretch { .. }))
             .count();
         let p = stretch as f64 / n as f64;
+        assert!((p - 0.75).abs() < 4.0 * (0.75f64 * 0.25 / n as f64).sqrt());
+    }
+
+    #[test]
+    fn warmup_never_picks_the_independence_move_and_sampling_picks_it_by_weight() {
+        let moves = [
+            Move::independence().with_weight(3.0),
+            Move::differential_evolution(),
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..1000 {
+            assert!(choose_move(&moves, &mut rng, true).used_in_warmup());
+        }
+        let n = 40_000;
+        let independence = (0..n)
+            .filter(|_| !choose_move(&moves, &mut rng, false).used_in_warmup())
+            .count();
+        let p = independence as f64 / n as f64;
         assert!((p - 0.75).abs() < 4.0 * (0.75f64 * 0.25 / n as f64).sqrt());
     }
 }

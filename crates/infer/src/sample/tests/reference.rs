@@ -161,6 +161,17 @@ fn move_mixture_should_recover_correlated_gaussian() {
     );
 }
 
+#[test]
+fn independence_mixture_should_recover_correlated_gaussian() {
+    check_correlated_gaussian(
+        vec![
+            Move::differential_evolution().with_weight(0.5),
+            Move::independence().with_weight(0.5),
+        ],
+        4,
+    );
+}
+
 /// Zero-mean Gaussian in `dim` dimensions with unit variances and correlation `rho`
 /// between every pair (covariance `(1 - rho) I + rho 11^T`).
 struct EquicorrelatedGaussian {
@@ -231,14 +242,57 @@ fn the_studies_move_mixture_mixes_faster_than_stretch_in_five_dimensions() {
     );
 }
 
+/// Half independence moves: exact, and at least three times faster mixing than the studies'
+/// mixture of local moves on the 5-D Gaussian (measured: tau about 4 against about 18).
+#[test]
+fn an_independence_move_mixes_faster_than_local_moves_in_five_dimensions() {
+    let local = five_dimensional_gaussian_tau(
+        vec![
+            Move::differential_evolution().with_weight(0.8),
+            Move::stretch(2.0).with_weight(0.2),
+        ],
+        13,
+    );
+    let independence = five_dimensional_gaussian_tau(
+        vec![
+            Move::differential_evolution().with_weight(0.5),
+            Move::independence().with_weight(0.5),
+        ],
+        14,
+    );
+    println!("tau: with independence {independence:.1} vs local {local:.1} steps");
+    assert!(
+        independence < local / 3.0,
+        "tau: with independence {independence:.1} vs local {local:.1} steps"
+    );
+}
+
 #[test]
 fn stretch_move_should_recover_banana_marginals() {
+    check_banana(vec![Move::default()], 11);
+}
+
+/// The banana is far from the Gaussian the independence move fits: its marginals must still
+/// come out right (the move is exact whatever its acceptance).
+#[test]
+fn independence_mixture_should_recover_banana_marginals() {
+    check_banana(
+        vec![
+            Move::stretch(2.0).with_weight(0.5),
+            Move::independence().with_weight(0.5),
+        ],
+        12,
+    );
+}
+
+fn check_banana(moves: Vec<Move>, seed: u64) {
     let density = Banana { b: 0.03 };
     let config = RunConfig {
         chains: 4,
         warmup: 1500,
         steps: 8000,
-        seed: 11,
+        seed,
+        moves,
         ..Default::default()
     };
     let init = Initialization::Ball {

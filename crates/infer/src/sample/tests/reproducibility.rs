@@ -48,9 +48,12 @@ fn busy_config() -> RunConfig {
         thin: 2,
         seed: 2024,
         checkpoint_every: 15,
+        // All three kinds of move: the independence move's fit spans iterations 10..20, so
+        // the checkpoints at 15 (inside it) and 30 and 40 (after it) carry its moments.
         moves: vec![
-            Move::stretch(2.0).with_weight(0.7),
-            Move::differential_evolution().with_weight(0.3),
+            Move::stretch(2.0).with_weight(0.5),
+            Move::differential_evolution().with_weight(0.2),
+            Move::independence().with_weight(0.3),
         ],
         ..Default::default()
     }
