@@ -478,6 +478,11 @@ impl RunConfig {
         self.warmup + self.steps
     }
 
+    /// Whether the mixture has an independence move ([`Move::Independence`]).
+    pub fn has_independence_move(&self) -> bool {
+        self.moves.iter().any(|m| !m.used_in_warmup())
+    }
+
     /// The warmup iterations after which the ensemble's positions enter the independence
     /// move's fit: the second half of warmup (0-based iteration indices).
     pub fn independence_fit_iterations(&self) -> std::ops::Range<u64> {
@@ -583,7 +588,7 @@ impl RunConfig {
                 }
             }
         }
-        if self.moves.iter().any(|m| !m.used_in_warmup()) {
+        if self.has_independence_move() {
             if !self.moves.iter().any(Move::used_in_warmup) {
                 return Err(ConfigError::IndependenceOnly);
             }

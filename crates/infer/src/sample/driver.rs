@@ -210,6 +210,13 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                 cp.chains.len().to_string(),
             ));
         }
+        // Walker positions the independence move's fit has taken by the checkpoint.
+        let fit_positions = if cp.config.has_independence_move() {
+            let fitted = cp.config.independence_fit_iterations();
+            cp.iteration.min(fitted.end).saturating_sub(fitted.start) * walkers as u64
+        } else {
+            0
+        };
         let mut chains = Vec::with_capacity(cp.chains.len());
         for (c, cc) in cp.chains.into_iter().enumerate() {
             let shape_ok = cc.chain == c
@@ -220,7 +227,11 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                 && cc.blobs.iter().all(|b| b.len() == cp.blob_len)
                 && cc.accepted.len() == walkers
                 && cc.iteration == cp.iteration
-                && cc.failure_points.len() == cc.stats.failures.len();
+                && cc.failure_points.len() == cc.stats.failures.len()
+                && match &cc.independence_moments {
+                    None => fit_positions == 0,
+                    Some(m) => m.count == fit_positions && m.is_consistent(dim),
+                };
             if !shape_ok {
                 return Err(mismatch(
                     "chain state",
@@ -258,6 +269,11 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
                 moments: cc.independence_moments,
                 fitted: None,
             });
+        }
+        if cp.config.has_independence_move() && cp.iteration >= cp.config.warmup {
+            for c in &mut chains {
+                c.fit_independence()?;
+            }
         }
         let trail = if cp.config.stop.is_some() {
             let expected = cp.stored_steps as usize * walkers * dim;
@@ -362,7 +378,8 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
         let (phase, stored) = self.classify(iteration);
         let density = self.density;
         let moves = &self.config.moves;
-        let fit = moves.iter().any(|m| !m.used_in_warmup())
+        let independence = self.config.has_independence_move();
+        let fit = independence
             && self
                 .config
                 .independence_fit_iterations()
@@ -373,6 +390,11 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             .map(|c| c.step(density, moves, phase, fit))
             .collect();
         results.into_iter().collect::<Result<(), _>>()?;
+        if independence && iteration + 1 == self.config.warmup {
+            for c in &mut self.chains {
+                c.fit_independence()?;
+            }
+        }
         Ok(Some(IterationInfo {
             iteration,
             phase,

@@ -18,11 +18,11 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use rayon::prelude::*;
 
-use super::config::Move;
+use super::config::{ConfigError, Move};
 use super::counts::{ChainStats, FailureRecord, Phase};
 use super::density::{Evaluation, LogDensity, LogDensityError};
 use super::error::SampleError;
-use super::independence::{FittedProposal, WarmupMoments};
+use super::independence::{FitError, FittedProposal, WarmupMoments};
 use super::moves::{choose_move, propose};
 use super::SampleRng;
 
@@ -126,7 +126,7 @@ pub struct EnsembleState {
     /// Moments of the positions the independence move fits its proposal to (second half of
     /// warmup); `None` while none were added.
     pub(crate) moments: Option<WarmupMoments>,
-    /// The independence move's proposal, fitted from `moments` at its first use (not
+    /// The independence move's proposal, fitted from `moments` at the end of warmup (not
     /// stored: a checkpoint stores `moments`, from which the same fit follows).
     pub(crate) fitted: Option<FittedProposal>,
 }
@@ -337,19 +337,14 @@ impl EnsembleState {
         let blob_len = density.blob_len();
         let iteration = self.iteration;
         let mv = choose_move(moves, &mut self.rng, phase == Phase::Warmup).clone();
-        let independence = match mv {
-            Move::Independence { dof, scale, .. } => {
-                let chi = rand_distr::ChiSquared::new(dof).map_err(|e| {
-                    SampleError::IndependenceProposal {
-                        chain: self.chain,
-                        reason: format!("dof = {dof}: {e}"),
-                    }
-                })?;
-                Some((self.fitted_proposal()?, dof, scale, chi))
-            }
+        // The independence move is chosen only in sampling, after `fit_independence`.
+        let chi = match mv {
+            Move::Independence { dof, .. } => Some(
+                rand_distr::ChiSquared::new(dof)
+                    .map_err(|_| ConfigError::InvalidIndependenceDof { index: 0, dof })?,
+            ),
             _ => None,
         };
-
         let mut proposals = vec![0.0; half * dim];
         let mut log_factor = vec![0.0; half];
         let mut log_u = vec![0.0; half];
@@ -365,11 +360,17 @@ impl EnsembleState {
                 for (i, k) in active.clone().enumerate() {
                     let x = &self.positions[k * dim..(k + 1) * dim];
                     let out = &mut proposals[i * dim..(i + 1) * dim];
-                    log_factor[i] = match &independence {
-                        Some((q, dof, scale, chi)) => {
+                    log_factor[i] = match (&mv, &self.fitted, &chi) {
+                        (Move::Independence { dof, scale, .. }, Some(q), Some(chi)) => {
                             q.propose(&mut self.rng, x, *dof, *scale, chi, out)
                         }
-                        None => propose(&mv, &mut self.rng, x, complement, out),
+                        (Move::Independence { .. }, ..) => {
+                            return Err(SampleError::IndependenceProposal {
+                                chain: self.chain,
+                                source: FitError::NotFitted,
+                            })
+                        }
+                        _ => propose(&mv, &mut self.rng, x, complement, out),
                     };
                     log_u[i] = self.rng.random::<f64>().ln();
                 }
@@ -440,31 +441,24 @@ impl EnsembleState {
         Ok(())
     }
 
-    /// The independence move's proposal, fitted from the warmup's moments at its first use.
-    fn fitted_proposal(&mut self) -> Result<FittedProposal, SampleError> {
-        if let Some(fitted) = &self.fitted {
-            return Ok(fitted.clone());
-        }
-        {
-            let moments =
-                self.moments
-                    .as_ref()
-                    .ok_or_else(|| SampleError::IndependenceProposal {
-                        chain: self.chain,
-                        reason: "no warmup positions were recorded to fit it to".into(),
-                    })?;
-            let fitted = FittedProposal::fit(moments).map_err(|reason| {
-                SampleError::IndependenceProposal {
-                    chain: self.chain,
-                    reason,
-                }
-            })?;
-            self.fitted = Some(fitted.clone());
-            Ok(fitted)
-        }
+    /// Fits the independence move's proposal to the moments gathered in warmup; called by
+    /// the driver after the last warmup iteration, so that a failed fit stops the run
+    /// before sampling.
+    pub(crate) fn fit_independence(&mut self) -> Result<(), SampleError> {
+        let fitted = FittedProposal::fit(
+            self.moments
+                .as_ref()
+                .unwrap_or(&WarmupMoments::new(self.dim)),
+        )
+        .map_err(|source| SampleError::IndependenceProposal {
+            chain: self.chain,
+            source,
+        })?;
+        self.fitted = Some(fitted);
+        Ok(())
     }
 
-    /// The independence move's fitted proposal, once sampling has used it.
+    /// The independence move's fitted proposal, from the end of warmup on.
     pub fn independence_proposal(&self) -> Option<&FittedProposal> {
         self.fitted.as_ref()
     }

@@ -80,13 +80,15 @@ pub enum SampleError {
         /// The common value.
         value: f64,
     },
-    /// The independence move's proposal could not be fitted to the warmup.
-    #[error("chain {chain}: the independence move's proposal: {reason}")]
+    /// The independence move's proposal could not be fitted to the warmup (at the end of
+    /// warmup, before any sampling).
+    #[error("chain {chain}: the independence move's proposal: {source}")]
     IndependenceProposal {
         /// Ensemble index.
         chain: usize,
         /// Why.
-        reason: String,
+        #[source]
+        source: super::independence::FitError,
     },
     /// The log density reported a fatal failure.
     #[error(

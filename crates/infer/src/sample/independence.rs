@@ -90,6 +90,46 @@ impl WarmupMoments {
     }
 }
 
+/// Why the independence move's proposal could not be fitted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    /// Fewer positions than `dim + 1`.
+    #[error("{count} warmup positions cannot fit a covariance in dimension {dim}")]
+    TooFewPositions {
+        /// Positions added.
+        count: u64,
+        /// Dimension.
+        dim: usize,
+    },
+    /// The covariance has a zero or negative Cholesky pivot.
+    #[error(
+        "the covariance of the warmup positions is not positive definite (a parameter did \
+         not move in the second half of warmup)"
+    )]
+    NotPositiveDefinite,
+    /// Sampling reached the move without a fitted proposal (the end of warmup did not fit
+    /// one).
+    #[error("no proposal was fitted at the end of warmup")]
+    NotFitted,
+    /// The moments' arrays do not have the lengths of their dimension (a corrupt
+    /// checkpoint).
+    #[error("moments of inconsistent lengths for dimension {dim}")]
+    Inconsistent {
+        /// Dimension of `sum`.
+        dim: usize,
+    },
+}
+
+impl WarmupMoments {
+    /// Whether the arrays have the lengths of dimension `dim` (`shift` empty only before
+    /// any position).
+    pub fn is_consistent(&self, dim: usize) -> bool {
+        self.sum.len() == dim
+            && self.cross.len() == dim * dim
+            && self.shift.len() == if self.count == 0 { 0 } else { dim }
+    }
+}
+
 /// The fitted proposal: mean and Cholesky factor of the covariance of [`WarmupMoments`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct FittedProposal {
@@ -99,16 +139,19 @@ pub struct FittedProposal {
 }
 
 impl FittedProposal {
-    /// Fits mean and covariance (divisor `count - 1`); `Err` with the reason if there are
-    /// fewer than `dim + 1` positions or the covariance is not positive definite (a
-    /// coordinate that did not move in the fitted half of warmup).
-    pub fn fit(m: &WarmupMoments) -> Result<Self, String> {
+    /// Fits mean and covariance (divisor `count - 1`); fails with fewer than `dim + 1`
+    /// positions or a covariance that is not positive definite (a coordinate that did not
+    /// move in the fitted half of warmup).
+    pub fn fit(m: &WarmupMoments) -> Result<Self, FitError> {
         let dim = m.sum.len();
+        if !m.is_consistent(dim) {
+            return Err(FitError::Inconsistent { dim });
+        }
         if m.count < dim as u64 + 1 {
-            return Err(format!(
-                "{} warmup positions cannot fit a covariance in dimension {dim}",
-                m.count
-            ));
+            return Err(FitError::TooFewPositions {
+                count: m.count,
+                dim,
+            });
         }
         let n = m.count as f64;
         let offset = DVector::from_iterator(dim, m.sum.iter().map(|s| s / n));
@@ -116,14 +159,7 @@ impl FittedProposal {
         let cov = DMatrix::from_fn(dim, dim, |i, j| {
             (m.cross[i * dim + j] - n * offset[i] * offset[j]) / (n - 1.0)
         });
-        let lower = cov
-            .cholesky()
-            .ok_or_else(|| {
-                "the covariance of the warmup positions is not positive definite (a parameter \
-                 did not move in the second half of warmup)"
-                    .to_string()
-            })?
-            .l();
+        let lower = cov.cholesky().ok_or(FitError::NotPositiveDefinite)?.l();
         Ok(FittedProposal { mean, lower })
     }
 
@@ -243,9 +279,21 @@ mod tests {
 
     #[test]
     fn no_fit_from_too_few_or_degenerate_positions() {
-        assert!(FittedProposal::fit(&moments_of(&[vec![0.0, 1.0], vec![1.0, 0.0]])).is_err());
+        assert_eq!(
+            FittedProposal::fit(&moments_of(&[vec![0.0, 1.0], vec![1.0, 0.0]])),
+            Err(FitError::TooFewPositions { count: 2, dim: 2 })
+        );
         let flat: Vec<Vec<f64>> = (0..20).map(|i| vec![i as f64, 3.0]).collect();
-        assert!(FittedProposal::fit(&moments_of(&flat)).is_err());
+        assert_eq!(
+            FittedProposal::fit(&moments_of(&flat)),
+            Err(FitError::NotPositiveDefinite)
+        );
+        let mut corrupt = moments_of(&flat);
+        corrupt.cross.pop();
+        assert_eq!(
+            FittedProposal::fit(&corrupt),
+            Err(FitError::Inconsistent { dim: 2 })
+        );
     }
 
     /// The Hastings factor is the ratio of the multivariate t densities (normalized, from
@@ -303,12 +351,12 @@ mod tests {
         let want = fit.covariance() * (scale * scale * dof / (dof - 2.0));
         for i in 0..2 {
             let sd = want[(i, i)].sqrt();
-            // Standard error of a mean: sd / sqrt(n), about 0.0023 sd here.
+            // Standard error of a mean: sd / sqrt(n), about 0.0022 sd here.
             assert!((got.mean()[i] - fit.mean()[i]).abs() < 0.012 * sd);
             for j in 0..2 {
                 let rel = (got.covariance()[(i, j)] - want[(i, j)]).abs() / want[(i, i)];
                 // The t(8)'s variance estimate has a relative standard error of about
-                // sqrt((2 + kurtosis excess 3) / n) = 0.005.
+                // sqrt((2 + excess kurtosis 6 / (dof - 4)) / n) = 0.004.
                 assert!(rel < 0.03, "{i}{j}: {rel}");
             }
         }

@@ -232,6 +232,64 @@ fn resume_after_interruption_should_match_uninterrupted_run_bit_for_bit() {
     assert_same_files(ref_dir.path(), dir.path(), 3);
 }
 
+/// Interrupted inside the independence move's fit window (warmup iterations 10..20), the
+/// run resumes to the same draws and final state: the checkpoint carries the moments of
+/// the positions gathered so far. A checkpoint whose moments do not match its iteration is
+/// refused.
+#[test]
+fn resume_inside_the_independence_fit_window_matches_the_uninterrupted_run() {
+    let ref_dir = tempfile::tempdir().unwrap();
+    let (ref_mem, ref_state, ref_stats) = reference_run(ref_dir.path());
+    let dir = tempfile::tempdir().unwrap();
+    let cp_path = dir.path().join("checkpoint.json");
+    {
+        let mut sampler = Sampler::new(&Busy, busy_config(), &busy_init())
+            .unwrap()
+            .with_checkpoint_file(&cp_path);
+        let mut storage = MemoryStorage::new(busy_names());
+        let report = sampler
+            .run(&mut storage, |p| {
+                if p.iteration == 15 {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            })
+            .unwrap();
+        assert_eq!(report.status, RunStatus::Interrupted);
+    }
+    let checkpoint = Checkpoint::load(&cp_path).unwrap();
+    assert_eq!(checkpoint.iteration, 15);
+    // 16 walkers (3-D default) x iterations 10..15.
+    for c in &checkpoint.chains {
+        assert_eq!(c.independence_moments.as_ref().unwrap().count, 5 * 16);
+    }
+    let mut corrupt = checkpoint.clone();
+    corrupt.chains[1]
+        .independence_moments
+        .as_mut()
+        .unwrap()
+        .count += 1;
+    assert!(matches!(
+        Sampler::from_checkpoint(&Busy, corrupt),
+        Err(SampleError::CheckpointMismatch { .. })
+    ));
+    let mut sampler = Sampler::from_checkpoint(&Busy, checkpoint).unwrap();
+    let mut storage = MemoryStorage::new(busy_names());
+    let report = sampler
+        .run(&mut storage, |_| ControlFlow::Continue(()))
+        .unwrap();
+    assert_eq!(report.status, RunStatus::Completed);
+    assert_eq!(final_state_bits(&sampler), ref_state);
+    assert_eq!(report.chains, ref_stats);
+    assert_eq!(bits(&storage), bits(&ref_mem));
+    // The independence move ran: its proposal was fitted for every chain.
+    assert!(sampler
+        .chains()
+        .iter()
+        .all(|c| c.independence_proposal().is_some()));
+}
+
 /// Fails fatally once `limit` evaluations have been made (a simulated crash).
 struct CrashAfter {
     limit: usize,
