@@ -236,7 +236,8 @@ pub struct DiagnosticThresholds {
     pub tau_multiple: f64,
     /// Lowest acceptable acceptance fraction of a walker. Default 0.1.
     pub acceptance_min: f64,
-    /// Highest acceptable acceptance fraction of a walker. Default 0.7.
+    /// Highest acceptable acceptance fraction of a walker. Default 0.7 (1, no bound, for a
+    /// run with an independence move: [`DiagnosticThresholds::for_moves`]).
     pub acceptance_max: f64,
     /// Largest acceptable fraction of proposals failing recoverably. Default 0.05.
     pub failure_fraction_max: f64,
@@ -252,6 +253,20 @@ impl Default for DiagnosticThresholds {
             acceptance_max: 0.7,
             failure_fraction_max: 0.05,
         }
+    }
+}
+
+impl DiagnosticThresholds {
+    /// The defaults for a run with `moves`: with an independence move
+    /// ([`crate::sample::Move::Independence`]) no upper acceptance bound (`acceptance_max =
+    /// 1`), since a high acceptance is what a well-fitted independence proposal gives, not
+    /// a sign of a too-tight start; the lower bound still flags stuck walkers.
+    pub fn for_moves(moves: &[crate::sample::Move]) -> Self {
+        let mut t = Self::default();
+        if moves.iter().any(|m| !m.used_in_warmup()) {
+            t.acceptance_max = 1.0;
+        }
+        t
     }
 }
 

@@ -362,3 +362,20 @@ fn summary_csv_should_have_the_documented_columns() {
     crate::sample::diagnostics::write_summary_file(&summary.rows, &path).unwrap();
     assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
 }
+
+/// A walker accepting 80 % of its proposals is flagged under the stretch-move band
+/// [0.1, 0.7], not in a run with an independence move; one accepting 5 % is flagged in both.
+#[test]
+fn an_independence_move_lifts_only_the_upper_acceptance_bound() {
+    use crate::sample::diagnostics::{acceptance_warnings, DiagnosticThresholds};
+    use crate::sample::Move;
+    let local = DiagnosticThresholds::for_moves(&[Move::stretch(2.0)]);
+    assert_eq!(local, DiagnosticThresholds::default());
+    let mixed = DiagnosticThresholds::for_moves(&[Move::stretch(2.0), Move::independence()]);
+    let high = [vec![0.5, 0.8]];
+    let low = [vec![0.5, 0.05]];
+    assert_eq!(acceptance_warnings(&high, &local).len(), 1);
+    assert!(acceptance_warnings(&high, &mixed).is_empty());
+    assert_eq!(acceptance_warnings(&low, &local).len(), 1);
+    assert_eq!(acceptance_warnings(&low, &mixed).len(), 1);
+}
