@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crate::sample::{
     Checkpoint, CmdStanCsv, ColumnNames, Evaluation, Initialization, LogDensity, LogDensityError,
-    MemoryStorage, Move, RunConfig, RunStatus, SampleError, Sampler,
+    MemoryStorage, Move, RunConfig, RunReport, RunStatus, SampleError, Sampler, Storage,
 };
 
 /// A 3-D density exercising every path: a blob, a `-inf` region and a recoverable-failure
@@ -181,6 +181,26 @@ fn assert_memory_tail(reference: &MemoryStorage, resumed: &MemoryStorage) {
     }
 }
 
+/// Runs the busy configuration with checkpoints to `cp_path` and interrupts it after
+/// `iteration` iterations (a checkpoint is written there).
+fn run_until(iteration: u64, cp_path: &Path, storage: &mut impl Storage) -> RunReport {
+    let mut sampler = Sampler::new(&Busy, busy_config(), &busy_init())
+        .unwrap()
+        .with_checkpoint_file(cp_path);
+    let report = sampler
+        .run(storage, |p| {
+            if p.iteration == iteration {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })
+        .unwrap();
+    assert_eq!(report.status, RunStatus::Interrupted);
+    assert_eq!(report.iterations, iteration);
+    report
+}
+
 #[test]
 fn resume_after_interruption_should_match_uninterrupted_run_bit_for_bit() {
     let ref_dir = tempfile::tempdir().unwrap();
@@ -190,22 +210,9 @@ fn resume_after_interruption_should_match_uninterrupted_run_bit_for_bit() {
     let cp_path = dir.path().join("checkpoint.json");
     {
         // Run 40 iterations, stop (a checkpoint is written), drop everything.
-        let mut sampler = Sampler::new(&Busy, busy_config(), &busy_init())
-            .unwrap()
-            .with_checkpoint_file(&cp_path);
         let csv = CmdStanCsv::new(dir.path(), "busy", "busy_model", busy_names()).unwrap();
         let mut storage = (csv, MemoryStorage::new(busy_names()));
-        let report = sampler
-            .run(&mut storage, |p| {
-                if p.iteration == 40 {
-                    ControlFlow::Break(())
-                } else {
-                    ControlFlow::Continue(())
-                }
-            })
-            .unwrap();
-        assert_eq!(report.status, RunStatus::Interrupted);
-        assert_eq!(report.iterations, 40);
+        let report = run_until(40, &cp_path, &mut storage);
         // Checkpoints at 15 and 30 plus the one at the interruption.
         assert_eq!(report.checkpoints_written, 3);
         assert!(dir.path().join("busy_0.csv.partial").exists());
@@ -242,22 +249,7 @@ fn resume_inside_the_independence_fit_window_matches_the_uninterrupted_run() {
     let (ref_mem, ref_state, ref_stats) = reference_run(ref_dir.path());
     let dir = tempfile::tempdir().unwrap();
     let cp_path = dir.path().join("checkpoint.json");
-    {
-        let mut sampler = Sampler::new(&Busy, busy_config(), &busy_init())
-            .unwrap()
-            .with_checkpoint_file(&cp_path);
-        let mut storage = MemoryStorage::new(busy_names());
-        let report = sampler
-            .run(&mut storage, |p| {
-                if p.iteration == 15 {
-                    ControlFlow::Break(())
-                } else {
-                    ControlFlow::Continue(())
-                }
-            })
-            .unwrap();
-        assert_eq!(report.status, RunStatus::Interrupted);
-    }
+    run_until(15, &cp_path, &mut MemoryStorage::new(busy_names()));
     let checkpoint = Checkpoint::load(&cp_path).unwrap();
     assert_eq!(checkpoint.iteration, 15);
     // 16 walkers (3-D default) x iterations 10..15.
