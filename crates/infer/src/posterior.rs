@@ -1240,7 +1240,7 @@ pub fn run_sample(
         });
     }
     let run = read_cmdstan_csv(&files)?;
-    let thresholds = DiagnosticThresholds::for_moves(&report.config.moves);
+    let thresholds = DiagnosticThresholds::for_run(&report.config);
     let mut summary = summarize(&run.draws, &thresholds);
     // Diagnostics warn about the sampled parameters and the restitution coefficients;
     // a predicted observation that the data pin is not something to act on.

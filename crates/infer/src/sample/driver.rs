@@ -271,9 +271,7 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             });
         }
         if cp.config.has_independence_move() && cp.iteration >= cp.config.warmup {
-            for c in &mut chains {
-                c.fit_independence()?;
-            }
+            fit_independence(&mut chains)?;
         }
         let trail = if cp.config.stop.is_some() {
             let expected = cp.stored_steps as usize * walkers * dim;
@@ -391,9 +389,7 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             .collect();
         results.into_iter().collect::<Result<(), _>>()?;
         if independence && iteration + 1 == self.config.warmup {
-            for c in &mut self.chains {
-                c.fit_independence()?;
-            }
+            fit_independence(&mut self.chains)?;
         }
         Ok(Some(IterationInfo {
             iteration,
@@ -589,4 +585,12 @@ impl<'d, D: LogDensity + ?Sized> Sampler<'d, D> {
             elapsed_seconds: start.elapsed().as_secs_f64(),
         }
     }
+}
+
+/// Fits every ensemble's independence proposal to its warmup (at the end of warmup, or on
+/// resuming a checkpoint taken after it).
+fn fit_independence(chains: &mut [EnsembleState]) -> Result<(), SampleError> {
+    chains
+        .iter_mut()
+        .try_for_each(EnsembleState::fit_independence)
 }

@@ -337,12 +337,22 @@ impl EnsembleState {
         let blob_len = density.blob_len();
         let iteration = self.iteration;
         let mv = choose_move(moves, &mut self.rng, phase == Phase::Warmup).clone();
-        // The independence move is chosen only in sampling, after `fit_independence`.
-        let chi = match mv {
-            Move::Independence { dof, .. } => Some(
-                rand_distr::ChiSquared::new(dof)
-                    .map_err(|_| ConfigError::InvalidIndependenceDof { index: 0, dof })?,
-            ),
+        // The independence move's proposal and chi-square, once per iteration (the move is
+        // chosen only in sampling, after `fit_independence`).
+        let independence = match mv {
+            Move::Independence { dof, scale, .. } => {
+                let q = self
+                    .fitted
+                    .as_ref()
+                    .ok_or(SampleError::IndependenceProposal {
+                        chain: self.chain,
+                        source: FitError::NotFitted,
+                    })?;
+                let index = moves.iter().position(|m| *m == mv).unwrap_or(0);
+                let chi = rand_distr::ChiSquared::new(dof)
+                    .map_err(|_| ConfigError::InvalidIndependenceDof { index, dof })?;
+                Some((q, dof, scale, chi))
+            }
             _ => None,
         };
         let mut proposals = vec![0.0; half * dim];
@@ -360,17 +370,11 @@ impl EnsembleState {
                 for (i, k) in active.clone().enumerate() {
                     let x = &self.positions[k * dim..(k + 1) * dim];
                     let out = &mut proposals[i * dim..(i + 1) * dim];
-                    log_factor[i] = match (&mv, &self.fitted, &chi) {
-                        (Move::Independence { dof, scale, .. }, Some(q), Some(chi)) => {
+                    log_factor[i] = match &independence {
+                        Some((q, dof, scale, chi)) => {
                             q.propose(&mut self.rng, x, *dof, *scale, chi, out)
                         }
-                        (Move::Independence { .. }, ..) => {
-                            return Err(SampleError::IndependenceProposal {
-                                chain: self.chain,
-                                source: FitError::NotFitted,
-                            })
-                        }
-                        _ => propose(&mv, &mut self.rng, x, complement, out),
+                        None => propose(&mv, &mut self.rng, x, complement, out),
                     };
                     log_u[i] = self.rng.random::<f64>().ln();
                 }

@@ -237,7 +237,7 @@ pub struct DiagnosticThresholds {
     /// Lowest acceptable acceptance fraction of a walker. Default 0.1.
     pub acceptance_min: f64,
     /// Highest acceptable acceptance fraction of a walker. Default 0.7 (1, no bound, for a
-    /// run with an independence move: [`DiagnosticThresholds::for_moves`]).
+    /// run with an independence move: [`DiagnosticThresholds::for_run`]).
     pub acceptance_max: f64,
     /// Largest acceptable fraction of proposals failing recoverably. Default 0.05.
     pub failure_fraction_max: f64,
@@ -257,13 +257,13 @@ impl Default for DiagnosticThresholds {
 }
 
 impl DiagnosticThresholds {
-    /// The defaults for a run with `moves`: with an independence move
+    /// The defaults for the run `config`: with an independence move
     /// ([`crate::sample::Move::Independence`]) no upper acceptance bound (`acceptance_max =
     /// 1`), since a high acceptance is what a well-fitted independence proposal gives, not
     /// a sign of a too-tight start; the lower bound still flags stuck walkers.
-    pub fn for_moves(moves: &[crate::sample::Move]) -> Self {
+    pub fn for_run(config: &crate::sample::RunConfig) -> Self {
         let mut t = Self::default();
-        if moves.iter().any(|m| !m.used_in_warmup()) {
+        if config.has_independence_move() {
             t.acceptance_max = 1.0;
         }
         t

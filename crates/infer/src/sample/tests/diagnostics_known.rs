@@ -368,10 +368,14 @@ fn summary_csv_should_have_the_documented_columns() {
 #[test]
 fn an_independence_move_lifts_only_the_upper_acceptance_bound() {
     use crate::sample::diagnostics::{acceptance_warnings, DiagnosticThresholds};
-    use crate::sample::Move;
-    let local = DiagnosticThresholds::for_moves(&[Move::stretch(2.0)]);
+    use crate::sample::{Move, RunConfig};
+    let run = |moves| RunConfig {
+        moves,
+        ..Default::default()
+    };
+    let local = DiagnosticThresholds::for_run(&run(vec![Move::stretch(2.0)]));
     assert_eq!(local, DiagnosticThresholds::default());
-    let mixed = DiagnosticThresholds::for_moves(&[Move::stretch(2.0), Move::independence()]);
+    let mixed = DiagnosticThresholds::for_run(&run(vec![Move::stretch(2.0), Move::independence()]));
     let high = [vec![0.5, 0.8]];
     let low = [vec![0.5, 0.05]];
     assert_eq!(acceptance_warnings(&high, &local).len(), 1);
