@@ -104,6 +104,12 @@ enum Command {
         /// Pixel size, m.
         #[arg(long, default_value_t = 47.15e-6)]
         pixel_size: f64,
+        /// The reference of eq. 1: `rest` (default: the mean of the resting frames
+        /// before the trigger, at least the first frame) or a number of leading frames
+        /// (1 is the paper's first frame). Averaging m frames divides the reference's
+        /// noise, an offset of every displacement, by sqrt(m).
+        #[arg(long, default_value = "rest")]
+        reference_frames: beadfit::measure::recording::Reference,
     },
     /// Reduce traces to observations (arrival times, peak forces, peaks, sigmas).
     Observe {
@@ -472,6 +478,7 @@ fn measure(
     method: String,
     timing: beadfit::measure::recording::TimingOptions,
     pixel_size: f64,
+    reference: beadfit::measure::recording::Reference,
 ) -> Result<()> {
     let method = match method.as_str() {
         "half-intensity" => beadfit::measure::ExtractionMethod::HalfIntensity,
@@ -487,7 +494,8 @@ fn measure(
         pixel_size_m: pixel_size,
         ..Default::default()
     };
-    let m = beadfit::measure::recording::measure_recording(&frames, timing, &settings)?;
+    let m =
+        beadfit::measure::recording::measure_recording_with(&frames, timing, &settings, reference)?;
     let traces = m.to_traces(interface, usize::MAX)?;
     let side = beadfit::measure::recording::metadata_path(&out);
     beadfit::output::write_json_atomic(&side, &m.metadata)?;
@@ -517,12 +525,13 @@ fn measure(
         );
     }
     println!(
-        "wrote {} and {} ({} frames, {:.6} frames/s, first frame at {:e} s from the trigger, beads {} and {})",
+        "wrote {} and {} ({} frames, {:.6} frames/s, first frame at {:e} s from the trigger, reference the mean of the first {} frame(s), beads {} and {})",
         out.display(),
         side.display(),
         m.index.len(),
         m.metadata.frame_rate_hz,
         m.metadata.first_frame_time_s,
+        m.metadata.reference_frames,
         interface,
         interface + 1
     );
@@ -646,6 +655,7 @@ fn observe(
             format!(" (left out merged pulses at contacts {:?})", reduced.merged)
         }
     );
+    println!("{}", noise_summary(&reduced));
     if let Some(c) = companion {
         println!(
             "wrote {}: {} correlated pairs (observations that share a bead's trace)",
@@ -654,6 +664,45 @@ fn observe(
         );
     }
     Ok(())
+}
+
+/// One line on the camera noise the bootstrap drew: the beads' sds, the neighbouring
+/// beads' correlations and the traces' references.
+fn noise_summary(r: &beadfit::reduce::Reduced) -> String {
+    let range = |v: &[f64]| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (lo, hi)
+    };
+    let sds: Vec<f64> = r
+        .noise
+        .iter()
+        .map(|x| x.1)
+        .filter(|x| x.is_finite())
+        .collect();
+    let rs: Vec<f64> = r.bead_correlations.iter().map(|c| c.r).collect();
+    let mut refs: Vec<usize> = r.reference_frames.iter().map(|x| x.1).collect();
+    refs.sort_unstable();
+    refs.dedup();
+    let (lo, hi) = range(&sds);
+    let mut line = if sds.is_empty() {
+        "noise: none estimated".to_string()
+    } else {
+        format!("noise: bead sd {:.4} to {:.4} um", lo * 1e6, hi * 1e6)
+    };
+    if !rs.is_empty() {
+        let (a, b) = range(&rs);
+        line += &format!(
+            "; neighbouring beads' correlation {a:+.3} to {b:+.3} ({} pairs)",
+            rs.len()
+        );
+    }
+    let refs: Vec<String> = refs.iter().map(|m| m.to_string()).collect();
+    line += &format!(
+        "; displacements measured from the mean of the first {} frame(s) (0: no reference offset)",
+        refs.join("/")
+    );
+    line
 }
 
 fn design_cmd(path: PathBuf, out: PathBuf) -> Result<()> {
@@ -1436,12 +1485,21 @@ fn main() -> ExitCode {
             frame_rate,
             trigger_frame,
             pixel_size,
+            reference_frames,
         } => {
             let timing = beadfit::measure::recording::TimingOptions {
                 frame_rate,
                 trigger_frame,
             };
-            measure(frames, interface, out, method, timing, pixel_size)
+            measure(
+                frames,
+                interface,
+                out,
+                method,
+                timing,
+                pixel_size,
+                reference_frames,
+            )
         }
         Command::Observe {
             traces,

@@ -78,7 +78,7 @@ fn bootstrap_correlations_match_the_errors_over_noise_realizations() {
     let sd = 2e-7;
     let settings = ReduceSettings {
         kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
-        bootstrap: 100,
+        bootstrap: Some(100),
         noise: Some(sd),
         ..ReduceSettings::default()
     };
@@ -86,7 +86,7 @@ fn bootstrap_correlations_match_the_errors_over_noise_realizations() {
         &noisy(&time, &u, 0.0, 0),
         &s,
         &ReduceSettings {
-            bootstrap: 0,
+            bootstrap: Some(0),
             bias_correction: false,
             correlations: false,
             ..settings.clone()
@@ -289,7 +289,7 @@ impl PtfeCase {
         let defaults = ReduceSettings::default();
         let settings = ReduceSettings {
             kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
-            bootstrap: bootstrap.unwrap_or(defaults.bootstrap),
+            bootstrap: bootstrap.or(defaults.bootstrap),
             noise: Some(sd),
             arrival_floor_s: 0.0,
             force_floor_rel: 0.0,
@@ -300,7 +300,7 @@ impl PtfeCase {
             &model,
             &s,
             &ReduceSettings {
-                bootstrap: 0,
+                bootstrap: Some(0),
                 bias_correction: false,
                 ..settings.clone()
             },
@@ -435,7 +435,7 @@ fn calibrated_on_the_model_the_noise_is_measured_on_the_residuals() {
     let sd = 1.7e-7;
     let settings = ReduceSettings {
         kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
-        bootstrap: 10,
+        bootstrap: Some(10),
         ..ReduceSettings::default()
     };
     let model = noisy(&time, &u, 0.0, 0);
@@ -472,7 +472,7 @@ fn calibrated_on_the_model_a_detection_the_data_do_not_show_stably_is_left_out()
     let sd = 1.7e-7;
     let settings = ReduceSettings {
         kinds: vec![ObservationKind::ArrivalTime, ObservationKind::PeakForce],
-        bootstrap: 200,
+        bootstrap: Some(200),
         noise: Some(sd),
         ..ReduceSettings::default()
     };

@@ -181,7 +181,7 @@ fn traces_of(setup: &Setup, beads: &[usize], name: &str) -> Traces {
 
 fn quick() -> ReduceSettings {
     ReduceSettings {
-        bootstrap: 20,
+        bootstrap: Some(20),
         noise: Some(1e-8),
         ..ReduceSettings::default()
     }

@@ -157,3 +157,39 @@ def test_a_same_strike_file_split_into_per_bead_files_gives_the_same_observation
     # And the other way round: the files given in the other order.
     again = observe(tmp_path, files[::-1], name="again", same_strike=True)
     assert again.read_bytes() == whole.read_bytes()
+
+
+def test_a_noisy_record_extended_by_a_millisecond_keeps_its_fit(tmp_path):
+    # 0.5 um of white noise on every sample (the paper's resolution): a 12 ms record and
+    # its first 11 ms (the same noise on the common frames), arrivals and peak forces of
+    # contacts 2-29. The extra millisecond holds none of their pulses; the bootstrap draws
+    # the same noise at every common frame (common random numbers), so the fit moves only
+    # by what the extra frames tell the noise estimate: within 0.05 of its sd. (Longer
+    # records do add observations of other kinds: a bead's peak displacement becomes one
+    # once the reflection pulls the bead back from its plateau, which is information the
+    # shorter record lacks; and an observation whose replicas jump near the 5 % limit can
+    # fall on either side of it.)
+    settings = tmp_path / "reduce.toml"
+    settings.write_text('[reduce]\nkinds = ["arrival_time_s", "peak_force_n"]\n'
+                        "contacts = [" + ", ".join(str(c) for c in range(2, 30)) + "]\n")
+    d12, d11 = tmp_path / "r12", tmp_path / "r11"
+    d12.mkdir()
+    d11.mkdir()
+    t12 = traces(d12 / "ptfe.csv", "--record", "12e-3", "--noise", "5e-7", "--seed", "5")
+    table = rows(t12)
+    with open(d11 / "ptfe.csv", "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(table[0])
+        w.writerows(r for r in table[1:] if float(r[0]) <= 11e-3 + 1e-12)
+    fits, keys = [], []
+    for d, t in ((d12, t12), (d11, d11 / "ptfe.csv")):
+        out = d / "obs.csv"
+        run("observe", str(t), "--setup", str(SETUP), "--settings", str(settings),
+            "--out", str(out), cwd=d)
+        keys.append([r[:2] for r in rows(out)])
+        fits.append(fit(d, out, "fit")[1])
+    assert keys[0] == keys[1]
+    sd = {p["target"]: p["sd"] for p in fits[0]["parameters"]}
+    for a, b in zip(fits[0]["parameters"], fits[1]["parameters"]):
+        assert abs(a["estimate"] - b["estimate"]) < 0.05 * sd[a["target"]], (a, b)
+        assert abs(b["sd"] / a["sd"] - 1) < 0.05, (a, b)

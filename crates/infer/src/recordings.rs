@@ -12,7 +12,7 @@
 //! # [recordings.population]
 //! # mean = { distribution = "normal", mean = 1.29, sd = 0.2 }
 //! # sd = { distribution = "half_normal", sd = 0.2 }
-//! trigger_force = { distribution = "half_normal", sd = 20.0 }   # N; or a number (known); default 0
+//! trigger_force = { distribution = "truncated_normal", mean = 15.0, sd = 1.5, lower = 0.0 }  # N: the lab's threshold on the sensor's reading with its sd; or a number (known); default 0
 //! frame_phase = { distribution = "uniform", lower = 0.0, upper = 9.0e-6 }  # default [0, 1/fps)
 //! # or frame_phase = 0.0: known (the camera recorded the trigger within the frame)
 //! # measured = "strikes.csv"             # recording,velocity,sd: each strike's measured speed

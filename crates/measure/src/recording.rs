@@ -66,6 +66,76 @@ pub struct TimingOptions {
     pub trigger_frame: Option<i64>,
 }
 
+/// Which frames form the reference `x(t0)` of eq. 1 (`beadfit measure --reference-frames`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Reference {
+    /// The resting frames before the trigger ([`rest_frames`]), at least the first frame.
+    /// Averaging `m` of them divides the reference's noise, an offset of every
+    /// displacement of a bead, by `sqrt(m)` (with one frame, half of eq. 1's error in
+    /// each sample is that of the reference). The default.
+    #[default]
+    Rest,
+    /// The first this many frames (at least 1; 1 is the paper's eq. 1).
+    Frames(usize),
+}
+
+impl std::str::FromStr for Reference {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "rest" {
+            return Ok(Reference::Rest);
+        }
+        match s.parse::<usize>() {
+            Ok(n) if n >= 1 => Ok(Reference::Frames(n)),
+            _ => Err(format!(
+                "{s:?}: expected `rest` or a number of frames of at least 1"
+            )),
+        }
+    }
+}
+
+/// Frames before the end of a resting run kept out of the reference: the run's last
+/// frames may already hold the first motion, below the detection threshold.
+pub const REST_GUARD_FRAMES: usize = 2;
+
+/// A frame departs from rest when a bead lies more than this many noise sds from the
+/// mean of the frames before it ([`rest_frames`]).
+pub const REST_SIGMAS: f64 = 4.0;
+
+/// The resting frames at the start of a recording: the frames before the trigger
+/// (`time_s < 0`) and before the first gap, up to the first frame at which either bead
+/// lies more than [`REST_SIGMAS`] sds (`sd (1 + 1/j)^(1/2)`, `j` frames before it) from
+/// the mean of the frames before it, less [`REST_GUARD_FRAMES`]; at least 1. Each bead's
+/// sd is the second-difference estimate over the whole record
+/// ([`crate::reduce::noise_sd`]). At rest, a frame leaves the run by chance with
+/// probability 6e-5. Interface 1's beads may move before the trigger (the striker hits
+/// bead 1 before the sensor's reading crosses the threshold): the run then ends there.
+pub fn rest_frames(index: &[i64], time_s: &[f64], beads: [&[f64]; 2]) -> usize {
+    let sd = beads.map(crate::reduce::noise_sd);
+    let mut sum = [0.0; 2];
+    let mut run = 0;
+    for j in 0..index.len() {
+        let contiguous = j == 0 || index[j] == index[j - 1] + 1;
+        if time_s[j] >= 0.0 || !contiguous {
+            break;
+        }
+        if j > 0 {
+            let moved = (0..2).any(|b| {
+                let mean = sum[b] / j as f64;
+                (beads[b][j] - mean).abs() > REST_SIGMAS * sd[b] * (1.0 + 1.0 / j as f64).sqrt()
+            });
+            if moved {
+                break;
+            }
+        }
+        for b in 0..2 {
+            sum[b] += beads[b][j];
+        }
+        run = j + 1;
+    }
+    run.saturating_sub(REST_GUARD_FRAMES).max(1)
+}
+
 /// The frame rate used when neither the command line nor `recording.toml` gives
 /// one: the paper's 111,111 frames/s (the command line's earlier default).
 pub const DEFAULT_FRAME_RATE: f64 = 111_111.0;
@@ -188,6 +258,9 @@ pub struct RecordingMetadata {
     /// Rows whose edge fit failed and kept their half-intensity crossings
     /// ([`EdgeFitCount`]).
     pub edge_fit: EdgeFitCount,
+    /// The leading frames whose mean is the reference of eq. 1: every displacement
+    /// written is a position minus their mean ([`Reference`]).
+    pub reference_frames: usize,
 }
 
 /// The cine file's own time information.
@@ -277,6 +350,42 @@ pub fn is_cine(path: &Path) -> bool {
     path.extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("cine"))
+}
+
+/// [`measure_recording`] with the reference chosen by `reference`: the resting frames
+/// before the trigger ([`Reference::Rest`], [`rest_frames`]) or a stated number (which
+/// replaces `settings.reference_frames`). Eq. 1 is linear in the edge positions, so the
+/// traces are measured from the first frame and then referred to the mean of the
+/// chosen frames; the number is [`RecordingMetadata::reference_frames`].
+///
+/// # Errors
+/// As [`measure_recording`]; a stated number larger than the recording is refused
+/// there.
+pub fn measure_recording_with(
+    path: &Path,
+    timing: TimingOptions,
+    settings: &ExtractionSettings,
+    reference: Reference,
+) -> Result<Measured, RecordingError> {
+    let first = ExtractionSettings {
+        reference_frames: match reference {
+            Reference::Rest => 1,
+            Reference::Frames(m) => m,
+        },
+        ..settings.clone()
+    };
+    let mut m = measure_recording(path, timing, &first)?;
+    if reference == Reference::Rest {
+        let rest = rest_frames(&m.index, &m.time_s, [&m.u_left, &m.u_right]);
+        for u in [&mut m.u_left, &mut m.u_right] {
+            let mean = u[..rest].iter().sum::<f64>() / rest as f64;
+            for x in u.iter_mut() {
+                *x -= mean;
+            }
+        }
+        m.metadata.reference_frames = rest;
+    }
+    Ok(m)
 }
 
 /// Measures a folder of frames or a `.cine` file (see the module docs).
@@ -479,6 +588,7 @@ fn measure_folder(
         gaps,
         cine: None,
         edge_fit,
+        reference_frames: settings.reference_frames,
     };
     Ok(Measured {
         index,
@@ -609,6 +719,7 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
             stamp_residual_max_s: resid,
         }),
         edge_fit,
+        reference_frames: settings.reference_frames,
     };
     Ok(Measured {
         index,

@@ -13,12 +13,16 @@
 //! (white noise of sd s gives second differences of sd s sqrt(6); the motion's own
 //! curvature contributes little at camera rates). A parametric bootstrap adds noise of
 //! that size to the traces `bootstrap` times (seeded) and recomputes every observable.
-//! Each replica's noise is measured from its own reference frame, as eq. 1 measures the
-//! data (`u(t) = x(t) - x(t0)`, `reference_frames` settings): the reference's noise is
-//! then an offset common to every sample of a bead, which the second differences do
-//! not see and which moves a displacement peak by its full size (on the virtual nylon
-//! experiment in the paper's protocol, peak displacements scattered 1.7 times their
-//! white-noise sigmas without it);
+//! What the replicas draw is the camera's noise as [`noise`] models it: neighbouring
+//! filmed beads' errors correlated as their second differences are, each frame's draw
+//! keyed by the frame (common random numbers: a record extended or cut keeps every
+//! other frame's replicas), and, where the traces are displacements from a reference
+//! (eq. 1, `u(t) = x(t) - x(t0)`; read from the traces, `reference_frames`), each
+//! replica measured from its own reference: the reference's noise is then an offset
+//! common to every sample of a bead, which the second differences do not see and which
+//! moves a displacement peak by its full size (on the virtual nylon experiment in the
+//! paper's protocol, peak displacements scattered 1.7 times their white-noise sigmas
+//! without it);
 //! an observation whose replicas jump to another pulse or peak, or lose it, in more than
 //! [`UNSTABLE_FRACTION`] of them is left out and reported ([`Reduced::unstable`]), and
 //! the few jumped replicas of the others are left out of their sigma;
@@ -76,15 +80,15 @@
 //! outside their bulk: the noise, not the bead, then decides which feature the data show
 //! (a virtual experiment's second pass once took a noise wiggle at a pulse's foot for the
 //! pulse, 0.21 +- 0.12 N against the model's 6 N, and its fit stopped at chi-square
-//! 17,682 for 40 dof). The noise model stays white
-//! and Gaussian: the virtual camera's edge noise is (lag-1 and lag-2 autocorrelations
-//! within 0.015, the same sd at rest and at a pulse's peak, kurtosis 3.0-3.1,
-//! independent between neighbouring beads, a flat spectrum), and noise of another
-//! structure is calibrated only as far as it is white.
+//! 17,682 for 40 dof). The noise model stays Gaussian and white in time (the virtual
+//! camera's edge noise is: lag-1 and lag-2 autocorrelations within 0.015, the same sd
+//! at rest and at a pulse's peak, kurtosis 3.0-3.1, a flat spectrum), correlated only
+//! between neighbouring beads at one frame; noise of another structure is calibrated
+//! only as far as it is that.
+
+pub mod noise;
 
 use beadfit_model::chain::Chain;
-use rand::SeedableRng;
-use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use beadfit_core::dataset::{
@@ -108,20 +112,25 @@ pub struct ReduceSettings {
     pub beads: Option<Vec<usize>>,
     /// Contacts whose arrival and peak force are reported; default: every measurable one.
     pub contacts: Option<Vec<usize>>,
-    /// Bootstrap replicas for the sigmas, bias and correlations. Default 1000. The
-    /// correlations are estimated from them and the likelihood inverts their matrix,
-    /// whose sampling error inflates the chi-square and shrinks the intervals where
-    /// strong correlations nearly cancel (neighbouring peak forces share a bead with
-    /// opposite signs, so a smooth sum of them is known far better than each): on 40
-    /// PTFE virtual experiments at one truth (0.17 um of noise, `observe --at` the
-    /// truth), 200 replicas gave a mean reduced chi-square of 1.13 and errors of E,
-    /// alpha and V scattering by 1.34, 1.35 and 1.27 of their sds; 1000 gave 1.04 and
-    /// 1.07, 1.25, 1.24, and 2000 or 8000 no better (1.04, 1.03); white Gaussian noise
-    /// on the same noise-free traces gave 1.00 with 1000 and 1.07 with 200. Over the
-    /// 480 intervals of the acceptance (studies/observables/README.md) 200 covered the
-    /// truth 436 times (pooled scatter 1.15), 1000 449 times (1.07). A 47-bead record
-    /// takes about 1 s at 1000.
-    pub bootstrap: usize,
+    /// Bootstrap replicas for the sigmas, bias and correlations. Default (`None`):
+    /// [`auto_replicas`] of the record's observations, `max(1000, 40 p)` for `p`
+    /// observations. The correlations are estimated from them and the likelihood
+    /// inverts their matrix, whose sampling error inflates the chi-square and shrinks the
+    /// intervals where strong correlations nearly cancel (neighbouring peak forces share
+    /// a bead with opposite signs, so a smooth sum of them is known far better than
+    /// each), and moves the fit with the seed: on 40 PTFE virtual experiments at one
+    /// truth (0.17 um of noise, `observe --at` the truth), 200 replicas gave a mean
+    /// reduced chi-square of 1.13 and errors of E, alpha and V scattering by 1.34, 1.35
+    /// and 1.27 of their sds; 1000 gave 1.04 and 1.07, 1.25, 1.24, and 2000 or 8000 no
+    /// better (1.04, 1.03). Reseeding the bootstrap of the shipped PTFE record (102
+    /// observations, 247 correlated pairs) moved E, alpha and V by up to 0.22 sd from
+    /// their mean over 8 seeds at 1000 replicas, almost all of it through the
+    /// correlations (the values alone: 0.035 sd), and by 0.10-0.15 sd between two seeds at
+    /// 4000; a 29-recording campaign (3-4 observations per recording) by up to 0.13 sd at
+    /// 1000. The error of an inverted sample covariance grows as `p / replicas`, hence
+    /// the rule. A 47-bead record takes about 1.3 s per 1000 replicas on one core; the
+    /// replicas run in parallel.
+    pub bootstrap: Option<usize>,
     /// Seed of the bootstrap. Default 1.
     pub seed: u64,
     /// Displacement noise sd (m) to use instead of the estimate from the data.
@@ -150,12 +159,16 @@ pub struct ReduceSettings {
     /// Relative sigma floor of the wave speed. Default 0.001.
     pub speed_floor_rel: f64,
     /// The traces' displacements are measured from the mean position in this many
-    /// leading frames (eq. 1's reference frame; `beadfit measure`'s
-    /// `reference_frames`, default 1: the first frame), so the reference's own noise
-    /// is a constant offset of every displacement of a bead, of sd `s / sqrt(m)`, that
-    /// second differences cannot see. The bootstrap draws it (module docs). 0: the
-    /// traces are absolute positions, with no common offset. Default 1.
-    pub reference_frames: usize,
+    /// leading frames (eq. 1's reference; `beadfit measure --reference-frames`), so
+    /// the reference's own noise is a constant offset of every displacement of a bead,
+    /// of sd `s / sqrt(m)`, that second differences cannot see. The bootstrap draws it
+    /// (module docs). 0: the traces carry no common offset (absolute positions, or
+    /// noise added to a true motion). Default (`None`): read from each trace, as the
+    /// number of leading samples that sum to zero ([`noise::detect_reference_frames`]):
+    /// 1 for the paper's eq. 1, `m` for `beadfit measure`'s mean of `m` resting frames,
+    /// 0 for white noise about a true motion, for which drawing an offset made the PTFE
+    /// fits' sds 1.2-1.5 times too large.
+    pub reference_frames: Option<usize>,
     /// Remove the noise bias of every observable by the bootstrap (module docs).
     /// Default true: with the replicas measured from their own reference frame, it
     /// halves the peak forces' noise bias (mean z +0.22 to +0.10 over 1,179 peak forces of
@@ -182,7 +195,7 @@ impl Default for ReduceSettings {
             ],
             beads: None,
             contacts: None,
-            bootstrap: 1000,
+            bootstrap: None,
             seed: 1,
             noise: None,
             noise_floor_sigmas: 5.0,
@@ -192,7 +205,7 @@ impl Default for ReduceSettings {
             displacement_floor_m: 1e-7,
             time_floor_s: 1e-6,
             speed_floor_rel: 0.001,
-            reference_frames: 1,
+            reference_frames: None,
             bias_correction: true,
             correlations: true,
         }
@@ -265,6 +278,12 @@ pub struct Reduced {
     pub cut: Vec<CutPulse>,
     /// Estimated displacement noise per measured bead (bead, sd in m).
     pub noise: Vec<(usize, f64)>,
+    /// The estimated correlation of every pair of neighbouring filmed beads' noise
+    /// ([`noise`] module), which the bootstrap draws.
+    pub bead_correlations: Vec<BeadCorrelation>,
+    /// Each filmed bead's reference length, in the order of `noise` (bead, frames; 0:
+    /// no reference offset), read from the traces or stated (`reference_frames`).
+    pub reference_frames: Vec<(usize, usize)>,
     /// Contacts left out because their pulse merged with the next.
     pub merged: Vec<usize>,
     /// Rows of the traces used (the longest run where every measured bead has a
@@ -281,6 +300,17 @@ pub struct Reduced {
     pub unmodelled: Vec<(String, String)>,
 }
 
+/// The correlation of two neighbouring filmed beads' position noise.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BeadCorrelation {
+    /// Its recording (`None` for traces reduced as one strike).
+    pub recording: Option<String>,
+    /// The two beads (`b`, `b + 1`).
+    pub beads: (usize, usize),
+    /// The correlation (after any shrinking to a positive definite set).
+    pub r: f64,
+}
+
 /// An observation left out: in a fraction of the bootstrap replicas the operator found
 /// no value, or one far from the others (another pulse or peak taken for it).
 #[derive(Debug, Clone, PartialEq)]
@@ -294,6 +324,19 @@ pub struct Unstable {
     /// Fraction of the replicas that jumped or lost it.
     pub fraction: f64,
 }
+
+/// The bootstrap's default replicas for a record of `observations` observations:
+/// `max(`[`MIN_REPLICAS`]`, `[`REPLICAS_PER_OBSERVATION`]` observations)` (see
+/// [`ReduceSettings::bootstrap`]).
+pub fn auto_replicas(observations: usize) -> usize {
+    (REPLICAS_PER_OBSERVATION * observations).max(MIN_REPLICAS)
+}
+
+/// Fewest default replicas ([`auto_replicas`]).
+pub const MIN_REPLICAS: usize = 1000;
+
+/// Default replicas per observation of a record ([`auto_replicas`]).
+pub const REPLICAS_PER_OBSERVATION: usize = 40;
 
 /// An observation is left out when more than this fraction of its bootstrap replicas
 /// jump (lie beyond [`JUMP_MADS`] robust sds of their median) or lose it: the noise then
@@ -716,15 +759,21 @@ fn reduce_with_model(
         })
         .collect();
     let sd_of = |bead: usize| noise.iter().find(|(b, _)| *b == bead).map_or(0.0, |x| x.1);
-    let delta_sd: Vec<f64> = (0..n)
-        .map(|k| {
-            if k + 1 < n {
-                (sd_of(k + 1).powi(2) + sd_of(k + 2).powi(2)).sqrt()
-            } else {
-                sd_of(k + 1)
-            }
-        })
-        .collect();
+    // Neighbouring beads' correlation from the same residuals as the sds, each trace's
+    // reference from the data (the `noise` module).
+    let residual: Vec<Option<Vec<f64>>> = match &model_series {
+        Some(mu) => u
+            .iter()
+            .zip(mu)
+            .map(|(s, m)| match (s, m) {
+                (Some(s), Some(m)) => Some(s.iter().zip(m).map(|(x, y)| x - y).collect()),
+                _ => None,
+            })
+            .collect(),
+        None => u.clone(),
+    };
+    let camera = noise::NoiseModel::estimate(&u, &residual, sd_of, settings.reference_frames);
+    let delta_sd: Vec<f64> = (0..n).map(|k| camera.approach_sd(k)).collect();
     let floors: Vec<f64> = (0..n)
         .map(|k| {
             let d = settings.noise_floor_sigmas * delta_sd[k];
@@ -806,38 +855,47 @@ fn reduce_with_model(
     // Parametric bootstrap: every replica's value of every item.
     // Aligned by replica (None where a replica lost the observable), for the
     // correlations.
+    // The recording's frame index of its first row: each replica's noise at a frame is
+    // keyed by the frame (common random numbers, the `noise` module).
+    let first_frame = (t0 / dt).round() as i64;
+    let count = settings
+        .bootstrap
+        .unwrap_or_else(|| auto_replicas(items.len()));
+    // Each replica's noise is keyed by its index, so the replicas run in parallel and
+    // give the same values whatever the number of threads.
     let bootstrap = |source: &[Option<Vec<f64>>], stream: u64| {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(settings.seed);
-        rng.set_stream(stream);
-        let mut aligned: Vec<Vec<Option<f64>>> =
-            vec![Vec::with_capacity(settings.bootstrap); items.len()];
-        for _ in 0..settings.bootstrap {
-            let perturbed: Vec<Option<Vec<f64>>> = source
-                .iter()
-                .enumerate()
-                .map(|(i, s)| {
-                    s.as_ref().map(|s| {
-                        let sd = sd_of(i + 1);
-                        match Normal::new(0.0, sd) {
-                            Ok(d) if sd > 0.0 => {
-                                let e: Vec<f64> = s.iter().map(|_| d.sample(&mut rng)).collect();
-                                // The reference's noise, common to every sample (eq. 1).
-                                let m = settings.reference_frames.min(e.len());
-                                let offset = if m > 0 {
-                                    e[..m].iter().sum::<f64>() / m as f64
-                                } else {
-                                    0.0
-                                };
-                                s.iter().zip(&e).map(|(x, n)| x + n - offset).collect()
-                            }
-                            _ => s.clone(),
-                        }
+        use rayon::prelude::*;
+        let per_replica: Vec<Vec<Option<f64>>> = (0..count)
+            .into_par_iter()
+            .map(|replica| {
+                let e = camera.draw(
+                    settings.seed,
+                    stream,
+                    replica as u64,
+                    first_frame,
+                    rows.len(),
+                );
+                let perturbed: Vec<Option<Vec<f64>>> = source
+                    .iter()
+                    .zip(&e)
+                    .map(|(s, e)| {
+                        s.as_ref().map(|s| match e {
+                            Some(e) => s.iter().zip(e).map(|(x, n)| x + n).collect(),
+                            None => s.clone(),
+                        })
                     })
-                })
-                .collect();
-            let e = extract(&perturbed, t0, dt, &g, &floors, false);
-            for (slot, &(kind, index, _)) in aligned.iter_mut().zip(&items) {
-                slot.push(pick(&e, kind, index));
+                    .collect();
+                let e = extract(&perturbed, t0, dt, &g, &floors, false);
+                items
+                    .iter()
+                    .map(|&(kind, index, _)| pick(&e, kind, index))
+                    .collect()
+            })
+            .collect();
+        let mut aligned: Vec<Vec<Option<f64>>> = vec![Vec::with_capacity(count); items.len()];
+        for row in per_replica {
+            for (slot, v) in aligned.iter_mut().zip(row) {
+                slot.push(v);
             }
         }
         aligned
@@ -848,13 +906,13 @@ fn reduce_with_model(
     // (a second bootstrap, on its own stream) must find it in its bulk, as without a
     // model. Else the noise decided which feature the data show (a wiggle on a pulse's
     // foot taken for the pulse, say), and the observation is left out as unstable.
-    let data_unstable: Vec<Option<f64>> = if model_series.is_some() && settings.bootstrap >= 2 {
+    let data_unstable: Vec<Option<f64>> = if model_series.is_some() && count >= 2 {
         bootstrap(&u, 1)
             .iter()
             .zip(&items)
             .map(|(r, &(_, _, value))| {
                 let r: Vec<f64> = r.iter().flatten().copied().collect();
-                let (bulk, fraction) = bulk_of(&r, settings.bootstrap);
+                let (bulk, fraction) = bulk_of(&r, count);
                 // An empty bulk has fraction 1 and is unstable anyway.
                 let lo = bulk.iter().copied().fold(f64::INFINITY, f64::min);
                 let hi = bulk.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -876,7 +934,7 @@ fn reduce_with_model(
         .map(|r| r.iter().flatten().copied().collect())
         .collect();
     // A correction needs most replicas to have found the observable.
-    let min_count = settings.bootstrap.div_ceil(2).max(2);
+    let min_count = count.div_ceil(2).max(2);
     let mut unstable = Vec::new();
     // Per kept observation: its item, the bulk's range and bootstrap sd.
     let mut kept: Vec<(usize, [f64; 2], f64)> = Vec::new();
@@ -885,8 +943,8 @@ fn reduce_with_model(
         .zip(&replicas)
         .enumerate()
         .filter_map(|(item, (&(kind, index, value), r))| {
-            let (bulk, fraction) = if settings.bootstrap >= 2 {
-                bulk_of(r, settings.bootstrap)
+            let (bulk, fraction) = if count >= 2 {
+                bulk_of(r, count)
             } else {
                 (r.clone(), 0.0)
             };
@@ -955,7 +1013,7 @@ fn reduce_with_model(
     };
     let mut observations = Observations::new(observations, n)?
         .with_windows([(beadfit_core::dataset::SINGLE_RECORDING.to_string(), window)].into())?;
-    if settings.correlations && settings.bootstrap >= 3 {
+    if settings.correlations && count >= 3 {
         let list = bootstrap_correlations(&items, &aligned, &kept, &observations, n);
         observations = observations.with_correlations(list)?;
     }
@@ -985,10 +1043,24 @@ fn reduce_with_model(
             why,
         })
         .collect();
+    let bead_correlations = (0..n.saturating_sub(1))
+        .filter(|&i| camera.sd[i] > 0.0 && camera.sd[i + 1] > 0.0)
+        .map(|i| BeadCorrelation {
+            recording: None,
+            beads: (i + 1, i + 2),
+            r: camera.next[i],
+        })
+        .collect();
+    let reference_frames = noise
+        .iter()
+        .map(|&(b, _)| (b, camera.reference[b - 1]))
+        .collect();
     Ok(Reduced {
         observations,
         cut,
         noise,
+        bead_correlations,
+        reference_frames,
         merged,
         rows,
         incomplete,
@@ -1181,6 +1253,8 @@ fn reduce_recordings_with(
     let mut unstable = Vec::new();
     let mut unmodelled = Vec::new();
     let mut correlations = Vec::new();
+    let mut bead_correlations = Vec::new();
+    let mut reference_frames = Vec::new();
     let mut windows = std::collections::BTreeMap::new();
     let mut cut = Vec::new();
     for rec in recordings {
@@ -1199,6 +1273,7 @@ fn reduce_recordings_with(
                 }));
                 // Keep `noise` one entry per filmed bead of every recording (unknown).
                 noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
+                reference_frames.extend(rec.traces.bead_indices().map(|b| (b, 0)));
                 continue;
             }
             // A recording whose every pulse the record cuts is left out, and reported.
@@ -1208,12 +1283,14 @@ fn reduce_recordings_with(
                     ..c
                 }));
                 noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
+                reference_frames.extend(rec.traces.bead_indices().map(|b| (b, 0)));
                 continue;
             }
             // A recording the model has no point for (it gave the fit no observation).
             Err(ReduceError::NoModel(why)) => {
                 unmodelled.push((rec.name.clone(), why));
                 noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
+                reference_frames.extend(rec.traces.bead_indices().map(|b| (b, 0)));
                 continue;
             }
             Err(e) => {
@@ -1246,6 +1323,11 @@ fn reduce_recordings_with(
             ..i
         }));
         noise.extend(one.noise);
+        reference_frames.extend(one.reference_frames);
+        bead_correlations.extend(one.bead_correlations.into_iter().map(|c| BeadCorrelation {
+            recording: Some(rec.name.clone()),
+            ..c
+        }));
         unstable.extend(one.unstable.into_iter().map(|u| Unstable {
             recording: Some(rec.name.clone()),
             ..u
@@ -1266,6 +1348,8 @@ fn reduce_recordings_with(
             .with_correlations(correlations)?
             .with_windows(windows)?,
         noise,
+        bead_correlations,
+        reference_frames,
         merged,
         rows: 0..0,
         incomplete,
@@ -1314,6 +1398,8 @@ fn median(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
 
     #[test]
     fn pure_noise_gives_no_significant_peak_and_a_real_one_does() {

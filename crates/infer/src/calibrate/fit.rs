@@ -19,6 +19,7 @@ use crate::calibrate::solver::{
     nelder_mead_bounded, AtBound, Bounds, FitOutcome, Matrix, ResidualProblem, SolverError, Vector,
 };
 use crate::calibrate::study::{FitMode, FitSettings, Study, StudyError};
+use crate::calibrate::where_residuals::ResidualPattern;
 use beadfit_core::dataset::ObservationKind;
 use beadfit_core::output::{write_file_atomic, write_json_atomic, AtomicDir, OutputError};
 
@@ -247,6 +248,8 @@ pub fn speed_restitution(
 /// One observation against the fit, in fit.json and fit.csv.
 #[derive(Debug, Clone, Serialize)]
 pub struct ResidualRow {
+    /// Its recording (`all` for one strike).
+    pub recording: String,
     /// Kind (`arrival_time_s`, ...).
     pub kind: &'static str,
     /// Contact, bead or 0.
@@ -463,20 +466,20 @@ impl FitReport {
     }
 
     /// A plain warning when the fit describes the data far worse than their sigmas
-    /// allow (reduced chi-square above [`SUSPICIOUS_REDUCED_CHI_SQUARE`]), with what to
-    /// do; `None` otherwise.
+    /// allow (reduced chi-square above [`SUSPICIOUS_REDUCED_CHI_SQUARE`]): where the
+    /// residuals are ([`ResidualPattern`]: which recordings and contacts, along the chain,
+    /// early or late), then the causes that pattern points to; `None` otherwise.
     pub fn goodness_of_fit_warning(&self) -> Option<String> {
         let r = self.reduced_chi_square;
         (r > SUSPICIOUS_REDUCED_CHI_SQUARE).then(|| {
+            let n = self.residuals.iter().map(|x| x.index).max().unwrap_or(0);
             format!(
-                "reduced chi-square {r:.1} (chi-square {:.1} for {:.1} dof): the fit does not \
-                 describe the data. It may have stopped in a local minimum: fit from more \
-                 starts ([fit] starts = 8 or more, now {}); if the residuals look like noise, \
-                 the sigmas are too small (sample a [sample.noise_scale]); if they are \
-                 systematic (growing along the chain, differing between striker speeds), \
-                 the contact law is wrong for this bead: compare laws ([contact] law, \
-                 [speed_dependence]; `beadfit compare`)",
-                self.chi_square, self.dof, self.settings.starts
+                "reduced chi-square {r:.1} (chi-square {:.1} for {:.1} dof, {} starts): the \
+                 fit does not describe the data; {}",
+                self.chi_square,
+                self.dof,
+                self.settings.starts,
+                ResidualPattern::of(&self.residuals, n).describe()
             )
         })
     }
@@ -954,7 +957,9 @@ fn report(
         .observations()
         .iter()
         .zip(&pred)
-        .map(|(o, &f)| ResidualRow {
+        .enumerate()
+        .map(|(row, (o, &f))| ResidualRow {
+            recording: study.observations.recording_of(row).to_string(),
             kind: o.kind.as_str(),
             index: o.index,
             observed: o.value,

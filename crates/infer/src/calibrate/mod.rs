@@ -11,3 +11,4 @@ pub mod marginal;
 pub mod objective;
 pub mod solver;
 pub mod study;
+pub mod where_residuals;
