@@ -514,6 +514,14 @@ fn measure(
             list.join(", ")
         );
     }
+    if let Some(g) = m.metadata.edges_lost {
+        eprintln!(
+            "warning: an edge is lost from frame {} (t = {:e} s) of {} on (a bead left the view?): the traces end at the frame before",
+            g.index,
+            g.time_s,
+            frames.display()
+        );
+    }
     let count = m.metadata.edge_fit;
     if count.fit_fallbacks > 0 {
         eprintln!(
@@ -681,7 +689,14 @@ fn noise_summary(r: &beadfit::reduce::Reduced) -> String {
         .filter(|x| x.is_finite())
         .collect();
     let rs: Vec<f64> = r.bead_correlations.iter().map(|c| c.r).collect();
-    let mut refs: Vec<usize> = r.reference_frames.iter().map(|x| x.1).collect();
+    // Recordings left out have no estimate (NaN sd): their reference says nothing.
+    let mut refs: Vec<usize> = r
+        .reference_frames
+        .iter()
+        .zip(&r.noise)
+        .filter(|(_, n)| n.1.is_finite())
+        .map(|(x, _)| x.1)
+        .collect();
     refs.sort_unstable();
     refs.dedup();
     let (lo, hi) = range(&sds);

@@ -261,7 +261,36 @@ pub struct RecordingMetadata {
     /// The leading frames whose mean is the reference of eq. 1: every displacement
     /// written is a position minus their mean ([`Reference`]).
     pub reference_frames: usize,
+    /// The first frame in which an edge could not be found (a bead left the view: on
+    /// interface 1 the striker rebounds out of the frame), where the traces end
+    /// ([`extract_until_lost`]); `None` when every frame was measured.
+    pub edges_lost: Option<Gap>,
 }
+
+/// The displacements of `frames` up to the first frame in which an edge is not found
+/// (a bead that leaves the view, as the striker does on interface 1 some milliseconds
+/// after impact): the traces end there, and the frame is returned, so the record is
+/// measured as far as it shows both beads (the observations' local operator leaves out
+/// a pulse the end cuts). A frame lost before [`MIN_FRAMES_KEPT`] frames, or within the
+/// reference frames, is an error as before.
+pub fn extract_until_lost(
+    frames: &[Frame],
+    settings: &ExtractionSettings,
+) -> Result<(super::DisplacementTraces, EdgeFitCount, Option<usize>), EdgeError> {
+    match extract_displacements_counted(frames, settings) {
+        Err(EdgeError::EdgeNotFound { frame, .. })
+            if frame >= MIN_FRAMES_KEPT.max(settings.reference_frames + 1) =>
+        {
+            let (t, count) = extract_displacements_counted(&frames[..frame], settings)?;
+            Ok((t, count, Some(frame)))
+        }
+        other => other.map(|(t, count)| (t, count, None)),
+    }
+}
+
+/// Fewest leading frames a recording whose edges are lost later keeps
+/// ([`extract_until_lost`]).
+pub const MIN_FRAMES_KEPT: usize = 16;
 
 /// The cine file's own time information.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -561,7 +590,7 @@ fn measure_folder(
     let paths: Vec<PathBuf> = frames.iter().map(|(_, p, _)| p.clone()).collect();
     let index: Vec<i64> = frames.iter().map(|(i, _, _)| *i).collect();
     let frames: Vec<Frame> = frames.into_iter().map(|(_, _, f)| f).collect();
-    let (t, edge_fit) = extract_displacements_counted(&frames, settings).map_err(|source| {
+    let (t, edge_fit, lost) = extract_until_lost(&frames, settings).map_err(|source| {
         let path = source
             .frame()
             .and_then(|k| paths.get(k))
@@ -573,6 +602,12 @@ fn measure_folder(
         }
     })?;
     let time_at = (-(trigger as f64) / rate, 1.0 / rate);
+    let edges_lost = lost.map(|k| Gap {
+        index: index[k],
+        time_s: time_at.0 + time_at.1 * index[k] as f64,
+    });
+    let mut index = index;
+    index.truncate(t.u_left.len());
     let time_s: Vec<f64> = index.iter().map(|&i| (i - trigger) as f64 / rate).collect();
     let gaps = gaps_of(&index, time_at);
     let metadata = RecordingMetadata {
@@ -589,6 +624,7 @@ fn measure_folder(
         cine: None,
         edge_fit,
         reference_frames: settings.reference_frames,
+        edges_lost,
     };
     Ok(Measured {
         index,
@@ -689,11 +725,18 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
         line: time_at,
         stamp_residual_max_s: resid,
     } = cine_frame_times(&cine)?;
-    let (t, edge_fit) =
-        extract_displacements_counted(&frames, settings).map_err(|error| RecordingError::Edge {
+    let (t, edge_fit, lost) =
+        extract_until_lost(&frames, settings).map_err(|error| RecordingError::Edge {
             path: path.to_path_buf(),
             error,
         })?;
+    let edges_lost = lost.map(|k| Gap {
+        index: index[k],
+        time_s: time_s[k],
+    });
+    let (mut index, mut time_s) = (index, time_s);
+    index.truncate(t.u_left.len());
+    time_s.truncate(t.u_left.len());
     let h = cine.header().clone();
     let (ts, tf) = h.trigger_time;
     let metadata = RecordingMetadata {
@@ -720,6 +763,7 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
         }),
         edge_fit,
         reference_frames: settings.reference_frames,
+        edges_lost,
     };
     Ok(Measured {
         index,
@@ -734,6 +778,45 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn gap_frame(a: f64, b: f64) -> Frame {
+        let row: Vec<u16> = (0..64)
+            .map(|i| {
+                let x = i as f64 + 0.5;
+                let t = crate::edge_fraction(a - x, 0.6) - crate::edge_fraction(b - x, 0.6);
+                (10.0 + 200.0 * t).round() as u16
+            })
+            .collect();
+        Frame::new(64, 2, crate::BitDepth::Eight, [row.clone(), row].concat()).expect("frame")
+    }
+
+    #[test]
+    fn traces_end_where_a_bead_leaves_the_view() {
+        let s = ExtractionSettings {
+            rows: crate::RowSelection::Range { start: 0, end: 2 },
+            ..Default::default()
+        };
+        // 20 frames with both edges, then the left bead gone (bright to the left edge).
+        let mut frames: Vec<Frame> = (0..20)
+            .map(|k| gap_frame(20.0 + 0.01 * k as f64, 40.0))
+            .collect();
+        frames.extend((0..5).map(|_| gap_frame(-30.0, 40.0)));
+        let (t, _, lost) = extract_until_lost(&frames, &s).expect("measured");
+        assert_eq!(lost, Some(20));
+        assert_eq!(t.u_left.len(), 20);
+        // 8-bit rounding of a 200-level gap: within 0.01 px.
+        assert!(
+            (t.u_left[19] / s.pixel_size_m - 0.19).abs() < 0.01,
+            "{}",
+            t.u_left[19]
+        );
+        // Lost within the first frames: an error, as before.
+        let early: Vec<Frame> = frames[15..].to_vec();
+        assert!(matches!(
+            extract_until_lost(&early, &s),
+            Err(EdgeError::EdgeNotFound { frame: 5, .. })
+        ));
+    }
 
     #[test]
     fn frame_numbers_should_be_read_from_the_last_digits_with_an_optional_sign() {
