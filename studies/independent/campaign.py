@@ -270,16 +270,7 @@ def sanity(directory, out=sys.stdout):
 # ----------------------------------------------------------------------------- CLI
 
 def parse_list(text, n_max):
-    out = []
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        if "-" in part:
-            a, b = part.split("-", 1)
-            out.extend(range(int(a), int(b) + 1))
-        else:
-            out.append(int(part))
+    out = ct.parse_ranges(text)
     for k in out:
         if not 1 <= k <= n_max:
             raise SystemExit(f"--interfaces: {k} outside 1..{n_max}")
@@ -437,14 +428,7 @@ def main(argv=None):
         with open(os.path.join(tmp, "campaign.json"), "w") as fh:
             json.dump(rf._jsonable(campaign), fh, indent=1)
             fh.write("\n")
-        os.chmod(tmp, 0o755)
-        if os.path.exists(out):
-            old = tempfile.mkdtemp(prefix="." + os.path.basename(out) + ".old.", dir=parent)
-            os.rename(out, os.path.join(old, "x"))
-            os.rename(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.rename(tmp, out)
+        rf.replace_dir(tmp, out, parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

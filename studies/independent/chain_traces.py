@@ -158,9 +158,8 @@ def solve(chain, t_end, t_eval=None, rtol=1e-10, atol=1e-14, step_fraction=0.05)
     )
 
 
-def parse_beads(text, n):
-    if text is None or text.strip().lower() in ("", "all"):
-        return list(range(1, n + 1))
+def parse_ranges(text):
+    """`1,5,9-12` -> [1, 5, 9, 10, 11, 12] (empty parts skipped)."""
     out = []
     for part in text.split(","):
         part = part.strip()
@@ -171,6 +170,13 @@ def parse_beads(text, n):
             out.extend(range(int(a), int(b) + 1))
         else:
             out.append(int(part))
+    return out
+
+
+def parse_beads(text, n):
+    if text is None or text.strip().lower() in ("", "all"):
+        return list(range(1, n + 1))
+    out = parse_ranges(text)
     for b in out:
         if not 1 <= b <= n:
             raise SystemExit(f"--filmed: bead {b} outside 1..{n}")

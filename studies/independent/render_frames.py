@@ -426,6 +426,20 @@ def frame_name(index):
 
 # ----------------------------------------------------------------------------- recording
 
+def replace_dir(tmp, out_dir, parent):
+    """Put the finished directory `tmp` (in `parent`) at `out_dir` by renames, so that
+    `out_dir` is never a half-written directory: an existing one is moved aside first and
+    removed after."""
+    os.chmod(tmp, 0o755)
+    if os.path.exists(out_dir):
+        old = tempfile.mkdtemp(prefix="." + os.path.basename(out_dir) + ".old.", dir=parent)
+        os.rename(out_dir, os.path.join(old, "x"))
+        os.rename(tmp, out_dir)
+        shutil.rmtree(old)
+    else:
+        os.rename(tmp, out_dir)
+
+
 def _jsonable(x):
     if isinstance(x, dict):
         return {k: _jsonable(v) for k, v in x.items()}
@@ -534,14 +548,7 @@ def render_recording(out_dir, frame_indices, trigger_frame, frame_rate, displace
         with open(os.path.join(tmp, "render.json"), "w") as fh:
             json.dump(_jsonable(info), fh, indent=1)
             fh.write("\n")
-        os.chmod(tmp, 0o755)
-        if os.path.exists(out_dir):
-            old = tempfile.mkdtemp(prefix="." + os.path.basename(out_dir) + ".old.", dir=parent)
-            os.rename(out_dir, os.path.join(old, "x"))
-            os.rename(tmp, out_dir)
-            shutil.rmtree(old)
-        else:
-            os.rename(tmp, out_dir)
+        replace_dir(tmp, out_dir, parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

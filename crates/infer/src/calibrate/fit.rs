@@ -465,13 +465,14 @@ impl FitReport {
         multistart_warnings(&self.start_objectives, self.settings.starts)
     }
 
-    /// A plain warning when the fit describes the data far worse than their sigmas
-    /// allow (reduced chi-square above [`SUSPICIOUS_REDUCED_CHI_SQUARE`]): where the
-    /// residuals are ([`ResidualPattern`]: which recordings and contacts, along the chain,
-    /// early or late), then the causes that pattern points to; `None` otherwise.
+    /// A plain warning when the fit does not describe the data (the chi-square test
+    /// rejects it, [`FitReport::misfit`], or the reduced chi-square is above
+    /// [`SUSPICIOUS_REDUCED_CHI_SQUARE`]): where the residuals are ([`ResidualPattern`]:
+    /// which recordings and contacts, along the chain, early or late), then the causes
+    /// that pattern points to; `None` otherwise.
     pub fn goodness_of_fit_warning(&self) -> Option<String> {
         let r = self.reduced_chi_square;
-        (r > SUSPICIOUS_REDUCED_CHI_SQUARE).then(|| {
+        (self.misfit() || r > SUSPICIOUS_REDUCED_CHI_SQUARE).then(|| {
             let n = self.residuals.iter().map(|x| x.index).max().unwrap_or(0);
             format!(
                 "reduced chi-square {r:.1} (chi-square {:.1} for {:.1} dof, {} starts): the \
