@@ -8,6 +8,7 @@
 #   CASE  ptfe_chain (the shipped same-strike PTFE record) or nylon_per_interface (the
 #         shipped 29-recording nylon campaign in the paper's protocol)
 #   OUT   folder for the runs
+# STUDY (environment) replaces the nylon case's study, e.g. with a free trigger threshold.
 # Run from the repository root after `cargo build --release`. Two jobs at a time.
 set -euo pipefail
 case=$1 out=$2
@@ -17,7 +18,7 @@ data=$root/data/reference/$case
 mkdir -p "$out"
 case $case in
   ptfe_chain) study=$root/studies/ptfe_chain.toml ;;
-  nylon_per_interface) study=$root/studies/templates/paper_protocol.toml ;;
+  nylon_per_interface) study=${STUDY:-$root/studies/templates/paper_protocol.toml} ;;
   *) echo "unknown case $case" >&2; exit 2 ;;
 esac
 one() {
