@@ -761,7 +761,7 @@ fn reduce_with_model(
     let sd_of = |bead: usize| noise.iter().find(|(b, _)| *b == bead).map_or(0.0, |x| x.1);
     // Neighbouring beads' correlation from the same residuals as the sds, each trace's
     // reference from the data (the `noise` module).
-    let residual: Vec<Option<Vec<f64>>> = match &model_series {
+    let residual: std::borrow::Cow<'_, [Option<Vec<f64>>]> = match &model_series {
         Some(mu) => u
             .iter()
             .zip(mu)
@@ -769,8 +769,9 @@ fn reduce_with_model(
                 (Some(s), Some(m)) => Some(s.iter().zip(m).map(|(x, y)| x - y).collect()),
                 _ => None,
             })
-            .collect(),
-        None => u.clone(),
+            .collect::<Vec<_>>()
+            .into(),
+        None => (&u[..]).into(),
     };
     let camera = noise::NoiseModel::estimate(&u, &residual, sd_of, settings.reference_frames);
     let delta_sd: Vec<f64> = (0..n).map(|k| camera.approach_sd(k)).collect();
@@ -1263,7 +1264,7 @@ fn reduce_recordings_with(
             ..settings.clone()
         };
         let one = match one_of(rec, &s) {
-            Ok(one) => one,
+            Ok(one) => Some(one),
             // A recording whose pulses and peaks are all unstable is left out, and
             // reported, rather than losing the other recordings.
             Err(ReduceError::AllUnstable(list)) => {
@@ -1271,10 +1272,7 @@ fn reduce_recordings_with(
                     recording: Some(rec.name.clone()),
                     ..u
                 }));
-                // Keep `noise` one entry per filmed bead of every recording (unknown).
-                noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
-                reference_frames.extend(rec.traces.bead_indices().map(|b| (b, 0)));
-                continue;
+                None
             }
             // A recording whose every pulse the record cuts is left out, and reported.
             Err(ReduceError::AllCut(list)) => {
@@ -1282,16 +1280,12 @@ fn reduce_recordings_with(
                     recording: Some(rec.name.clone()),
                     ..c
                 }));
-                noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
-                reference_frames.extend(rec.traces.bead_indices().map(|b| (b, 0)));
-                continue;
+                None
             }
             // A recording the model has no point for (it gave the fit no observation).
             Err(ReduceError::NoModel(why)) => {
                 unmodelled.push((rec.name.clone(), why));
-                noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
-                reference_frames.extend(rec.traces.bead_indices().map(|b| (b, 0)));
-                continue;
+                None
             }
             Err(e) => {
                 return Err(ReduceError::Recording {
@@ -1300,6 +1294,13 @@ fn reduce_recordings_with(
                     cause: Box::new(e),
                 })
             }
+        };
+        let Some(one) = one else {
+            // A recording left out keeps one entry per filmed bead in `noise` (unknown)
+            // and in `reference_frames`.
+            noise.extend(rec.traces.bead_indices().map(|b| (b, f64::NAN)));
+            reference_frames.extend(rec.traces.bead_indices().map(|b| (b, 0)));
+            continue;
         };
         let offset = items.len();
         correlations.extend(one.observations.correlations().iter().map(|c| Correlation {
