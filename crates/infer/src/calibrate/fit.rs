@@ -44,8 +44,15 @@ pub struct ParameterEstimate {
     pub target: String,
     /// Estimate (user units).
     pub estimate: f64,
-    /// Standard deviation (delta method; 0 when at a bound).
+    /// Standard deviation (delta method). With a parameter at a bound, the covariance
+    /// carries that parameter's curvature at the bound ([`BoundCovariance::Added`]), so
+    /// the bound parameter's own sd is that of its one-sided interval's Gaussian.
     pub sd: f64,
+    /// When some parameter is at a bound: this free parameter's sd with the bound ones
+    /// held exactly there (the conditional covariance), for the warning that says what
+    /// the bound does to it; absent otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sd_bounds_fixed: Option<f64>,
     /// 95 % interval.
     pub ci95: [f64; 2],
     /// Whether the estimate is at a bound.
@@ -340,6 +347,23 @@ pub struct FitReport {
     /// least-squares fit to the log marginal's mode and curvature
     /// ([`crate::calibrate::marginal`]); `null` otherwise.
     pub marginal: Option<MarginalSummary>,
+    /// What the covariance does with parameters at a bound.
+    pub bound_covariance: BoundCovariance,
+}
+
+/// How the reported covariance treats parameters at a bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BoundCovariance {
+    /// No parameter is at a bound.
+    NoneAtBound,
+    /// Their uncertainty is added back from the curvature at the bound
+    /// ([`crate::calibrate::solver::with_bound_parameters`]): the other parameters'
+    /// intervals include it, and the bound ones' intervals are one-sided.
+    Added,
+    /// The data and priors give a bound parameter no curvature: its direction is dropped
+    /// and the other intervals are conditional on it sitting exactly at its bound.
+    Dropped,
 }
 
 /// The step from the least-squares fit to the log marginal's mode (`per_recording`
@@ -448,13 +472,13 @@ impl FitReport {
             .collect()
     }
 
-    /// One warning per parameter the fit left at a bound: the Gauss-Newton covariance has
-    /// no curvature in that direction, so the interval of every parameter correlated
-    /// with it is conditional on it sitting exactly there (on a per-recording nylon study
-    /// whose trigger threshold went to its 0 N bound, E's sd fell by 61 % and its 95 %
-    /// interval missed the truth by 5.5 sd).
+    /// One warning per parameter the fit left at a bound, saying what the covariance does
+    /// with it ([`BoundCovariance`]) and, where its uncertainty is added back, how much
+    /// narrower the others' intervals would be with it held exactly there (on a
+    /// per-recording nylon study whose trigger threshold went to its 0 N bound, holding it
+    /// there took 61 % off E's sd, and E's 95 % interval then missed the truth by 5.5 sd).
     pub fn bound_warnings(&self) -> Vec<String> {
-        bound_warnings(&self.parameters)
+        bound_warnings(&self.parameters, self.bound_covariance)
     }
 
     /// Warnings from the starts' objectives: the study's own start stopped in a local
@@ -486,36 +510,77 @@ impl FitReport {
     }
 }
 
-/// [`FitReport::bound_warnings`] of these estimates.
-pub fn bound_warnings(parameters: &[ParameterEstimate]) -> Vec<String> {
-    let others: Vec<&str> = parameters
+/// [`FitReport::bound_warnings`] of these estimates, whose covariance treats the bound
+/// ones as `how` says.
+pub fn bound_warnings(parameters: &[ParameterEstimate], how: BoundCovariance) -> Vec<String> {
+    // The study's free parameters (each recording's nuisances, listed after them as
+    // `recording.<name>.…` with conditional sds, are not what a lab reads here).
+    let free: Vec<&ParameterEstimate> = parameters
         .iter()
-        .filter(|p| !p.at_bound)
-        .map(|p| p.target.as_str())
+        .filter(|p| !p.at_bound && !p.target.starts_with("recording."))
         .collect();
+    // What holding the bound ones fixed would do to the others, largest effect first.
+    let mut effects: Vec<(f64, &str)> = free
+        .iter()
+        .filter_map(|p| {
+            let fixed = p.sd_bounds_fixed?;
+            (p.sd > 0.0).then(|| (fixed / p.sd, p.target.as_str()))
+        })
+        .filter(|(ratio, _)| *ratio < 0.99)
+        .collect();
+    effects.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let effects = effects
+        .iter()
+        .take(4)
+        .map(|(ratio, t)| {
+            format!(
+                "{t}'s sd would be {:.0} % of the reported one",
+                100.0 * ratio
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ");
+    let others = if free.is_empty() {
+        "the other parameters".to_string()
+    } else {
+        free.iter()
+            .map(|p| p.target.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     parameters
         .iter()
         .filter(|p| p.at_bound)
         .map(|p| {
+            let side = p.bound.unwrap_or("lower");
             let value = match p.bound {
                 Some("upper") => p.bounds[1],
                 _ => p.bounds[0],
             };
-            format!(
-                "{} is at its {} bound {value:e}: the fit's covariance drops that direction, so the \
-                 intervals of {} hold only if {} is exactly there and are too narrow otherwise; \
-                 give it a prior the lab can state (its own number with an sd), move the bound if \
-                 it is not physical, or sample the posterior (`beadfit sample`), whose intervals \
-                 keep the bound",
-                p.target,
-                p.bound.unwrap_or("lower"),
-                if others.is_empty() {
-                    "the other parameters".to_string()
-                } else {
-                    others.join(", ")
-                },
-                p.target
-            )
+            let head = format!("{} is at its {side} bound {value:e}", p.target);
+            match how {
+                BoundCovariance::Dropped | BoundCovariance::NoneAtBound => format!(
+                    "{head}: neither the data nor a prior give it any curvature there, so the \
+                     fit's covariance drops that direction and the intervals of {others} hold \
+                     only if {} is exactly there (too narrow otherwise); give it a prior the lab \
+                     can state (its own number with an sd), move the bound if it is not \
+                     physical, or sample the posterior (`beadfit sample`), whose intervals keep \
+                     the bound",
+                    p.target
+                ),
+                BoundCovariance::Added => format!(
+                    "{head}: its 95 % interval is one-sided, and the covariance keeps its \
+                     curvature at the bound, so the intervals of {others} include its \
+                     uncertainty{}; if the bound is not physical, move it; a prior the lab can \
+                     state (its own number with an sd) narrows them, and `beadfit sample` keeps \
+                     the bound exactly",
+                    if effects.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" (held exactly at the bound, {effects})")
+                    }
+                ),
+            }
         })
         .collect()
 }
@@ -762,6 +827,7 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
         }
     };
     let mut cov = gauss_newton_covariance(&jac, &at_bound, fs.solver.covariance_rcond);
+    let mut cov_jacobian = jac;
     if fs.covariance_step_sds > 0.0 {
         // The curvature over the covariance's own width (FitSettings::covariance_step_sds).
         let steps = crate::calibrate::solver::curvature_steps(
@@ -781,6 +847,7 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
         );
         if let Ok(j) = je.result {
             cov = gauss_newton_covariance(&j, &at_bound, fs.solver.covariance_rcond);
+            cov_jacobian = j;
         }
     }
     // In per_recording mode: the log marginal's mode and curvature
@@ -854,6 +921,21 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
             },
         );
     }
+    // A parameter at a bound: its own uncertainty is added back to the others'
+    // (solver::with_bound_parameters), so that it does not shrink their intervals.
+    let given_bounds = cov.matrix.clone();
+    let bound_added = match crate::calibrate::solver::with_bound_parameters(
+        &cov.matrix,
+        &cov_jacobian,
+        &at_bound,
+        fs.solver.covariance_rcond,
+    ) {
+        Some(m) => {
+            cov.matrix = m;
+            true
+        }
+        None => false,
+    };
     let mut out = report(
         study,
         &obj,
@@ -867,6 +949,19 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
     )
     .with_start_objectives(start_objectives);
     out.marginal = marginal;
+    if at_bound.iter().any(|b| *b != AtBound::Free) {
+        for (i, p) in out.parameters.iter_mut().enumerate().take(n) {
+            if at_bound[i] == AtBound::Free {
+                let dxdy = obj.transforms()[i].dx_dy(y_final[i]).abs();
+                p.sd_bounds_fixed = Some(dxdy * given_bounds[(i, i)].max(0.0).sqrt());
+            }
+        }
+        out.bound_covariance = if bound_added {
+            BoundCovariance::Added
+        } else {
+            BoundCovariance::Dropped
+        };
+    }
     Ok(out)
 }
 
@@ -933,6 +1028,7 @@ fn report(
                 bound,
                 bounds: p.bounds,
                 start: p.start,
+                sd_bounds_fixed: None,
             }
         })
         .collect();
@@ -1009,6 +1105,7 @@ fn report(
                 bound: None,
                 bounds: [0.0, f64::INFINITY],
                 start: f.velocity,
+                sd_bounds_fixed: None,
             });
             if let Some([a, b]) = phase_window {
                 parameters.push(ParameterEstimate {
@@ -1023,6 +1120,7 @@ fn report(
                     bound: None,
                     bounds: [a, b],
                     start: 0.5 * (a + b),
+                    sd_bounds_fixed: None,
                 });
             }
         }
@@ -1096,6 +1194,7 @@ fn report(
         start_objectives: Vec::new(),
         recordings,
         marginal: None,
+        bound_covariance: BoundCovariance::NoneAtBound,
     }
 }
 
@@ -1148,40 +1247,53 @@ mod tests {
 
     #[test]
     fn a_parameter_at_its_bound_is_named_with_what_it_does_to_the_others() {
-        let estimate =
-            |target: &str, at_bound: bool, bound: Option<&'static str>| super::ParameterEstimate {
+        let estimate = |target: &str, bound: Option<&'static str>, sd: f64, fixed: Option<f64>| {
+            super::ParameterEstimate {
                 target: target.into(),
                 estimate: 0.0,
-                sd: 0.0,
+                sd,
                 ci95: [0.0, 0.0],
-                at_bound,
+                at_bound: bound.is_some(),
                 bound,
                 bounds: [0.0, 40.0],
                 start: 5.0,
-            };
+                sd_bounds_fixed: fixed,
+            }
+        };
+        let e = "material.nylon.youngs_modulus";
+        let threshold = "recordings.trigger_force";
         let free = [
-            estimate("material.nylon.youngs_modulus", false, None),
-            estimate("recordings.trigger_force", false, None),
+            estimate(e, None, 2.0, None),
+            estimate(threshold, None, 1.0, None),
         ];
-        assert!(super::bound_warnings(&free).is_empty());
+        assert!(super::bound_warnings(&free, BoundCovariance::NoneAtBound).is_empty());
         let pinned = [
-            estimate("material.nylon.youngs_modulus", false, None),
-            estimate("recordings.trigger_force", true, Some("lower")),
+            estimate(e, None, 2.0, Some(0.78)),
+            estimate(threshold, Some("lower"), 1.0, None),
         ];
-        let w = super::bound_warnings(&pinned);
+        let w = super::bound_warnings(&pinned, BoundCovariance::Added);
         assert_eq!(w.len(), 1);
         assert!(
             w[0].starts_with("recordings.trigger_force is at its lower bound 0e0"),
             "{}",
             w[0]
         );
+        assert!(w[0].contains("one-sided"), "{}", w[0]);
         assert!(
-            w[0].contains("intervals of material.nylon.youngs_modulus"),
+            w[0].contains("material.nylon.youngs_modulus's sd would be 39 % of the reported one"),
             "{}",
             w[0]
         );
-        let upper = [estimate("damping.a.a.alpha", true, Some("upper"))];
-        assert!(super::bound_warnings(&upper)[0].contains("upper bound 4e1"));
+        let w = super::bound_warnings(&pinned, BoundCovariance::Dropped);
+        assert!(
+            w[0].contains("intervals of material.nylon.youngs_modulus hold only if"),
+            "{}",
+            w[0]
+        );
+        let upper = [estimate("damping.a.a.alpha", Some("upper"), 0.0, None)];
+        assert!(
+            super::bound_warnings(&upper, BoundCovariance::Dropped)[0].contains("upper bound 4e1")
+        );
     }
 
     #[test]

@@ -7,11 +7,14 @@
 //! which is also the Moore–Penrose pseudo-inverse of `JᵀJ` when singular values are
 //! dropped.
 //!
-//! Parameters at an active bound: the linearisation says nothing about how far they could
-//! move outwards, so they are treated as fixed. The covariance is that of the free
-//! parameters given the bound ones (the SVD is of the free columns `J_F` only), and the
-//! rows and columns of bound parameters are zero. [`Covariance::free`] lists the
-//! parameters that were used.
+//! Parameters at an active bound: [`gauss_newton_covariance`] treats them as fixed. Its
+//! covariance is that of the free parameters given the bound ones (the SVD is of the free
+//! columns `J_F` only), and the rows and columns of bound parameters are zero.
+//! [`Covariance::free`] lists the parameters that were used. That conditional form is too
+//! narrow for every free parameter correlated with a bound one whenever the truth is not
+//! exactly at the bound, so the fit reports [`with_bound_parameters`] instead: the same
+//! conditional covariance plus the bound parameters' own uncertainty, taken from the
+//! curvature of all columns at the bound (the Laplace form of the likelihood there).
 
 use super::{AtBound, Matrix};
 use serde::{Deserialize, Serialize};
@@ -131,4 +134,70 @@ pub fn gauss_newton_covariance(
         rank,
         status,
     }
+}
+
+/// A covariance conditional on the bound parameters (`conditional`, zero rows and columns
+/// for them, as [`gauss_newton_covariance`] gives it or the log marginal's curvature over
+/// the free parameters) with the bound parameters' own uncertainty added back.
+///
+/// With `Σ = (JᵀJ)⁻¹` over all columns, split into free `F` and bound `B` parameters, the
+/// result is
+///
+/// ```text
+/// C_FF = conditional_FF + Σ_FB Σ_BB⁻¹ Σ_BF,   C_FB = Σ_FB,   C_BB = Σ_BB,
+/// ```
+///
+/// the law of total variance for a Gaussian: the spread given `x_B`, plus what a spread
+/// `Σ_BB` of `x_B` carries into `x_F` through the regression `Σ_FB Σ_BB⁻¹`. When
+/// `conditional` is the least-squares one, `(J_FᵀJ_F)⁻¹ = Σ_FF − Σ_FB Σ_BB⁻¹ Σ_BF` (the
+/// Schur complement) and the result is `Σ` itself. It is the Laplace form of a likelihood
+/// that the bound truncates: a parameter pinned at its bound with its truth inside biases
+/// every correlated parameter by up to `Σ_FB Σ_BB⁻¹ (x_B − x_B*)`, which the conditional
+/// form does not cover and this one does (checked by coverage over repeated linear
+/// experiments in the tests). A bound parameter's interval is one-sided (clipped at the
+/// bound by the caller).
+///
+/// `None` when no parameter is at a bound, or when `J` over all columns is rank-deficient
+/// (a bound parameter the data and prior do not inform: there is no curvature to add);
+/// the caller keeps `conditional` and says so.
+pub fn with_bound_parameters(
+    conditional: &Matrix,
+    jacobian: &Matrix,
+    at_bound: &[AtBound],
+    rcond: Option<f64>,
+) -> Option<Matrix> {
+    let n = jacobian.ncols();
+    let bound: Vec<usize> = (0..n)
+        .filter(|&j| at_bound.get(j).copied().unwrap_or(AtBound::Free) != AtBound::Free)
+        .collect();
+    if bound.is_empty() || conditional.shape() != (n, n) {
+        return None;
+    }
+    let full = gauss_newton_covariance(jacobian, &vec![AtBound::Free; n], rcond);
+    if full.status != CovarianceStatus::FullRank {
+        return None;
+    }
+    let s = &full.matrix;
+    let free: Vec<usize> = (0..n).filter(|j| !bound.contains(j)).collect();
+    let s_bb = Matrix::from_fn(bound.len(), bound.len(), |a, b| s[(bound[a], bound[b])]);
+    let s_fb = Matrix::from_fn(free.len(), bound.len(), |a, b| s[(free[a], bound[b])]);
+    let chol = nalgebra::Cholesky::new(s_bb.clone())?;
+    // Σ_FB Σ_BB⁻¹ Σ_BF = Σ_FB (Σ_BB⁻¹ Σ_BF).
+    let carried = &s_fb * chol.solve(&s_fb.transpose());
+    let mut out = Matrix::zeros(n, n);
+    for (a, &i) in free.iter().enumerate() {
+        for (b, &j) in free.iter().enumerate() {
+            out[(i, j)] = conditional[(i, j)] + carried[(a, b)];
+        }
+        for (b, &j) in bound.iter().enumerate() {
+            out[(i, j)] = s_fb[(a, b)];
+            out[(j, i)] = s_fb[(a, b)];
+        }
+    }
+    for (a, &i) in bound.iter().enumerate() {
+        for (b, &j) in bound.iter().enumerate() {
+            out[(i, j)] = s_bb[(a, b)];
+        }
+    }
+    Some(out)
 }

@@ -68,7 +68,9 @@ pub mod settings;
 #[cfg(test)]
 mod tests;
 
-pub use covariance::{gauss_newton_covariance, Covariance, CovarianceStatus};
+pub use covariance::{
+    gauss_newton_covariance, with_bound_parameters, Covariance, CovarianceStatus,
+};
 pub use error::SolverError;
 pub use jacobian::{
     curvature_steps, finite_difference_jacobian, jacobian_with_steps, JacobianError,

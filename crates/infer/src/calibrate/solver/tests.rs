@@ -865,6 +865,117 @@ fn all_parameters_at_bounds_should_give_no_free_parameters() {
     assert_eq!(cov.standard_errors(), vec![0.0, 0.0]);
 }
 
+/// With the least-squares conditional covariance, adding the bound parameters back gives
+/// `(JᵀJ)⁻¹` over all columns (the Schur complement identity), whichever is at a bound.
+#[test]
+fn bound_parameters_added_back_should_give_the_full_gauss_newton_covariance() {
+    let j = Matrix::from_row_slice(
+        5,
+        3,
+        &[
+            1.0, 0.9, 0.1, 0.5, 0.7, -0.3, 2.0, 1.5, 0.4, -0.2, 0.1, 1.0, 0.3, 0.2, 0.8,
+        ],
+    );
+    let full = gauss_newton_covariance(&j, &[AtBound::Free; 3], None).matrix;
+    for at_bound in [
+        [AtBound::Free, AtBound::Lower, AtBound::Free],
+        [AtBound::Upper, AtBound::Free, AtBound::Lower],
+    ] {
+        let conditional = gauss_newton_covariance(&j, &at_bound, None);
+        assert_eq!(
+            conditional.matrix[(1, 1)] == 0.0,
+            at_bound[1] != AtBound::Free
+        );
+        let with =
+            with_bound_parameters(&conditional.matrix, &j, &at_bound, None).expect("full rank");
+        assert_relative_eq!(with, full, max_relative = 1e-10, epsilon = 1e-14);
+    }
+    // Nothing at a bound, or a bound column the data do not inform: nothing to add.
+    assert!(with_bound_parameters(&full, &j, &[AtBound::Free; 3], None).is_none());
+    let mut blind = j.clone();
+    blind.column_mut(2).fill(0.0);
+    let at_bound = [AtBound::Free, AtBound::Free, AtBound::Lower];
+    let conditional = gauss_newton_covariance(&blind, &at_bound, None).matrix;
+    assert!(with_bound_parameters(&conditional, &blind, &at_bound, None).is_none());
+}
+
+/// Repeated linear experiments `y = a x1 + b x2 + e`, `b >= 0`, columns correlated so that
+/// the estimates' correlation is 0.9, the truth of `b` one sd inside its bound. When the fit
+/// pins `b` at 0 (about 16 % of draws), `a` is biased by 0.9 of its own sd: the interval
+/// conditional on `b` (width `sqrt(1 - 0.9^2)` = 0.44 of it) covers `a` about 46 % of the
+/// time there; with `b`'s uncertainty added back, 99.2 % there and 97.3 % over all (the
+/// interval is conservative only where the bound is active; expected values by a 4e6-draw
+/// simulation of the same Gaussians). 4,000 draws: every bound is 5 binomial sds or more
+/// from its expected count.
+#[test]
+fn a_nuisance_at_its_bound_should_not_shrink_the_others_interval() {
+    let mut rng = ChaCha8Rng::seed_from_u64(37);
+    let m = 20;
+    // x2 = 0.9 x1 + sqrt(1 - 0.81) w, with x1, w orthonormal: corr(x1, x2) = 0.9, so
+    // corr(a_hat, b_hat) = -0.9 (the sign does not matter).
+    let x1: Vec<f64> = (0..m)
+        .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 } / (m as f64).sqrt())
+        .collect();
+    let w: Vec<f64> = (0..m)
+        .map(|i| if (i / 2) % 2 == 0 { 1.0 } else { -1.0 } / (m as f64).sqrt())
+        .collect();
+    let x2: Vec<f64> = x1
+        .iter()
+        .zip(&w)
+        .map(|(a, b)| 0.9 * a + 0.19_f64.sqrt() * b)
+        .collect();
+    let j = Matrix::from_fn(m, 2, |i, k| if k == 0 { x1[i] } else { x2[i] });
+    let full = gauss_newton_covariance(&j, &[AtBound::Free; 2], None).matrix;
+    let (a_true, b_true) = (1.0, full[(1, 1)].sqrt());
+    let normal = rand_distr::StandardNormal;
+    let (mut n_pinned, mut pinned_conditional, mut pinned_with, mut all_with) = (0, 0, 0, 0);
+    let draws = 4000;
+    for _ in 0..draws {
+        let y: Vec<f64> = (0..m)
+            .map(|i| a_true * x1[i] + b_true * x2[i] + rng.sample::<f64, _>(normal))
+            .collect();
+        let jty = [
+            x1.iter().zip(&y).map(|(a, b)| a * b).sum::<f64>(),
+            x2.iter().zip(&y).map(|(a, b)| a * b).sum::<f64>(),
+        ];
+        let b_hat = full[(1, 0)] * jty[0] + full[(1, 1)] * jty[1];
+        let (a_hat, at_bound) = if b_hat >= 0.0 {
+            (
+                full[(0, 0)] * jty[0] + full[(0, 1)] * jty[1],
+                [AtBound::Free; 2],
+            )
+        } else {
+            // b = 0: a from x1 alone (|x1| = 1).
+            (jty[0], [AtBound::Free, AtBound::Lower])
+        };
+        let conditional = gauss_newton_covariance(&j, &at_bound, None).matrix;
+        let reported =
+            with_bound_parameters(&conditional, &j, &at_bound, None).unwrap_or(conditional.clone());
+        let covers = |c: &Matrix| (a_hat - a_true).abs() <= 1.96 * c[(0, 0)].sqrt();
+        all_with += usize::from(covers(&reported));
+        if at_bound[1] != AtBound::Free {
+            n_pinned += 1;
+            pinned_conditional += usize::from(covers(&conditional));
+            pinned_with += usize::from(covers(&reported));
+        }
+    }
+    let share = |k: usize, n: usize| k as f64 / n as f64;
+    assert!(
+        (500..780).contains(&n_pinned),
+        "{n_pinned} pinned of {draws}"
+    );
+    assert!(
+        share(pinned_conditional, n_pinned) < 0.6,
+        "{pinned_conditional}/{n_pinned}"
+    );
+    assert!(
+        share(pinned_with, n_pinned) > 0.97,
+        "{pinned_with}/{n_pinned}"
+    );
+    let overall = share(all_with, draws);
+    assert!((0.96..0.986).contains(&overall), "{all_with}/{draws}");
+}
+
 // ---------------------------------------------------------------------------------------
 // Nelder–Mead and multi-start
 // ---------------------------------------------------------------------------------------
