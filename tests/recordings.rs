@@ -158,25 +158,41 @@ fn steel_setup() -> Setup {
 /// Noise-free traces of `beads` sampled at the paper's frame rate, as a file named
 /// `name` would give them.
 fn traces_of(setup: &Setup, beads: &[usize], name: &str) -> Traces {
+    parse_traces(
+        traces_text(setup, beads, 0.0).as_bytes(),
+        Path::new(name),
+        N,
+    )
+    .unwrap()
+}
+
+/// The text of [`traces_of`]'s file, its times on a clock `shift` seconds ahead of the
+/// trigger's (stated in a `# trigger_time_s` comment when `shift` is not zero).
+fn traces_text(setup: &Setup, beads: &[usize], shift: f64) -> String {
     let chain = beadfit::chain::Chain::from_setup(setup).unwrap();
     let settings = beadfit::simulate::SimulationSettings {
         output_interval: 9e-6,
         ..setup.spec().simulation
     };
     let tr = simulate(&chain, &settings).unwrap();
-    let mut text = String::from("time_s");
+    let mut text = if shift == 0.0 {
+        String::new()
+    } else {
+        format!("# written by a lab's own software\n# trigger_time_s = {shift:e}\n")
+    };
+    text.push_str("time_s");
     for b in beads {
         text.push_str(&format!(",bead_{b}"));
     }
     text.push('\n');
     for (j, t) in tr.time.iter().enumerate() {
-        text.push_str(&format!("{t:e}"));
+        text.push_str(&format!("{:e}", t + shift));
         for b in beads {
             text.push_str(&format!(",{:e}", tr.displacement[j * N + b - 1]));
         }
         text.push('\n');
     }
-    parse_traces(text.as_bytes(), Path::new(name), N).unwrap()
+    text
 }
 
 fn quick() -> ReduceSettings {
@@ -479,6 +495,37 @@ fn recordings_given_in_another_order_give_the_same_observations_to_the_bit() {
         assert_eq!(p.0, q.0);
         assert_eq!(p.1.to_bits(), q.1.to_bits());
     }
+}
+
+/// A file whose times are on its own clock, the trigger's time stated in its preamble, is
+/// the same recording: the same frames, the same bootstrap draws, the same observations
+/// (to rounding: the times are read as `t + shift` and the shift subtracted).
+#[test]
+fn times_shifted_by_a_stated_trigger_offset_give_the_same_observations() {
+    let setup = steel_setup();
+    let read = |shift: f64| {
+        let text = traces_text(&setup, &[3, 4], shift);
+        let t = parse_traces(text.as_bytes(), Path::new("data/interface_03.csv"), N).unwrap();
+        reduce_recordings(&RecordingSet::per_file(vec![t]).unwrap(), &setup, &quick()).unwrap()
+    };
+    let (x, y) = (read(0.0), read(3.217e-3));
+    let (a, b) = (x.observations.as_slice(), y.observations.as_slice());
+    assert_eq!(a.len(), b.len());
+    assert!(a.len() >= 3, "{} observations", a.len());
+    for (p, q) in a.iter().zip(b) {
+        assert_eq!((p.kind, p.index), (q.kind, q.index));
+        let scale = if p.kind == ObservationKind::ArrivalTime {
+            3.217e-3
+        } else {
+            p.value.abs()
+        };
+        assert!((p.value - q.value).abs() <= 1e-12 * scale, "{p:?} {q:?}");
+        assert!((p.sigma - q.sigma).abs() <= 1e-9 * p.sigma, "{p:?} {q:?}");
+    }
+    // Without the statement the times are read as written.
+    let text = traces_text(&setup, &[3, 4], 3.217e-3).replace("# trigger_time_s", "# noted");
+    let t = parse_traces(text.as_bytes(), Path::new("data/interface_03.csv"), N).unwrap();
+    assert!((t.time_s()[0] - 3.217e-3).abs() < 1e-15);
 }
 
 #[test]

@@ -193,3 +193,25 @@ def test_a_noisy_record_extended_by_a_millisecond_keeps_its_fit(tmp_path):
     for a, b in zip(fits[0]["parameters"], fits[1]["parameters"]):
         assert abs(a["estimate"] - b["estimate"]) < 0.05 * sd[a["target"]], (a, b)
         assert abs(b["sd"] / a["sd"] - 1) < 0.05, (a, b)
+
+
+def test_times_on_the_file_s_own_clock_with_the_trigger_stated_keep_the_fit(full, tmp_path):
+    # The same frames written on a clock that starts 2.5 ms before the trigger, as a
+    # lab's tracking software might, with the trigger's time stated in the preamble.
+    _, t, _, est9, _ = full
+    table = rows(t)
+    shift = 2.5e-3
+    path = tmp_path / "ptfe.csv"
+    with open(path, "w", newline="") as f:
+        f.write(f"# tracked elsewhere; camera clock\n# trigger_time_s = {shift!r}\n")
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(table[0])
+        for row in table[1:]:
+            w.writerow([repr(float(row[0]) + shift), *row[1:]])
+    obs = observe(tmp_path, [path])
+    est, report = fit(tmp_path, obs, "fit")
+    assert report["reduced_chi_square"] < 0.1
+    for k, v in est9.items():
+        assert abs(est[k] / v - 1) < 1e-6, (k, est[k], v)
+    window = rows(tmp_path / "obs.windows.csv")
+    assert abs(float(window[1][1])) < 1e-15

@@ -66,7 +66,14 @@
 //! * The header is `time_s` and then one `bead_<n>` column per measured bead, `n` in
 //!   `1..=N` written without sign or leading zeros; any subset of beads, in any order,
 //!   each at most once, at least one.
-//! * `time_s` is the sample time in seconds, finite and strictly increasing.
+//! * `time_s` is the sample time in seconds, finite and strictly increasing, from the
+//!   trigger (the time origin of every model prediction).
+//! * Lines starting with `#` before the header are comments. One of them may state
+//!   where the trigger is on the file's own clock, for files whose times are not from
+//!   the trigger: `# trigger_time_s = 1.25e-3` (the first frame at 0 and the trigger
+//!   1.25 ms later, say). The reader then subtracts it from every time, so a file shifted
+//!   by a stated offset is the same recording. Any other `# trigger…` key is refused,
+//!   so that a misspelt one does not silently leave the times unshifted.
 //! * Each bead cell is that bead's displacement in metres (positive toward the wall),
 //!   or empty where the bead was not recorded at that sample: read as `None`.
 //! * Every row has exactly as many cells as the header.
@@ -434,6 +441,19 @@ pub enum DatasetError {
         path: PathBuf,
         /// 1-based line number of the header.
         line: u64,
+    },
+    /// A comment before a traces header that names a trigger key other than
+    /// `trigger_time_s`, or gives it a value that is not a finite number.
+    #[error("{}: line {line}: {value:?}: {reason}", .path.display())]
+    BadTraceComment {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: u64,
+        /// The comment line.
+        value: String,
+        /// What is wrong with it.
+        reason: String,
     },
     /// A `time_s` cell that is infinite or NaN.
     #[error("{}: line {line}: time_s {value:?} is not finite", .path.display())]
@@ -1694,6 +1714,80 @@ pub fn read_traces(path: &Path, n_beads: usize) -> Result<Traces, DatasetError> 
 /// previous one; a bead cell that is neither empty nor a finite number; text that is
 /// not UTF-8.
 pub fn parse_traces(bytes: &[u8], path: &Path, n_beads: usize) -> Result<Traces, DatasetError> {
+    let (bytes, trigger_time) = trace_preamble(bytes, path)?;
+    let mut traces = parse_trace_rows(&bytes, path, n_beads)?;
+    if let Some(t0) = trigger_time {
+        for t in &mut traces.time_s {
+            *t -= t0;
+        }
+    }
+    Ok(traces)
+}
+
+/// The `#` comment lines before a traces header (module docs): blanked out, keeping the
+/// line numbers of the rest, and the stated trigger time if there is one.
+fn trace_preamble<'a>(
+    bytes: &'a [u8],
+    path: &Path,
+) -> Result<(std::borrow::Cow<'a, [u8]>, Option<f64>), DatasetError> {
+    let mut end = 0;
+    let mut trigger = None;
+    let mut line = 0_u64;
+    while end < bytes.len() {
+        let stop = bytes[end..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(bytes.len(), |p| end + p + 1);
+        let text = String::from_utf8_lossy(&bytes[end..stop]);
+        let text = text.trim();
+        line += 1;
+        if text.is_empty() {
+            end = stop;
+            continue;
+        }
+        let Some(comment) = text.strip_prefix('#') else {
+            break;
+        };
+        if let Some((key, value)) = comment.split_once('=') {
+            let key = key.trim();
+            let bad = |reason: String| DatasetError::BadTraceComment {
+                path: path.to_path_buf(),
+                line,
+                value: excerpt(text),
+                reason,
+            };
+            if key == "trigger_time_s" {
+                let v: f64 = value
+                    .trim()
+                    .parse()
+                    .map_err(|_| bad("trigger_time_s must be a number of seconds".to_string()))?;
+                if !v.is_finite() {
+                    return Err(bad("trigger_time_s must be finite".to_string()));
+                }
+                trigger = Some(v);
+            } else if key.starts_with("trigger") {
+                return Err(bad(format!(
+                    "unknown key {key:?}: the trigger's time on the file's clock is \
+                     trigger_time_s"
+                )));
+            }
+        }
+        end = stop;
+    }
+    if end == 0 {
+        return Ok((std::borrow::Cow::Borrowed(bytes), None));
+    }
+    let mut owned = bytes.to_vec();
+    for b in &mut owned[..end] {
+        if *b != b'\n' && *b != b'\r' {
+            *b = b' ';
+        }
+    }
+    Ok((std::borrow::Cow::Owned(owned), trigger))
+}
+
+/// [`parse_traces`] after the preamble.
+fn parse_trace_rows(bytes: &[u8], path: &Path, n_beads: usize) -> Result<Traces, DatasetError> {
     let mut rows = rows(bytes, path)?.into_iter();
     let Some(header) = rows.next() else {
         return Err(DatasetError::Empty {

@@ -523,6 +523,40 @@ fn reads_the_documented_traces_example() {
 }
 
 #[test]
+fn a_stated_trigger_time_is_subtracted_from_every_time() {
+    let shifted = "# exported by the lab's tracker\n\n# trigger_time_s = 1.0e-3\n\
+                   time_s,bead_2\n1.0e-3,0.0\n1.009e-3,1.0e-6\n";
+    let t = parse_tr(shifted).unwrap();
+    assert_eq!(t.len(), 2);
+    assert_eq!(t.time_s()[0], 0.0);
+    assert!((t.time_s()[1] - 9e-6).abs() < 1e-18);
+    // Other comments are comments; lines keep their numbers in later errors.
+    let bad = "# a note = with an equals sign\ntime_s,bead_2\n0.0,x\n";
+    assert_mentions(&parse_tr(bad).unwrap_err(), traces_path(), 3, "x");
+}
+
+#[test]
+fn a_misspelt_or_bad_trigger_comment_is_refused_with_its_line() {
+    for (text, line, value) in [
+        (
+            "# trigger_time = 1e-3\ntime_s,bead_2\n0.0,0.0\n",
+            1,
+            "trigger_time = 1e-3",
+        ),
+        (
+            "\n# trigger_time_s = soon\ntime_s,bead_2\n0.0,0.0\n",
+            2,
+            "soon",
+        ),
+        ("# trigger_time_s = inf\ntime_s,bead_2\n0.0,0.0\n", 1, "inf"),
+    ] {
+        let e = parse_tr(text).unwrap_err();
+        assert!(matches!(e, DatasetError::BadTraceComment { .. }), "{e}");
+        assert_mentions(&e, traces_path(), line, value);
+    }
+}
+
+#[test]
 fn header_only_traces_have_no_samples() {
     let t = parse_tr("time_s,bead_1\n").unwrap();
     assert!(t.is_empty());
