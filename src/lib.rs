@@ -6,7 +6,7 @@
 //! times, force decay and impurity displacement peaks, through a forward discrete-element
 //! model of the chain.
 //!
-//! The physics and conventions are those of the project's MODEL.md (after Kim, Yang et
+//! The physics and conventions are those of docs/model.md (after Kim, Yang et
 //! al., *Exp. Mech.* 54 (2014) 1043-1057, eqs. 4-8). SI units everywhere.
 //!
 //! ## Guide

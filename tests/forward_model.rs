@@ -628,7 +628,7 @@ fn steel_wave_speed_is_within_2_percent_of_nesterenko() {
         0.682 * chain.striker_velocity,
     );
     println!("wave speed {} m/s, Nesterenko {} m/s", fit.speed, formula);
-    // MODEL.md: the formula gives 743 m/s for the steel chain.
+    // docs/model.md: the formula gives 743 m/s for the steel chain.
     assert!((formula - 743.0).abs() < 1.0, "formula {formula}");
     assert!(
         ((fit.speed - formula) / formula).abs() < 0.02,
@@ -725,7 +725,7 @@ output_interval = 1.0e-7
 
 #[test]
 fn ptfe_reference_reproduces_the_papers_scales() {
-    // MODEL.md: lead-bead peak displacement about 260-280 um; flight time to the wall
+    // docs/model.md: lead-bead peak displacement about 260-280 um; flight time to the wall
     // about 7.4-8 ms; strong force decay along the chain.
     let setup = reference("ptfe_chain");
     let chain = Chain::from_setup(&setup).unwrap();
@@ -750,7 +750,7 @@ fn ptfe_reference_reproduces_the_papers_scales() {
 
 #[test]
 fn impurity_reference_reproduces_the_papers_peaks() {
-    // MODEL.md: bead 22 peaks near 310-330 um, bead 23 near 185-200 um.
+    // docs/model.md: bead 22 peaks near 310-330 um, bead 23 near 185-200 um.
     let setup = reference("steel_ptfe_impurity");
     let chain = Chain::from_setup(&setup).unwrap();
     assert_relative_eq!(chain.hertz[21] / chain.hertz[0], 0.0095, epsilon = 3e-4);
@@ -762,7 +762,7 @@ fn impurity_reference_reproduces_the_papers_peaks() {
     };
     let (p22, p23) = (peak(21), peak(22));
     println!("bead 22 {p22:e} m, bead 23 {p23:e} m");
-    // "Within a few %" of the paper's ranges (MODEL.md): 5 % margins.
+    // "Within a few %" of the paper's ranges (docs/model.md): 5 % margins.
     assert!(
         p22 > 0.95 * 310e-6 && p22 < 1.05 * 330e-6,
         "bead 22 {p22:e}"

@@ -388,8 +388,11 @@ fn calibration_on_the_model_removes_the_noise_bias_and_matches_the_scatter() {
 /// the default replica count, over 20 realizations of white noise on the 47-bead PTFE
 /// chain calibrated on the truth, the whitened chi-square of the observations against
 /// the operator on the noise-free traces has its expected mean: reduced 1 within 0.1
-/// (the mean of 20 has a standard error of about 0.033).
+/// (the mean of 20 has a standard error of about 0.033). A statistical check of some
+/// two minutes on 2 cores, so not in the default run:
+/// `cargo test --release --test likelihood_calibration -- --ignored whitened --nocapture`.
 #[test]
+#[ignore = "statistical check, about 2 minutes: run with --ignored"]
 fn the_whitened_chi_square_at_the_truth_has_its_expected_mean_with_the_default_replicas() {
     let PtfeCase {
         s,

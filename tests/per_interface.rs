@@ -1,5 +1,5 @@
 //! The paper's protocol in virtual experiments: one strike per interface, each with its
-//! own speed, trigger delay and frame phase (MODEL.md, "The experiment's protocol").
+//! own speed, trigger delay and frame phase (docs/model.md, "The experiment's protocol").
 
 use beadfit::dataset::{read_observations, read_traces, ObservationKind};
 use beadfit::setup::Setup;

@@ -1,4 +1,4 @@
-//! Per-recording predictions (MODEL.md, "The experiment's protocol"): the fast frame
+//! Per-recording predictions (docs/model.md, "The experiment's protocol"): the fast frame
 //! reader agrees with the general one, the trigger lookup with a direct scan, and one
 //! rescaled solve with independent solves at each strike's speed.
 

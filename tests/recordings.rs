@@ -1,4 +1,4 @@
-//! Recordings in the data (MODEL.md, "The experiment's protocol"): observations.csv
+//! Recordings in the data (docs/model.md, "The experiment's protocol"): observations.csv
 //! with and without the `recording` column, traces files as recordings, and the
 //! refusals (a contact mixing recordings, a recording named twice, a recording with no
 //! usable pulse).

@@ -1,4 +1,4 @@
-//! Metamorphic test of the striker-speed scaling symmetry (MODEL.md, "Scaling
+//! Metamorphic test of the striker-speed scaling symmetry (docs/model.md, "Scaling
 //! symmetry"): two independent solves at V and 2V agree after rescaling.
 
 use beadfit::scaling::{

@@ -1,7 +1,7 @@
 //! The impurity-size sweep (the paper's Fig. 11) on the reference steel chain with an
 //! impurity at n = 23, reduced to four radii (R/4, R/2, 3R/4, R) and 1.5 ms so the suite
 //! stays fast. Paper values: about 0.025 J localized at the full-size PTFE impurity
-//! (Fig. 10a, MODEL.md); smaller impurities give larger, longer-lived breathers
+//! (Fig. 10a, docs/model.md); smaller impurities give larger, longer-lived breathers
 //! (Fig. 11).
 
 use beadfit::chain::Chain;
@@ -95,7 +95,7 @@ fn localized_energy_is_positive_and_bounded_by_the_initial_energy() {
 }
 
 /// Tolerance 6 %: the paper's 0.025 J is read off Fig. 10a to two significant figures
-/// (+-2 % rounding) and MODEL.md expects our model within a few % of the paper. The
+/// (+-2 % rounding) and docs/model.md expects our model within a few % of the paper. The
 /// tolerance still separates our definition (beads 22-24, contacts 21-24) from its
 /// neighbours: the impurity alone with its two contacts peaks near 0.017 J, and five beads
 /// 21-25 with contacts 20-25 near 0.027 J, both outside.

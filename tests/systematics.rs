@@ -1,6 +1,6 @@
 //! Systematics the data cannot reveal: the pixel size's relative error
 //! (`observables.displacement_scale`) is exactly a faster striker and a softer bead
-//! (MODEL.md, "Scaling symmetry"), so only its prior limits it, and the fit reports
+//! (docs/model.md, "Scaling symmetry"), so only its prior limits it, and the fit reports
 //! how much of each interval it carries.
 
 mod common;

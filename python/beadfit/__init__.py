@@ -2,7 +2,7 @@
 
 A 1D chain of spheres is struck; its solitary wave, filmed with a high-speed camera, gives
 the material's dynamic Young's modulus E and Tsuji damping alpha (Hertz + Tsuji contact,
-MODEL.md of the project), with honest uncertainty and the equivalent coefficient of
+docs/model.md of the project), with honest uncertainty and the equivalent coefficient of
 restitution. This package calls the Rust library (the one implementation, the same as the
 ``beadfit`` command line tool): every result, and every error message, is the binary's.
 
@@ -190,7 +190,7 @@ def observe(
     ``same_strike`` the recordings are cameras on one strike and are merged. ``out``
     also writes observations.csv (and its correlations file) there. ``at`` (a fit's
     folder or fit.json) calibrates the noise on the fitted model, the second pass of
-    ``observe --at`` (README, "Noise calibrated on the fitted model"); recordings the fit
+    ``observe --at`` (docs/formats.md, "Noise calibrated on the fitted model"); recordings the fit
     had no point for are left out and listed in ``unmodelled``.
     """
     files: List[str] = []
@@ -415,7 +415,7 @@ def restitution(
     alpha: Optional[float] = None, e: Optional[float] = None, *, clip_tensile: bool = False
 ) -> float:
     """Tsuji's alpha to the coefficient of restitution e (``restitution(alpha=0.3)``), or e
-    to alpha (``restitution(e=0.6)``), with the effective mass m* (MODEL.md); the
+    to alpha (``restitution(e=0.6)``), with the effective mass m* (docs/model.md); the
     clipped law (no tensile force) with ``clip_tensile``."""
     a, r = _native.restitution(alpha=alpha, e=e, clip_tensile=clip_tensile)
     return r if alpha is not None else a

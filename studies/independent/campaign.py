@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """A virtual measurement campaign in the paper's protocol: one strike per recording.
 
-Written from shared/MODEL.md ("The experiment's protocol", "What a recording is") and
+Written from the conventions page (now docs/model.md) ("The experiment's protocol", "What a recording is") and
 the paper (Exp. Mech. 2014, "Experimental Approach"), without reading beadfit's code.
 The chain is chain_traces.py's independent scipy model (Hertz + Tsuji, steel wall);
 the frames come from render_frames.py's independent camera.

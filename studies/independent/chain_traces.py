@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Independent reference traces for a 1D granular chain struck against a wall.
 
-Written from the physics statement in MODEL.md only (Hertz + Tsuji contact law),
+Written from the physics statement in docs/model.md only (Hertz + Tsuji contact law),
 without the crate's code, so that its output can be compared with beadfit's.
 
 Model

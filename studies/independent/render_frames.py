@@ -2,7 +2,7 @@
 """Independent virtual camera for one contact interface of a 1D granular chain.
 
 Written from the physical description of the rig (Exp. Mech. 2014, "Experimental
-Approach" and "Digital Image Processing") and shared/MODEL.md only, without reading
+Approach" and "Digital Image Processing") and the conventions page (now docs/model.md) only, without reading
 beadfit's camera, synthesis or measurement code, so that beadfit's edge extraction
 and calibration can be checked against frames it did not make itself.
 

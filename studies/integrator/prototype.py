@@ -14,7 +14,7 @@ usage: prototype.py CHAIN METHOD STEPS_OR_TOLERANCES
 Prints, per setting, the force evaluations and the errors against DOP853 at rtol 1e-12
 (scipy): the largest error of the time of each contact's largest overlap (parabolic
 vertex on the 9 us frames) and the largest relative error of each contact's largest
-overlap. Needs numpy and scipy. SI units; MODEL.md's chain (eq. 5, Hertz + Tsuji).
+overlap. Needs numpy and scipy. SI units; docs/model.md's chain (eq. 5, Hertz + Tsuji).
 """
 import sys
 

@@ -8,7 +8,8 @@
 #   CASE  ptfe_chain (the shipped same-strike PTFE record) or nylon_per_interface (the
 #         shipped 29-recording nylon campaign in the paper's protocol)
 #   OUT   folder for the runs
-# STUDY (environment) replaces the nylon case's study, e.g. with a free trigger threshold.
+# STUDY (environment) replaces the nylon case's study, e.g. with a free trigger threshold;
+# REPLICAS sets `[reduce] bootstrap` (default: observe's own, max(1000, 40 p)).
 # Run from the repository root after `cargo build --release`. Two jobs at a time.
 set -euo pipefail
 case=$1 out=$2
@@ -30,6 +31,7 @@ one() {
   fi
   mkdir -p "$d"
   printf '[reduce]\nseed = %s\n' "$s" > "$d/settings.toml"
+  [ -z "${REPLICAS:-}" ] || printf 'bootstrap = %s\n' "$REPLICAS" >> "$d/settings.toml"
   sed -e "s#^setup = .*#setup = \"$data/setup.toml\"#" -e "s#^observations = .*#observations = \"obs.csv\"#" \
     -e "/^\[report\]/,\$d" "$study" > "$d/study.toml"
   "$bin" observe "${files[@]}" "${extra[@]}" --setup "$data/setup.toml" --settings "$d/settings.toml" \
@@ -40,6 +42,6 @@ one() {
     --out "$d/obs.csv" --at "$d/fit1" > "$d/observe2.log" 2>&1
   "$bin" fit "$d/study.toml" --out "$d/fit2" > "$d/fit2.log" 2>&1
 }
-export -f one; export out bin data study root case
+export -f one; export out bin data study root case REPLICAS
 seq 1 8 | xargs -P2 -I{} bash -c 'one {}'
 python3 "$root/studies/reseeding/spread.py" "$out"

@@ -33,7 +33,7 @@
 //! * Each `(kind, index)` appears at most once. Rows are kept in file order.
 //! * A file with the header and no rows is valid (no observations).
 //!
-//! **Recordings.** A file may begin with a `recording` column (MODEL.md, "The
+//! **Recordings.** A file may begin with a `recording` column (docs/model.md, "The
 //! experiment's protocol": one recording is one strike, filmed by one camera):
 //!
 //! ```text
@@ -868,7 +868,7 @@ pub struct Observation {
 /// finite, sigmas finite and > 0, no `(recording, kind, index)` twice. Keeps the given
 /// order.
 ///
-/// Every observation belongs to a recording (one strike: MODEL.md, "The experiment's
+/// Every observation belongs to a recording (one strike: docs/model.md, "The experiment's
 /// protocol"). Observations built by [`Observations::new`] or read from a file without
 /// a `recording` column form one recording, [`SINGLE_RECORDING`];
 /// [`Observations::with_recordings`] names them. Consumers that predict every row from

@@ -3,7 +3,7 @@
 //! The bottom layer of beadfit. Both paths of the pipeline meet here: measured frames
 //! become traces and observations (`beadfit-measure`), parameters become simulated
 //! force and displacement series (`beadfit-model`), and both go through the same
-//! observation operator before inference compares them (MODEL.md, "Observables").
+//! observation operator before inference compares them (docs/model.md, "Observables").
 //! - [`dataset`]: the data files, traces.csv and observations.csv, validated once;
 //! - [`observe`]: the observation operator (arrival times, peak forces, peak
 //!   displacements, wave speed), applied alike to simulated and measured series;

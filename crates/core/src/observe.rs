@@ -1,4 +1,4 @@
-//! Observables, defined once and applied alike to simulated and measured data (MODEL.md,
+//! Observables, defined once and applied alike to simulated and measured data (docs/model.md,
 //! "Observables").
 //!
 //! Everything here works on uniformly sampled series (`t_j = t0 + j dt`), so the same
@@ -10,7 +10,7 @@
 //!   its window and stands out by at least `prominence` of its height above its *base* —
 //!   the higher of the lowest values on either side within its window, before the series
 //!   rises above the peak again (a topographic prominence bounded by the window).
-//!   Shoulders and noise bumps fail that test. **The rule is local** ([`local`], MODEL.md
+//!   Shoulders and noise bumps fail that test. **The rule is local** ([`local`], docs/model.md
 //!   "What a recording is"): everything it reads lies within `pulse_window` rises of the
 //!   peak, so a record extended or cut outside that window gives the same pulse to the
 //!   bit, and a pulse whose window the record cuts is not measured.
@@ -88,7 +88,7 @@ pub struct ObservableSettings {
     /// predictions of what a camera measures scale with it ([`scale_measured`]). Default 1.
     /// No dataset can reveal it: a factor `c` is exactly equivalent to a striker `c`
     /// times faster and an `E` divided by `sqrt(c)` (displacements scale as
-    /// `V^(4/5) A^(-2/5)`, times as `V^(-1/5) A^(-2/5)`; MODEL.md, "The scaling
+    /// `V^(4/5) A^(-2/5)`, times as `V^(-1/5) A^(-2/5)`; docs/model.md, "The scaling
     /// symmetry"), so a study gives it a prior (`observables.displacement_scale`, a
     /// systematic parameter) and the fit reports its share of each interval. Written to
     /// a setup file only when it is not 1.
@@ -640,7 +640,7 @@ pub fn wave_speed(
     })
 }
 
-/// Nesterenko's long-wave solitary-wave speed for a uniform chain (MODEL.md; paper eq. 8):
+/// Nesterenko's long-wave solitary-wave speed for a uniform chain (docs/model.md; paper eq. 8):
 /// `V = (16/25)^(1/5) (2R) (v A^2 / m^2)^(1/5)`, with `v` the particle velocity
 /// (0.682 V_s for a striker identical to the beads), `A` the bead-bead Hertz coefficient
 /// and `m` the bead mass.

@@ -1,5 +1,5 @@
 //! Planning an experiment: the information one recording of the paper's protocol carries
-//! about the shared parameters (MODEL.md, "The experiment's protocol").
+//! about the shared parameters (docs/model.md, "The experiment's protocol").
 //!
 //! **Information of a recording.** A recording of interface `i` in a strike at speed `V`
 //! whose first frame is exposed `phase` s after the trigger gives observations

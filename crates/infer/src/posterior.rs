@@ -1353,7 +1353,7 @@ pub fn run_sample(
 
 /// The posterior of e(V) where the restitution depends on the impact speed (a law that is
 /// not scale-free, such as Kuwabara-Kono's or the standard linear solid, or a setup with
-/// `[speed_dependence]`; MODEL.md "Contact law", restitution of the viscoelastic laws):
+/// `[speed_dependence]`; docs/model.md "Contact law", restitution of the viscoelastic laws):
 /// e of every distinct contact kind in a two-body collision
 /// ([`crate::calibrate::fit::restitution_at`]) at every draw's setup parameters, at the
 /// speeds the fit reports ([`crate::calibrate::fit::report_speeds`] of the recordings'

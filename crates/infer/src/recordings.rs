@@ -1,6 +1,6 @@
 //! Recordings of the paper's protocol in a study: every recording is its own strike, with
 //! its own striker speed `V_r` and frame phase `phi_r`, triggered when the sensor's force
-//! reaches a threshold `F_trig` shared by the rig (MODEL.md, "The experiment's protocol";
+//! reaches a threshold `F_trig` shared by the rig (docs/model.md, "The experiment's protocol";
 //! the predictions are [`beadfit_model::protocol`]'s).
 //!
 //! ```toml

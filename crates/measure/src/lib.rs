@@ -21,7 +21,7 @@
 //! virtual camera that produces such frames from simulated traces.
 //!
 //! The module is built so that simulated and measured data go through the same
-//! extraction code (MODEL.md, "Observables"): [`camera`] renders the frames a
+//! extraction code (docs/model.md, "Observables"): [`camera`] renders the frames a
 //! Phantom v7.1 would have recorded of a simulated motion, [`edge`] turns frames
 //! (rendered or read from disk by [`frames`]) back into displacement traces.
 //! [`cine`] reads Phantom `.cine` files; [`recording`] times a recording's frames

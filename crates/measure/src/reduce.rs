@@ -1006,7 +1006,7 @@ fn reduce_with_model(
         return Err(ReduceError::AllUnstable(unstable));
     }
     // The frames the observations come from: the model is predicted over the same ones
-    // (MODEL.md, "What a recording is").
+    // (docs/model.md, "What a recording is").
     let window = beadfit_core::dataset::RecordWindow {
         first_time_s: t0,
         frame_interval_s: dt,

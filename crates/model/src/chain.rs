@@ -3,7 +3,7 @@
 //! Built once from a validated [`Setup`]; the integrators' inner loops read these arrays
 //! and never re-check anything (STYLE.md, "Validated construction").
 //!
-//! Geometry (MODEL.md): beads `i = 1..N` (index `i - 1` here), bead 1 the striker; contact
+//! Geometry (docs/model.md): beads `i = 1..N` (index `i - 1` here), bead 1 the striker; contact
 //! `k` joins beads `k` and `k + 1`, contact `N` joins bead `N` and the fixed wall.
 //! Overlap `delta_k = u_k - u_{k+1}`, `delta_N = u_N`.
 
@@ -36,7 +36,7 @@ pub struct Chain {
     /// Kuwabara-Kono's gamma_k in s, or the standard linear solid's tau_k in s
     /// ([`crate::contact`]).
     pub alpha: Vec<f64>,
-    /// Damping prefactors c_k: `alpha_k sqrt(m*_k A_k)` (MODEL.md; paper eq. 7),
+    /// Damping prefactors c_k: `alpha_k sqrt(m*_k A_k)` (docs/model.md; paper eq. 7),
     /// `gamma_k A_k` or `r_k A_k` ([`crate::contact::ContactLawKind::damping_prefactor`]).
     pub damping: Vec<f64>,
     /// The standard linear solid's modulus ratio r_k of each contact; empty for the
@@ -460,7 +460,7 @@ impl Chain {
         self.momentum_parts_kernel::<KK>(u, f, shift, active)
     }
 
-    /// The momentum form of eq. 5 ([`MechanicalSystem::has_momentum_form`]; MODEL.md
+    /// The momentum form of eq. 5 ([`MechanicalSystem::has_momentum_form`]; docs/model.md
     /// "Contact law"): Tsuji's damping force is `d/dt G` with `G = 4/5 c delta^(5/4)`,
     /// Kuwabara-Kono's with `G = 2/3 c delta^(3/2)`, so
     /// `u_i'' = f_i + d/dt H_i` with the elastic accelerations
@@ -660,7 +660,7 @@ impl MechanicalSystem for Chain {
         self.len()
     }
 
-    /// `m_i u_i'' = F_{i-1} - F_i` with `F_0` the precompression (MODEL.md; paper eq. 5).
+    /// `m_i u_i'' = F_{i-1} - F_i` with `F_0` the precompression (docs/model.md; paper eq. 5).
     /// Returns the dissipated power `sum (F_k - F_k^el) d(delta_k)/dt`.
     #[inline]
     fn accelerations(&self, t: f64, u: &[f64], v: &[f64], a: &mut [f64]) -> f64 {

@@ -1,4 +1,4 @@
-//! The contact laws: Hertz elasticity plus a damping force (MODEL.md, "Contact law"; the
+//! The contact laws: Hertz elasticity plus a damping force (docs/model.md, "Contact law"; the
 //! seed paper's eqs. 5-7).
 //!
 //! For a contact with overlap `delta > 0` and overlap rate `rate = d(delta)/dt`, with
@@ -53,7 +53,7 @@ use serde::{Deserialize, Serialize};
 /// Overlaps at or below this (m) count as open contacts: 1e-100 m, 65 orders of magnitude
 /// below the Planck length, where the force `A delta^(3/2)` is about 1e-140 N.
 ///
-/// Ours (MODEL.md says "while delta > 0"): ahead of a wave the Hertz chain's precursor
+/// Ours (docs/model.md says "while delta > 0"): ahead of a wave the Hertz chain's precursor
 /// decays doubly exponentially (each bead moves by about the 3/2 power of the one behind
 /// it), so without a floor the beads ahead of the front pass through the subnormal range,
 /// where x86 multiplications and square roots take microcode assists of ~100 cycles each
@@ -65,7 +65,7 @@ use serde::{Deserialize, Serialize};
 /// (checked when it was introduced); only the precursor's values below ~1e-100 m differ.
 pub const NEGLIGIBLE_OVERLAP: f64 = 1e-100;
 
-/// Hertz coefficient of two spheres (MODEL.md; paper eq. 6):
+/// Hertz coefficient of two spheres (docs/model.md; paper eq. 6):
 /// `A = 4/3 E* sqrt(R*)`, `1/E* = (1-nu_a^2)/E_a + (1-nu_b^2)/E_b`, `R* = R_a R_b/(R_a+R_b)`.
 ///
 /// For identical beads this is the paper's eq. 4, `A = E sqrt(2R) / (3 (1 - nu^2))`:
@@ -92,7 +92,7 @@ pub fn hertz_coefficient_wall(e: f64, nu: f64, r: f64, e_wall: f64, nu_wall: f64
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ContactLawKind {
-    /// Tsuji: `alpha sqrt(m* A) delta^(1/4) rate` (MODEL.md; paper eq. 7). The default.
+    /// Tsuji: `alpha sqrt(m* A) delta^(1/4) rate` (docs/model.md; paper eq. 7). The default.
     #[default]
     Tsuji,
     /// Kuwabara-Kono: `gamma A delta^(1/2) rate` (module docs).
@@ -147,7 +147,7 @@ impl ContactLawKind {
         }
     }
 
-    /// Whether the law keeps the striker-speed scaling of MODEL.md ("Scaling symmetry");
+    /// Whether the law keeps the striker-speed scaling of docs/model.md ("Scaling symmetry");
     /// the standard linear solid's `tau` is a fixed time, so it does not.
     pub fn is_scale_free(self) -> bool {
         matches!(self, ContactLawKind::Tsuji)
@@ -165,7 +165,7 @@ impl std::fmt::Display for ContactLawKind {
 #[serde(default, deny_unknown_fields)]
 pub struct ContactLaw {
     /// Clip the total contact force at zero (no tension). Default `false`: the law as
-    /// written (MODEL.md).
+    /// written (docs/model.md).
     pub clip_tensile: bool,
     /// The damping force. Default [`ContactLawKind::Tsuji`].
     pub kind: ContactLawKind,
@@ -192,7 +192,7 @@ pub struct ContactForce {
 
 impl ContactForce {
     /// Power dissipated by the contact, `(F - F_elastic) * rate` (W). For the unclipped law
-    /// this is `gamma rate^2 >= 0` (MODEL.md, "Energy bookkeeping").
+    /// this is `gamma rate^2 >= 0` (docs/model.md, "Energy bookkeeping").
     #[inline(always)]
     pub fn dissipated_power(&self, rate: f64) -> f64 {
         (self.total - self.elastic) * rate
@@ -201,7 +201,7 @@ impl ContactForce {
 
 impl ContactLaw {
     /// Contact force for overlap `delta`, overlap rate `rate`, Hertz coefficient `a` and
-    /// damping prefactor `c` ([`ContactLawKind::damping_prefactor`]; MODEL.md; paper
+    /// damping prefactor `c` ([`ContactLawKind::damping_prefactor`]; docs/model.md; paper
     /// eqs. 5, 7; module docs).
     #[inline(always)]
     pub fn force(&self, delta: f64, rate: f64, a: f64, c: f64) -> ContactForce {
@@ -266,7 +266,7 @@ pub fn hertz_power(delta: f64) -> f64 {
     }
 }
 
-/// Elastic potential energy of a Hertz contact, `2/5 A delta^(5/2)` (MODEL.md); zero at
+/// Elastic potential energy of a Hertz contact, `2/5 A delta^(5/2)` (docs/model.md); zero at
 /// or below [`NEGLIGIBLE_OVERLAP`], like the force.
 #[inline]
 pub fn hertz_potential(delta: f64, a: f64) -> f64 {
@@ -348,7 +348,7 @@ mod tests {
 
     #[test]
     fn steel_ptfe_coefficient_is_095_percent_of_steel_steel() {
-        // MODEL.md reference: steel-PTFE Hertz coefficient is 0.95 % of steel-steel (with
+        // docs/model.md reference: steel-PTFE Hertz coefficient is 0.95 % of steel-steel (with
         // the PTFE dynamic modulus 856.4 MPa).
         let r = 9.525e-3;
         let ss = hertz_coefficient(210e9, 0.28, r, 210e9, 0.28, r);

@@ -1,5 +1,5 @@
 //! The observation operator: from a setup and parameter values to the predicted value of
-//! every observation, computed exactly as a measurement computes it (MODEL.md,
+//! every observation, computed exactly as a measurement computes it (docs/model.md,
 //! "Observables").
 //!
 //! The chain is simulated and sampled at the camera's frame interval; the contact forces
@@ -112,7 +112,7 @@ impl ForwardError {
     }
 }
 
-/// The Hertz coefficients the camera's force uses (MODEL.md, "Observables": the setup's
+/// The Hertz coefficients the camera's force uses (docs/model.md, "Observables": the setup's
 /// nominal A): the setup's chain, with speed-dependent properties at their reference
 /// speed (the lab converts every strike with the same A).
 ///

@@ -1,6 +1,6 @@
 //! # beadfit-model: the physics
 //!
-//! The forward discrete-element model of a struck chain (MODEL.md; Kim, Yang et al.,
+//! The forward discrete-element model of a struck chain (docs/model.md; Kim, Yang et al.,
 //! *Exp. Mech.* 54 (2014), eqs. 4-8), in the order data flow through it:
 //! - [`settings`]: the `[simulation]` settings (duration, sampling, integrator);
 //! - [`setup`]: the setup file (TOML), validated once;

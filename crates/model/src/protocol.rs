@@ -1,5 +1,5 @@
 //! Predictions for recordings of the paper's protocol: every recording is its own strike,
-//! with its own striker speed and clock (MODEL.md, "The experiment's protocol").
+//! with its own striker speed and clock (docs/model.md, "The experiment's protocol").
 //!
 //! A recording `r` is predicted from three numbers besides the shared parameters: its
 //! striker speed `V_r`, the trigger threshold `F_trig` of the rig, and its frame phase

@@ -1,4 +1,4 @@
-//! Coefficient of restitution of the contact laws (MODEL.md, "Restitution";
+//! Coefficient of restitution of the contact laws (docs/model.md, "Restitution";
 //! [`crate::contact`]).
 //!
 //! One two-body collision is integrated in the relative coordinate `delta` (overlap):
@@ -28,7 +28,7 @@
 //! elastic (e = 1).
 //!
 //! **Mass convention.** beadfit's alpha multiplies `sqrt(m* A)` with the *effective* mass
-//! `m* = m_a m_b / (m_a + m_b)` of the pair (`m_N` for the wall), as in MODEL.md and the
+//! `m* = m_a m_b / (m_a + m_b)` of the pair (`m_N` for the wall), as in docs/model.md and the
 //! paper's eq. 7. Tables that tabulate Tsuji's alpha against e with the particle mass in
 //! place of m* (or with a linear-spring stiffness) give other numbers for the same e.
 

@@ -1,6 +1,6 @@
 //! One simulation serves every strike: the striker-speed scaling symmetry of Hertz +
-//! Tsuji chains (MODEL.md, "Scaling symmetry"), and the camera trigger it makes cheap to
-//! locate (MODEL.md, "The experiment's protocol").
+//! Tsuji chains (docs/model.md, "Scaling symmetry"), and the camera trigger it makes cheap to
+//! locate (docs/model.md, "The experiment's protocol").
 //!
 //! # The symmetry
 //!
@@ -16,7 +16,7 @@
 //! **Derivation.** Try `u_i(t; V) = lambda U_i(t / tau)` with `U` the motion at `V0`.
 //! The overlaps are `delta_k = lambda D_k(t / tau)` and their rates
 //! `delta_k' = (lambda / tau) D_k'`. Each term of the equation of motion
-//! `m_i u_i'' = F_{i-1} - F_i` (MODEL.md, "Contact law"; paper eqs. 5-7) then picks up a
+//! `m_i u_i'' = F_{i-1} - F_i` (docs/model.md, "Contact law"; paper eqs. 5-7) then picks up a
 //! power of `lambda` and `tau`:
 //!
 //! * inertia `m_i u_i''`: `lambda / tau^2`;
@@ -33,7 +33,7 @@
 //! `lambda^(5/4) = s`: `lambda = s^(4/5)`, `tau = s^(-1/5)`. Forces scale as
 //! `lambda^(3/2) = s^(6/5)`, velocities as `lambda / tau = s`, energies as `s^2`.
 //! This is also why the coefficient of restitution does not depend on the impact speed
-//! (MODEL.md, "Restitution"): it is a ratio of velocities, and all velocities of the
+//! (docs/model.md, "Restitution"): it is a ratio of velocities, and all velocities of the
 //! collision scale by the same `s`.
 //!
 //! The masses, radii, moduli and alphas never enter the exponents, so the symmetry holds
@@ -46,10 +46,10 @@
 //! as `s^(6/5)`), initial gaps or static overlaps (lengths), beads other than the striker
 //! moving at `t = 0` (velocities), rail friction or gravity (not modelled), and a
 //! rate-dependent damping law other than Tsuji's (Kuwabara-Kono's `delta^(1/2) delta'`
-//! scales as `lambda^(3/2) / tau`, off by `lambda^(1/4)`: about 0.8 % at `s = 2`; beadfit
-//! has no such law, and [`scaling_obstacles`] destructures the
-//! [`ContactLaw`] so that adding a law option forces a
-//! decision here). The contact threshold
+//! scales as `lambda^(3/2) / tau`, off by `lambda^(1/4)`: about 0.8 % at `s = 2`; the
+//! Kuwabara-Kono and standard-linear-solid laws beadfit offers are such laws and are
+//! solved at each speed, and [`scaling_obstacles`] destructures the [`ContactLaw`] so
+//! that adding a law option forces a decision here). The contact threshold
 //! [`NEGLIGIBLE_OVERLAP`](crate::contact::NEGLIGIBLE_OVERLAP) (1e-100 m) is a length
 //! scale too, 90 orders of magnitude below any overlap that carries force: no observable
 //! sees it. Where the symmetry fails, predictions need one solve per distinct strike.
@@ -1053,7 +1053,7 @@ impl StrikeMotion<'_> {
 
     /// The recorded displacements of `beads` (1-based) at `times` (s since impact) as
     /// [`Traces`] whose time column is `times - time_origin` (a recording's clock starts
-    /// at its trigger plus frame phase: MODEL.md, "The experiment's protocol").
+    /// at its trigger plus frame phase: docs/model.md, "The experiment's protocol").
     ///
     /// # Errors
     /// As [`StrikeMotion::displacement_series`]; [`ScalingError::Traces`] if the times
@@ -1083,7 +1083,7 @@ impl StrikeMotion<'_> {
     /// The observables a recording of `beads` (1-based) gives, sampled at `times` (s
     /// since impact: the recording's frame times) on the recording's clock
     /// `times - time_origin`: exactly as [`crate::forward::ForwardModel`] computes them
-    /// for a recording that starts at impact (MODEL.md, "Observables"). The incident
+    /// for a recording that starts at impact (docs/model.md, "Observables"). The incident
     /// pulse of every contact whose beads are both in `beads` (contact `N` needs bead
     /// `N` only), from the elastic force times `hertz_ratio[k - 1]` (the nominal over the
     /// true Hertz coefficient with which measured approaches become forces; 1 where
@@ -1255,7 +1255,7 @@ impl StrikeMotion<'_> {
     }
 
     /// The first time (s since impact) the reading of `sensor` reaches `threshold` N: the
-    /// instant a threshold trigger on that reading fires (MODEL.md, "The experiment's
+    /// instant a threshold trigger on that reading fires (docs/model.md, "The experiment's
     /// protocol"; [`Sensor`] says what it reads). A threshold of 0 is the contact
     /// instant, `t = 0`. None if the reading never reaches it within
     /// [`StrikeMotion::duration`].
@@ -1348,7 +1348,7 @@ impl StrikeMotion<'_> {
     }
 }
 
-/// A recording's frame clock (MODEL.md, "The experiment's protocol"): frame `k` is
+/// A recording's frame clock (docs/model.md, "The experiment's protocol"): frame `k` is
 /// exposed at `origin_s + k / frame_rate_hz` after impact and recorded at time
 /// `k / frame_rate_hz`. The origin is the trigger delay plus the frame phase.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -1371,7 +1371,7 @@ impl FrameClock {
 }
 
 /// The motions of a set of strikes of one chain: one solve rescaled to every speed
-/// where the symmetry holds, else one solve per distinct speed (MODEL.md, "Scaling
+/// where the symmetry holds, else one solve per distinct speed (docs/model.md, "Scaling
 /// symmetry").
 #[derive(Debug, Clone)]
 pub struct StrikeSet {

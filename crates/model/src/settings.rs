@@ -13,7 +13,7 @@ use crate::integrate::IntegratorKind;
 /// studies/integrator/README.md), so its error grows with the damping: on the steel
 /// reference chain at tolerance 5e-5 arrivals are within 0.29 ns (alpha = 0.01), 1.1 ns
 /// (0.02), 1.8 ns (0.04) and 6.7 ns with peak forces 1.5e-4 off (0.1) of the converged
-/// solution. By the chain's scaling symmetry (MODEL.md) a uniform chain's error in units
+/// solution. By the chain's scaling symmetry (docs/model.md) a uniform chain's error in units
 /// of its own time and force scales depends on alpha alone, not on the material or the
 /// striker's speed; 0.02 leaves a factor of about 9 on the required 10 ns at steel's
 /// scales, room for a chain five times slower.
@@ -87,7 +87,7 @@ pub struct SimulationSettings {
     /// does not (the Tsuji force `~ delta^(1/4) d(delta)/dt` is singular where a contact
     /// closes or opens, which a fixed step does not resolve: `beadfit bench`).
     pub rkn_step: f64,
-    /// Clip the total contact force at zero (no tension). Default false (MODEL.md).
+    /// Clip the total contact force at zero (no tension). Default false (docs/model.md).
     pub clip_tensile: bool,
     /// Tolerance (used as both rtol and atol) of the adaptive integrators in the forward
     /// model's predictions (fits, posteriors, `beadfit bench`), in place of `rtol` and

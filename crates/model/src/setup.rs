@@ -68,10 +68,10 @@ use crate::contact::ContactLawKind;
 use crate::settings::SimulationSettings;
 use beadfit_core::observe::ObservableSettings;
 
-/// Default wall Young's modulus: stainless steel, 193 GPa (MODEL.md: the paper gives no
+/// Default wall Young's modulus: stainless steel, 193 GPa (docs/model.md: the paper gives no
 /// value; this is ours).
 pub const DEFAULT_WALL_YOUNGS_MODULUS: f64 = 193e9;
-/// Default wall Poisson ratio: stainless steel, 0.30 (MODEL.md).
+/// Default wall Poisson ratio: stainless steel, 0.30 (docs/model.md).
 pub const DEFAULT_WALL_POISSON_RATIO: f64 = 0.30;
 
 /// A refused setup: which file, which key, which value, and why.
@@ -138,7 +138,7 @@ pub struct Material {
 pub struct Damping {
     /// The two material names.
     pub pair: [String; 2],
-    /// Tsuji alpha (dimensionless, >= 0; MODEL.md, paper eq. 7).
+    /// Tsuji alpha (dimensionless, >= 0; docs/model.md, paper eq. 7).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub alpha: Option<f64>,
     /// Kuwabara-Kono dissipative constant gamma, s (>= 0; [`crate::contact`]).
@@ -229,7 +229,7 @@ pub struct ChainSpec {
     /// Default material name.
     pub material: String,
     /// Static precompression force F_0 in N (default 0): applied to bead 1 from the
-    /// striker side, the chain starts in static equilibrium under it (MODEL.md).
+    /// striker side, the chain starts in static equilibrium under it (docs/model.md).
     #[serde(default)]
     pub precompression: f64,
     /// Per-bead overrides.
@@ -310,7 +310,7 @@ fn is_true(b: &bool) -> bool {
     *b
 }
 
-/// The sensor whose reading triggers the camera (`[sensor]` of a setup file; MODEL.md,
+/// The sensor whose reading triggers the camera (`[sensor]` of a setup file; docs/model.md,
 /// "The experiment's protocol").
 ///
 /// A piezoelectric disc glued between the two halves of a bead reads the force through
@@ -379,7 +379,7 @@ pub struct SetupSpec {
     pub chain: ChainSpec,
     /// The striker.
     pub striker: StrikerSpec,
-    /// The wall (default: stainless steel, MODEL.md).
+    /// The wall (default: stainless steel, docs/model.md).
     #[serde(default)]
     pub wall: WallSpec,
     /// Simulation settings.
@@ -918,7 +918,7 @@ impl Setup {
     }
 
     /// The contact law's damping parameter of the bead-wall contact when bead N is of
-    /// material `last`: the wall's own, else that material's with itself (MODEL.md).
+    /// material `last`: the wall's own, else that material's with itself (docs/model.md).
     pub fn wall_damping(&self, last: usize) -> Option<f64> {
         self.spec
             .wall

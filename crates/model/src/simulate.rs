@@ -2,7 +2,7 @@
 //!
 //! [`simulate`] returns a [`Trajectory`]: displacements (from each bead's start position,
 //! positive toward the wall), velocities, total contact forces, elastic (Hertz) forces and
-//! the energy bookkeeping of MODEL.md at every output time.
+//! the energy bookkeeping of docs/model.md at every output time.
 
 use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
@@ -541,7 +541,7 @@ struct EarlyStop {
 }
 
 /// Margin on the mechanical energy bound E0, relative to E0: the integrators' energy
-/// error is far smaller (MODEL.md, "Energy bookkeeping"). With `2/5 A delta^(5/2) <= E`,
+/// error is far smaller (docs/model.md, "Energy bookkeeping"). With `2/5 A delta^(5/2) <= E`,
 /// a contact's elastic force never exceeds `A^(2/5) (5 E / 2)^(3/5)`.
 const ENERGY_BOUND_MARGIN: f64 = 0.05;
 
@@ -563,7 +563,7 @@ impl EarlyStop {
         if pending.is_empty() {
             return None;
         }
-        // Mechanical energy never exceeds E0 without external work (D >= 0, MODEL.md).
+        // Mechanical energy never exceeds E0 without external work (D >= 0, docs/model.md).
         let energy = (1.0 + ENERGY_BOUND_MARGIN) * chain.initial_energy();
         let frac = needs.observables.min_peak_fraction;
         Some(EarlyStop {

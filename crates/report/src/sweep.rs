@@ -1,5 +1,5 @@
 //! The impurity-size sweep: transient breathers at an impurity of varying radius and
-//! material (the seed paper's Fig. 11; MODEL.md, "Impurity").
+//! material (the seed paper's Fig. 11; docs/model.md, "Observables").
 //!
 //! For every impurity material and every radius `r = f R` of the sweep (`R` the host
 //! radius, `chain.radius` of the setup; the paper's default is `f = 1/40, 2/40, ..., 1`),
@@ -16,7 +16,7 @@
 //!   beads `k` and `k+1`). The outer two contacts are shared with beads `i-2` and `i+2`;
 //!   their whole potential is counted (a contact's energy cannot be split between its two
 //!   beads without a further convention, and counting it keeps `E_loc` the energy "of the
-//!   impurity, its two neighbours and their contacts", MODEL.md). Damping stores no energy,
+//!   impurity, its two neighbours and their contacts", docs/model.md). Damping stores no energy,
 //!   so `E_loc` is conservative bookkeeping: `0 <= E_loc <= K + P <= E0`;
 //! - its peak and time of peak, and the **breather lifetime** (the paper's "diffusion
 //!   time"), see [`breather_lifetime`].
@@ -508,7 +508,7 @@ pub struct SweepRow {
     pub peak_displacement_m: f64,
     /// Time of [`SweepRow::peak_displacement_m`], s.
     pub time_of_peak_s: f64,
-    /// Peak localized energy max E_loc(t), J (Fig. 11c-d; MODEL.md: about 0.025 J for
+    /// Peak localized energy max E_loc(t), J (Fig. 11c-d; docs/model.md: about 0.025 J for
     /// the PTFE impurity of radius R).
     pub peak_localized_energy_j: f64,
     /// Breather lifetime, s ([`breather_lifetime`]).

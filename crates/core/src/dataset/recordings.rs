@@ -1,4 +1,4 @@
-//! Measured traces grouped into recordings (MODEL.md, "The experiment's protocol").
+//! Measured traces grouped into recordings (docs/model.md, "The experiment's protocol").
 //!
 //! One camera films one interface per strike in the paper's protocol, so each traces
 //! file is one recording of one strike, named by its file stem

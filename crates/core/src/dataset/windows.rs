@@ -1,6 +1,6 @@
 //! `<stem>.windows.csv`: the frames each recording was filmed over, the companion of an
 //! observations file that `beadfit observe` writes and a study reads by default
-//! (MODEL.md, "What a recording is": whatever is compared with a recording is predicted
+//! (docs/model.md, "What a recording is": whatever is compared with a recording is predicted
 //! over that recording's own frames, not over the setup's `duration`).
 //!
 //! ```text

@@ -1,5 +1,5 @@
 //! The incident pulse by a local rule: everything the rule reads lies in a bounded window
-//! around the pulse (MODEL.md, "What a recording is": an observable of a pulse depends on
+//! around the pulse (docs/model.md, "What a recording is": an observable of a pulse depends on
 //! the samples near it only). [`super::incident_pulse`] and its variants, which the data
 //! reduction and the forward model share, are this rule with the settings' window.
 //!

@@ -472,7 +472,7 @@ pub fn resolve(base: &Path, p: &Path) -> PathBuf {
 impl Study {
     /// A warning for observations from several recordings (strikes): this version
     /// predicts every row from one simulation, i.e. as one strike with one striker
-    /// speed and a clock starting at impact (MODEL.md, "The experiment's protocol").
+    /// speed and a clock starting at impact (docs/model.md, "The experiment's protocol").
     /// None for a single recording.
     pub fn recordings_warning(&self) -> Option<String> {
         let r = self.observations.recording_count();

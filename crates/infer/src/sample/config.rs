@@ -58,7 +58,8 @@ pub struct RunConfig {
     /// Stop on a target instead of a fixed length: with `Some(stop)`, the run ends at the
     /// first check ([`StopRule::check_every`] stored steps apart) where every sampled
     /// coordinate meets the rule, and `steps` is only the maximum. Default `None`: all
-    /// `steps` are made. (A study's `[sample]` sets it by default; see the README.)
+    /// `steps` are made. (A study's `[sample]` sets it by default; see docs/formats.md,
+    /// "Study files".)
     pub stop: Option<StopRule>,
 }
 

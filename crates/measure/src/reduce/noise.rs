@@ -4,7 +4,7 @@
 //!
 //! **Correlated beads.** Two beads filmed in the same images are located by one edge
 //! model across the narrow gap between them (shared intensity levels), so their position
-//! errors can be correlated (MODEL.md, "What a recording is"): an independent renderer's
+//! errors can be correlated (docs/model.md, "What a recording is"): an independent renderer's
 //! edge fit gave r = -0.36 on a brass chain. A contact's relative approach
 //! `u_k - u_{k+1}` then has the noise variance `s_k^2 + s_{k+1}^2 - 2 r s_k s_{k+1}`, not
 //! the sum. [`NoiseModel::estimate`] measures `r` for every pair of neighbouring filmed

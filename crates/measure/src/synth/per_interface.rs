@@ -1,5 +1,5 @@
 //! Virtual experiments in the paper's protocol (`beadfit synth --protocol
-//! per-interface`): every interface filmed in its own strike (MODEL.md, "The
+//! per-interface`): every interface filmed in its own strike (docs/model.md, "The
 //! experiment's protocol"; the paper's Experimental Approach: "Each experimental run
 //! records the temporal evolution of the displacements of the two particles near a
 //! single contact point").

@@ -19,7 +19,7 @@
 //! All report the state at a uniform grid of output times (`t = j * interval`, including
 //! `t = 0`) to an [`Observer`], which may stop the run early. The adaptive methods
 //! integrate the dissipated energy `D(t)` as an extra state, so the energy balance
-//! `K + P + D = E0` (MODEL.md) is a check of the integrator's accuracy.
+//! `K + P + D = E0` (docs/model.md) is a check of the integrator's accuracy.
 //!
 //! Every method is checked by the same harness against problems with known answers
 //! (see the tests in this module).
@@ -112,7 +112,7 @@ pub trait MechanicalSystem {
         d[..active].fill(0.0);
         0.0
     }
-    /// The largest Tsuji damping parameter alpha of the contacts (MODEL.md, "Contact
+    /// The largest Tsuji damping parameter alpha of the contacts (docs/model.md, "Contact
     /// law"), where the system has a momentum form under Tsuji's law; `None` otherwise
     /// (another law, a clipped one, or no contacts). The `auto` integrator's criterion
     /// ([`crate::simulate::resolve_integrator`]). Default `None`.

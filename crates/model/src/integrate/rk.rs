@@ -2,7 +2,7 @@
 //!
 //! The mechanical system is integrated as the first-order system `y = [u, v, D, z]`,
 //! `y' = [v, M^-1 F(u, v, z), P_diss, g(u, v, z)]`, so the dissipated energy `D` is
-//! integrated to the same accuracy as the motion (MODEL.md, "Energy bookkeeping"); `z` is
+//! integrated to the same accuracy as the motion (docs/model.md, "Energy bookkeeping"); `z` is
 //! the system's internal state, if any ([`MechanicalSystem::internal_dof`]: the relaxing
 //! part of a viscoelastic contact law), error-controlled on its own scale.
 //!

@@ -20,7 +20,7 @@
 //!
 //! The dissipated energy `D` is integrated with the velocity weights,
 //! `D_new = D + h/6 (P1 + 2 P2 + 2 P3 + P4)` (`P_i` the dissipated power of stage i), so the
-//! energy balance `K + P + D = E0` (MODEL.md, "Energy bookkeeping") checks the method.
+//! energy balance `K + P + D = E0` (docs/model.md, "Energy bookkeeping") checks the method.
 //!
 //! **Error estimate.** The embedded solution `y^ = y + h/6 (k1 + 2 k2 + 2 k3 + k5)`, with
 //! `k5 = f(y_new)` the FSAL stage, satisfies the order conditions up to order 3 (HNW II.2,
@@ -41,7 +41,7 @@
 //! scales, the max norm over components, `h_new = h clamp(0.9 err^(-1/4), 0.2, 5)` and no
 //! growth right after a rejection (HNW II.4, "Automatic step size control").
 //!
-//! **Contacts that open and close.** The Tsuji force `~ delta^(1/4) d(delta)/dt` (MODEL.md,
+//! **Contacts that open and close.** The Tsuji force `~ delta^(1/4) d(delta)/dt` (docs/model.md,
 //! "Contact law") is not smooth where a contact opens or closes, and a fixed step is only
 //! first order there ([`super::rkn::Rkn4`]). The estimate sees part of that
 //! non-smoothness (the acceleration at the step's end, `a5`, differs from the stage's

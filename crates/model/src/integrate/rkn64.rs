@@ -3,7 +3,7 @@
 //!
 //! **The momentum form.** Where every velocity-dependent force is the time derivative of
 //! a function of the displacements ([`MechanicalSystem::has_momentum_form`]), the motion
-//! is `u'' = f(u) + d/dt H(u)`. Tsuji's damping force is one (MODEL.md, "Contact law"):
+//! is `u'' = f(u) + d/dt H(u)`. Tsuji's damping force is one (docs/model.md, "Contact law"):
 //! `c delta^(1/4) d(delta)/dt = d/dt (4/5 c delta^(5/4))`, and so is Kuwabara-Kono's,
 //! `c delta^(1/2) delta' = d/dt (2/3 c delta^(3/2))`. Integrating twice from the step's
 //! start `t` (Taylor's formula with integral remainder; `H0 = H(u(t))`),
@@ -74,7 +74,7 @@
 //! chain, whose steps reach several frames, that interpolant alone put arrivals 8 ns off
 //! at 27 us steps, whatever the tolerance. **Dissipated energy**:
 //! Simpson's rule on the dissipated power at the step's ends and middle (the middle from
-//! the interpolant), so the energy balance `K + P + D = E0` (MODEL.md) stays a check.
+//! the interpolant), so the energy balance `K + P + D = E0` (docs/model.md) stays a check.
 //! Skipped (D passed as NaN) for an observer that does not read it
 //! ([`super::Observer::needs_dissipation`]): one damping evaluation less per step.
 //!

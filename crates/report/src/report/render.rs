@@ -1084,7 +1084,7 @@ fn recordings_section(md: &mut String, r: &StudyResults) {
     let with_truth: Vec<bool> = speeds.iter().filter_map(|s| s.covered()).collect();
     let _ = writeln!(
         md,
-        "{} recordings, each its own strike (MODEL.md, \"The experiment's protocol\"): its \
+        "{} recordings, each its own strike (docs/model.md, \"The experiment's protocol\"): its \
          speed and frame phase are marginalized per recording given the material's \
          parameters, and drawn with every posterior draw.{}\n",
         speeds.len(),
