@@ -598,6 +598,24 @@ pub struct WaveSpeedFit {
     pub speed_se: f64,
 }
 
+/// The wave-speed observable, the same on measured and simulated data: [`wave_speed`]
+/// of the found contacts whose pulse did not merge with the next one (a merged pulse's
+/// arrival is the centre of a width that spans two pulses), over `range`. Data and model
+/// must leave out the same contacts, so both sides call this.
+pub fn wave_speed_observable(
+    contacts: &[Option<ContactObservation>],
+    positions: &[f64],
+    range: [usize; 2],
+) -> Option<WaveSpeedFit> {
+    let found: Vec<ContactObservation> = contacts
+        .iter()
+        .flatten()
+        .filter(|c| !c.merged)
+        .copied()
+        .collect();
+    wave_speed(&found, positions, range)
+}
+
 /// Least-squares slope of contact position against arrival time over contacts
 /// `range = [first, last]` (1-based, inclusive). `positions[k]` is contact k+1's position.
 /// Returns `None` with fewer than two arrivals in range.
@@ -1058,6 +1076,33 @@ mod tests {
         let fit = wave_speed(&obs, &pos, [3, 17]).unwrap();
         assert_relative_eq!(fit.speed, 700.0, max_relative = 1e-10);
         assert_eq!(fit.points, 15);
+    }
+
+    /// Data and model leave out the same contacts: a merged pulse's arrival (here far off
+    /// the line) does not enter the wave-speed observable, and a missing contact is skipped.
+    #[test]
+    fn the_wave_speed_observable_leaves_out_merged_pulses() {
+        let mut contacts: Vec<Option<ContactObservation>> = (1..=20)
+            .map(|k| {
+                Some(ContactObservation {
+                    contact: k,
+                    arrival_time: 1e-4 + k as f64 * 0.02 / 700.0,
+                    peak_force: 1.0,
+                    merged: false,
+                })
+            })
+            .collect();
+        contacts[9] = None;
+        if let Some(c) = contacts[7].as_mut() {
+            c.arrival_time += 2e-4;
+            c.merged = true;
+        }
+        let pos: Vec<f64> = (1..=20).map(|k| k as f64 * 0.02).collect();
+        let fit = wave_speed_observable(&contacts, &pos, [3, 17]).unwrap();
+        assert_relative_eq!(fit.speed, 700.0, max_relative = 1e-10);
+        assert_eq!(fit.points, 13);
+        let all: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
+        assert!((wave_speed(&all, &pos, [3, 17]).unwrap().speed - 700.0).abs() > 1.0);
     }
 
     #[test]

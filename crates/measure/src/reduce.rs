@@ -95,7 +95,7 @@ use beadfit_core::dataset::{
     Correlation, Observation, ObservationError, ObservationKind, Observations, SamplingError,
     Traces,
 };
-use beadfit_core::observe::{peak_interior, wave_speed, ContactObservation, Series};
+use beadfit_core::observe::{peak_interior, wave_speed_observable, ContactObservation, Series};
 use beadfit_model::setup::{Setup, SetupError};
 
 /// Settings of the reduction. Every field has a default.
@@ -563,13 +563,7 @@ fn extract(
             significant_peak(s, peak.0, sd, g.sigmas).then_some(peak)
         })
         .collect();
-    let found: Vec<ContactObservation> = contacts
-        .iter()
-        .flatten()
-        .filter(|c| !c.merged)
-        .copied()
-        .collect();
-    let speed = wave_speed(&found, &g.positions, g.range).map(|w| w.speed);
+    let speed = wave_speed_observable(&contacts, &g.positions, g.range).map(|w| w.speed);
     Extracted {
         cut,
         contacts,

@@ -17,7 +17,7 @@ use crate::simulate::{
 };
 use beadfit_core::dataset::{ObservationKind, Observations};
 use beadfit_core::observe::{
-    incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series,
+    incident_pulse, peak_parabolic, wave_speed_observable, ContactObservation, Series,
 };
 
 /// The paper's frame rate, 111,111 frames/s.
@@ -401,9 +401,8 @@ impl ForwardModel {
                 })
             })
             .collect();
-        let found: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
-        let ws = wave_speed(
-            &found,
+        let ws = wave_speed_observable(
+            &contacts,
             &chain.contact_position,
             obs_settings.wave_speed_range(rec.n),
         )

@@ -864,7 +864,7 @@ pub fn observables_of_frames(
     rest: &[f64],
 ) -> crate::forward::SimulatedObservables {
     use beadfit_core::observe::{
-        incident_pulse, peak_parabolic, wave_speed, ContactObservation, Series,
+        incident_pulse, peak_parabolic, wave_speed_observable, ContactObservation, Series,
     };
     let n = chain.len();
     let frames = series.first().map_or(0, Vec::len);
@@ -910,9 +910,8 @@ pub fn observables_of_frames(
             values: u,
         });
     }
-    let found: Vec<ContactObservation> = contacts.iter().flatten().copied().collect();
-    let speed = wave_speed(
-        &found,
+    let speed = wave_speed_observable(
+        &contacts,
         &chain.contact_position,
         settings.wave_speed_range(n),
     )
