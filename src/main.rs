@@ -10,6 +10,26 @@ use clap::{Parser, Subcommand};
 
 use beadfit::contact::ContactLaw;
 
+/// `measure --method`: how an edge is located inside a pixel row.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum MethodArg {
+    /// Least-squares fit of a blurred, pixel-integrated step (removes the half-intensity
+    /// crossing's pixel-phase bias).
+    EdgeFit,
+    /// The half-intensity crossing (the paper's).
+    HalfIntensity,
+}
+
+/// `synth --protocol`: what a virtual experiment films.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum ProtocolArg {
+    /// One strike filmed at every interface (traces.csv).
+    SameStrike,
+    /// The paper's protocol: one strike, speed, trigger and frame phase per interface
+    /// (interface_NN.csv).
+    PerInterface,
+}
+
 #[derive(Parser)]
 #[command(
     name = "beadfit",
@@ -48,8 +68,8 @@ enum Command {
         /// `same-strike` (one strike filmed at every interface; traces.csv) or
         /// `per-interface` (the paper's protocol: one strike, speed, trigger and frame
         /// phase per interface; interface_NN.csv).
-        #[arg(long, default_value = "same-strike")]
-        protocol: String,
+        #[arg(long, value_enum, default_value_t = ProtocolArg::SameStrike)]
+        protocol: ProtocolArg,
         /// Per-interface: the force of contact 1 (striker on bead 2, the sensor bead)
         /// that triggers the camera, N; 0 = the contact instant. Default 5 N.
         #[arg(long)]
@@ -91,8 +111,8 @@ enum Command {
         out: PathBuf,
         /// Edge method: `edge-fit` (default: removes the half-intensity crossing's
         /// pixel-phase bias) or `half-intensity` (the paper's).
-        #[arg(long, default_value = "edge-fit")]
-        method: String,
+        #[arg(long, value_enum, default_value_t = MethodArg::EdgeFit)]
+        method: MethodArg,
         /// Frame rate of a folder's frames, frames/s (default: recording.toml beside
         /// the frames, else 111,111). A .cine file gives its own.
         #[arg(long, alias = "fps")]
@@ -102,7 +122,7 @@ enum Command {
         #[arg(long, allow_negative_numbers = true)]
         trigger_frame: Option<i64>,
         /// Pixel size, m.
-        #[arg(long, default_value_t = 47.15e-6)]
+        #[arg(long, default_value_t = beadfit::measure::edge::DEFAULT_PIXEL_SIZE_M)]
         pixel_size: f64,
         /// The reference of eq. 1: `rest` (default: the mean of the resting frames
         /// before the trigger, at least the first frame) or a number of leading frames
@@ -387,15 +407,15 @@ fn synth(
     out: PathBuf,
     seed: u64,
     velocity_sd: f64,
-    protocol: String,
+    protocol: ProtocolArg,
     trigger_force: Option<f64>,
     strikes: StrikeOptions,
     frames: bool,
     settings: Option<PathBuf>,
 ) -> Result<()> {
     use beadfit::synth::{PerInterfaceSettings, Protocol};
-    let protocol = match protocol.as_str() {
-        "same-strike" => {
+    let protocol = match protocol {
+        ProtocolArg::SameStrike => {
             anyhow::ensure!(
                 trigger_force.is_none()
                     && strikes.speeds.is_empty()
@@ -406,7 +426,7 @@ fn synth(
             );
             Protocol::SameStrike
         }
-        "per-interface" => Protocol::PerInterface(PerInterfaceSettings {
+        ProtocolArg::PerInterface => Protocol::PerInterface(PerInterfaceSettings {
             trigger_force: trigger_force.unwrap_or(beadfit::synth::DEFAULT_TRIGGER_FORCE),
             speeds: strikes.speeds,
             interfaces: strikes.interfaces,
@@ -417,7 +437,6 @@ fn synth(
             },
             ..PerInterfaceSettings::default()
         }),
-        other => anyhow::bail!("--protocol {other:?}: expected `same-strike` or `per-interface`"),
     };
     let setup = beadfit::setup::Setup::from_path(&setup_path)?;
     let file = read_settings(&settings)?;
@@ -475,15 +494,14 @@ fn measure(
     frames: PathBuf,
     interface: usize,
     out: PathBuf,
-    method: String,
+    method: MethodArg,
     timing: beadfit::measure::recording::TimingOptions,
     pixel_size: f64,
     reference: beadfit::measure::recording::Reference,
 ) -> Result<()> {
-    let method = match method.as_str() {
-        "half-intensity" => beadfit::measure::ExtractionMethod::HalfIntensity,
-        "edge-fit" => beadfit::measure::ExtractionMethod::EdgeFit,
-        other => anyhow::bail!("--method {other:?}: expected `half-intensity` or `edge-fit`"),
+    let method = match method {
+        MethodArg::HalfIntensity => beadfit::measure::ExtractionMethod::HalfIntensity,
+        MethodArg::EdgeFit => beadfit::measure::ExtractionMethod::EdgeFit,
     };
     anyhow::ensure!(
         interface >= 1,
@@ -546,36 +564,6 @@ fn measure(
     Ok(())
 }
 
-/// Traces are merged row by row: refuses files whose first samples are not at the same
-/// time (within 1 % of a period) or whose sample intervals differ by more than 0.1 %,
-/// e.g. recordings with different time origins from their triggers.
-fn check_same_time_grid(paths: &[PathBuf], all: &[beadfit::dataset::Traces]) -> Result<()> {
-    let grid = |t: &beadfit::dataset::Traces| {
-        let ts = t.time_s();
-        let dt = (ts.len() >= 2).then(|| (ts[ts.len() - 1] - ts[0]) / (ts.len() - 1) as f64);
-        (ts.first().copied().unwrap_or(0.0), dt)
-    };
-    let (Some(first), Some(p0)) = (all.first(), paths.first()) else {
-        return Ok(());
-    };
-    let (t0, dt0) = grid(first);
-    for (t, p) in all.iter().zip(paths).skip(1) {
-        let (t1, dt1) = grid(t);
-        let (Some(a), Some(b)) = (dt0, dt1) else {
-            continue;
-        };
-        anyhow::ensure!(
-            (a - b).abs() <= 1e-3 * a && (t1 - t0).abs() <= 0.01 * a,
-            "{} starts at {t1:e} s with interval {b:e} s, {} at {t0:e} s with {a:e} s: \
-             traces are merged row by row and must share one time grid; reduce such \
-             recordings one by one and concatenate their observations",
-            p.display(),
-            p0.display()
-        );
-    }
-    Ok(())
-}
-
 fn observe(
     traces: Vec<PathBuf>,
     same_strike: bool,
@@ -591,7 +579,6 @@ fn observe(
         all.push(beadfit::dataset::read_traces(p, n)?);
     }
     let set = if same_strike {
-        check_same_time_grid(&traces, &all)?;
         beadfit::dataset::RecordingSet::same_strike(all, n)?
     } else {
         beadfit::dataset::RecordingSet::per_file(all)?

@@ -69,6 +69,22 @@ def test_bad_input_raises_value_error_with_the_binarys_message(tmp_path):
         beadfit.restitution()
 
 
+def test_observe_same_strike_refuses_files_on_different_time_grids_as_the_binary_does(tmp_path):
+    # Merged row by row, the files must share one time grid: b.csv starts 4.5 us later.
+    for name, t0 in [("a.csv", 0.0), ("b.csv", 4.5e-6)]:
+        rows = ["time_s,bead_5,bead_6"] + [f"{t0 + k * 9e-6!r},0,0" for k in range(20)]
+        (tmp_path / name).write_text("\n".join(rows) + "\n")
+    files = [tmp_path / "a.csv", tmp_path / "b.csv"]
+    with pytest.raises(ValueError) as err:
+        beadfit.observe(files, STEEL, same_strike=True)
+    out = subprocess.run([str(BIN), "observe", *map(str, files), "--same-strike", "--setup",
+                          str(STEEL), "--out", str(tmp_path / "o.csv")],
+                         capture_output=True, text=True)
+    assert out.returncode != 0
+    assert out.stderr.strip() == f"error: {err.value}"
+    assert "must share one time grid" in str(err.value) and "b.csv" in str(err.value)
+
+
 def test_observe_from_arrays_equals_observe_from_files():
     files = sorted(PTFE_DATA.glob("interface_*.csv"))[:3]
     from_files = beadfit.observe(files, PTFE_DATA / "setup.toml")

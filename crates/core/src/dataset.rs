@@ -627,6 +627,30 @@ pub enum TracesError {
         /// The previous sample's time.
         previous: f64,
     },
+    /// Traces of one strike, merged row by row ([`merge_same_strike`]), that do not share
+    /// a time grid: first samples more than 1 % of a period apart, or periods more than
+    /// 0.1 % apart.
+    #[error(
+        "{file} starts at {start:e} s with interval {interval:e} s, {first_file} at \
+         {first_start:e} s with {first_interval:e} s: traces are merged row by row and must \
+         share one time grid; reduce such recordings one by one and concatenate their \
+         observations"
+    )]
+    DifferentTimeGrids {
+        /// The traces that differ (its file, or `traces <k>` for traces built in memory,
+        /// 1-based).
+        file: String,
+        /// Its first sample time, s.
+        start: f64,
+        /// Its mean sample interval, s.
+        interval: f64,
+        /// The first traces, which set the grid.
+        first_file: String,
+        /// Their first sample time, s.
+        first_start: f64,
+        /// Their mean sample interval, s.
+        first_interval: f64,
+    },
     /// A displacement that is infinite or NaN (use `None` for a missing sample).
     #[error("bead {bead} sample {sample}: displacement {value} is not finite")]
     NonFiniteValue {

@@ -136,13 +136,17 @@ pub struct ExtractionSettings {
     pub fit_max_iterations: usize,
 }
 
+/// The paper's pixel size, m (47.15 um; the default of [`ExtractionSettings::pixel_size_m`]
+/// and of `beadfit measure --pixel-size`).
+pub const DEFAULT_PIXEL_SIZE_M: f64 = 47.15e-6;
+
 impl Default for ExtractionSettings {
     fn default() -> Self {
         Self {
             method: ExtractionMethod::EdgeFit,
             interpolant: Interpolant::NaturalSpline,
             rows: RowSelection::UpperHalf,
-            pixel_size_m: 47.15e-6,
+            pixel_size_m: DEFAULT_PIXEL_SIZE_M,
             frame_rate_hz: 111_111.0,
             start_time_s: 0.0,
             reference_frames: 1,

@@ -215,8 +215,12 @@ impl RecordingSet {
 /// traces that has it, on the shortest time grid (the files must share the grid).
 ///
 /// # Errors
-/// [`TracesError`] if the merged traces do not validate (no beads at all).
+/// [`TracesError::DifferentTimeGrids`] if a traces' first sample is more than 1 % of a
+/// period from the first traces' or its mean period differs by more than 0.1 % (rows would
+/// pair samples of different times); [`TracesError`] if the merged traces do not validate
+/// (no beads at all).
 pub fn merge_same_strike(list: &[Traces], n_beads: usize) -> Result<Traces, TracesError> {
+    check_same_time_grid(list)?;
     let len = list.iter().map(Traces::len).min().unwrap_or(0);
     let time = list
         .first()
@@ -232,4 +236,38 @@ pub fn merge_same_strike(list: &[Traces], n_beads: usize) -> Result<Traces, Trac
     }
     beads.sort_by_key(|(b, _)| *b);
     Traces::new(time, beads, n_beads)
+}
+
+/// [`merge_same_strike`]'s check: every traces on the first one's time grid.
+fn check_same_time_grid(list: &[Traces]) -> Result<(), TracesError> {
+    let grid = |t: &Traces| {
+        let ts = t.time_s();
+        let dt = (ts.len() >= 2).then(|| (ts[ts.len() - 1] - ts[0]) / (ts.len() - 1) as f64);
+        (ts.first().copied().unwrap_or(0.0), dt)
+    };
+    let name = |k: usize, t: &Traces| {
+        t.path()
+            .map_or_else(|| format!("traces {}", k + 1), |p| p.display().to_string())
+    };
+    let Some(first) = list.first() else {
+        return Ok(());
+    };
+    let (t0, dt0) = grid(first);
+    for (k, t) in list.iter().enumerate().skip(1) {
+        let (t1, dt1) = grid(t);
+        let (Some(a), Some(b)) = (dt0, dt1) else {
+            continue;
+        };
+        if !((a - b).abs() <= 1e-3 * a && (t1 - t0).abs() <= 0.01 * a) {
+            return Err(TracesError::DifferentTimeGrids {
+                file: name(k, t),
+                start: t1,
+                interval: b,
+                first_file: name(0, first),
+                first_start: t0,
+                first_interval: a,
+            });
+        }
+    }
+    Ok(())
 }
