@@ -129,8 +129,10 @@ class Observations:
     wave_speed_m_s; ``index`` the contact or bead (0 for the wave speed).
     ``correlations`` holds (row a, row b, rho) of observations that share a bead's trace;
     ``unstable`` the observations left out because the noise decides what they measure;
-    ``noise`` each bead's displacement noise sd, m; ``unmodelled`` the recordings a
-    calibration on a fit (``at``) left out, with the reason.
+    ``noise`` each bead's displacement noise sd, m; ``noise_summary`` the line on the
+    camera's noise that ``beadfit observe`` prints (sds, neighbouring beads' correlation,
+    reference frames); ``unmodelled`` the recordings a calibration on a fit (``at``) left
+    out, with the reason.
     """
 
     recording: List[str]
@@ -142,6 +144,7 @@ class Observations:
     unstable: List[Dict[str, Any]] = field(default_factory=list)
     noise: Dict[int, float] = field(default_factory=dict)
     unmodelled: List[Tuple[str, str]] = field(default_factory=list)
+    noise_summary: str = ""
 
     def __len__(self) -> int:
         return len(self.value)
@@ -223,6 +226,7 @@ def observe(
         unstable=d["unstable"],
         noise={int(b): float(s) for b, s in d["noise"]},
         unmodelled=[(str(n), str(why)) for n, why in d["unmodelled"]],
+        noise_summary=str(d["noise_summary"]),
     )
 
 

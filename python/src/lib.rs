@@ -171,6 +171,7 @@ fn observe(
             "unstable": unstable,
             "merged": reduced.merged,
             "noise": reduced.noise,
+            "noise_summary": reduced.noise_summary(),
             "unmodelled": reduced.unmodelled,
         })
         .to_string())

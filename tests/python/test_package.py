@@ -104,8 +104,10 @@ def test_observe_from_arrays_equals_observe_from_files():
 def test_observe_gives_the_binarys_observations(tmp_path):
     files = sorted(PTFE_DATA.glob("interface_*.csv"))[:4]
     obs = beadfit.observe(files, PTFE_DATA / "setup.toml")
-    run("observe", *map(str, files), "--setup", str(PTFE_DATA / "setup.toml"), "--out", "obs.csv",
-        cwd=tmp_path)
+    out = run("observe", *map(str, files), "--setup", str(PTFE_DATA / "setup.toml"), "--out",
+              "obs.csv", cwd=tmp_path)
+    assert obs.noise_summary.startswith("noise: bead sd ")
+    assert obs.noise_summary in out.stdout.splitlines()
     theirs = pd.read_csv(tmp_path / "obs.csv")
     assert list(theirs["recording"]) == obs.recording
     assert list(theirs["kind"]) == obs.kind

@@ -300,6 +300,57 @@ pub struct Reduced {
     pub unmodelled: Vec<(String, String)>,
 }
 
+impl Reduced {
+    /// One line on the camera's noise as observe measured it: the range of the beads'
+    /// noise sds, of the neighbouring beads' correlations, and the reference frames the
+    /// displacements are measured from (the line `beadfit observe` prints, and Python's
+    /// `Observations.noise_summary`). Recordings left out (no estimate) are skipped.
+    pub fn noise_summary(&self) -> String {
+        let r = self;
+        let range = |v: &[f64]| {
+            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (lo, hi)
+        };
+        let sds: Vec<f64> = r
+            .noise
+            .iter()
+            .map(|x| x.1)
+            .filter(|x| x.is_finite())
+            .collect();
+        let rs: Vec<f64> = r.bead_correlations.iter().map(|c| c.r).collect();
+        // Recordings left out have no estimate (NaN sd): their reference says nothing.
+        let mut refs: Vec<usize> = r
+            .reference_frames
+            .iter()
+            .zip(&r.noise)
+            .filter(|(_, n)| n.1.is_finite())
+            .map(|(x, _)| x.1)
+            .collect();
+        refs.sort_unstable();
+        refs.dedup();
+        let (lo, hi) = range(&sds);
+        let mut line = if sds.is_empty() {
+            "noise: none estimated".to_string()
+        } else {
+            format!("noise: bead sd {:.4} to {:.4} um", lo * 1e6, hi * 1e6)
+        };
+        if !rs.is_empty() {
+            let (a, b) = range(&rs);
+            line += &format!(
+                "; neighbouring beads' correlation {a:+.3} to {b:+.3} ({} pairs)",
+                rs.len()
+            );
+        }
+        let refs: Vec<String> = refs.iter().map(|m| m.to_string()).collect();
+        line += &format!(
+            "; displacements measured from the mean of the first {} frame(s) (0: no reference offset)",
+            refs.join("/")
+        );
+        line
+    }
+}
+
 /// The correlation of two neighbouring filmed beads' position noise.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BeadCorrelation {
