@@ -862,74 +862,21 @@ fn merge(inputs: Vec<PathBuf>, out: PathBuf) -> Result<()> {
             return Ok(());
         }
     }
-    let mut files = Vec::new();
-    for p in &inputs {
-        if p.is_dir() {
-            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
-                .with_context(|| format!("reading {}", p.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| {
-                    f.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("sbc_shard_") && n.ends_with(".json"))
-                })
-                .collect();
-            anyhow::ensure!(
-                !found.is_empty(),
-                "{}: no sbc_shard_K_of_N.json files",
-                p.display()
-            );
-            found.sort();
-            files.extend(found);
-        } else {
-            files.push(p.clone());
-        }
-    }
-    let mut shards = Vec::new();
-    for f in &files {
-        let text =
-            std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
-        let shard: beadfit::sbc::SbcShard = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not an SBC shard file", f.display()))?;
-        shards.push(shard);
-    }
+    let shards = beadfit::sbc::read_shards(&inputs)?;
     let result = beadfit::sbc::merge_shards(shards).context("merging the shards")?;
     write_sbc(&out, result)
 }
 
 fn compare(models: Vec<String>, out: Option<PathBuf>) -> Result<()> {
-    let mut loaded = Vec::new();
-    for m in &models {
-        let (name, path) = m
-            .split_once('=')
-            .ok_or_else(|| anyhow::anyhow!("{m:?}: expected NAME=PATH"))?;
-        let path = PathBuf::from(path);
-        let file = if path.is_dir() {
-            path.join("loo.csv")
-        } else {
-            path
-        };
-        let (units, loo) = beadfit::loo::read_loo_csv(&file).map_err(anyhow::Error::msg)?;
-        loaded.push((name.to_string(), units, loo));
-    }
+    let loaded = models
+        .iter()
+        .map(|m| beadfit::loo::load_model(m))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(anyhow::Error::msg)?;
     let rows = beadfit::loo::compare(&loaded)?;
-    println!(
-        "{:<24} {:>10} {:>8} {:>8} {:>10} {:>8} {:>7} {:>6}",
-        "model", "elpd_loo", "se", "p_loo", "elpd_diff", "dse", "z", "high_k"
-    );
-    let mut csv = String::from("model,elpd_loo,se,p_loo,elpd_diff,dse,z,high_k\n");
-    for r in &rows {
-        println!(
-            "{:<24} {:>10.2} {:>8.2} {:>8.2} {:>10.2} {:>8.2} {:>7.2} {:>6}",
-            r.model, r.elpd, r.se, r.p_loo, r.elpd_diff, r.dse, r.z, r.high_k
-        );
-        csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
-            r.model, r.elpd, r.se, r.p_loo, r.elpd_diff, r.dse, r.z, r.high_k
-        ));
-    }
+    print!("{}", beadfit::loo::comparison_table(&rows));
     if let Some(path) = out {
-        beadfit::output::write_file_atomic(&path, csv.as_bytes())
+        beadfit::output::write_file_atomic(&path, beadfit::loo::comparison_csv(&rows).as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())

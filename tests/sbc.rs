@@ -149,3 +149,27 @@ fn sharded_sbc_merges_into_the_unsharded_result() {
     let other = merge_shards(other).unwrap_err().to_string();
     assert!(other.contains("of another study"), "{other}");
 }
+
+/// `beadfit merge`'s inputs are read in the library: a folder without shard files and a
+/// file that is not a shard are refused naming the path.
+#[test]
+fn shard_inputs_that_are_not_shards_are_refused_with_their_path() {
+    let tmp = tempfile::tempdir().unwrap();
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let err = beadfit::sbc::read_shards(std::slice::from_ref(&empty))
+        .unwrap_err()
+        .to_string();
+    assert!(err.starts_with(&empty.display().to_string()), "{err}");
+    assert!(err.contains("no sbc_shard_K_of_N.json files"), "{err}");
+    let junk = tmp.path().join("sbc_shard_0_of_2.json");
+    std::fs::write(&junk, "{\"not\": \"a shard\"}").unwrap();
+    let err = beadfit::sbc::read_shards(std::slice::from_ref(&junk))
+        .unwrap_err()
+        .to_string();
+    assert!(err.starts_with(&junk.display().to_string()), "{err}");
+    assert!(err.contains("not an SBC shard file"), "{err}");
+    // The folder now holds a file named as a shard: it is taken, and refused as above.
+    let err = beadfit::sbc::read_shards(&[tmp.path().to_path_buf()]).unwrap_err();
+    assert!(err.to_string().contains("not an SBC shard file"), "{err}");
+}

@@ -313,6 +313,54 @@ pub fn compare(models: &[(String, Vec<String>, Loo)]) -> Result<Vec<ComparisonRo
     Ok(rows)
 }
 
+/// The comparison as the text table `beadfit compare` prints: a header and one aligned
+/// row per model, best first (the rows of [`compare`]).
+pub fn comparison_table(rows: &[ComparisonRow]) -> String {
+    let mut out = format!(
+        "{:<24} {:>10} {:>8} {:>8} {:>10} {:>8} {:>7} {:>6}\n",
+        "model", "elpd_loo", "se", "p_loo", "elpd_diff", "dse", "z", "high_k"
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "{:<24} {:>10.2} {:>8.2} {:>8.2} {:>10.2} {:>8.2} {:>7.2} {:>6}\n",
+            r.model, r.elpd, r.se, r.p_loo, r.elpd_diff, r.dse, r.z, r.high_k
+        ));
+    }
+    out
+}
+
+/// The comparison as CSV (`beadfit compare --out`): `model,elpd_loo,se,p_loo,elpd_diff,
+/// dse,z,high_k`, numbers in Rust's shortest round-trip form.
+pub fn comparison_csv(rows: &[ComparisonRow]) -> String {
+    let mut csv = String::from("model,elpd_loo,se,p_loo,elpd_diff,dse,z,high_k\n");
+    for r in rows {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{}\n",
+            r.model, r.elpd, r.se, r.p_loo, r.elpd_diff, r.dse, r.z, r.high_k
+        ));
+    }
+    csv
+}
+
+/// One model of `beadfit compare`, `NAME=PATH`: its name and its loo.csv (`PATH` itself,
+/// or `PATH/loo.csv` for a `beadfit sample` output folder), read by [`read_loo_csv`].
+///
+/// # Errors
+/// A message for a spec without `=`, or as [`read_loo_csv`].
+pub fn load_model(spec: &str) -> Result<(String, Vec<String>, Loo), String> {
+    let (name, path) = spec
+        .split_once('=')
+        .ok_or_else(|| format!("{spec:?}: expected NAME=PATH"))?;
+    let path = std::path::PathBuf::from(path);
+    let file = if path.is_dir() {
+        path.join("loo.csv")
+    } else {
+        path
+    };
+    let (units, loo) = read_loo_csv(&file)?;
+    Ok((name.to_string(), units, loo))
+}
+
 /// Reads a `loo.csv` (`recording,elpd_loo,p_loo,pareto_k,refit`, as `beadfit sample`
 /// writes it; `refit` 1 for a unit refitted exactly, and optional) into unit names and a [`Loo`] (`draws` and `reff` unknown: 0 and NaN; `good_k`
 /// 0.7).

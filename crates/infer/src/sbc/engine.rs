@@ -144,6 +144,14 @@ pub enum SbcError {
         #[source]
         source: ModelError,
     },
+    /// A shard file or folder that cannot be read ([`read_shards`]).
+    #[error("{path}: {why}")]
+    ShardFile {
+        /// The file or folder.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
     /// The sampler failed.
     #[error("SBC replication {replication}: {source}")]
     Sample {
@@ -550,6 +558,49 @@ pub fn run_sbc_shard<M: SbcModel>(
         shard,
         replications,
     })
+}
+
+/// The shards `beadfit merge` is given: each input a shard file
+/// (`sbc_shard_K_of_N.json`), or a folder whose `sbc_shard_*.json` files are all taken
+/// (in name order), read and parsed.
+///
+/// # Errors
+/// [`SbcError::ShardFile`] naming the file or folder: unreadable, a folder without shard
+/// files, or a file that is not a shard.
+pub fn read_shards(inputs: &[std::path::PathBuf]) -> Result<Vec<SbcShard>, SbcError> {
+    let bad = |path: &std::path::Path, why: String| SbcError::ShardFile {
+        path: path.to_path_buf(),
+        why,
+    };
+    let mut files = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut found: Vec<std::path::PathBuf> = std::fs::read_dir(p)
+                .map_err(|e| bad(p, format!("cannot read the folder: {e}")))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| {
+                    f.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("sbc_shard_") && n.ends_with(".json"))
+                })
+                .collect();
+            if found.is_empty() {
+                return Err(bad(p, "no sbc_shard_K_of_N.json files".into()));
+            }
+            found.sort();
+            files.extend(found);
+        } else {
+            files.push(p.clone());
+        }
+    }
+    files
+        .iter()
+        .map(|f| {
+            let text =
+                std::fs::read_to_string(f).map_err(|e| bad(f, format!("cannot read: {e}")))?;
+            serde_json::from_str(&text).map_err(|e| bad(f, format!("not an SBC shard file: {e}")))
+        })
+        .collect()
 }
 
 /// Combines the shards of one SBC study into its result, equal to the unsharded run's:

@@ -6,8 +6,8 @@ pub mod engine;
 pub mod study;
 
 pub use engine::{
-    merge_shards, pearson_chi_square, rank, replication_rng, run_sbc, run_sbc_shard, ModelError,
-    RankHistogram, Replication, ReplicationInfo, SbcError, SbcModel, SbcResult, SbcSettings,
-    SbcShard, Shard, ShardReplication, Start, StartDraw,
+    merge_shards, pearson_chi_square, rank, read_shards, replication_rng, run_sbc, run_sbc_shard,
+    ModelError, RankHistogram, Replication, ReplicationInfo, SbcError, SbcModel, SbcResult,
+    SbcSettings, SbcShard, Shard, ShardReplication, Start, StartDraw,
 };
 pub use study::{StudyModel, MAX_PRIOR_ATTEMPTS};
