@@ -184,15 +184,8 @@ pub enum Command {
     Study {
         /// The study file (TOML).
         study: PathBuf,
-        /// Folder of the reports.
-        #[arg(long, default_value = "reports")]
-        reports: PathBuf,
-        /// Folder of the raw outputs (draws, checkpoints, fit residuals).
-        #[arg(long, default_value = "runs")]
-        runs: PathBuf,
-        /// Shortened sampler and sweep (for tests; the numbers are not for reading).
-        #[arg(long)]
-        quick: bool,
+        #[command(flatten)]
+        outputs: ReportOutputs,
     },
     /// Re-render DIR/report.md and its figures from the saved results in DIR.
     Report {
@@ -204,15 +197,8 @@ pub enum Command {
         /// Folder of the study files.
         #[arg(long, default_value = "studies")]
         studies: PathBuf,
-        /// Folder of the reports.
-        #[arg(long, default_value = "reports")]
-        reports: PathBuf,
-        /// Folder of the raw outputs.
-        #[arg(long, default_value = "runs")]
-        runs: PathBuf,
-        /// Shortened sampler and sweep (for tests; the numbers are not for reading).
-        #[arg(long)]
-        quick: bool,
+        #[command(flatten)]
+        outputs: ReportOutputs,
         /// Run only shard K of N (0-based K, as $SLURM_ARRAY_TASK_ID): the studies of
         /// index i % N == K in file-name order, with REPORTS/index_shard_K_of_N.json
         /// instead of index.md; `beadfit merge REPORTS --out REPORTS` writes index.md.
@@ -340,4 +326,18 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Where `study` and `reproduce` write, and how long they run.
+#[derive(clap::Args)]
+pub struct ReportOutputs {
+    /// Folder of the reports.
+    #[arg(long, default_value = "reports")]
+    pub reports: PathBuf,
+    /// Folder of the raw outputs (draws, checkpoints, fit residuals).
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Shortened sampler and sweep (for tests; the numbers are not for reading).
+    #[arg(long)]
+    pub quick: bool,
 }

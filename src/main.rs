@@ -842,10 +842,9 @@ fn merge(inputs: Vec<PathBuf>, out: PathBuf) -> Result<()> {
     // A reports folder of `reproduce --shard`: its index.md from the shard records.
     if let [dir] = inputs.as_slice() {
         let reproduce_records = dir.is_dir()
-            && std::fs::read_dir(dir)
+            && !beadfit::output::files_named(dir, "index_shard_", "")
                 .with_context(|| format!("reading {}", dir.display()))?
-                .filter_map(|e| e.ok())
-                .any(|e| e.file_name().to_string_lossy().starts_with("index_shard_"));
+                .is_empty();
         if reproduce_records {
             anyhow::ensure!(
                 out == *dir,
@@ -1006,18 +1005,14 @@ fn main() -> ExitCode {
         Command::Sample { study, out, resume } => sample(study, out, resume),
         Command::Study {
             study: file,
-            reports,
-            runs,
-            quick,
-        } => study(file, reports, runs, quick),
+            outputs,
+        } => study(file, outputs.reports, outputs.runs, outputs.quick),
         Command::Report { dir } => report(dir),
         Command::Reproduce {
             studies,
-            reports,
-            runs,
-            quick,
+            outputs,
             shard,
-        } => reproduce(studies, reports, runs, quick, shard),
+        } => reproduce(studies, outputs.reports, outputs.runs, outputs.quick, shard),
         Command::Synth {
             setup,
             out,

@@ -158,6 +158,24 @@ impl Drop for AtomicDir {
     }
 }
 
+/// The files in `dir` whose names start with `prefix` and end with `suffix`, in name
+/// order (shard files of a sharded run, say). Entries that cannot be read are skipped.
+///
+/// # Errors
+/// The folder cannot be read.
+pub fn files_named(dir: &Path, prefix: &str, suffix: &str) -> std::io::Result<Vec<PathBuf>> {
+    let mut found: Vec<PathBuf> = fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|f| {
+            f.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(prefix) && n.ends_with(suffix))
+        })
+        .collect();
+    found.sort();
+    Ok(found)
+}
+
 /// A CSV writer on a new file at `path`.
 pub fn csv_writer(path: &Path) -> Result<csv::Writer<fs::File>, OutputError> {
     csv::Writer::from_path(path).map_err(|source| OutputError::Csv {

@@ -575,19 +575,11 @@ pub fn read_shards(inputs: &[std::path::PathBuf]) -> Result<Vec<SbcShard>, SbcEr
     let mut files = Vec::new();
     for p in inputs {
         if p.is_dir() {
-            let mut found: Vec<std::path::PathBuf> = std::fs::read_dir(p)
-                .map_err(|e| bad(p, format!("cannot read the folder: {e}")))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| {
-                    f.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("sbc_shard_") && n.ends_with(".json"))
-                })
-                .collect();
+            let found = beadfit_core::output::files_named(p, "sbc_shard_", ".json")
+                .map_err(|e| bad(p, format!("cannot read the folder: {e}")))?;
             if found.is_empty() {
                 return Err(bad(p, "no sbc_shard_K_of_N.json files".into()));
             }
-            found.sort();
             files.extend(found);
         } else {
             files.push(p.clone());

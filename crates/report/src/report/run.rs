@@ -327,16 +327,8 @@ pub fn merge_reproduce_shards(reports: &Path) -> Result<ReproduceSummary, Report
         message,
     };
     let mut parts: Vec<ReproduceShard> = Vec::new();
-    let mut names: Vec<PathBuf> = std::fs::read_dir(reports)
-        .map_err(|e| bad(e.to_string()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("index_shard_") && n.ends_with(".json"))
-        })
-        .collect();
-    names.sort();
+    let names = beadfit_core::output::files_named(reports, "index_shard_", ".json")
+        .map_err(|e| bad(e.to_string()))?;
     for p in &names {
         let text = std::fs::read_to_string(p).map_err(|e| ReportError::Read {
             path: p.clone(),
