@@ -7,11 +7,13 @@
 //! - [`dataset`]: the data files, traces.csv and observations.csv, validated once;
 //! - [`observe`]: the observation operator (arrival times, peak forces, peak
 //!   displacements, wave speed), applied alike to simulated and measured series;
-//! - [`output`]: atomic writing of files and folders, and float formatting.
+//! - [`output`]: atomic writing of files and folders, and float formatting;
+//! - [`paths`]: a path a user's file names, resolved relative to that file.
 
 pub mod dataset;
 pub mod observe;
 pub mod output;
+pub mod paths;
 
 /// The beadfit version (recorded in every output).
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

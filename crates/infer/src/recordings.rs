@@ -421,7 +421,7 @@ impl RecordingsConfig {
         let mut measured = vec![None; names.len()];
         let mut fastest = fastest;
         if let Some(file) = &spec.measured {
-            let path = crate::calibrate::study::resolve(base, file);
+            let path = beadfit_core::paths::resolve(base, file);
             for (name, v, sd) in read_strikes(&path, names)? {
                 let r = names.iter().position(|n| *n == name).unwrap_or(0);
                 measured[r] = Some((v, sd));

@@ -54,7 +54,7 @@ use serde::{Deserialize, Serialize};
 
 use beadfit_core::dataset::{write_observations_with_correlations, Observations, RecordingSet};
 use beadfit_core::output::{write_file_atomic, write_json_atomic, AtomicDir, OutputError};
-use beadfit_infer::calibrate::study::resolve;
+use beadfit_core::paths::resolve;
 use beadfit_infer::design::linear::{
     simulate_plan, LinearRecording, LocalPrior, SimulationSummary,
 };

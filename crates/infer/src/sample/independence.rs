@@ -32,7 +32,7 @@ use rand::Rng;
 use rand_distr::{ChiSquared, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use super::checkpoint::exact_f64;
+use super::exact_f64;
 
 /// Running first and second moments of walker positions, about a fixed shift (the first
 /// position added) so that a posterior far from the origin and narrow (log E near 20.6 with

@@ -53,6 +53,7 @@ pub mod diagnostics;
 pub mod driver;
 pub mod ensemble;
 pub mod error;
+pub mod exact_f64;
 pub mod independence;
 mod moves;
 pub mod storage;

@@ -4,8 +4,9 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+use beadfit_core::paths::resolve;
 use beadfit_infer::calibrate::fit::FitReport;
-use beadfit_infer::calibrate::study::{resolve, ReportTable, Study};
+use beadfit_infer::calibrate::study::{ReportTable, Study};
 use beadfit_infer::posterior::PosteriorReport;
 use beadfit_infer::ppc::PredictiveChecks;
 use beadfit_infer::sample::diagnostics::SummaryRow;

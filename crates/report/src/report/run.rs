@@ -6,8 +6,9 @@ use std::time::Instant;
 
 use crate::sweep::{run_sweep, write_sweep_dir, SweepSettings};
 use beadfit_core::output::write_file_atomic;
+use beadfit_core::paths::resolve;
 use beadfit_infer::calibrate::fit::{run_fit, write_fit_dir};
-use beadfit_infer::calibrate::study::{resolve, ReportTable, Study};
+use beadfit_infer::calibrate::study::{ReportTable, Study};
 use beadfit_infer::posterior::run_sample;
 use beadfit_infer::sbc::Shard;
 use beadfit_model::setup::Setup;
