@@ -252,24 +252,7 @@ pub fn speed_restitution(
     out
 }
 
-/// One observation against the fit, in fit.json and fit.csv.
-#[derive(Debug, Clone, Serialize)]
-pub struct ResidualRow {
-    /// Its recording (`all` for one strike).
-    pub recording: String,
-    /// Kind (`arrival_time_s`, ...).
-    pub kind: &'static str,
-    /// Contact, bead or 0.
-    pub index: usize,
-    /// Observed value.
-    pub observed: f64,
-    /// Its sigma.
-    pub sigma: f64,
-    /// Fitted value.
-    pub fitted: f64,
-    /// (fitted - observed) / sigma.
-    pub residual: f64,
-}
+pub use super::where_residuals::ResidualRow;
 
 /// fit.json.
 #[derive(Debug, Clone, Serialize)]

@@ -13,7 +13,26 @@
 //! above [`TREND_RATIO`] (or below its inverse) is a trend, which one noise-like misfit
 //! (sigmas too small everywhere) does not make.
 
-use super::fit::ResidualRow;
+use serde::Serialize;
+
+/// One observation against the fit, in fit.json and fit.csv.
+#[derive(Debug, Clone, Serialize)]
+pub struct ResidualRow {
+    /// Its recording (`all` for one strike).
+    pub recording: String,
+    /// Kind (`arrival_time_s`, ...).
+    pub kind: &'static str,
+    /// Contact, bead or 0.
+    pub index: usize,
+    /// Observed value.
+    pub observed: f64,
+    /// Its sigma.
+    pub sigma: f64,
+    /// Fitted value.
+    pub fitted: f64,
+    /// (fitted - observed) / sigma.
+    pub residual: f64,
+}
 
 /// Share of the chi-square that makes a few groups "hold" it (module docs).
 pub const CONCENTRATED_SHARE: f64 = 0.5;
