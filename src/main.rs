@@ -326,8 +326,6 @@ fn observe(
     Ok(())
 }
 
-/// One line on the camera noise the bootstrap drew: the beads' sds, the neighbouring
-/// beads' correlations and the traces' references.
 fn design_cmd(path: PathBuf, out: PathBuf) -> Result<()> {
     use beadfit::planning::{run_design, Design, PlanReport};
     let design = Design::from_path(&path)?;

@@ -3,7 +3,8 @@
 //!
 //! Both are plain CSV, UTF-8 (a leading byte-order mark is accepted), with `\n` or
 //! `\r\n` line ends. Whitespace around cells is ignored, fields may be quoted, blank
-//! lines are skipped, and there are no comment lines. Numbers are anything Rust's
+//! lines are skipped, and only traces.csv takes comment lines (before its header; see
+//! below). Numbers are anything Rust's
 //! `f64` parser accepts (`1.5`, `-2e-6`, `3.`); they must be finite (`inf` and `NaN`
 //! are refused). Errors name the file, the 1-based line number (the header is line 1)
 //! and the offending text.
@@ -72,8 +73,10 @@
 //!   where the trigger is on the file's own clock, for files whose times are not from
 //!   the trigger: `# trigger_time_s = 1.25e-3` (the first frame at 0 and the trigger
 //!   1.25 ms later, say). The reader then subtracts it from every time, so a file shifted
-//!   by a stated offset is the same recording. Any other `# trigger…` key is refused,
-//!   so that a misspelt one does not silently leave the times unshifted.
+//!   by a stated offset is the same recording. A comment that starts like that key in
+//!   another spelling (`# Trigger_time_s: …`, `# trigger time = …`) is refused, so that
+//!   a misspelt one does not silently leave the times unshifted; so is a shift that
+//!   leaves the times not finite or not increasing.
 //! * Each bead cell is that bead's displacement in metres (positive toward the wall),
 //!   or empty where the bead was not recorded at that sample: read as `None`.
 //! * Every row has exactly as many cells as the header.
@@ -442,8 +445,9 @@ pub enum DatasetError {
         /// 1-based line number of the header.
         line: u64,
     },
-    /// A comment before a traces header that names a trigger key other than
-    /// `trigger_time_s`, or gives it a value that is not a finite number.
+    /// A comment before a traces header that spells the trigger-time key another way,
+    /// gives it a value that is not a finite number, or whose shift leaves the times not
+    /// finite and increasing.
     #[error("{}: line {line}: {value:?}: {reason}", .path.display())]
     BadTraceComment {
         /// The file.
@@ -1738,11 +1742,22 @@ pub fn read_traces(path: &Path, n_beads: usize) -> Result<Traces, DatasetError> 
 /// previous one; a bead cell that is neither empty nor a finite number; text that is
 /// not UTF-8.
 pub fn parse_traces(bytes: &[u8], path: &Path, n_beads: usize) -> Result<Traces, DatasetError> {
-    let (bytes, trigger_time) = trace_preamble(bytes, path)?;
+    let (bytes, trigger) = trace_preamble(bytes, path)?;
     let mut traces = parse_trace_rows(&bytes, path, n_beads)?;
-    if let Some(t0) = trigger_time {
+    if let Some((t0, line, text)) = trigger {
         for t in &mut traces.time_s {
             *t -= t0;
+        }
+        let ok = traces.time_s.iter().all(|t| t.is_finite())
+            && traces.time_s.windows(2).all(|w| w[1] > w[0]);
+        if !ok {
+            return Err(DatasetError::BadTraceComment {
+                path: path.to_path_buf(),
+                line,
+                value: excerpt(&text),
+                reason: "less this trigger time, the times are not finite and increasing"
+                    .to_string(),
+            });
         }
     }
     Ok(traces)
@@ -1750,10 +1765,13 @@ pub fn parse_traces(bytes: &[u8], path: &Path, n_beads: usize) -> Result<Traces,
 
 /// The `#` comment lines before a traces header (module docs): blanked out, keeping the
 /// line numbers of the rest, and the stated trigger time if there is one.
+/// The stated trigger time comes with its line and text, for an error about the shift.
+type StatedTrigger = (f64, u64, String);
+
 fn trace_preamble<'a>(
     bytes: &'a [u8],
     path: &Path,
-) -> Result<(std::borrow::Cow<'a, [u8]>, Option<f64>), DatasetError> {
+) -> Result<(std::borrow::Cow<'a, [u8]>, Option<StatedTrigger>), DatasetError> {
     let mut end = 0;
     let mut trigger = None;
     let mut line = 0_u64;
@@ -1763,7 +1781,7 @@ fn trace_preamble<'a>(
             .position(|&b| b == b'\n')
             .map_or(bytes.len(), |p| end + p + 1);
         let text = String::from_utf8_lossy(&bytes[end..stop]);
-        let text = text.trim();
+        let text = text.trim_start_matches('\u{feff}').trim();
         line += 1;
         if text.is_empty() {
             end = stop;
@@ -1772,29 +1790,31 @@ fn trace_preamble<'a>(
         let Some(comment) = text.strip_prefix('#') else {
             break;
         };
-        if let Some((key, value)) = comment.split_once('=') {
-            let key = key.trim();
-            let bad = |reason: String| DatasetError::BadTraceComment {
-                path: path.to_path_buf(),
-                line,
-                value: excerpt(text),
-                reason,
-            };
-            if key == "trigger_time_s" {
-                let v: f64 = value
-                    .trim()
-                    .parse()
-                    .map_err(|_| bad("trigger_time_s must be a number of seconds".to_string()))?;
-                if !v.is_finite() {
-                    return Err(bad("trigger_time_s must be finite".to_string()));
-                }
-                trigger = Some(v);
-            } else if key.starts_with("trigger") {
-                return Err(bad(format!(
-                    "unknown key {key:?}: the trigger's time on the file's clock is \
-                     trigger_time_s"
-                )));
+        let bad = |reason: String| DatasetError::BadTraceComment {
+            path: path.to_path_buf(),
+            line,
+            value: excerpt(text),
+            reason,
+        };
+        let body = comment.trim();
+        let lower = body.to_ascii_lowercase().replace(['-', ' '], "_");
+        if lower.starts_with("trigger_time") {
+            let value = body
+                .split_once('=')
+                .filter(|(key, _)| key.trim() == "trigger_time_s")
+                .map(|(_, v)| v.trim())
+                .ok_or_else(|| {
+                    bad("the trigger's time on the file's clock is written \
+                         `# trigger_time_s = <seconds>`"
+                        .to_string())
+                })?;
+            let v: f64 = value
+                .parse()
+                .map_err(|_| bad("trigger_time_s must be a number of seconds".to_string()))?;
+            if !v.is_finite() {
+                return Err(bad("trigger_time_s must be finite".to_string()));
             }
+            trigger = Some((v, line, text.to_string()));
         }
         end = stop;
     }

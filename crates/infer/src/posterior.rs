@@ -1059,9 +1059,9 @@ pub struct DrawsColumn {
 ///
 /// Draws from it are close to posterior draws, so a short warmup suffices, and they are
 /// dispersed over the posterior's width, which split R-hat needs. A standard deviation that
-/// is not finite and positive (a parameter at a bound) becomes `1e-3`, and all are clamped to
-/// `[1e-8, 1]` in `y`; a correlation matrix that is not positive definite is replaced by the
-/// identity. Walkers drawn outside the support are re-drawn by the sampler.
+/// is not finite and positive (a direction the fit's covariance dropped) becomes `1e-3`, and
+/// all are clamped to `[1e-8, 1]` in `y`; a correlation matrix that is not positive
+/// definite is replaced by the identity. Walkers drawn outside the support are re-drawn by the sampler.
 ///
 /// `noise_scale` must be the scales `post` samples (none for a posterior without them).
 pub(crate) fn laplace_start(

@@ -530,9 +530,14 @@ fn a_stated_trigger_time_is_subtracted_from_every_time() {
     assert_eq!(t.len(), 2);
     assert_eq!(t.time_s()[0], 0.0);
     assert!((t.time_s()[1] - 9e-6).abs() < 1e-18);
-    // Other comments are comments; lines keep their numbers in later errors.
-    let bad = "# a note = with an equals sign\ntime_s,bead_2\n0.0,x\n";
-    assert_mentions(&parse_tr(bad).unwrap_err(), traces_path(), 3, "x");
+    // Other comments are comments (also ones about the trigger); lines keep their
+    // numbers in later errors.
+    let bad = "# a note = with an equals sign\n# triggered by hand = yes\ntime_s,bead_2\n0.0,x\n";
+    assert_mentions(&parse_tr(bad).unwrap_err(), traces_path(), 4, "x");
+    // A byte-order mark and CRLF line ends do not hide the statement.
+    let bom =
+        "\u{feff}# trigger_time_s = 1.0e-3\r\ntime_s,bead_2\r\n1.0e-3,0.0\r\n1.009e-3,0.0\r\n";
+    assert_eq!(parse_tr(bom).unwrap().time_s()[0], 0.0);
 }
 
 #[test]
@@ -549,6 +554,22 @@ fn a_misspelt_or_bad_trigger_comment_is_refused_with_its_line() {
             "soon",
         ),
         ("# trigger_time_s = inf\ntime_s,bead_2\n0.0,0.0\n", 1, "inf"),
+        (
+            "# Trigger_time_s: 1e-3\ntime_s,bead_2\n0.0,0.0\n",
+            1,
+            "Trigger_time_s: 1e-3",
+        ),
+        (
+            "# trigger time s 1e-3\ntime_s,bead_2\n0.0,0.0\n",
+            1,
+            "trigger time s 1e-3",
+        ),
+        // A shift that collapses the microsecond grid.
+        (
+            "# trigger_time_s = 1e12\ntime_s,bead_2\n0.0,0.0\n9e-6,0.0\n",
+            1,
+            "1e12",
+        ),
     ] {
         let e = parse_tr(text).unwrap_err();
         assert!(matches!(e, DatasetError::BadTraceComment { .. }), "{e}");

@@ -194,8 +194,9 @@ const RESTITUTION_STEP_SDS: f64 = 0.1;
 
 /// e(V) of every distinct contact kind of `targets = values` applied to `setup`, at each
 /// of `speeds`, with sds from `cov` (the targets' covariance) by the delta method:
-/// `sd^2 = g^T C g`, `g` by central differences of `RESTITUTION_STEP_SDS` sd (a
-/// target with zero sd is skipped). The setup is struck at each speed before the chain
+/// `sd^2 = g^T C g`, `g` by central differences of `RESTITUTION_STEP_SDS` sd, one-sided
+/// inwards where a step leaves the setup's domain (a parameter at its bound; a target
+/// with zero sd is skipped). The setup is struck at each speed before the chain
 /// is built, so `[speed_dependence]` fields take their values there. Empty where a
 /// collision fails.
 pub fn speed_restitution(
@@ -222,13 +223,28 @@ pub fn speed_restitution(
             let (mut up, mut down) = (values.to_vec(), values.to_vec());
             up[i] += h;
             down[i] -= h;
-            match (at(&up, speed), at(&down, speed)) {
-                (Some(a), Some(b)) if a.len() == base.len() && b.len() == base.len() => {
+            let same = |x: &Option<Vec<beadfit_model::restitution::ContactRestitution>>| {
+                x.as_ref().filter(|v| v.len() == base.len()).cloned()
+            };
+            // Central where both points are valid; one-sided, inwards, where a step would
+            // leave the setup's domain (a damping term at its bound 0).
+            match (same(&at(&up, speed)), same(&at(&down, speed))) {
+                (Some(a), Some(b)) => {
                     for (k, g) in grad.iter_mut().enumerate() {
                         g[i] = (a[k].e - b[k].e) / (2.0 * h);
                     }
                 }
-                _ => ok = false,
+                (Some(a), None) => {
+                    for (k, g) in grad.iter_mut().enumerate() {
+                        g[i] = (a[k].e - base[k].e) / h;
+                    }
+                }
+                (None, Some(b)) => {
+                    for (k, g) in grad.iter_mut().enumerate() {
+                        g[i] = (base[k].e - b[k].e) / h;
+                    }
+                }
+                (None, None) => ok = false,
             }
         }
         if !ok {
@@ -531,6 +547,7 @@ pub fn bound_warnings(parameters: &[ParameterEstimate], how: BoundCovariance) ->
             .collect::<Vec<_>>()
             .join(", ")
     };
+    let n_bound = parameters.iter().filter(|p| p.at_bound).count();
     parameters
         .iter()
         .filter(|p| p.at_bound)
@@ -543,7 +560,8 @@ pub fn bound_warnings(parameters: &[ParameterEstimate], how: BoundCovariance) ->
             let head = format!("{} is at its {side} bound {value:e}", p.target);
             match how {
                 BoundCovariance::Dropped | BoundCovariance::NoneAtBound => format!(
-                    "{head}: neither the data nor a prior give it any curvature there, so the \
+                    "{head}: the curvature over all parameters there is rank-deficient (the \
+                     data and priors do not inform it, or some direction is degenerate), so the \
                      fit's covariance drops that direction and the intervals of {others} hold \
                      only if {} is exactly there (too narrow otherwise); give it a prior the lab \
                      can state (its own number with an sd), move the bound if it is not \
@@ -559,6 +577,8 @@ pub fn bound_warnings(parameters: &[ParameterEstimate], how: BoundCovariance) ->
                      the bound exactly",
                     if effects.is_empty() {
                         String::new()
+                    } else if n_bound > 1 {
+                        format!(" (with all {n_bound} held exactly at their bounds, {effects})")
                     } else {
                         format!(" (held exactly at the bound, {effects})")
                     }
@@ -812,11 +832,29 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
     let mut cov = gauss_newton_covariance(&jac, &at_bound, fs.solver.covariance_rcond);
     let mut cov_jacobian = jac;
     if fs.covariance_step_sds > 0.0 {
-        // The curvature over the covariance's own width (FitSettings::covariance_step_sds).
+        // The curvature over the covariance's own width (FitSettings::covariance_step_sds);
+        // a parameter at a bound, whose conditional sd is 0, over the width of its own
+        // curvature there (all columns), which its uncertainty added back will use.
+        let mut widths = cov.standard_errors();
+        if at_bound.iter().any(|b| *b != AtBound::Free) {
+            let all = gauss_newton_covariance(
+                &cov_jacobian,
+                &vec![AtBound::Free; n],
+                fs.solver.covariance_rcond,
+            );
+            if all.status == crate::calibrate::solver::CovarianceStatus::FullRank {
+                let sd = all.standard_errors();
+                for (j, b) in at_bound.iter().enumerate() {
+                    if *b != AtBound::Free {
+                        widths[j] = sd[j];
+                    }
+                }
+            }
+        }
         let steps = crate::calibrate::solver::curvature_steps(
             &obj,
             &yv,
-            &cov.standard_errors(),
+            &widths,
             fs.covariance_step_sds,
             fs.solver.effective_relative_step(),
         );
@@ -1341,5 +1379,15 @@ mod tests {
             .collect();
         let wide = speed_restitution(&setup, &targets, &values, &doubled, &speeds);
         assert!((wide[0].sd / rows[0].sd - 2.0).abs() < 0.01);
+        // A damping time at its bound 0 with the uncertainty the fit adds back there: the
+        // step below 0 is refused by the setup, so the difference is one-sided (inwards),
+        // and every speed still gets its e(V) and a positive sd.
+        let at_zero = [856.4e6, 0.0];
+        let rows = speed_restitution(&setup, &targets, &at_zero, &cov, &speeds);
+        assert_eq!(rows.len(), 4);
+        assert!(
+            rows.iter().all(|r| r.sd > 0.0 && r.sd.is_finite()),
+            "{rows:?}"
+        );
     }
 }

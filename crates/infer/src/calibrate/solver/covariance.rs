@@ -157,6 +157,11 @@ pub fn gauss_newton_covariance(
 /// experiments in the tests). A bound parameter's interval is one-sided (clipped at the
 /// bound by the caller).
 ///
+/// In per-recording mode `conditional` is the log marginal's curvature at its mode while
+/// `Σ` is the least-squares one; the least-squares curvature is the wider of the two there
+/// (`crate::calibrate::marginal`), so the added term errs on the wide side, and the result
+/// keeps `conditional` as its conditional covariance (a valid Gaussian either way).
+///
 /// `None` when no parameter is at a bound, or when `J` over all columns is rank-deficient
 /// (a bound parameter the data and prior do not inform: there is no curvature to add);
 /// the caller keeps `conditional` and says so.
