@@ -925,7 +925,7 @@ fn compare(r: &StudyResults, ctx: &Context) -> Vec<Compared> {
                     });
                     push(
                         posterior(r, &t),
-                        "posterior mean of e(alpha) (m* convention, see README)",
+                        "posterior mean of e(alpha) (m* convention, docs/model.md)",
                         truth,
                     );
                 }
