@@ -20,7 +20,7 @@
 //! 2. Optics: Gaussian blur of standard deviation `blur_sigma_m`, in both x and y.
 //! 3. Pixel-area integration over each square pixel. Blur and pixel box together
 //!    form a separable kernel. Along x the integral is exact in closed form
-//!    ([`super::edge_fraction`], tabulated with cubic Hermite interpolation and
+//!    ([`crate::pixel::edge_fraction`], tabulated with cubic Hermite interpolation and
 //!    cut off where it is within 2e-8 of 0 or 1). Along y it is a tensor
 //!    Gauss-Legendre (pixel box) x Gauss-Hermite (blur) rule of 3 x 4 sub-rows,
 //!    which follows the true curvature of the silhouettes; rows where a compressed
@@ -45,7 +45,9 @@
 //! `offset` is one Gaussian draw of standard deviation `exposure_jitter_s` per
 //! recording (the camera's trigger jitter).
 
-use super::{edge_fraction, BitDepth, DisplacementTraces, Frame, TraceError};
+use crate::displacement::{DisplacementTraces, TraceError};
+use crate::frame::{BitDepth, Frame};
+use crate::pixel::edge_fraction;
 use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
@@ -669,7 +671,8 @@ impl Camera {
         let sigma = self.sigma_px;
         let kernel = |d: f64| {
             if sigma > 0.0 {
-                super::norm_cdf((d + 0.5) / sigma) - super::norm_cdf((d - 0.5) / sigma)
+                crate::pixel::norm_cdf((d + 0.5) / sigma)
+                    - crate::pixel::norm_cdf((d - 0.5) / sigma)
             } else if d.abs() <= 0.5 {
                 1.0
             } else {
@@ -780,12 +783,7 @@ impl Camera {
                 ((v * scale).clamp(0.0, max) + 0.5).min(max) as u16
             })
             .collect();
-        Frame {
-            width: s.width,
-            height: s.height,
-            bit_depth: depth,
-            data,
-        }
+        Frame::from_valid_samples(s.width, s.height, depth, data)
     }
 
     /// Renders a recording of the motion in `traces` (eq. 1's `u_n(t)`,
@@ -963,7 +961,7 @@ impl ResponseTable {
         let table = Tabulated::new(-reach, reach, step, |s| {
             (
                 edge_fraction(s, sigma),
-                super::edge_fraction_derivatives(s, sigma).0,
+                crate::pixel::edge_fraction_derivatives(s, sigma).0,
             )
         });
         Self {

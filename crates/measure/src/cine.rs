@@ -56,7 +56,7 @@
 //! panics on a bad file. Frames are read one at a time, so a file larger than memory
 //! can be measured.
 
-use super::{BitDepth, Frame};
+use crate::frame::{BitDepth, Frame};
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
@@ -568,7 +568,7 @@ impl CineFile {
             path: path.clone(),
             field: "image data",
             value: format!("image {k}"),
-            reason: if matches!(e, super::FrameError::SampleOutOfRange { .. }) {
+            reason: if matches!(e, crate::frame::FrameError::SampleOutOfRange { .. }) {
                 "a sample exceeds the bit depth"
             } else {
                 "wrong number of samples"

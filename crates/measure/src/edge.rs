@@ -21,7 +21,7 @@
 //!   left of the rising crossing to as far right of the falling one are fitted by
 //!   least squares (a hand-written Levenberg-Marquardt) with the image model of
 //!   the virtual camera: a bright gap between two Gaussian-blurred edges,
-//!   integrated over the pixel area ([`super::edge_fraction`], erf model). Each
+//!   integrated over the pixel area ([`crate::pixel::edge_fraction`], erf model). Each
 //!   edge has its position and blur width; the dark and bright levels are shared
 //!   (6 parameters per row). It is the brief's 4-parameter edge fit for both
 //!   edges at once: fitting them together keeps each edge's tail out of the
@@ -39,7 +39,9 @@
 //! the noise of the one reference frame; `reference_frames` > 1 (beads at rest)
 //! removes most of it.
 
-use super::{edge_fraction_with_derivatives, DisplacementTraces, Frame};
+use crate::displacement::DisplacementTraces;
+use crate::frame::Frame;
+use crate::pixel::edge_fraction_with_derivatives;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -808,7 +810,7 @@ const NP: usize = 6;
 /// between two shadows, each edge blurred by its own Gaussian (`sigma_a`,
 /// `sigma_b`) and integrated over the pixel area,
 /// `m(x) = dark + (bright - dark) * (E(a - x; sigma_a) - E(b - x; sigma_b))`,
-/// with [`super::edge_fraction`] `E` (the pixel's share of light right of an
+/// with [`crate::pixel::edge_fraction`] `E` (the pixel's share of light right of an
 /// edge). Parameters `[a, b, sigma_a, sigma_b, dark, bright]` in pixels and sample
 /// units. Fitting both edges together keeps each edge's blur from being mistaken
 /// for the other's where the gap narrows near the contact.
@@ -1041,7 +1043,8 @@ fn median(values: &mut [f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{edge_fraction, BitDepth};
+    use crate::frame::BitDepth;
+    use crate::pixel::edge_fraction;
     use approx::assert_abs_diff_eq;
 
     fn settings(method: ExtractionMethod) -> ExtractionSettings {
@@ -1215,7 +1218,7 @@ mod tests {
 mod accuracy {
     use super::*;
     use crate::camera::{Camera, CameraSettings, InterfaceGeometry};
-    use crate::BitDepth;
+    use crate::frame::BitDepth;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 

@@ -21,7 +21,7 @@
 //! Every failure is a [`FrameIoError`] naming the offending path; nothing panics
 //! on a bad file.
 
-use super::{BitDepth, Frame};
+use crate::frame::{BitDepth, Frame};
 use image::{DynamicImage, ImageBuffer, ImageFormat, Luma};
 use std::fs;
 use std::io::{BufWriter, Write};

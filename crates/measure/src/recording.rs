@@ -29,9 +29,10 @@
 //! [`Measured::metadata`] names the gaps, the time origin and the source, for a
 //! side file beside the traces ([`metadata_path`]).
 
-use super::cine::{CineError, CineFile};
-use super::frames::{list_frame_files, read_frame, FrameIoError};
-use super::{extract_displacements_counted, EdgeError, EdgeFitCount, ExtractionSettings, Frame};
+use crate::cine::{CineError, CineFile};
+use crate::edge::{extract_displacements_counted, EdgeError, EdgeFitCount, ExtractionSettings};
+use crate::frame::Frame;
+use crate::frames::{list_frame_files, read_frame, FrameIoError};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -276,7 +277,14 @@ pub struct RecordingMetadata {
 pub fn extract_until_lost(
     frames: &[Frame],
     settings: &ExtractionSettings,
-) -> Result<(super::DisplacementTraces, EdgeFitCount, Option<usize>), EdgeError> {
+) -> Result<
+    (
+        crate::displacement::DisplacementTraces,
+        EdgeFitCount,
+        Option<usize>,
+    ),
+    EdgeError,
+> {
     match extract_displacements_counted(frames, settings) {
         Err(EdgeError::EdgeNotFound { frame, .. })
             if frame >= MIN_FRAMES_KEPT.max(settings.reference_frames + 1) =>
@@ -783,17 +791,24 @@ mod tests {
         let row: Vec<u16> = (0..64)
             .map(|i| {
                 let x = i as f64 + 0.5;
-                let t = crate::edge_fraction(a - x, 0.6) - crate::edge_fraction(b - x, 0.6);
+                let t = crate::pixel::edge_fraction(a - x, 0.6)
+                    - crate::pixel::edge_fraction(b - x, 0.6);
                 (10.0 + 200.0 * t).round() as u16
             })
             .collect();
-        Frame::new(64, 2, crate::BitDepth::Eight, [row.clone(), row].concat()).expect("frame")
+        Frame::new(
+            64,
+            2,
+            crate::frame::BitDepth::Eight,
+            [row.clone(), row].concat(),
+        )
+        .expect("frame")
     }
 
     #[test]
     fn traces_end_where_a_bead_leaves_the_view() {
         let s = ExtractionSettings {
-            rows: crate::RowSelection::Range { start: 0, end: 2 },
+            rows: crate::edge::RowSelection::Range { start: 0, end: 2 },
             ..Default::default()
         };
         // 20 frames with both edges, then the left bead gone (bright to the left edge).
@@ -877,12 +892,12 @@ mod tests {
     }
 
     fn frame(v: u16) -> Frame {
-        Frame::new(4, 4, super::super::BitDepth::Eight, vec![v; 16]).expect("frame")
+        Frame::new(4, 4, crate::frame::BitDepth::Eight, vec![v; 16]).expect("frame")
     }
 
     fn save(dir: &Path, name: &str, v: u16) {
         let tmp = dir.join(format!(".tmp-{name}"));
-        super::super::write_frames(&tmp, &[frame(v)], super::super::FrameFileFormat::Png)
+        crate::frames::write_frames(&tmp, &[frame(v)], crate::frames::FrameFileFormat::Png)
             .expect("write");
         std::fs::rename(tmp.join("frame_00000.png"), dir.join(name)).expect("rename");
         std::fs::remove_dir(&tmp).expect("rmdir");

@@ -28,11 +28,11 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+use crate::camera::{Camera, CameraError, CameraSettings, InterfaceGeometry};
+use crate::displacement::DisplacementTraces;
+use crate::edge::{extract_displacements, EdgeError, ExtractionSettings};
+use crate::frames::{write_frames, FrameFileFormat, FrameIoError};
 use crate::reduce::{reduce, ReduceError, ReduceSettings};
-use crate::{
-    extract_displacements, write_frames, Camera, CameraError, CameraSettings, DisplacementTraces,
-    EdgeError, ExtractionSettings, FrameFileFormat, FrameIoError, InterfaceGeometry,
-};
 use beadfit_core::dataset::{
     write_observations_with_correlations, write_traces, DatasetError, Observation, Traces,
     TracesError,
@@ -164,7 +164,7 @@ pub struct Dataset {
     /// The truth.
     pub truth: Truth,
     /// Per-interface recordings (when frames were kept).
-    pub frames: Vec<(usize, Vec<crate::Frame>)>,
+    pub frames: Vec<(usize, Vec<crate::frame::Frame>)>,
     /// Per-interface extracted traces.
     pub interface_traces: Vec<(usize, DisplacementTraces)>,
 }

@@ -62,11 +62,12 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use super::{material_parameters, SynthError, SynthSettings};
+use crate::camera::{Camera, InterfaceGeometry};
+use crate::displacement::DisplacementTraces;
+use crate::edge::{extract_displacements, ExtractionSettings};
+use crate::frame::Frame;
+use crate::frames::{write_frames, FrameFileFormat};
 use crate::reduce::reduce_recordings;
-use crate::{
-    extract_displacements, write_frames, Camera, DisplacementTraces, ExtractionSettings, Frame,
-    FrameFileFormat, InterfaceGeometry,
-};
 use beadfit_core::dataset::{
     write_observations_with_correlations, write_traces, Observation, RecordingSet, Traces,
 };
