@@ -14,7 +14,7 @@ pub enum MethodArg {
 }
 
 /// `synth --protocol`: what a virtual experiment films.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ProtocolArg {
     /// One strike filmed at every interface (traces.csv).
     SameStrike,
@@ -340,4 +340,15 @@ pub struct ReportOutputs {
     /// Shortened sampler and sweep (for tests; the numbers are not for reading).
     #[arg(long)]
     pub quick: bool,
+}
+
+impl ReportOutputs {
+    /// The library's options for these flags.
+    pub fn options(self) -> beadfit::report::StudyOptions {
+        beadfit::report::StudyOptions {
+            reports: self.reports,
+            runs: self.runs,
+            quick: self.quick,
+        }
+    }
 }

@@ -57,7 +57,9 @@
 //!   - [`report`]: study runs, reports and `reproduce`;
 //!   - [`sweep`]: the impurity-size sweep (the paper's Fig. 11);
 //!   - [`planning`]: `beadfit design`, planning which recordings to make;
-//! - this crate: [`bench`](mod@bench), the forward-model and posterior benchmarks.
+//! - this crate: [`commands`], one function per command of the binary (which the Python
+//!   bindings call too), and [`bench`](mod@bench), the forward-model and posterior
+//!   benchmarks.
 //!
 //! ```
 //! use beadfit::setup::Setup;
@@ -100,6 +102,7 @@ pub use beadfit_model::{
 pub use beadfit_report::{figure, planning, report, sweep};
 
 pub mod bench;
+pub mod commands;
 pub mod progress;
 
 /// An error and its causes on one line, as the binary prints them and the Python

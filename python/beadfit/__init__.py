@@ -132,7 +132,8 @@ class Observations:
     ``noise`` each bead's displacement noise sd, m; ``noise_summary`` the line on the
     camera's noise that ``beadfit observe`` prints (sds, neighbouring beads' correlation,
     reference frames); ``unmodelled`` the recordings a calibration on a fit (``at``) left
-    out, with the reason.
+    out, with the reason; ``warnings`` the warnings ``beadfit observe`` prints (pulses cut
+    or left out, records used in part), in its words.
     """
 
     recording: List[str]
@@ -145,6 +146,7 @@ class Observations:
     noise: Dict[int, float] = field(default_factory=dict)
     unmodelled: List[Tuple[str, str]] = field(default_factory=list)
     noise_summary: str = ""
+    warnings: List[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.value)
@@ -227,6 +229,7 @@ def observe(
         noise={int(b): float(s) for b, s in d["noise"]},
         unmodelled=[(str(n), str(why)) for n, why in d["unmodelled"]],
         noise_summary=str(d["noise_summary"]),
+        warnings=[str(w) for w in d["warnings"]],
     )
 
 

@@ -119,33 +119,27 @@ fn observe(
 ) -> PyResult<String> {
     py.detach(|| -> anyhow::Result<String> {
         let setup = read_setup(setup_path, setup_json)?;
-        let n = setup.n_beads();
-        let mut all = Vec::new();
-        for p in &files {
-            all.push(beadfit::dataset::read_traces(p, n)?);
-        }
+        let mut all = beadfit::commands::observe::read_traces(&files, setup.n_beads())?;
         for (name, text) in &tables {
             let path = Path::new(name).with_extension("csv");
-            all.push(beadfit::dataset::parse_traces(text.as_bytes(), &path, n)?);
+            all.push(beadfit::dataset::parse_traces(
+                text.as_bytes(),
+                &path,
+                setup.n_beads(),
+            )?);
         }
-        let set = if same_strike {
-            beadfit::dataset::RecordingSet::same_strike(all, n)?
-        } else {
-            beadfit::dataset::RecordingSet::per_file(all)?
-        };
         let settings = beadfit::reduce::ReduceSettings::default();
-        let reduced = match &at {
-            None => beadfit::reduce::reduce_recordings(&set, &setup, &settings)?,
-            Some(at) => {
-                let point = beadfit::measure::fit_point::FitPoint::read(at, &setup)?;
-                let model = |rec: &beadfit::dataset::Recording| point.model_traces(rec);
-                beadfit::reduce::reduce_recordings_at_model(&set, &setup, &settings, &model)?
+        let reduced =
+            beadfit::commands::observe::reduce(&setup, all, same_strike, &settings, at.as_deref())?;
+        let warnings = beadfit::commands::observe::warnings(&reduced);
+        let reduced = match &out {
+            Some(out) => {
+                beadfit::commands::observe::write(out, reduced)
+                    .with_context(|| format!("writing {}", out.display()))?
+                    .reduced
             }
+            None => reduced,
         };
-        if let Some(out) = &out {
-            beadfit::dataset::write_observations_with_correlations(out, &reduced.observations)
-                .with_context(|| format!("writing {}", out.display()))?;
-        }
         let o = &reduced.observations;
         let rows = observation_rows(o);
         let unstable: Vec<serde_json::Value> = reduced
@@ -173,6 +167,7 @@ fn observe(
             "noise": reduced.noise,
             "noise_summary": reduced.noise_summary(),
             "unmodelled": reduced.unmodelled,
+            "warnings": warnings,
         })
         .to_string())
     })

@@ -115,6 +115,23 @@ def test_observe_gives_the_binarys_observations(tmp_path):
     np.testing.assert_array_equal(theirs["sigma"].to_numpy(), obs.sigma)
 
 
+def test_observe_warns_in_the_binarys_words(tmp_path):
+    # A record cut in its middle leaves pulses out: Python lists the warnings the binary
+    # prints on standard error, word for word.
+    files = sorted(PTFE_DATA.glob("interface_*.csv"))[:3]
+    lines = files[1].read_text().splitlines()
+    cut = tmp_path / files[1].name
+    cut.write_text("\n".join(lines[: len(lines) // 3]) + "\n")
+    files[1] = cut
+    obs = beadfit.observe(files, PTFE_DATA / "setup.toml")
+    out = run("observe", *map(str, files), "--setup", str(PTFE_DATA / "setup.toml"), "--out",
+              "obs.csv", cwd=tmp_path)
+    printed = [l.removeprefix("warning: ") for l in out.stderr.splitlines()
+               if l.startswith("warning: ")]
+    assert obs.warnings, "the cut record should leave a pulse out"
+    assert obs.warnings == printed
+
+
 def test_the_example_prints_the_clis_estimates_and_intervals(tmp_path):
     out = subprocess.run([sys.executable, str(ROOT / "python" / "examples" / "calibrate_ptfe.py")],
                          capture_output=True, text=True, cwd=ROOT)
