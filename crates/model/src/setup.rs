@@ -77,34 +77,10 @@ pub const DEFAULT_WALL_POISSON_RATIO: f64 = 0.30;
 /// A refused setup: which file, which key, which value, and why.
 #[derive(Debug, thiserror::Error)]
 pub enum SetupError {
-    /// The file could not be read.
-    #[error("{path}: cannot read setup file: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-    /// TOML syntax, an unknown key, a missing key or a value of the wrong type.
-    #[error("{path}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message (it names the key and the line).
-        message: String,
-    },
-    /// A key whose value is not allowed.
-    #[error("{path}: key `{key}` = {value}: {reason}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// Dotted key, e.g. `material[2].youngs_modulus`.
-        key: String,
-        /// The bad value as written.
-        value: String,
-        /// What is wrong with it.
-        reason: String,
-    },
+    /// The file could not be read, is not TOML of the setup file's shape, or a key's
+    /// value is not allowed.
+    #[error(transparent)]
+    File(#[from] beadfit_core::file::FileError),
     /// A parameter path that names no numeric field of the setup.
     #[error("{path}: `{target}` is not a numeric field of this setup ({reason})")]
     UnknownTarget {
@@ -419,20 +395,14 @@ impl Setup {
     /// Reads and checks a setup file.
     pub fn from_path(path: impl AsRef<Path>) -> Result<Self, SetupError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SetupError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = beadfit_core::file::read_text(path, "setup")?;
         Self::from_toml_str(&text, path)
     }
 
     /// Parses and checks setup TOML; `path` is used in messages.
     pub fn from_toml_str(text: &str, path: impl AsRef<Path>) -> Result<Self, SetupError> {
         let path = path.as_ref().to_path_buf();
-        let spec: SetupSpec = toml::from_str(text).map_err(|e| SetupError::Parse {
-            path: path.clone(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let spec: SetupSpec = beadfit_core::file::parse_toml(text, &path)?;
         Self::from_spec(spec, path)
     }
 
@@ -509,12 +479,7 @@ impl Setup {
         value: impl fmt::Display,
         reason: &str,
     ) -> SetupError {
-        SetupError::Invalid {
-            path: self.path.clone(),
-            key: key.into(),
-            value: value.to_string(),
-            reason: reason.to_string(),
-        }
+        beadfit_core::file::FileError::invalid(&self.path, key, value.to_string(), reason).into()
     }
 
     fn check_positive(&self, key: impl Into<String>, x: f64) -> Result<(), SetupError> {

@@ -53,6 +53,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use beadfit_core::dataset::{write_observations_with_correlations, Observations, RecordingSet};
+use beadfit_core::file::FileError;
 use beadfit_core::output::{write_file_atomic, write_json_atomic, AtomicDir, OutputError};
 use beadfit_core::paths::resolve;
 use beadfit_infer::design::linear::{
@@ -230,34 +231,10 @@ pub struct DesignSpec {
 /// A refused design or a failed run.
 #[derive(Debug, thiserror::Error)]
 pub enum DesignError {
-    /// The file could not be read.
-    #[error("{path}: cannot read design file: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-    /// TOML syntax, unknown or missing keys.
-    #[error("{path}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message.
-        message: String,
-    },
-    /// A key with a bad value.
-    #[error("{path}: key `{key}` = {value}: {reason}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// Dotted key.
-        key: String,
-        /// The value.
-        value: String,
-        /// Why.
-        reason: String,
-    },
+    /// The file could not be read, is not TOML of the design file's shape, or a key's
+    /// value is not allowed.
+    #[error(transparent)]
+    File(#[from] beadfit_core::file::FileError),
     /// The setup is refused.
     #[error("setup of design {design}: {source}")]
     Setup {
@@ -345,14 +322,8 @@ impl Design {
     /// [`DesignError`] naming the file, the key and the bad value.
     pub fn from_path(path: impl AsRef<Path>) -> Result<Design, DesignError> {
         let path = path.as_ref().to_path_buf();
-        let text = std::fs::read_to_string(&path).map_err(|source| DesignError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let spec: DesignSpec = toml::from_str(&text).map_err(|e| DesignError::Parse {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
+        let text = beadfit_core::file::read_text(&path, "design")?;
+        let spec: DesignSpec = beadfit_core::file::parse_toml(&text, &path)?;
         Design::from_spec(spec, path)
     }
 
@@ -361,11 +332,8 @@ impl Design {
     /// # Errors
     /// As [`Design::from_path`].
     pub fn from_spec(spec: DesignSpec, path: PathBuf) -> Result<Design, DesignError> {
-        let invalid = |key: &str, value: String, reason: &str| DesignError::Invalid {
-            path: path.clone(),
-            key: key.into(),
-            value,
-            reason: reason.into(),
+        let invalid = |key: &str, value: String, reason: &str| {
+            DesignError::from(FileError::invalid(&path, key, value, reason))
         };
         let base = path.parent().unwrap_or(Path::new("."));
         let setup =
@@ -1134,11 +1102,13 @@ fn nominal_speed(design: &Design) -> f64 {
 fn given_counts(design: &Design, prep: &Prepared, file: &Path) -> Result<Vec<usize>, DesignError> {
     let base = design.path.parent().unwrap_or(Path::new("."));
     let path = resolve(base, file);
-    let invalid = |reason: String| DesignError::Invalid {
-        path: design.path.clone(),
-        key: "plan.evaluate".into(),
-        value: format!("{:?}", path.display().to_string()),
-        reason,
+    let invalid = |reason: String| {
+        DesignError::from(FileError::invalid(
+            &design.path,
+            "plan.evaluate",
+            format!("{:?}", path.display().to_string()),
+            reason,
+        ))
     };
     let plan = beadfit_measure::synth::read_plan(&path).map_err(|e| invalid(e.to_string()))?;
     let mut counts = vec![0; prep.problem.candidates.len()];

@@ -35,6 +35,7 @@ use beadfit_core::dataset::{
     correlations_path_for, read_correlations, read_observations, read_windows, windows_path_for,
     DatasetError, ObservationKind, Observations,
 };
+use beadfit_core::file::FileError;
 use beadfit_core::paths::resolve;
 use beadfit_model::forward::{ForwardError, ForwardModel, Sampling};
 use beadfit_model::setup::{Setup, SetupError};
@@ -42,34 +43,10 @@ use beadfit_model::setup::{Setup, SetupError};
 /// A refused study.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    /// The study file could not be read.
-    #[error("{path}: cannot read study file: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-    /// TOML syntax, unknown or missing keys.
-    #[error("{path}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message.
-        message: String,
-    },
-    /// A key with a bad value.
-    #[error("{path}: key `{key}` = {value}: {reason}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// Dotted key.
-        key: String,
-        /// The value.
-        value: String,
-        /// Why.
-        reason: String,
-    },
+    /// The file could not be read, is not TOML of the study file's shape, or a key's
+    /// value is not allowed.
+    #[error(transparent)]
+    File(#[from] beadfit_core::file::FileError),
     /// The setup file named by the study is refused.
     #[error("setup of study {study}: {source}")]
     Setup {
@@ -458,25 +435,16 @@ impl Study {
     /// Reads and checks a study file.
     pub fn from_path(path: impl AsRef<Path>) -> Result<Study, StudyError> {
         let path = path.as_ref().to_path_buf();
-        let text = std::fs::read_to_string(&path).map_err(|source| StudyError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let spec: StudySpec = toml::from_str(&text).map_err(|e| StudyError::Parse {
-            path: path.clone(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let text = beadfit_core::file::read_text(&path, "study")?;
+        let spec: StudySpec = beadfit_core::file::parse_toml(&text, &path)?;
         Self::from_spec(spec, path)
     }
 
     /// Checks a study spec; relative paths are taken from `path`'s folder.
     pub fn from_spec(spec: StudySpec, path: PathBuf) -> Result<Study, StudyError> {
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let invalid = |key: String, value: String, reason: &str| StudyError::Invalid {
-            path: path.clone(),
-            key,
-            value,
-            reason: reason.to_string(),
+        let invalid = |key: String, value: String, reason: &str| {
+            StudyError::from(FileError::invalid(&path, key, value, reason))
         };
         let setup =
             Setup::from_path(resolve(&base, &spec.setup)).map_err(|source| StudyError::Setup {
