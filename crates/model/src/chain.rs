@@ -273,13 +273,10 @@ impl Chain {
     /// of the first `out.len()` contacts (zero at or below [`NEGLIGIBLE_OVERLAP`], as in
     /// the dynamics).
     pub fn elastic_forces(&self, u: &[f64], out: &mut [f64]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
-            // function is that the CPU supports AVX2, checked on the line above.
-            return unsafe { self.elastic_forces_avx2(u, out) };
-        }
-        self.elastic_forces_kernel(u, out)
+        avx2_or_baseline!(
+            self.elastic_forces_avx2(u, out),
+            self.elastic_forces_kernel(u, out),
+        )
     }
 
     /// [`Chain::elastic_forces_kernel`] compiled for AVX2: 4-lane square roots and
@@ -707,23 +704,18 @@ impl MechanicalSystem for Chain {
             return self.accelerations_internal(_t, u, v, &z, a, &mut dz, active);
         }
         let kk = self.law.kind == ContactLawKind::KuwabaraKono;
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
-            // function is that the CPU supports AVX2, checked on the line above.
-            return unsafe {
-                if kk {
-                    self.accelerations_avx2::<true>(u, v, a, active)
-                } else {
-                    self.accelerations_avx2::<false>(u, v, a, active)
-                }
-            };
-        }
-        if kk {
-            self.accelerations_kernel::<true>(u, v, a, active)
-        } else {
-            self.accelerations_kernel::<false>(u, v, a, active)
-        }
+        avx2_or_baseline!(
+            if kk {
+                self.accelerations_avx2::<true>(u, v, a, active)
+            } else {
+                self.accelerations_avx2::<false>(u, v, a, active)
+            },
+            if kk {
+                self.accelerations_kernel::<true>(u, v, a, active)
+            } else {
+                self.accelerations_kernel::<false>(u, v, a, active)
+            },
+        )
     }
 
     /// Tsuji's and Kuwabara-Kono's laws, unclipped (`Chain::momentum_parts_kernel`).
@@ -746,43 +738,34 @@ impl MechanicalSystem for Chain {
 
     fn momentum_parts(&self, u: &[f64], f: &mut [f64], shift: &mut [f64], active: usize) {
         let kk = self.law.kind == ContactLawKind::KuwabaraKono;
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
-            // function is that the CPU supports AVX2, checked on the line above.
-            return unsafe {
-                if kk {
-                    self.momentum_parts_avx2::<true>(u, f, shift, active)
-                } else {
-                    self.momentum_parts_avx2::<false>(u, f, shift, active)
-                }
-            };
-        }
-        if kk {
-            self.momentum_parts_kernel::<true>(u, f, shift, active)
-        } else {
-            self.momentum_parts_kernel::<false>(u, f, shift, active)
-        }
+        avx2_or_baseline!(
+            if kk {
+                self.momentum_parts_avx2::<true>(u, f, shift, active)
+            } else {
+                self.momentum_parts_avx2::<false>(u, f, shift, active)
+            },
+            if kk {
+                self.momentum_parts_kernel::<true>(u, f, shift, active)
+            } else {
+                self.momentum_parts_kernel::<false>(u, f, shift, active)
+            },
+        )
     }
 
     fn damping_accelerations(&self, u: &[f64], v: &[f64], d: &mut [f64], active: usize) -> f64 {
         let kk = self.law.kind == ContactLawKind::KuwabaraKono;
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe {
-                if kk {
-                    self.damping_avx2::<true>(u, v, d, active)
-                } else {
-                    self.damping_avx2::<false>(u, v, d, active)
-                }
-            };
-        }
-        if kk {
-            self.damping_kernel::<true>(u, v, d, active)
-        } else {
-            self.damping_kernel::<false>(u, v, d, active)
-        }
+        avx2_or_baseline!(
+            if kk {
+                self.damping_avx2::<true>(u, v, d, active)
+            } else {
+                self.damping_avx2::<false>(u, v, d, active)
+            },
+            if kk {
+                self.damping_kernel::<true>(u, v, d, active)
+            } else {
+                self.damping_kernel::<false>(u, v, d, active)
+            },
+        )
     }
 
     fn internal_dof(&self) -> usize {

@@ -47,6 +47,9 @@
 //! assert!(traj.max_relative_balance_error() < 1e-8);
 //! ```
 
+#[macro_use]
+mod simd;
+
 pub mod chain;
 pub mod contact;
 pub mod export;

@@ -404,13 +404,10 @@ fn lincomb_to(
     range: std::ops::Range<usize>,
     w: &[(usize, f64)],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
-        // function is that the CPU supports AVX2, checked on the line above.
-        return unsafe { lincomb_avx2(out, out_start, base, k, dim, range, w) };
-    }
-    lincomb_kernel(out, out_start, base, k, dim, range, w)
+    avx2_or_baseline!(
+        lincomb_avx2(out, out_start, base, k, dim, range, w),
+        lincomb_kernel(out, out_start, base, k, dim, range, w),
+    )
 }
 
 /// [`lincomb_kernel`] compiled for AVX2 (see [`lincomb`]).
@@ -1112,13 +1109,10 @@ impl Method for D853Method {
     }
 
     fn dense_eval(ws: &Workspace, theta: f64, out: &mut [f64]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
-            // function is that the CPU supports AVX2, checked on the line above.
-            return unsafe { d853_dense_eval_avx2(ws, theta, out) };
-        }
-        d853_dense_eval(ws, theta, out)
+        avx2_or_baseline!(
+            d853_dense_eval_avx2(ws, theta, out),
+            d853_dense_eval(ws, theta, out),
+        )
     }
 }
 

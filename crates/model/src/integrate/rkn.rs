@@ -69,13 +69,10 @@ impl Integrator for Rkn4 {
         p: &Problem,
         obs: &mut O,
     ) -> Result<IntegratorStats, IntegrateError> {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the only precondition of a `#[target_feature(enable = "avx2")]`
-            // function is that the CPU supports AVX2, checked on the line above.
-            return unsafe { self.integrate_avx2(sys, p, obs) };
-        }
-        self.integrate_kernel(sys, p, obs)
+        avx2_or_baseline!(
+            self.integrate_avx2(sys, p, obs),
+            self.integrate_kernel(sys, p, obs),
+        )
     }
 }
 
