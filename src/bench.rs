@@ -523,7 +523,9 @@ pub fn log_density_case_with(
     if let Some(flag) = early_stop {
         let mut spec = study.setup.spec().clone();
         spec.simulation.forward_early_stop = flag;
-        study.setup = Setup::from_spec(spec, study.setup.path())?;
+        study = study
+            .with_setup(Setup::from_spec(spec, study.setup.path())?)
+            .map_err(|e| err(e.to_string()))?;
     }
     let settings =
         crate::posterior::SampleSettings::from_study(&study).map_err(|e| err(e.to_string()))?;

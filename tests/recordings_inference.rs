@@ -382,7 +382,7 @@ fn the_laplace_marginal_of_each_recording_matches_brute_force_quadrature() {
     let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
     let obs = observations(&setup, Some(5));
     let study = Study::from_path(write_study(dir.path(), &obs, RECORDINGS, "")).unwrap();
-    let pr = study.per_recording().unwrap().unwrap();
+    let pr = study.data_model().per_recording().unwrap().clone();
     let window = [0.0, 1.0 / 111_111.0];
     // Three points of theta: the truth and two a few posterior sds away.
     let points = [
@@ -471,7 +471,7 @@ fn the_fit_gives_the_marginal_posterior_s_mean_and_sd() {
     let root = env!("CARGO_MANIFEST_DIR");
     let study = Study::from_path(format!("{root}/studies/ptfe_per_interface.toml")).unwrap();
     let fit = run_fit(&study).unwrap();
-    let mut pr = study.per_recording().unwrap().unwrap();
+    let mut pr = study.data_model().per_recording().unwrap().clone();
     let x = [fit.parameters[0].estimate, fit.parameters[1].estimate];
     pr.sample_near(&x);
     let sd = [fit.parameters[0].sd, fit.parameters[1].sd];
@@ -511,7 +511,7 @@ fn the_fit_gives_the_marginal_posterior_s_mean_and_sd() {
         "{:?}",
         fit.warnings()
     );
-    let pr = study.per_recording().unwrap().unwrap();
+    let pr = study.data_model().per_recording().unwrap().clone();
     let x = [fit.parameters[0].estimate, fit.parameters[1].estimate];
     let sd = [fit.parameters[0].sd, fit.parameters[1].sd];
     for (c, (mean, post_sd)) in grid_moments(&pr, x, sd).into_iter().enumerate() {
@@ -539,7 +539,7 @@ fn the_sampler_s_warm_started_search_gives_the_full_search_s_marginals() {
     let setup = Setup::from_toml_str(&setup_text(), "polymer12.toml").unwrap();
     let obs = observations(&setup, Some(7));
     let study = Study::from_path(write_study(dir.path(), &obs, RECORDINGS, "")).unwrap();
-    let full = study.per_recording().unwrap().unwrap();
+    let full = study.data_model().per_recording().unwrap().clone();
     let mut warm = full.clone();
     warm.sample_near(&[E_TRUE, ALPHA_TRUE]);
     // Points a sampler visits: the warm starts' own point and a few posterior sds
@@ -845,7 +845,7 @@ fn the_per_recording_posterior_matches_brute_force_joint_sampling() {
     ];
 
     // Brute force: the library's sampler over all 10 dimensions.
-    let pr = study.per_recording().unwrap().unwrap();
+    let pr = study.data_model().per_recording().unwrap().clone();
     let window = pr.config().phase_window().unwrap();
     let joint = JointPosterior {
         model: pr.model().clone(),
@@ -1285,7 +1285,7 @@ fn the_information_of_recordings_gives_the_fit_s_covariance() {
         ));
         let post = noise_free_posterior(&linear, dt, &prior, 5);
         let post_sd = post.covariance.diagonal().map(f64::sqrt);
-        let pr = study.per_recording().unwrap().unwrap();
+        let pr = study.data_model().per_recording().unwrap().clone();
         let grid = grid_moments(&pr, x, [1.5 * post_sd[0], 1.5 * post_sd[1]]);
         println!(
             "speed sd {sd}: linear model's posterior: E {:.4e}, alpha {:.4e} (ess {:.0}); quadrature: E {:.4e}, alpha {:.4e}",

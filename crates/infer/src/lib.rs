@@ -8,6 +8,8 @@
 //!   the fit with its covariance;
 //! - [`sample`]: the ensemble MCMC sampler, its diagnostics, storage and checkpoints
 //!   (generic: it knows nothing of chains);
+//! - [`data_model`]: how the data relate to the model, the protocol's likelihood (one
+//!   strike, or each recording its own), built once per study;
 //! - [`recordings`]: recordings of the paper's protocol (each its own strike): their
 //!   nuisances marginalized per recording;
 //! - [`posterior`]: a study's log posterior for the sampler, and its report;
@@ -18,6 +20,7 @@
 //! It builds on `beadfit-core` and `beadfit-model` (the forward model).
 
 pub mod calibrate;
+pub mod data_model;
 pub mod design;
 pub mod loo;
 pub mod posterior;

@@ -41,7 +41,7 @@ use std::time::Instant;
 
 use crate::calibrate::fit::run_fit;
 use crate::calibrate::study::Study;
-use crate::recordings::PerRecording;
+use crate::data_model::DataModel;
 use crate::sample::diagnostics::{
     run_warnings, summarize, write_summary_file, DiagnosticThresholds, SummaryRow,
 };
@@ -51,21 +51,8 @@ use crate::sample::{
 };
 use crate::transform::Transform;
 use beadfit_core::dataset::{Observation, ObservationKind};
-use beadfit_model::forward::ForwardModel;
 
-/// The likelihood of the observations.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum Likelihood {
-    /// Gaussian with the observations' sigmas (default).
-    #[default]
-    Gaussian,
-    /// Student-t with `nu` degrees of freedom and scale sigma (robust to outliers).
-    StudentT {
-        /// Degrees of freedom (> 0).
-        nu: f64,
-    },
-}
+pub use crate::data_model::Likelihood;
 
 /// How the ensembles start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -350,14 +337,12 @@ impl SampleSettings {
 
 /// The posterior density of a study in the unconstrained space.
 pub struct Posterior {
-    model: ForwardModel,
-    /// In `per_recording` mode: the per-recording likelihood (module docs, "Recordings").
-    per_recording: Option<PerRecording>,
+    /// How the data relate to the model (the study's, [`DataModel`]; module docs,
+    /// "Recordings").
+    data: DataModel,
     observations: Vec<Observation>,
     /// The validated observations (recordings and correlations), for the checks.
     dataset: beadfit_core::dataset::Observations,
-    /// Whitening of the standardized residuals by the observations' correlations.
-    whitener: beadfit_core::dataset::Whitener,
     priors: Vec<crate::prior::Prior>,
     transforms: Vec<Transform>,
     alphas: Vec<usize>,
@@ -377,9 +362,7 @@ pub struct Posterior {
 impl Posterior {
     /// The posterior of `study` with `likelihood`.
     pub fn new(study: &Study, likelihood: Likelihood) -> Result<Posterior, PosteriorError> {
-        let model = study
-            .forward_model()
-            .map_err(|e| crate::calibrate::fit::FitError::Study(Box::new(e)))?;
+        let data = study.data_model().clone();
         let transforms = study
             .parameters
             .iter()
@@ -392,10 +375,7 @@ impl Posterior {
             .filter(|(_, p)| crate::calibrate::study::is_tsuji_alpha(&p.target))
             .map(|(i, _)| i)
             .collect();
-        let per_recording = study
-            .per_recording()
-            .map_err(|e| crate::calibrate::fit::FitError::Study(Box::new(e)))?;
-        if per_recording.is_some() && likelihood != Likelihood::Gaussian {
+        if data.per_recording().is_some() && likelihood != Likelihood::Gaussian {
             return Err(PosteriorError::Settings {
                 path: study.path.clone(),
                 message: "likelihood: per_recording mode marginalizes each recording's speed and phase under a Gaussian likelihood; a Student-t likelihood is not available there".into(),
@@ -416,16 +396,12 @@ impl Posterior {
             });
         }
         let observations: Vec<Observation> = study.observations.iter().copied().collect();
-        let whitener = beadfit_core::dataset::Whitener::new(
-            &study.observations,
-            &(0..observations.len()).collect::<Vec<_>>(),
-        );
         let mut derived: Vec<String> = alphas
             .iter()
             .map(|&i| format!("restitution.{}", study.parameters[i].target))
             .collect();
         derived.extend((0..observations.len()).map(|row| predicted_name(&study.observations, row)));
-        if let Some(pr) = &per_recording {
+        if let Some(pr) = data.per_recording() {
             for plan in pr.model().plans() {
                 for what in ["striker_velocity", "frame_phase", "trigger_delay"] {
                     derived.push(format!("recording.{}.{what}", plan.name));
@@ -442,11 +418,9 @@ impl Posterior {
             })
             .collect();
         Ok(Posterior {
-            model,
-            per_recording,
+            data,
             observations,
             dataset: study.observations.clone(),
-            whitener,
             priors: study.parameters.iter().map(|p| p.prior.clone()).collect(),
             transforms,
             alphas,
@@ -514,10 +488,7 @@ impl Posterior {
         x: &[f64],
         sigma_scale: &[f64],
     ) -> Result<Vec<f64>, beadfit_model::forward::ForwardError> {
-        match &self.per_recording {
-            Some(pr) => Ok(pr.predictions(&pr.evaluate(x, sigma_scale)?)),
-            None => self.model.predict(x),
-        }
+        self.data.predict(x, sigma_scale)
     }
 
     /// Number of observations of `kind`.
@@ -553,10 +524,8 @@ impl Posterior {
     /// modes there, and a search that ends at the derivatives' noise floor.
     pub fn sample_near(&mut self, x: &[f64]) {
         let n = self.n_model;
-        if let Some(pr) = self.per_recording.as_mut() {
-            if x.len() >= n {
-                pr.sample_near(&x[..n]);
-            }
+        if x.len() >= n {
+            self.data.sample_near(&x[..n]);
         }
     }
 
@@ -572,12 +541,7 @@ impl LogDensity for Posterior {
     }
 
     fn blob_len(&self) -> usize {
-        self.alphas.len()
-            + self.observations.len()
-            + self
-                .per_recording
-                .as_ref()
-                .map_or(0, |pr| 4 * pr.model().plans().len())
+        self.alphas.len() + self.observations.len() + self.data.derived_len()
     }
 
     fn log_density(&self, y: &[f64]) -> Result<Evaluation, LogDensityError> {
@@ -596,49 +560,23 @@ impl LogDensity for Posterior {
         }
         let recoverable =
             |e: beadfit_model::forward::ForwardError| LogDensityError::recoverable(e.to_string());
-        let mut recording_draws = Vec::new();
-        let mut log_lik = Vec::new();
-        let pred = match &self.per_recording {
-            Some(pr) => {
-                let scales: Vec<f64> = self
-                    .scale_of
-                    .iter()
-                    .map(|s| s.map_or(1.0, |j| x[j]))
-                    .collect();
-                let eval = pr
-                    .evaluate(&x[..self.n_model], &scales)
-                    .map_err(recoverable)?;
-                lp += pr.ln_likelihood(&eval);
-                // The Gaussian normalization of a scaled sigma (constant otherwise).
-                lp -= scales.iter().map(|s| s.ln()).sum::<f64>();
-                recording_draws = pr.conditional_draws(&eval, &x[..self.n_model], seed_of(y));
-                log_lik = pr.pointwise_log_likelihood(&eval, &scales);
-                pr.predictions_at(&eval, &recording_draws)
-            }
-            None => {
-                let pred = self
-                    .model
-                    .predict(&x[..self.n_model])
-                    .map_err(recoverable)?;
-                let mut z = Vec::with_capacity(pred.len());
-                for ((o, &f), scale) in self.observations.iter().zip(&pred).zip(&self.scale_of) {
-                    let s = scale.map_or(1.0, |j| x[j]);
-                    z.push((f - o.value) / (o.sigma * s));
-                    if scale.is_some() {
-                        lp -= s.ln();
-                    }
-                }
-                // Correlated errors: -1/2 z^T R^-1 z (Student-t is refused with them).
-                self.whitener.whiten(&mut z);
-                for r in z {
-                    lp += match self.likelihood {
-                        Likelihood::Gaussian => -0.5 * r * r,
-                        Likelihood::StudentT { nu } => -0.5 * (nu + 1.0) * (r * r / nu).ln_1p(),
-                    };
-                }
-                pred
-            }
-        };
+        let scales: Vec<f64> = self
+            .scale_of
+            .iter()
+            .map(|s| s.map_or(1.0, |j| x[j]))
+            .collect();
+        let scaled: Vec<bool> = self.scale_of.iter().map(Option::is_some).collect();
+        let draws = self
+            .data
+            .add_log_likelihood(
+                &mut lp,
+                &x[..self.n_model],
+                &scales,
+                &scaled,
+                self.likelihood,
+                seed_of(y),
+            )
+            .map_err(recoverable)?;
         if !lp.is_finite() {
             return Ok(Evaluation::outside_support());
         }
@@ -656,9 +594,9 @@ impl LogDensity for Posterior {
                     })
             })
             .collect();
-        blob.extend(pred);
-        blob.extend(recording_draws.into_iter().flatten());
-        blob.extend(log_lik);
+        blob.extend(draws.predictions);
+        blob.extend(draws.recordings.into_iter().flatten());
+        blob.extend(draws.log_lik);
         Ok(Evaluation::with_blob(lp, blob))
     }
 
@@ -848,7 +786,7 @@ fn recordings_loo(
     post: &Posterior,
     parameters: &[String],
 ) -> Option<RecordingsLoo> {
-    let pr = post.per_recording.as_ref()?;
+    let pr = post.data.per_recording()?;
     let names = draws.names();
     let column = |n: &str| names.iter().position(|m| m == n);
     let log_lik: Vec<Vec<f64>> = (1..=pr.model().plans().len())
@@ -1177,7 +1115,7 @@ pub fn run_sample(
     // The point the per-recording searches start from (PerRecording::sample_near):
     // saved with the run, so that a resumed run evaluates the same log density.
     let near_path = dir.join("recordings_start.json");
-    if resume && post.per_recording.is_some() {
+    if resume && post.data.per_recording().is_some() {
         if let Ok(text) = std::fs::read_to_string(&near_path) {
             let x: Vec<f64> =
                 serde_json::from_str(&text).map_err(|e| PosteriorError::Settings {
@@ -1200,7 +1138,7 @@ pub fn run_sample(
                 let fit = run_fit(study)?;
                 fit_time_s = t0.elapsed().as_secs_f64();
                 let (mean, factor) = laplace_start(&fit, &post, study, &settings.noise_scale);
-                if post.per_recording.is_some() {
+                if post.data.per_recording().is_some() {
                     let near = post.external(&mean);
                     beadfit_core::output::write_json_atomic(&near_path, &near)?;
                     post.sample_near(&near);
@@ -1366,13 +1304,13 @@ pub fn posterior_speed_restitution(
     study: &Study,
 ) -> Vec<PosteriorSpeedRestitution> {
     use rayon::prelude::*;
-    let setup = post.model.setup();
+    let setup = post.data.setup();
     if !crate::calibrate::fit::restitution_depends_on_speed(setup) {
         return Vec::new();
     }
     let names = draws.names();
     let column = |n: &str| names.iter().position(|m| m == n);
-    let recording_speeds: Vec<f64> = post.per_recording.as_ref().map_or_else(Vec::new, |pr| {
+    let recording_speeds: Vec<f64> = post.data.per_recording().map_or_else(Vec::new, |pr| {
         pr.model()
             .plans()
             .iter()

@@ -1150,7 +1150,7 @@ fn report(
         dof -= eval.fits.iter().map(|f| f.fitted_dof).sum::<f64>();
     }
     let restitution_at_speed = {
-        let setup = obj.model().setup();
+        let setup = obj.data_model().setup();
         if !restitution_depends_on_speed(setup) {
             Vec::new()
         } else {

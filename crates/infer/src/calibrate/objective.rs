@@ -16,11 +16,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::calibrate::solver::{Bounds, EvalFailure, ResidualProblem, SolverError, Vector};
 use crate::calibrate::study::{Parameter, Study};
+use crate::data_model::DataModel;
 use crate::prior::PriorSpec;
 use crate::recordings::{Evaluation as RecordingsEvaluation, PerRecording};
 use crate::transform::{Scaling, Transform};
 use beadfit_core::dataset::{Observation, Observations, Whitener};
-use beadfit_model::forward::{ForwardError, ForwardModel};
+use beadfit_model::forward::ForwardError;
 
 /// A failed evaluation of the objective.
 #[derive(Debug, thiserror::Error)]
@@ -86,10 +87,8 @@ pub fn prior_residual(spec: &PriorSpec, x: f64) -> Option<f64> {
 /// The study's objective, optionally restricted to a subset of parameters and
 /// observations (the sequential mode's stages).
 pub struct Objective {
-    model: ForwardModel,
-    /// In `per_recording` mode: the per-recording likelihood, whose profiled residuals
-    /// replace the same-strike model's ([`crate::recordings`]).
-    per_recording: Option<PerRecording>,
+    /// How the data relate to the model (the study's, [`DataModel`]).
+    data: DataModel,
     params: Vec<Parameter>,
     transforms: Vec<Transform>,
     prior_residuals: bool,
@@ -107,7 +106,6 @@ pub struct Objective {
 impl Objective {
     /// The full objective of a study (all parameters, all observations).
     pub fn new(study: &Study) -> Result<Objective, crate::calibrate::study::StudyError> {
-        let model = study.forward_model()?;
         let params = study.parameters.clone();
         let transforms: Vec<Transform> = params.iter().map(fit_transform).collect();
         let fixed = params
@@ -116,8 +114,7 @@ impl Objective {
             .map(|(p, t)| to_internal(t, p.start))
             .collect();
         Ok(Objective {
-            model,
-            per_recording: study.per_recording()?,
+            data: study.data_model().clone(),
             free: (0..params.len()).collect(),
             rows: (0..study.observations.len()).collect(),
             all: study.observations.clone(),
@@ -158,9 +155,9 @@ impl Objective {
         self.all.as_slice()
     }
 
-    /// The forward model.
-    pub fn model(&self) -> &ForwardModel {
-        &self.model
+    /// How the data relate to the model.
+    pub fn data_model(&self) -> &DataModel {
+        &self.data
     }
 
     /// Internal values of all parameters at external values `x`.
@@ -220,10 +217,7 @@ impl Objective {
     /// Predicted values of all observations at external parameter values `x` (in
     /// `per_recording` mode, at every recording's conditional mode).
     pub fn predict(&self, x: &[f64]) -> Result<Vec<f64>, ForwardError> {
-        match &self.per_recording {
-            Some(pr) => Ok(pr.predictions(&pr.evaluate(x, &[])?)),
-            None => self.model.predict(x),
-        }
+        self.data.predict(x, &[])
     }
 
     /// Whether informative priors are residuals ([`crate::calibrate::study::FitSettings::prior_residuals`]).
@@ -233,12 +227,12 @@ impl Objective {
 
     /// The per-recording likelihood, in `per_recording` mode.
     pub fn per_recording(&self) -> Option<&PerRecording> {
-        self.per_recording.as_ref()
+        self.data.per_recording()
     }
 
     /// Every recording's conditional mode at `x`, in `per_recording` mode.
     pub fn recordings_at(&self, x: &[f64]) -> Option<Result<RecordingsEvaluation, ForwardError>> {
-        self.per_recording.as_ref().map(|pr| pr.evaluate(x, &[]))
+        self.data.per_recording().map(|pr| pr.evaluate(x, &[]))
     }
 
     /// Forward evaluations so far (and how many failed).
@@ -284,11 +278,7 @@ impl ResidualProblem for Objective {
     }
 
     fn n_residuals(&self) -> usize {
-        let extra = self
-            .per_recording
-            .as_ref()
-            .map_or(0, PerRecording::n_extra_rows);
-        self.rows.len() + extra + self.n_prior()
+        self.rows.len() + self.data.n_extra_rows() + self.n_prior()
     }
 
     fn residuals(&self, y_free: &Vector) -> Result<Vector, ObjectiveError> {
@@ -298,14 +288,10 @@ impl ResidualProblem for Objective {
         let failed = |_: &ForwardError| {
             self.failures.fetch_add(1, Ordering::Relaxed);
         };
-        let mut r = match &self.per_recording {
-            // Every row (the sequential mode, which restricts rows, is refused here).
-            Some(pr) => pr.fit_residuals(&pr.evaluate(&x, &[]).inspect_err(failed)?),
-            None => {
-                let pred = self.model.predict(&x).inspect_err(failed)?;
-                self.data_residuals(&pred)
-            }
-        };
+        let mut r = self
+            .data
+            .fit_residuals(&x, &self.rows, &self.whitener)
+            .inspect_err(failed)?;
         if self.prior_residuals {
             for &j in &self.free {
                 if let Some(v) = prior_residual(self.params[j].prior.spec(), x[j]) {

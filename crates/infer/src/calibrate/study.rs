@@ -28,8 +28,9 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use crate::calibrate::solver::SolverSettings;
+use crate::data_model::DataModel;
 use crate::prior::{Prior, PriorError, PriorSpec};
-use crate::recordings::{PerRecording, RecordingsConfig, RecordingsError, RecordingsSpec};
+use crate::recordings::{RecordingsConfig, RecordingsError, RecordingsSpec};
 use crate::transform::Scaling;
 use beadfit_core::dataset::{
     correlations_path_for, read_correlations, read_observations, read_windows, windows_path_for,
@@ -416,6 +417,10 @@ pub struct Study {
     pub recordings: Option<RecordingsConfig>,
     /// The correlations file read (None: the observations are independent).
     pub correlations_file: Option<PathBuf>,
+    /// How the data relate to the model, built once from the fields above when the study
+    /// is loaded ([`Study::data_model`]; [`Study::with_observations`] and
+    /// [`Study::with_setup`] rebuild it).
+    data_model: DataModel,
 }
 
 impl Study {
@@ -653,6 +658,21 @@ impl Study {
             .solver
             .validate()
             .map_err(|e| invalid("fit.solver".into(), "(see message)".into(), &e.to_string()))?;
+        let n_setup = parameters.len() - recordings.as_ref().map_or(0, |c| c.shared.len());
+        let data_model = DataModel::new(
+            setup.clone(),
+            parameters[..n_setup]
+                .iter()
+                .map(|p| p.target.clone())
+                .collect(),
+            &observations,
+            spec.sampling,
+            recordings.as_ref(),
+        )
+        .map_err(|source| StudyError::Forward {
+            path: path.clone(),
+            source,
+        })?;
         let study = Study {
             spec,
             path,
@@ -661,6 +681,7 @@ impl Study {
             parameters,
             recordings,
             correlations_file,
+            data_model,
         };
         study.check_producible()?;
         Ok(study)
@@ -690,27 +711,48 @@ impl Study {
         self.parameters.len() - self.recordings.as_ref().map_or(0, |c| c.shared.len())
     }
 
-    /// The per-recording likelihood in `per_recording` mode.
+    /// How the data relate to the model (the protocol's likelihood), built when the study
+    /// was loaded.
+    pub fn data_model(&self) -> &DataModel {
+        &self.data_model
+    }
+
+    /// The study with other observations (the same rows, e.g. simulated values), its data
+    /// model rebuilt.
     ///
     /// # Errors
-    /// [`StudyError::Forward`] if the model cannot be built (e.g. a setup that breaks the
-    /// striker-speed symmetry).
-    pub fn per_recording(&self) -> Result<Option<PerRecording>, StudyError> {
-        let Some(config) = &self.recordings else {
-            return Ok(None);
-        };
-        PerRecording::new(
+    /// [`StudyError::Forward`] if the model cannot be built from them.
+    pub fn with_observations(&self, observations: Observations) -> Result<Study, StudyError> {
+        let mut s = self.clone();
+        s.observations = observations;
+        s.rebuild_data_model()?;
+        Ok(s)
+    }
+
+    /// The study with another setup (the same parameters), its data model rebuilt.
+    ///
+    /// # Errors
+    /// [`StudyError::Forward`] if the model cannot be built from it.
+    pub fn with_setup(&self, setup: Setup) -> Result<Study, StudyError> {
+        let mut s = self.clone();
+        s.setup = setup;
+        s.rebuild_data_model()?;
+        Ok(s)
+    }
+
+    fn rebuild_data_model(&mut self) -> Result<(), StudyError> {
+        self.data_model = DataModel::new(
             self.setup.clone(),
             self.setup_targets(),
             &self.observations,
             self.spec.sampling,
-            config.clone(),
+            self.recordings.as_ref(),
         )
-        .map(Some)
         .map_err(|source| StudyError::Forward {
             path: self.path.clone(),
             source,
-        })
+        })?;
+        Ok(())
     }
 
     /// Start values, in parameter order.
@@ -718,7 +760,8 @@ impl Study {
         self.parameters.iter().map(|p| p.start).collect()
     }
 
-    /// The forward model of this study.
+    /// The one-strike forward model of this study's setup and observations (whatever its
+    /// protocol: the benchmarks and simulation-based calibration simulate one strike).
     pub fn forward_model(&self) -> Result<ForwardModel, StudyError> {
         ForwardModel::new(
             self.setup.clone(),
@@ -735,7 +778,7 @@ impl Study {
     /// Refuses observations the setup cannot produce at the start point and at the
     /// setup's own values alike.
     fn check_producible(&self) -> Result<(), StudyError> {
-        if let Some(pr) = self.per_recording()? {
+        if let Some(pr) = self.data_model.per_recording() {
             let starts = self.starts();
             pr.model()
                 .solve(&starts[..self.n_setup_parameters()])
@@ -776,7 +819,10 @@ impl Study {
                 }
             };
         }
-        let model = self.forward_model()?;
+        // One strike (the per-recording case returned above).
+        let Some(model) = self.data_model.same_strike() else {
+            return Ok(());
+        };
         // The first observation the setup cannot produce at parameter values `x`.
         let unproducible = |x: &[f64]| -> Result<Option<StudyError>, StudyError> {
             let forward = |source| StudyError::Forward {

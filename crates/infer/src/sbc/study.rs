@@ -109,12 +109,15 @@ impl SbcModel for StudyModel {
             .zip(&e)
             .map(|((o, &f), &e)| f + o.sigma * e)
             .collect();
-        let mut study = self.study.clone();
         // Same rows, recordings and sigmas; simulated values.
-        study.observations = self
+        let simulated = self
             .study
             .observations
             .with_values(&noisy)
+            .map_err(|e| format!("simulated observations: {e}"))?;
+        let study = self
+            .study
+            .with_observations(simulated)
             .map_err(|e| format!("simulated observations: {e}"))?;
         let density = Posterior::new(&study, self.settings.likelihood)?;
         let start = match self.settings.init {
