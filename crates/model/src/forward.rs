@@ -11,7 +11,7 @@
 use crate::chain::Chain;
 use serde::{Deserialize, Serialize};
 
-use crate::setup::{Setup, SetupError};
+use crate::setup::{Field, Setup, SetupError};
 use crate::simulate::{
     simulate_forces_for, PulseNeeds, RecordOptions, SimulationError, SimulationSettings,
 };
@@ -131,6 +131,8 @@ pub fn nominal_hertz(setup: &Setup) -> Result<Vec<f64>, ForwardError> {
 pub struct ForwardModel {
     setup: Setup,
     targets: Vec<String>,
+    /// The targets resolved to their fields of `setup`, once.
+    fields: Vec<Field>,
     requests: Vec<(ObservationKind, usize)>,
     sampling: Sampling,
     /// Hertz coefficients of the nominal setup, per contact: the `A` with which
@@ -194,7 +196,7 @@ impl ForwardModel {
         observations: &Observations,
         sampling: Sampling,
     ) -> Result<Self, ForwardError> {
-        check_inputs(&setup, &targets, &sampling)?;
+        let fields = resolve_inputs(&setup, &targets, &sampling)?;
         let nominal_hertz = nominal_hertz(&setup)?;
         let window = match observations.recording_names() {
             // One strike filmed everywhere: predicted on the grid k / fps from impact.
@@ -210,6 +212,7 @@ impl ForwardModel {
         Ok(ForwardModel {
             setup,
             targets,
+            fields,
             requests: observations.iter().map(|o| (o.kind, o.index)).collect(),
             sampling,
             nominal_hertz,
@@ -238,7 +241,7 @@ impl ForwardModel {
 
     /// The setup with the targets set to `values`.
     pub fn setup_at(&self, values: &[f64]) -> Result<Setup, ForwardError> {
-        setup_with(&self.setup, &self.targets, values)
+        setup_with_fields(&self.setup, &self.fields, values)
     }
 
     /// The simulation settings used for predictions: the setup's, sampled at the frame
@@ -464,30 +467,49 @@ pub fn setup_with(
             expected: targets.len(),
         });
     }
-    let mut s = setup.clone();
-    for (t, &v) in targets.iter().zip(values) {
-        s.set(t, v)?;
-    }
-    Ok(s)
+    let fields = targets
+        .iter()
+        .map(|t| setup.field(t))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(setup.with_fields(&fields, values)?)
 }
 
-/// Checks a prediction's inputs: a frame rate finite and > 0, and every target a
-/// numeric field of `setup`.
+/// `setup` with each of `fields` (resolved from it, [`Setup::field`]) set to its value
+/// in `values`: the setup copied and validated once, nothing parsed or searched.
+///
+/// # Errors
+/// [`ForwardError::Dimension`] for a wrong number of values, else the setup's refusal.
+pub fn setup_with_fields(
+    setup: &Setup,
+    fields: &[Field],
+    values: &[f64],
+) -> Result<Setup, ForwardError> {
+    if values.len() != fields.len() {
+        return Err(ForwardError::Dimension {
+            given: values.len(),
+            expected: fields.len(),
+        });
+    }
+    Ok(setup.with_fields(fields, values)?)
+}
+
+/// Checks a prediction's inputs and resolves its targets once: a frame rate finite and
+/// > 0, and every target a numeric field of `setup` ([`Setup::field`]).
 ///
 /// # Errors
 /// [`ForwardError::FrameRate`] or the setup's error for the first bad target.
-pub fn check_inputs(
+pub fn resolve_inputs(
     setup: &Setup,
     targets: &[String],
     sampling: &Sampling,
-) -> Result<(), ForwardError> {
+) -> Result<Vec<Field>, ForwardError> {
     if !(sampling.frame_rate.is_finite() && sampling.frame_rate > 0.0) {
         return Err(ForwardError::FrameRate(sampling.frame_rate));
     }
-    for t in targets {
-        setup.check_target(t)?;
-    }
-    Ok(())
+    Ok(targets
+        .iter()
+        .map(|t| setup.field(t))
+        .collect::<Result<Vec<_>, _>>()?)
 }
 
 /// The beads (1-based, increasing, distinct) whose displacements observations of

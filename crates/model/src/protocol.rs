@@ -55,8 +55,11 @@ use beadfit_core::dataset::{ObservationKind, Observations};
 use beadfit_core::observe::ObservableSettings;
 
 use crate::chain::Chain;
-use crate::forward::{beads_read, check_inputs, pick_measured, setup_with, ForwardError, Sampling};
+use crate::forward::{
+    beads_read, pick_measured, resolve_inputs, setup_with_fields, ForwardError, Sampling,
+};
 use crate::scaling::{observables_of_frames, scaling_obstacles, ReferenceMotion, ScalingError};
+use crate::setup::Field;
 use crate::setup::Setup;
 use crate::simulate::SimulationSettings;
 use std::collections::BTreeMap;
@@ -159,7 +162,8 @@ impl RecordingPlan {
 #[derive(Debug, Clone)]
 pub struct RecordingsModel {
     setup: Setup,
-    targets: Vec<String>,
+    /// The targets resolved to their fields of `setup`, once.
+    fields: Vec<Field>,
     sampling: Sampling,
     plans: Vec<RecordingPlan>,
     nominal_hertz: Vec<f64>,
@@ -302,7 +306,7 @@ impl RecordingsModel {
         sampling: Sampling,
         settings: RecordingsSettings,
     ) -> Result<Self, ForwardError> {
-        check_inputs(&setup, &targets, &sampling)?;
+        let fields = resolve_inputs(&setup, &targets, &sampling)?;
         if !(settings.speed_spacing.is_finite()
             && settings.speed_spacing > 0.0
             && settings.speed_spacing <= 0.5)
@@ -334,7 +338,7 @@ impl RecordingsModel {
         Ok(RecordingsModel {
             nominal_hertz,
             setup,
-            targets,
+            fields,
             sampling,
             plans,
             settings,
@@ -361,7 +365,7 @@ impl RecordingsModel {
     /// # Errors
     /// [`ForwardError::Dimension`] for a wrong number of values, else the setup's.
     pub fn setup_at(&self, values: &[f64]) -> Result<Setup, ForwardError> {
-        setup_with(&self.setup, &self.targets, values)
+        setup_with_fields(&self.setup, &self.fields, values)
     }
 
     /// The shared solve at parameter values `values` (module docs): the chain at the

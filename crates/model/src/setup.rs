@@ -514,6 +514,17 @@ impl Setup {
 
     /// Checks every rule of the format; called by every constructor and by [`Setup::set`].
     pub fn validate(&self) -> Result<(), SetupError> {
+        self.validate_materials()?;
+        self.validate_chain()?;
+        self.validate_striker_and_wall()?;
+        self.validate_contacts()?;
+        self.validate_speed_dependence()?;
+        self.validate_simulation()?;
+        Ok(())
+    }
+
+    /// The materials, the sensor disc and the damping entries.
+    fn validate_materials(&self) -> Result<(), SetupError> {
         let s = &self.spec;
         if s.materials.is_empty() {
             return Err(self.invalid("material", "[]", "at least one [[material]] is required"));
@@ -571,6 +582,12 @@ impl Setup {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// The chain: its size, precompression and bead overrides.
+    fn validate_chain(&self) -> Result<(), SetupError> {
+        let s = &self.spec;
         let c = &s.chain;
         if c.beads < 2 {
             return Err(self.invalid("chain.beads", c.beads, "a chain needs at least 2 beads"));
@@ -649,6 +666,12 @@ impl Setup {
                 self.check_positive(k("radius"), r)?;
             }
         }
+        Ok(())
+    }
+
+    /// The striker and the wall.
+    fn validate_striker_and_wall(&self) -> Result<(), SetupError> {
+        let s = &self.spec;
         let v = s.striker.velocity;
         if !(v.is_finite() && v > 0.0) {
             return Err(self.invalid(
@@ -688,6 +711,13 @@ impl Setup {
         if let Some(t) = w.tau {
             self.check_positive("wall.tau", t)?;
         }
+        Ok(())
+    }
+
+    /// Every contact's law parameters, resolved now.
+    fn validate_contacts(&self) -> Result<(), SetupError> {
+        let s = &self.spec;
+        let w = &s.wall;
         // Every contact's pair must have the law's parameter: resolve them now.
         let law = s.contact.law;
         let param = law.parameter();
@@ -733,6 +763,12 @@ impl Setup {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The `[speed_dependence]` table.
+    fn validate_speed_dependence(&self) -> Result<(), SetupError> {
+        let s = &self.spec;
         if let Some(sd) = &s.speed_dependence {
             self.check_positive("speed_dependence.reference_speed", sd.reference_speed)?;
             for (field, &b) in &sd.exponents {
@@ -759,9 +795,9 @@ impl Setup {
                     ));
                 }
                 let mut copy = s.clone();
-                match slot(&mut copy, field) {
-                    Ok(Slot::Required(_)) | Ok(Slot::Optional(Some(_))) => {}
-                    Ok(Slot::Optional(None)) => {
+                match resolve(s, field).map(|path| slot(&mut copy, &path)) {
+                    Ok(Some(Slot::Required(_))) | Ok(Some(Slot::Optional(Some(_)))) => {}
+                    Ok(Some(Slot::Optional(None)) | None) => {
                         return Err(self.invalid(
                             key,
                             format!("\"{field}\""),
@@ -772,6 +808,14 @@ impl Setup {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// The simulation settings, the observables and the sensor bead.
+    fn validate_simulation(&self) -> Result<(), SetupError> {
+        let s = &self.spec;
+        let c = &s.chain;
+        let law = s.contact.law;
         s.simulation.validate().map_err(|(key, value, reason)| {
             self.invalid(format!("simulation.{key}"), value, &reason)
         })?;
@@ -904,9 +948,12 @@ impl Setup {
         for (field, &b) in &sd.exponents {
             let factor = ratio.powf(b);
             // validate() checked that every field resolves and is set.
-            match slot(&mut spec, field) {
-                Ok(Slot::Required(x)) => *x *= factor,
-                Ok(Slot::Optional(Some(x))) => *x *= factor,
+            let Ok(path) = resolve(&spec, field) else {
+                continue;
+            };
+            match slot(&mut spec, &path) {
+                Some(Slot::Required(x)) => *x *= factor,
+                Some(Slot::Optional(Some(x))) => *x *= factor,
                 _ => {}
             }
         }
@@ -953,28 +1000,56 @@ impl Setup {
 
     /// Reads a numeric field by dotted path (see the module docs for the paths).
     pub fn get(&self, target: &str) -> Result<f64, SetupError> {
+        let path = resolve(&self.spec, target).map_err(|r| self.unknown(target, &r))?;
         let mut copy = self.spec.clone();
-        let value = match slot(&mut copy, target).map_err(|r| self.unknown(target, &r))? {
-            Slot::Required(x) => Some(*x),
-            Slot::Optional(x) => *x,
+        let value = match slot(&mut copy, &path) {
+            Some(Slot::Required(x)) => Some(*x),
+            Some(Slot::Optional(x)) => *x,
+            None => None,
         };
         value.ok_or_else(|| self.unknown(target, "the field is not set in this setup"))
     }
 
+    /// Resolves a dotted path (module docs) to its field once, for
+    /// [`Setup::with_fields`]; the field must be set in this setup, as for [`Setup::get`].
+    pub fn field(&self, target: &str) -> Result<Field, SetupError> {
+        self.get(target)?;
+        let path = resolve(&self.spec, target).map_err(|r| self.unknown(target, &r))?;
+        Ok(Field(path))
+    }
+
     /// Sets a numeric field by dotted path and re-validates; on error the setup is unchanged.
     pub fn set(&mut self, target: &str, value: f64) -> Result<(), SetupError> {
+        let path = resolve(&self.spec, target).map_err(|r| self.unknown(target, &r))?;
+        *self = self.with_fields(&[Field(path)], &[value])?;
+        Ok(())
+    }
+
+    /// This setup with each of `fields` (resolved from it by [`Setup::field`]) set to its
+    /// value in `values`, in order, and validated once; nothing is parsed or searched.
+    ///
+    /// # Errors
+    /// The setup's refusal of a value (the same as [`Setup::set`]'s).
+    pub fn with_fields(&self, fields: &[Field], values: &[f64]) -> Result<Setup, SetupError> {
         let mut spec = self.spec.clone();
-        match slot(&mut spec, target).map_err(|r| self.unknown(target, &r))? {
-            Slot::Required(x) => *x = value,
-            Slot::Optional(x) => *x = Some(value),
+        for (field, &value) in fields.iter().zip(values) {
+            match slot(&mut spec, &field.0) {
+                Some(Slot::Required(x)) => *x = value,
+                Some(Slot::Optional(x)) => *x = Some(value),
+                None => {
+                    return Err(self.unknown(
+                        &format!("{:?}", field.0),
+                        "the field was resolved from another setup",
+                    ))
+                }
+            }
         }
         let candidate = Setup {
             spec,
             path: self.path.clone(),
         };
         candidate.validate()?;
-        *self = candidate;
-        Ok(())
+        Ok(candidate)
     }
 
     /// Checks that a target path resolves to a numeric field of this setup.
@@ -993,20 +1068,52 @@ enum Slot<'a> {
     Optional(&'a mut Option<f64>),
 }
 
-/// Resolves a dotted path to a numeric field.
-fn slot<'a>(spec: &'a mut SetupSpec, target: &str) -> Result<Slot<'a>, String> {
+/// A parameter target resolved once to the field it names ([`Setup::field`]): which
+/// material, damping entry, bead override or exponent, found by name when a study is
+/// loaded, so that an evaluation writes its value without parsing the path or searching.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Field(FieldPath);
+
+/// Where a [`Field`] lies in the spec (indices into its lists).
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum FieldPath {
+    MaterialDensity(usize),
+    MaterialYoungs(usize),
+    MaterialPoisson(usize),
+    DampingAlpha(usize),
+    DampingGamma(usize),
+    DampingRatio(usize),
+    DampingTau(usize),
+    ChainRadius,
+    Precompression,
+    BeadRadius(usize),
+    DisplacementScale,
+    StrikerVelocity,
+    WallYoungs,
+    WallPoisson,
+    WallAlpha,
+    WallGamma,
+    WallRatio,
+    WallTau,
+    ReferenceSpeed,
+    SpeedExponent(String),
+}
+
+/// Resolves a dotted path to the field it names (module docs for the paths).
+fn resolve(spec: &SetupSpec, target: &str) -> Result<FieldPath, String> {
+    use FieldPath as F;
     let parts: Vec<&str> = target.split('.').collect();
-    let slot = match parts.as_slice() {
+    let path = match parts.as_slice() {
         ["material", name, field] => {
             let m = spec
                 .materials
-                .iter_mut()
-                .find(|m| m.name == *name)
+                .iter()
+                .position(|m| m.name == *name)
                 .ok_or_else(|| format!("no material named `{name}`"))?;
             match *field {
-                "density" => Slot::Required(&mut m.density),
-                "youngs_modulus" => Slot::Required(&mut m.youngs_modulus),
-                "poisson_ratio" => Slot::Required(&mut m.poisson_ratio),
+                "density" => F::MaterialDensity(m),
+                "youngs_modulus" => F::MaterialYoungs(m),
+                "poisson_ratio" => F::MaterialPoisson(m),
                 other => return Err(format!("materials have no numeric field `{other}`")),
             }
         }
@@ -1014,18 +1121,18 @@ fn slot<'a>(spec: &'a mut SetupSpec, target: &str) -> Result<Slot<'a>, String> {
             let pair = [a.to_string(), b.to_string()];
             let d = spec
                 .dampings
-                .iter_mut()
-                .find(|d| same_pair(&d.pair, &pair))
+                .iter()
+                .position(|d| same_pair(&d.pair, &pair))
                 .ok_or_else(|| format!("no [[damping]] entry for the pair ({a}, {b})"))?;
-            Slot::Optional(match *field {
-                "alpha" => &mut d.alpha,
-                "gamma" => &mut d.gamma,
-                "ratio" => &mut d.ratio,
-                _ => &mut d.tau,
-            })
+            match *field {
+                "alpha" => F::DampingAlpha(d),
+                "gamma" => F::DampingGamma(d),
+                "ratio" => F::DampingRatio(d),
+                _ => F::DampingTau(d),
+            }
         }
-        ["chain", "radius"] => Slot::Required(&mut spec.chain.radius),
-        ["chain", "precompression"] => Slot::Required(&mut spec.chain.precompression),
+        ["chain", "radius"] => F::ChainRadius,
+        ["chain", "precompression"] => F::Precompression,
         ["chain", "bead", idx, "radius"] => {
             let i: usize = idx
                 .parse()
@@ -1033,39 +1140,69 @@ fn slot<'a>(spec: &'a mut SetupSpec, target: &str) -> Result<Slot<'a>, String> {
             let b = spec
                 .chain
                 .beads_override
-                .iter_mut()
-                .find(|b| b.index == i)
+                .iter()
+                .position(|b| b.index == i)
                 .ok_or_else(|| format!("bead {i} has no [[chain.bead]] override"))?;
-            Slot::Optional(&mut b.radius)
+            F::BeadRadius(b)
         }
-        ["observables", "displacement_scale"] => {
-            Slot::Required(&mut spec.observables.displacement_scale)
+        ["observables", "displacement_scale"] => F::DisplacementScale,
+        ["striker", "velocity"] => F::StrikerVelocity,
+        ["wall", "youngs_modulus"] => F::WallYoungs,
+        ["wall", "poisson_ratio"] => F::WallPoisson,
+        ["wall", "alpha"] => F::WallAlpha,
+        ["wall", "gamma"] => F::WallGamma,
+        ["wall", "ratio"] => F::WallRatio,
+        ["wall", "tau"] => F::WallTau,
+        ["speed_dependence", "reference_speed"] => {
+            spec.speed_dependence
+                .as_ref()
+                .ok_or("the setup has no [speed_dependence] table")?;
+            F::ReferenceSpeed
         }
-        ["striker", "velocity"] => Slot::Required(&mut spec.striker.velocity),
-        ["wall", "youngs_modulus"] => Slot::Optional(&mut spec.wall.youngs_modulus),
-        ["wall", "poisson_ratio"] => Slot::Optional(&mut spec.wall.poisson_ratio),
-        ["wall", "alpha"] => Slot::Optional(&mut spec.wall.alpha),
-        ["wall", "gamma"] => Slot::Optional(&mut spec.wall.gamma),
-        ["wall", "ratio"] => Slot::Optional(&mut spec.wall.ratio),
-        ["wall", "tau"] => Slot::Optional(&mut spec.wall.tau),
-        ["speed_dependence", "reference_speed"] => Slot::Required(
-            &mut spec
-                .speed_dependence
-                .as_mut()
-                .ok_or("the setup has no [speed_dependence] table")?
-                .reference_speed,
-        ),
         ["speed_exponent", rest @ ..] if !rest.is_empty() => {
             let field = rest.join(".");
             let sd = spec
                 .speed_dependence
-                .as_mut()
+                .as_ref()
                 .ok_or("the setup has no [speed_dependence] table")?;
-            Slot::Required(sd.exponents.get_mut(&field).ok_or_else(|| {
-                format!("`{field}` is not listed in [speed_dependence] exponents")
-            })?)
+            if !sd.exponents.contains_key(&field) {
+                return Err(format!(
+                    "`{field}` is not listed in [speed_dependence] exponents"
+                ));
+            }
+            F::SpeedExponent(field)
         }
         _ => return Err("unknown path".to_string()),
     };
-    Ok(slot)
+    Ok(path)
+}
+
+/// The field at `path` of `spec` (resolved from the same spec's lists, whose lengths and
+/// names an evaluation does not change; `None` if they did).
+fn slot<'a>(spec: &'a mut SetupSpec, path: &FieldPath) -> Option<Slot<'a>> {
+    use FieldPath as F;
+    Some(match path {
+        F::MaterialDensity(m) => Slot::Required(&mut spec.materials.get_mut(*m)?.density),
+        F::MaterialYoungs(m) => Slot::Required(&mut spec.materials.get_mut(*m)?.youngs_modulus),
+        F::MaterialPoisson(m) => Slot::Required(&mut spec.materials.get_mut(*m)?.poisson_ratio),
+        F::DampingAlpha(d) => Slot::Optional(&mut spec.dampings.get_mut(*d)?.alpha),
+        F::DampingGamma(d) => Slot::Optional(&mut spec.dampings.get_mut(*d)?.gamma),
+        F::DampingRatio(d) => Slot::Optional(&mut spec.dampings.get_mut(*d)?.ratio),
+        F::DampingTau(d) => Slot::Optional(&mut spec.dampings.get_mut(*d)?.tau),
+        F::ChainRadius => Slot::Required(&mut spec.chain.radius),
+        F::Precompression => Slot::Required(&mut spec.chain.precompression),
+        F::BeadRadius(b) => Slot::Optional(&mut spec.chain.beads_override.get_mut(*b)?.radius),
+        F::DisplacementScale => Slot::Required(&mut spec.observables.displacement_scale),
+        F::StrikerVelocity => Slot::Required(&mut spec.striker.velocity),
+        F::WallYoungs => Slot::Optional(&mut spec.wall.youngs_modulus),
+        F::WallPoisson => Slot::Optional(&mut spec.wall.poisson_ratio),
+        F::WallAlpha => Slot::Optional(&mut spec.wall.alpha),
+        F::WallGamma => Slot::Optional(&mut spec.wall.gamma),
+        F::WallRatio => Slot::Optional(&mut spec.wall.ratio),
+        F::WallTau => Slot::Optional(&mut spec.wall.tau),
+        F::ReferenceSpeed => Slot::Required(&mut spec.speed_dependence.as_mut()?.reference_speed),
+        F::SpeedExponent(key) => {
+            Slot::Required(spec.speed_dependence.as_mut()?.exponents.get_mut(key)?)
+        }
+    })
 }
