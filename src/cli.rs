@@ -46,85 +46,9 @@ pub enum Command {
         out: PathBuf,
     },
     /// Virtual experiment: simulate a setup and measure it with the virtual camera.
-    Synth {
-        /// The setup file (TOML): the truth.
-        setup: PathBuf,
-        /// Dataset folder to write (setup.toml, truth.json, traces.csv, observations.csv).
-        #[arg(long)]
-        out: PathBuf,
-        /// Seed of every random draw.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Striker-speed scatter (sd, m/s) around the setup's value, per strike; 0 keeps
-        /// it fixed.
-        #[arg(long, default_value_t = 0.10)]
-        velocity_sd: f64,
-        /// `same-strike` (one strike filmed at every interface; traces.csv) or
-        /// `per-interface` (the paper's protocol: one strike, speed, trigger and frame
-        /// phase per interface; interface_NN.csv).
-        #[arg(long, value_enum, default_value_t = ProtocolArg::SameStrike)]
-        protocol: ProtocolArg,
-        /// Per-interface: the force of contact 1 (striker on bead 2, the sensor bead)
-        /// that triggers the camera, N; 0 = the contact instant. Default 5 N.
-        #[arg(long)]
-        trigger_force: Option<f64>,
-        /// Per-interface: nominal striker speeds of several ramp heights, m/s,
-        /// comma-separated; every filmed interface is struck once per speed (recordings
-        /// `v1_interface_NN`, ...). Default: the setup's speed.
-        #[arg(long, value_delimiter = ',')]
-        speeds: Vec<f64>,
-        /// Per-interface: the interfaces filmed, comma-separated. Default: every one.
-        #[arg(long, value_delimiter = ',')]
-        interfaces: Vec<usize>,
-        /// Per-interface: sd of each strike's measured speed, m/s; > 0 writes
-        /// strikes.csv (`[recordings] measured`). Default 0: not measured.
-        #[arg(long, default_value_t = 0.0)]
-        speed_measurement_sd: f64,
-        /// Per-interface: a plan of strikes (CSV with `interface` and `speed` columns, one
-        /// row per strike, repeats allowed; `beadfit design` writes plan.csv), instead of
-        /// --speeds x --interfaces.
-        #[arg(long)]
-        plan: Option<PathBuf>,
-        /// Also write the frames (PNG) into DATASET/frames/interface_NN/.
-        #[arg(long)]
-        frames: bool,
-        /// Settings file (TOML) overriding [camera], [extraction], [reduce] defaults.
-        #[arg(long)]
-        settings: Option<PathBuf>,
-    },
+    Synth(SynthArgs),
     /// Extract the two beads' displacement traces from one interface's frames.
-    Measure {
-        /// Folder of frames (PNG or TIFF, 8/16-bit grayscale; the number in each
-        /// file name is the frame index), or a Phantom .cine file.
-        frames: PathBuf,
-        /// Interface number n: the frames show beads n and n+1.
-        #[arg(long)]
-        interface: usize,
-        /// traces.csv to write (`time_s,bead_n,bead_n+1`).
-        #[arg(long)]
-        out: PathBuf,
-        /// Edge method: `edge-fit` (default: removes the half-intensity crossing's
-        /// pixel-phase bias) or `half-intensity` (the paper's).
-        #[arg(long, value_enum, default_value_t = MethodArg::EdgeFit)]
-        method: MethodArg,
-        /// Frame rate of a folder's frames, frames/s (default: recording.toml beside
-        /// the frames, else 111,111). A .cine file gives its own.
-        #[arg(long, alias = "fps")]
-        frame_rate: Option<f64>,
-        /// File-name index of the trigger frame (time 0) of a folder's frames
-        /// (default: recording.toml, else 0).
-        #[arg(long, allow_negative_numbers = true)]
-        trigger_frame: Option<i64>,
-        /// Pixel size, m.
-        #[arg(long, default_value_t = beadfit::measure::edge::DEFAULT_PIXEL_SIZE_M)]
-        pixel_size: f64,
-        /// The reference of eq. 1: `rest` (default: the mean of the resting frames
-        /// before the trigger, at least the first frame) or a number of leading frames
-        /// (1 is the paper's first frame). Averaging m frames divides the reference's
-        /// noise, an offset of every displacement, by sqrt(m).
-        #[arg(long, default_value = "rest")]
-        reference_frames: beadfit::measure::recording::Reference,
-    },
+    Measure(MeasureArgs),
     /// Reduce traces to observations (arrival times, peak forces, peaks, sigmas).
     Observe {
         /// traces.csv files, each one recording (one strike) named by its file stem,
@@ -222,61 +146,13 @@ pub enum Command {
         settings: Option<PathBuf>,
     },
     /// Time the forward model on the reference setups at a stated accuracy.
-    Bench {
-        /// Folder of reference setups.
-        #[arg(long, default_value = "data/setups")]
-        setups: PathBuf,
-        /// Study whose posterior's log density is timed.
-        #[arg(long, default_value = "studies/ptfe_chain.toml")]
-        study: PathBuf,
-        /// Timed runs per case (the median is reported).
-        #[arg(long, default_value_t = 21)]
-        runs: usize,
-        /// Only the reference setups and the log density (no method comparison, no
-        /// cost-growth cases).
-        #[arg(long)]
-        quick: bool,
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-        /// Also run the study's sampler (its fit, walkers and moves; 50 warmup and 450
-        /// stored iterations) and report effective samples per second of wall time; and
-        /// the paper's-protocol study's (--protocol-study) to its own stop rule.
-        #[arg(long)]
-        posterior: bool,
-        /// Per-recording study that --posterior runs to its stop rule (bulk ESS 1000,
-        /// R-hat <= 1.01); "none" skips it.
-        #[arg(long, default_value = "studies/ptfe_per_interface.toml")]
-        protocol_study: PathBuf,
-    },
+    Bench(BenchArgs),
     /// Simulation-based calibration of a study's posterior (Talts et al. 2018): prior
     /// draws, data simulated at them with the observations' noise, and the rank of each
     /// truth among its posterior's draws (the study's `[sample]` run, fixed length).
     /// Writes sbc.json and sbc.txt into --out, or with --shard K/N the shard's part,
     /// sbc_shard_K_of_N.json, for `beadfit merge`.
-    Sbc {
-        /// The study file (TOML).
-        study: PathBuf,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Replications (prior draws).
-        #[arg(long, default_value_t = 100)]
-        replications: usize,
-        /// Base seed: replication r uses stream r of it.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Posterior draws ranked per replication (ranks take draws + 1 values).
-        #[arg(long, default_value_t = 99)]
-        draws: usize,
-        /// Bins of the rank histograms.
-        #[arg(long, default_value_t = 10)]
-        bins: usize,
-        /// Run only shard K of N (0-based K, as $SLURM_ARRAY_TASK_ID): replications r with
-        /// r % N == K.
-        #[arg(long)]
-        shard: Option<String>,
-    },
+    Sbc(SbcArgs),
     /// Merge the shards of a sharded SBC run (sbc_shard_K_of_N.json files, or folders
     /// holding them) into sbc.json and sbc.txt, equal to the unsharded run's; or, given a
     /// reports folder of `reproduce --shard` (and --out the same folder), write its
@@ -328,6 +204,147 @@ pub enum Command {
     },
 }
 
+/// The flags of `beadfit synth`.
+#[derive(clap::Args)]
+pub struct SynthArgs {
+    /// The setup file (TOML): the truth.
+    pub setup: PathBuf,
+    /// Dataset folder to write (setup.toml, truth.json, traces.csv, observations.csv).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Seed of every random draw.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Striker-speed scatter (sd, m/s) around the setup's value, per strike; 0 keeps
+    /// it fixed.
+    #[arg(long, default_value_t = 0.10)]
+    pub velocity_sd: f64,
+    /// `same-strike` (one strike filmed at every interface; traces.csv) or
+    /// `per-interface` (the paper's protocol: one strike, speed, trigger and frame
+    /// phase per interface; interface_NN.csv).
+    #[arg(long, value_enum, default_value_t = ProtocolArg::SameStrike)]
+    pub protocol: ProtocolArg,
+    /// Per-interface: the threshold of the sensor's reading (docs/model.md, "The
+    /// experiment's protocol") that triggers the camera, N; 0 = the contact instant.
+    /// Default 5 N.
+    #[arg(long)]
+    pub trigger_force: Option<f64>,
+    /// Per-interface: nominal striker speeds of several ramp heights, m/s,
+    /// comma-separated; every filmed interface is struck once per speed (recordings
+    /// `v1_interface_NN`, ...). Default: the setup's speed.
+    #[arg(long, value_delimiter = ',')]
+    pub speeds: Vec<f64>,
+    /// Per-interface: the interfaces filmed, comma-separated. Default: every one.
+    #[arg(long, value_delimiter = ',')]
+    pub interfaces: Vec<usize>,
+    /// Per-interface: sd of each strike's measured speed, m/s; > 0 writes
+    /// strikes.csv (`[recordings] measured`). Default 0: not measured.
+    #[arg(long, default_value_t = 0.0)]
+    pub speed_measurement_sd: f64,
+    /// Per-interface: a plan of strikes (CSV with `interface` and `speed` columns, one
+    /// row per strike, repeats allowed; `beadfit design` writes plan.csv), instead of
+    /// --speeds x --interfaces.
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Also write the frames (PNG) into DATASET/frames/interface_NN/.
+    #[arg(long)]
+    pub frames: bool,
+    /// Settings file (TOML) overriding [camera], [extraction], [reduce] defaults.
+    #[arg(long)]
+    pub settings: Option<PathBuf>,
+}
+
+/// The flags of `beadfit measure`.
+#[derive(clap::Args)]
+pub struct MeasureArgs {
+    /// Folder of frames (PNG or TIFF, 8/16-bit grayscale; the number in each
+    /// file name is the frame index), or a Phantom .cine file.
+    pub frames: PathBuf,
+    /// Interface number n: the frames show beads n and n+1.
+    #[arg(long)]
+    pub interface: usize,
+    /// traces.csv to write (`time_s,bead_n,bead_n+1`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Edge method: `edge-fit` (default: removes the half-intensity crossing's
+    /// pixel-phase bias) or `half-intensity` (the paper's).
+    #[arg(long, value_enum, default_value_t = MethodArg::EdgeFit)]
+    pub method: MethodArg,
+    /// Frame rate of a folder's frames, frames/s (default: recording.toml beside
+    /// the frames, else 111,111). A .cine file gives its own.
+    #[arg(long, alias = "fps")]
+    pub frame_rate: Option<f64>,
+    /// File-name index of the trigger frame (time 0) of a folder's frames
+    /// (default: recording.toml, else 0).
+    #[arg(long, allow_negative_numbers = true)]
+    pub trigger_frame: Option<i64>,
+    /// Pixel size, m.
+    #[arg(long, default_value_t = beadfit::measure::edge::DEFAULT_PIXEL_SIZE_M)]
+    pub pixel_size: f64,
+    /// The reference of eq. 1: `rest` (default: the mean of the resting frames
+    /// before the trigger, at least the first frame) or a number of leading frames
+    /// (1 is the paper's first frame). Averaging m frames divides the reference's
+    /// noise, an offset of every displacement, by sqrt(m).
+    #[arg(long, default_value = "rest")]
+    pub reference_frames: beadfit::measure::recording::Reference,
+}
+
+/// The flags of `beadfit bench`.
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Folder of reference setups.
+    #[arg(long, default_value = "data/setups")]
+    pub setups: PathBuf,
+    /// Study whose posterior's log density is timed.
+    #[arg(long, default_value = "studies/ptfe_chain.toml")]
+    pub study: PathBuf,
+    /// Timed runs per case (the median is reported).
+    #[arg(long, default_value_t = 21)]
+    pub runs: usize,
+    /// Only the reference setups and the log density (no method comparison, no
+    /// cost-growth cases).
+    #[arg(long)]
+    pub quick: bool,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also run the study's sampler (its fit, walkers and moves; 50 warmup and 450
+    /// stored iterations) and report effective samples per second of wall time; and
+    /// the paper's-protocol study's (--protocol-study) to its own stop rule.
+    #[arg(long)]
+    pub posterior: bool,
+    /// Per-recording study that --posterior runs to its stop rule (bulk ESS 1000,
+    /// R-hat <= 1.01); "none" skips it.
+    #[arg(long, default_value = "studies/ptfe_per_interface.toml")]
+    pub protocol_study: PathBuf,
+}
+
+/// The flags of `beadfit sbc`.
+#[derive(clap::Args)]
+pub struct SbcArgs {
+    /// The study file (TOML).
+    pub study: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replications (prior draws).
+    #[arg(long, default_value_t = 100)]
+    pub replications: usize,
+    /// Base seed: replication r uses stream r of it.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Posterior draws ranked per replication (ranks take draws + 1 values).
+    #[arg(long, default_value_t = 99)]
+    pub draws: usize,
+    /// Bins of the rank histograms.
+    #[arg(long, default_value_t = 10)]
+    pub bins: usize,
+    /// Run only shard K of N (0-based K, as $SLURM_ARRAY_TASK_ID): replications r with
+    /// r % N == K.
+    #[arg(long)]
+    pub shard: Option<String>,
+}
+
 /// Where `study` and `reproduce` write, and how long they run.
 #[derive(clap::Args)]
 pub struct ReportOutputs {
@@ -349,6 +366,80 @@ impl ReportOutputs {
             reports: self.reports,
             runs: self.runs,
             quick: self.quick,
+        }
+    }
+}
+
+impl SynthArgs {
+    /// The library's request (`command`: the command line, recorded in the dataset).
+    pub fn request(self, command: String) -> beadfit::commands::synth::SynthRequest {
+        beadfit::commands::synth::SynthRequest {
+            setup: self.setup,
+            out: self.out,
+            seed: self.seed,
+            velocity_sd: self.velocity_sd,
+            same_strike: self.protocol == ProtocolArg::SameStrike,
+            strikes: beadfit::commands::synth::StrikeOptions {
+                trigger_force: self.trigger_force,
+                speeds: self.speeds,
+                interfaces: self.interfaces,
+                speed_measurement_sd: self.speed_measurement_sd,
+                plan: self.plan,
+            },
+            frames: self.frames,
+            settings: self.settings,
+            command,
+        }
+    }
+}
+
+impl MeasureArgs {
+    /// The library's request.
+    pub fn request(self) -> beadfit::commands::measure::MeasureRequest {
+        beadfit::commands::measure::MeasureRequest {
+            frames: self.frames,
+            interface: self.interface,
+            out: self.out,
+            method: match self.method {
+                MethodArg::HalfIntensity => beadfit::measure::ExtractionMethod::HalfIntensity,
+                MethodArg::EdgeFit => beadfit::measure::ExtractionMethod::EdgeFit,
+            },
+            timing: beadfit::measure::recording::TimingOptions {
+                frame_rate: self.frame_rate,
+                trigger_frame: self.trigger_frame,
+            },
+            pixel_size: self.pixel_size,
+            reference: self.reference_frames,
+        }
+    }
+}
+
+impl BenchArgs {
+    /// The library's request.
+    pub fn request(self) -> beadfit::commands::bench::BenchRequest {
+        beadfit::commands::bench::BenchRequest {
+            setups: self.setups,
+            study: self.study,
+            runs: self.runs,
+            quick: self.quick,
+            json: self.json,
+            posterior: self.posterior,
+            protocol_study: self.protocol_study,
+        }
+    }
+}
+
+impl SbcArgs {
+    /// The library's request.
+    pub fn request(self) -> beadfit::commands::sbc::SbcRequest {
+        beadfit::commands::sbc::SbcRequest {
+            study: self.study,
+            out: self.out,
+            replications: self.replications,
+            seed: self.seed,
+            draws: self.draws,
+            bins: self.bins,
+            shard: self.shard,
         }
     }
 }

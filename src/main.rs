@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::Parser;
 
 mod cli;
-use cli::{Cli, Command, MethodArg, ProtocolArg};
+use cli::{Cli, Command};
 
 use beadfit::commands::{self, Outcome};
 
@@ -89,25 +89,8 @@ fn main() -> ExitCode {
             points,
             settings.as_deref(),
         )),
-        Command::Bench {
-            setups,
-            study,
-            runs,
-            quick,
-            json,
-            posterior,
-            protocol_study,
-        } => {
-            let request = commands::bench::BenchRequest {
-                setups,
-                study,
-                runs,
-                quick,
-                json,
-                posterior,
-                protocol_study,
-            };
-            commands::bench::run(&request, &mut |line| println!("{line}"))
+        Command::Bench(args) => {
+            commands::bench::run(&args.request(), &mut |line| println!("{line}"))
         }
         Command::Design { design, out } => emit(commands::design::run(&design, &out)),
         Command::Fit { study, out } => emit(commands::fit::run(&study, &out)),
@@ -131,60 +114,11 @@ fn main() -> ExitCode {
             shard.as_deref(),
             &mut |line| eprintln!("{line}"),
         )),
-        Command::Synth {
-            setup,
-            out,
-            seed,
-            velocity_sd,
-            protocol,
-            trigger_force,
-            speeds,
-            interfaces,
-            speed_measurement_sd,
-            plan,
-            frames,
-            settings,
-        } => emit(commands::synth::run(&commands::synth::SynthRequest {
-            setup,
-            out,
-            seed,
-            velocity_sd,
-            same_strike: protocol == ProtocolArg::SameStrike,
-            strikes: commands::synth::StrikeOptions {
-                trigger_force,
-                speeds,
-                interfaces,
-                speed_measurement_sd,
-                plan,
-            },
-            frames,
-            settings,
-            command: std::env::args().collect::<Vec<_>>().join(" "),
-        })),
-        Command::Measure {
-            frames,
-            interface,
-            out,
-            method,
-            frame_rate,
-            trigger_frame,
-            pixel_size,
-            reference_frames,
-        } => emit(commands::measure::run(&commands::measure::MeasureRequest {
-            frames,
-            interface,
-            out,
-            method: match method {
-                MethodArg::HalfIntensity => beadfit::measure::ExtractionMethod::HalfIntensity,
-                MethodArg::EdgeFit => beadfit::measure::ExtractionMethod::EdgeFit,
-            },
-            timing: beadfit::measure::recording::TimingOptions {
-                frame_rate,
-                trigger_frame,
-            },
-            pixel_size,
-            reference: reference_frames,
-        })),
+        Command::Synth(args) => {
+            let command = std::env::args().collect::<Vec<_>>().join(" ");
+            emit(commands::synth::run(&args.request(command)))
+        }
+        Command::Measure(args) => emit(commands::measure::run(&args.request())),
         Command::Observe {
             traces,
             same_strike,
@@ -201,23 +135,7 @@ fn main() -> ExitCode {
             at.as_deref(),
         )),
         Command::Compare { models, out } => emit(commands::compare::run(&models, out.as_deref())),
-        Command::Sbc {
-            study,
-            out,
-            replications,
-            seed,
-            draws,
-            bins,
-            shard,
-        } => emit(commands::sbc::run(&commands::sbc::SbcRequest {
-            study,
-            out,
-            replications,
-            seed,
-            draws,
-            bins,
-            shard,
-        })),
+        Command::Sbc(args) => emit(commands::sbc::run(&args.request())),
         Command::Merge { inputs, out } => emit(commands::sbc::merge(&inputs, &out)),
         // clap refuses --alpha and --e with --setup.
         Command::Restitution {

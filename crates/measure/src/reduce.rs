@@ -728,96 +728,18 @@ fn reduce_with_model(
     let dt = traces.sample_interval(beadfit_core::dataset::DEFAULT_SAMPLING_REL_TOL)?;
     let chain = Chain::from_setup(setup)?;
     let n = chain.len();
-    // Observables need a contiguous, uniformly sampled record: the rows used are the
-    // longest run (the first of equal ones) in which every bead with at least 3
-    // samples has one. A dropped frame (a row of empty cells) thus splits the record
-    // and nothing is interpolated across it; the rows left out are reported.
-    let used: Vec<(usize, &Vec<Option<f64>>)> = traces
-        .beads()
-        .iter()
-        .filter(|(bead, cells)| {
-            (1..=n).contains(bead) && cells.iter().filter(|c| c.is_some()).count() >= 3
-        })
-        .map(|(bead, cells)| (*bead, cells))
-        .collect();
-    let rows = complete_run(traces.len(), &used);
-    if rows.len() < 3 {
-        return Err(ReduceError::Empty("fewer than 3 contiguous samples".into()));
-    }
+    let (used, rows, u) = usable_series(traces, n)?;
     let t0 = traces.time_s()[rows.start];
-    let mut u: Vec<Option<Vec<f64>>> = vec![None; n];
-    for (bead, cells) in &used {
-        u[bead - 1] = Some(
-            cells[rows.clone()]
-                .iter()
-                .map(|c| c.unwrap_or(0.0))
-                .collect(),
-        );
-    }
     // The series the bootstrap perturbs: the data's, or the model's on the same rows.
-    let model_series: Option<Vec<Option<Vec<f64>>>> = match model {
+    let model_series = match model {
         None => None,
-        Some(m) => {
-            let mismatch = |what: String| ReduceError::Model(what);
-            if m.len() != traces.len()
-                || m.time_s()
-                    .iter()
-                    .zip(traces.time_s())
-                    .any(|(a, b)| (a - b).abs() > 1e-9 * dt.max(f64::MIN_POSITIVE) + 1e-12)
-            {
-                return Err(mismatch(format!(
-                    "the model's traces have {} samples where the data have {}, or other times",
-                    m.len(),
-                    traces.len()
-                )));
-            }
-            let mut mu: Vec<Option<Vec<f64>>> = vec![None; n];
-            for (bead, _) in &used {
-                let cells = m
-                    .bead(*bead)
-                    .ok_or_else(|| mismatch(format!("the model's traces lack bead {bead}")))?;
-                let series: Option<Vec<f64>> = cells[rows.clone()].iter().copied().collect();
-                mu[bead - 1] = Some(series.ok_or_else(|| {
-                    mismatch(format!("the model's trace of bead {bead} has empty cells"))
-                })?);
-            }
-            Some(mu)
-        }
+        Some(m) => Some(model_on_rows(m, traces, &used, &rows, dt, n)?),
     };
-    // Each bead's noise from its second differences: of the data, or, calibrated on a
-    // model, of the data minus the model, which the motion's own curvature (about 8 %
-    // of the estimate on steel's short pulses) does not reach.
-    let noise: Vec<(usize, f64)> = u
-        .iter()
-        .enumerate()
-        .filter_map(|(i, s)| {
-            s.as_ref().map(|s| {
-                let estimate = || match model_series.as_ref().and_then(|mu| mu[i].as_ref()) {
-                    Some(m) => {
-                        let r: Vec<f64> = s.iter().zip(m).map(|(x, y)| x - y).collect();
-                        noise_sd(&r)
-                    }
-                    None => noise_sd(s),
-                };
-                (i + 1, settings.noise.unwrap_or_else(estimate))
-            })
-        })
-        .collect();
+    let noise = bead_noise(&u, model_series.as_deref(), settings);
     let sd_of = |bead: usize| noise.iter().find(|(b, _)| *b == bead).map_or(0.0, |x| x.1);
     // Neighbouring beads' correlation from the same residuals as the sds, each trace's
     // reference from the data (the `noise` module).
-    let residual: std::borrow::Cow<'_, [Option<Vec<f64>>]> = match &model_series {
-        Some(mu) => u
-            .iter()
-            .zip(mu)
-            .map(|(s, m)| match (s, m) {
-                (Some(s), Some(m)) => Some(s.iter().zip(m).map(|(x, y)| x - y).collect()),
-                _ => None,
-            })
-            .collect::<Vec<_>>()
-            .into(),
-        None => (&u[..]).into(),
-    };
+    let residual = residual_series(&u, model_series.as_deref());
     let camera = noise::NoiseModel::estimate(&u, &residual, sd_of, settings.reference_frames);
     let delta_sd: Vec<f64> = (0..n).map(|k| camera.approach_sd(k)).collect();
     let floors: Vec<f64> = (0..n)
@@ -843,6 +765,465 @@ fn reduce_with_model(
     let source: &[Option<Vec<f64>>] = model_series.as_deref().unwrap_or(&u);
 
     // The observations to report, from the unperturbed data.
+    let (items, merged) = items_to_report(&base, settings);
+    if items.is_empty() {
+        // Pulses there were, but the record cuts every one: left out, and named.
+        if !base.cut.is_empty() {
+            return Err(ReduceError::AllCut(
+                base.cut
+                    .iter()
+                    .map(|&(k, why)| CutPulse {
+                        recording: None,
+                        contact: k + 1,
+                        why,
+                    })
+                    .collect(),
+            ));
+        }
+        return Err(ReduceError::Empty("no pulse or peak found".into()));
+    }
+
+    // Parametric bootstrap: every replica's value of every item.
+    // Aligned by replica (None where a replica lost the observable), for the
+    // correlations.
+    // The recording's frame index of its first row: each replica's noise at a frame is
+    // keyed by the frame (common random numbers, the `noise` module).
+    let first_frame = (t0 / dt).round() as i64;
+    let count = settings
+        .bootstrap
+        .unwrap_or_else(|| auto_replicas(items.len()));
+    let boot = Bootstrap {
+        camera: &camera,
+        seed: settings.seed,
+        first_frame,
+        rows: rows.len(),
+        t0,
+        dt,
+        geometry: &g,
+        floors: &floors,
+        count,
+    };
+    let aligned = boot.replicas(source, 0, &items);
+    // Calibrated on a model, the replicas perturb the model's traces and cannot see
+    // whether the data's own value is a stable detection: the same noise on the data
+    // (a second bootstrap, on its own stream) must find it in its bulk, as without a
+    // model. Else the noise decided which feature the data show (a wiggle on a pulse's
+    // foot taken for the pulse, say), and the observation is left out as unstable.
+    let data_unstable: Vec<Option<f64>> = if model_series.is_some() && count >= 2 {
+        unstable_on_the_data(&boot.replicas(&u, 1, &items), &items, count)
+    } else {
+        vec![None; items.len()]
+    };
+    let replicas: Vec<Vec<f64>> = aligned
+        .iter()
+        .map(|r| r.iter().flatten().copied().collect())
+        .collect();
+    let (observations, unstable, kept) = observations_from_replicas(
+        &items,
+        &replicas,
+        count,
+        &data_unstable,
+        model_base.as_ref(),
+        settings,
+    );
+    if observations.is_empty() {
+        return Err(ReduceError::AllUnstable(unstable));
+    }
+    // The frames the observations come from: the model is predicted over the same ones
+    // (docs/model.md, "What a recording is").
+    let window = beadfit_core::dataset::RecordWindow {
+        first_time_s: t0,
+        frame_interval_s: dt,
+        frames: rows.len(),
+    };
+    let mut observations = Observations::new(observations, n)?
+        .with_windows([(beadfit_core::dataset::SINGLE_RECORDING.to_string(), window)].into())?;
+    if settings.correlations && count >= 3 {
+        let list = bootstrap_correlations(&items, &aligned, &kept, &observations, n);
+        observations = observations.with_correlations(list)?;
+    }
+    let incomplete = incomplete_record(traces, &rows);
+    let cut = cut_pulses(&base, settings);
+    let bead_correlations = neighbour_correlations(&camera, n);
+    let reference_frames = noise
+        .iter()
+        .map(|&(b, _)| (b, camera.reference[b - 1]))
+        .collect();
+    Ok(Reduced {
+        observations,
+        cut,
+        noise,
+        bead_correlations,
+        reference_frames,
+        merged,
+        rows,
+        incomplete,
+        unstable,
+        unmodelled: Vec::new(),
+    })
+}
+
+/// [`usable_series`]: the beads used (with their cells), the rows, the series.
+type Usable<'a> = (
+    Vec<(usize, &'a Vec<Option<f64>>)>,
+    std::ops::Range<usize>,
+    Vec<Option<Vec<f64>>>,
+);
+
+/// The series a record's observables are computed from (module docs): the beads with at
+/// least 3 samples, the rows used, and each bead's samples on them (index `bead - 1`).
+/// Observables need a contiguous, uniformly sampled record: the rows used are the
+/// longest run (the first of equal ones) in which every such bead has a sample. A
+/// dropped frame (a row of empty cells) thus splits the record and nothing is
+/// interpolated across it; the rows left out are reported.
+fn usable_series(traces: &Traces, n: usize) -> Result<Usable<'_>, ReduceError> {
+    let used: Vec<(usize, &Vec<Option<f64>>)> = traces
+        .beads()
+        .iter()
+        .filter(|(bead, cells)| {
+            (1..=n).contains(bead) && cells.iter().filter(|c| c.is_some()).count() >= 3
+        })
+        .map(|(bead, cells)| (*bead, cells))
+        .collect();
+    let rows = complete_run(traces.len(), &used);
+    if rows.len() < 3 {
+        return Err(ReduceError::Empty("fewer than 3 contiguous samples".into()));
+    }
+    let mut u: Vec<Option<Vec<f64>>> = vec![None; n];
+    for (bead, cells) in &used {
+        u[bead - 1] = Some(
+            cells[rows.clone()]
+                .iter()
+                .map(|c| c.unwrap_or(0.0))
+                .collect(),
+        );
+    }
+    Ok((used, rows, u))
+}
+
+/// Each filmed bead's noise sd from its second differences: of the data, or, calibrated
+/// on a model, of the data minus the model, which the motion's own curvature (about 8 %
+/// of the estimate on steel's short pulses) does not reach; `settings.noise` if stated.
+fn bead_noise(
+    u: &[Option<Vec<f64>>],
+    model_series: Option<&[Option<Vec<f64>>]>,
+    settings: &ReduceSettings,
+) -> Vec<(usize, f64)> {
+    u.iter()
+        .enumerate()
+        .filter_map(|(i, s)| {
+            s.as_ref().map(|s| {
+                let estimate = || match model_series.and_then(|mu| mu[i].as_ref()) {
+                    Some(m) => {
+                        let r: Vec<f64> = s.iter().zip(m).map(|(x, y)| x - y).collect();
+                        noise_sd(&r)
+                    }
+                    None => noise_sd(s),
+                };
+                (i + 1, settings.noise.unwrap_or_else(estimate))
+            })
+        })
+        .collect()
+}
+
+/// The series the noise is estimated from: the data, or the data minus the model.
+fn residual_series<'a>(
+    u: &'a [Option<Vec<f64>>],
+    model_series: Option<&[Option<Vec<f64>>]>,
+) -> std::borrow::Cow<'a, [Option<Vec<f64>>]> {
+    match model_series {
+        Some(mu) => u
+            .iter()
+            .zip(mu)
+            .map(|(s, m)| match (s, m) {
+                (Some(s), Some(m)) => Some(s.iter().zip(m).map(|(x, y)| x - y).collect()),
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+            .into(),
+        None => u.into(),
+    }
+}
+
+/// The record used in part (its rows `rows` only), if it is.
+fn incomplete_record(traces: &Traces, rows: &std::ops::Range<usize>) -> Vec<IncompleteRecord> {
+    if *rows != (0..traces.len()) {
+        let t = traces.time_s();
+        vec![IncompleteRecord {
+            recording: None,
+            len: traces.len(),
+            rows: rows.clone(),
+            time_s: (t[rows.start], t[rows.end - 1]),
+        }]
+    } else {
+        Vec::new()
+    }
+}
+
+/// The contacts (of those the settings ask for) whose incident pulse the record cuts.
+fn cut_pulses(base: &Extracted, settings: &ReduceSettings) -> Vec<CutPulse> {
+    base.cut
+        .iter()
+        .filter(|(k, _)| {
+            settings
+                .contacts
+                .as_ref()
+                .is_none_or(|c| c.contains(&(k + 1)))
+        })
+        .map(|&(k, why)| CutPulse {
+            recording: None,
+            contact: k + 1,
+            why,
+        })
+        .collect()
+}
+
+/// The estimated correlation of every pair of neighbouring filmed beads' noise.
+fn neighbour_correlations(camera: &noise::NoiseModel, n: usize) -> Vec<BeadCorrelation> {
+    (0..n.saturating_sub(1))
+        .filter(|&i| camera.sd[i] > 0.0 && camera.sd[i + 1] > 0.0)
+        .map(|i| BeadCorrelation {
+            recording: None,
+            beads: (i + 1, i + 2),
+            r: camera.next[i],
+        })
+        .collect()
+}
+
+/// A kept observation's bootstrap: its item, the range of its replicas' bulk and their sd.
+type Kept = (usize, [f64; 2], f64);
+
+/// The observations from the items' values and their replicas (module docs,
+/// "Uncertainty", "Bias correction", "Calibration on a model"): each item's sigma from
+/// its replicas' bulk and its kind's floor, its value corrected for the operator's bias;
+/// an item the noise moves (its data replicas, `data_unstable`, or its own) or the model
+/// lacks is left out as unstable.
+fn observations_from_replicas(
+    items: &[(ObservationKind, usize, f64)],
+    replicas: &[Vec<f64>],
+    count: usize,
+    data_unstable: &[Option<f64>],
+    model_base: Option<&Extracted>,
+    settings: &ReduceSettings,
+) -> (Vec<Observation>, Vec<Unstable>, Vec<Kept>) {
+    // A correction needs most replicas to have found the observable.
+    let min_count = count.div_ceil(2).max(2);
+    let mut unstable = Vec::new();
+    // Per kept observation: its item, the bulk's range and bootstrap sd.
+    let mut kept: Vec<(usize, [f64; 2], f64)> = Vec::new();
+    let observations = items
+        .iter()
+        .zip(replicas)
+        .enumerate()
+        .filter_map(|(item, (&(kind, index, value), r))| {
+            let (bulk, fraction) = if count >= 2 {
+                bulk_of(r, count)
+            } else {
+                (r.clone(), 0.0)
+            };
+            if let Some(fraction) =
+                data_unstable[item].or((fraction > UNSTABLE_FRACTION).then_some(fraction))
+            {
+                unstable.push(Unstable {
+                    recording: None,
+                    kind,
+                    index,
+                    fraction,
+                });
+                return None;
+            }
+            // With a model: the operator's value on it (the observation is left out,
+            // as unstable, where the model shows no such pulse or peak).
+            let model_value = model_base.map(|mb| pick(mb, kind, index));
+            if let Some(None) = model_value {
+                unstable.push(Unstable {
+                    recording: None,
+                    kind,
+                    index,
+                    fraction: 1.0,
+                });
+                return None;
+            }
+            let model_value = model_value.flatten();
+            let r = &bulk;
+            let boot = sample_sd(r);
+            let floor = match kind {
+                ObservationKind::ArrivalTime => settings.arrival_floor_s,
+                ObservationKind::PeakForce => settings.force_floor_rel * value.abs(),
+                ObservationKind::PeakDisplacement => settings.displacement_floor_m,
+                ObservationKind::TimeToPeak => settings.time_floor_s,
+                ObservationKind::WaveSpeed => settings.speed_floor_rel * value.abs(),
+            };
+            let range = r
+                .iter()
+                .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], &x| {
+                    [lo.min(x), hi.max(x)]
+                });
+            kept.push((item, range, boot));
+            let value = match model_base {
+                // The bias of the operator at the data's noise level, on the model.
+                Some(_) => value - (r.iter().sum::<f64>() / r.len() as f64 - model_value?),
+                None if settings.bias_correction && r.len() >= min_count => 2.0 * value - median(r),
+                None => value,
+            };
+            Some(Observation {
+                kind,
+                index,
+                value,
+                sigma: (boot * boot + floor * floor).sqrt().max(f64::MIN_POSITIVE),
+            })
+        })
+        .collect::<Vec<_>>();
+    (observations, unstable, kept)
+}
+
+/// What every replica of the parametric bootstrap needs (module docs, "Uncertainty"):
+/// the camera's noise, drawn per frame and keyed by the recording's first frame, and the
+/// operator's settings.
+struct Bootstrap<'a> {
+    camera: &'a noise::NoiseModel,
+    seed: u64,
+    /// The recording's frame index of its first row used.
+    first_frame: i64,
+    /// Rows used.
+    rows: usize,
+    t0: f64,
+    dt: f64,
+    geometry: &'a Geometry,
+    floors: &'a [f64],
+    /// Replicas.
+    count: usize,
+}
+
+impl Bootstrap<'_> {
+    /// Every replica's value of every item of `source` perturbed by the camera's noise
+    /// on stream `stream`, aligned by item (None where a replica lost the observable).
+    /// Each replica's noise is keyed by its index, so the replicas run in parallel and
+    /// give the same values whatever the number of threads.
+    fn replicas(
+        &self,
+        source: &[Option<Vec<f64>>],
+        stream: u64,
+        items: &[(ObservationKind, usize, f64)],
+    ) -> Vec<Vec<Option<f64>>> {
+        use rayon::prelude::*;
+        let per_replica: Vec<Vec<Option<f64>>> = (0..self.count)
+            .into_par_iter()
+            .map(|replica| {
+                let e = self.camera.draw(
+                    self.seed,
+                    stream,
+                    replica as u64,
+                    self.first_frame,
+                    self.rows,
+                );
+                let perturbed: Vec<Option<Vec<f64>>> = source
+                    .iter()
+                    .zip(&e)
+                    .map(|(s, e)| {
+                        s.as_ref().map(|s| match e {
+                            Some(e) => s.iter().zip(e).map(|(x, n)| x + n).collect(),
+                            None => s.clone(),
+                        })
+                    })
+                    .collect();
+                let e = extract(
+                    &perturbed,
+                    self.t0,
+                    self.dt,
+                    self.geometry,
+                    self.floors,
+                    false,
+                );
+                items
+                    .iter()
+                    .map(|&(kind, index, _)| pick(&e, kind, index))
+                    .collect()
+            })
+            .collect();
+        let mut aligned: Vec<Vec<Option<f64>>> = vec![Vec::with_capacity(self.count); items.len()];
+        for row in per_replica {
+            for (slot, v) in aligned.iter_mut().zip(row) {
+                slot.push(v);
+            }
+        }
+        aligned
+    }
+}
+
+/// Per item: the data's detection judged by replicas of the data (`replicas`, aligned by
+/// item): the unstable fraction where more than [`UNSTABLE_FRACTION`] of them jump or
+/// lose it, 1 where the data's value lies outside their bulk, else None.
+fn unstable_on_the_data(
+    replicas: &[Vec<Option<f64>>],
+    items: &[(ObservationKind, usize, f64)],
+    count: usize,
+) -> Vec<Option<f64>> {
+    replicas
+        .iter()
+        .zip(items)
+        .map(|(r, &(_, _, value))| {
+            let r: Vec<f64> = r.iter().flatten().copied().collect();
+            let (bulk, fraction) = bulk_of(&r, count);
+            // An empty bulk has fraction 1 and is unstable anyway.
+            let lo = bulk.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = bulk.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let inside = (lo..=hi).contains(&value);
+            if fraction > UNSTABLE_FRACTION {
+                Some(fraction)
+            } else if !inside {
+                Some(1.0)
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+/// The model's traces of the beads `used`, on the data's rows `rows` (the same times).
+///
+/// # Errors
+/// [`ReduceError::Model`] for other times, or a bead the model lacks or leaves empty.
+fn model_on_rows(
+    m: &Traces,
+    traces: &Traces,
+    used: &[(usize, &Vec<Option<f64>>)],
+    rows: &std::ops::Range<usize>,
+    dt: f64,
+    n: usize,
+) -> Result<Vec<Option<Vec<f64>>>, ReduceError> {
+    let mismatch = |what: String| ReduceError::Model(what);
+    if m.len() != traces.len()
+        || m.time_s()
+            .iter()
+            .zip(traces.time_s())
+            .any(|(a, b)| (a - b).abs() > 1e-9 * dt.max(f64::MIN_POSITIVE) + 1e-12)
+    {
+        return Err(mismatch(format!(
+            "the model's traces have {} samples where the data have {}, or other times",
+            m.len(),
+            traces.len()
+        )));
+    }
+    let mut mu: Vec<Option<Vec<f64>>> = vec![None; n];
+    for (bead, _) in used {
+        let cells = m
+            .bead(*bead)
+            .ok_or_else(|| mismatch(format!("the model's traces lack bead {bead}")))?;
+        let series: Option<Vec<f64>> = cells[rows.clone()].iter().copied().collect();
+        mu[bead - 1] = Some(series.ok_or_else(|| {
+            mismatch(format!("the model's trace of bead {bead} has empty cells"))
+        })?);
+    }
+    Ok(mu)
+}
+
+/// The observations to report from the data's own extraction `base`, as (kind, index,
+/// value), and the contacts left out because their pulse merged with the next.
+fn items_to_report(
+    base: &Extracted,
+    settings: &ReduceSettings,
+) -> (Vec<(ObservationKind, usize, f64)>, Vec<usize>) {
     let want = |k: ObservationKind| settings.kinds.contains(&k);
     let contact_ok = |c: usize| settings.contacts.as_ref().is_none_or(|v| v.contains(&c));
     let bead_ok = |b: usize| settings.beads.as_ref().is_none_or(|v| v.contains(&b));
@@ -881,238 +1262,7 @@ fn reduce_with_model(
             items.push((ObservationKind::WaveSpeed, 0, s));
         }
     }
-    if items.is_empty() {
-        // Pulses there were, but the record cuts every one: left out, and named.
-        if !base.cut.is_empty() {
-            return Err(ReduceError::AllCut(
-                base.cut
-                    .iter()
-                    .map(|&(k, why)| CutPulse {
-                        recording: None,
-                        contact: k + 1,
-                        why,
-                    })
-                    .collect(),
-            ));
-        }
-        return Err(ReduceError::Empty("no pulse or peak found".into()));
-    }
-
-    // Parametric bootstrap: every replica's value of every item.
-    // Aligned by replica (None where a replica lost the observable), for the
-    // correlations.
-    // The recording's frame index of its first row: each replica's noise at a frame is
-    // keyed by the frame (common random numbers, the `noise` module).
-    let first_frame = (t0 / dt).round() as i64;
-    let count = settings
-        .bootstrap
-        .unwrap_or_else(|| auto_replicas(items.len()));
-    // Each replica's noise is keyed by its index, so the replicas run in parallel and
-    // give the same values whatever the number of threads.
-    let bootstrap = |source: &[Option<Vec<f64>>], stream: u64| {
-        use rayon::prelude::*;
-        let per_replica: Vec<Vec<Option<f64>>> = (0..count)
-            .into_par_iter()
-            .map(|replica| {
-                let e = camera.draw(
-                    settings.seed,
-                    stream,
-                    replica as u64,
-                    first_frame,
-                    rows.len(),
-                );
-                let perturbed: Vec<Option<Vec<f64>>> = source
-                    .iter()
-                    .zip(&e)
-                    .map(|(s, e)| {
-                        s.as_ref().map(|s| match e {
-                            Some(e) => s.iter().zip(e).map(|(x, n)| x + n).collect(),
-                            None => s.clone(),
-                        })
-                    })
-                    .collect();
-                let e = extract(&perturbed, t0, dt, &g, &floors, false);
-                items
-                    .iter()
-                    .map(|&(kind, index, _)| pick(&e, kind, index))
-                    .collect()
-            })
-            .collect();
-        let mut aligned: Vec<Vec<Option<f64>>> = vec![Vec::with_capacity(count); items.len()];
-        for row in per_replica {
-            for (slot, v) in aligned.iter_mut().zip(row) {
-                slot.push(v);
-            }
-        }
-        aligned
-    };
-    let aligned = bootstrap(source, 0);
-    // Calibrated on a model, the replicas perturb the model's traces and cannot see
-    // whether the data's own value is a stable detection: the same noise on the data
-    // (a second bootstrap, on its own stream) must find it in its bulk, as without a
-    // model. Else the noise decided which feature the data show (a wiggle on a pulse's
-    // foot taken for the pulse, say), and the observation is left out as unstable.
-    let data_unstable: Vec<Option<f64>> = if model_series.is_some() && count >= 2 {
-        bootstrap(&u, 1)
-            .iter()
-            .zip(&items)
-            .map(|(r, &(_, _, value))| {
-                let r: Vec<f64> = r.iter().flatten().copied().collect();
-                let (bulk, fraction) = bulk_of(&r, count);
-                // An empty bulk has fraction 1 and is unstable anyway.
-                let lo = bulk.iter().copied().fold(f64::INFINITY, f64::min);
-                let hi = bulk.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                let inside = (lo..=hi).contains(&value);
-                if fraction > UNSTABLE_FRACTION {
-                    Some(fraction)
-                } else if !inside {
-                    Some(1.0)
-                } else {
-                    None
-                }
-            })
-            .collect()
-    } else {
-        vec![None; items.len()]
-    };
-    let replicas: Vec<Vec<f64>> = aligned
-        .iter()
-        .map(|r| r.iter().flatten().copied().collect())
-        .collect();
-    // A correction needs most replicas to have found the observable.
-    let min_count = count.div_ceil(2).max(2);
-    let mut unstable = Vec::new();
-    // Per kept observation: its item, the bulk's range and bootstrap sd.
-    let mut kept: Vec<(usize, [f64; 2], f64)> = Vec::new();
-    let observations = items
-        .iter()
-        .zip(&replicas)
-        .enumerate()
-        .filter_map(|(item, (&(kind, index, value), r))| {
-            let (bulk, fraction) = if count >= 2 {
-                bulk_of(r, count)
-            } else {
-                (r.clone(), 0.0)
-            };
-            if let Some(fraction) =
-                data_unstable[item].or((fraction > UNSTABLE_FRACTION).then_some(fraction))
-            {
-                unstable.push(Unstable {
-                    recording: None,
-                    kind,
-                    index,
-                    fraction,
-                });
-                return None;
-            }
-            // With a model: the operator's value on it (the observation is left out,
-            // as unstable, where the model shows no such pulse or peak).
-            let model_value = model_base.as_ref().map(|mb| pick(mb, kind, index));
-            if let Some(None) = model_value {
-                unstable.push(Unstable {
-                    recording: None,
-                    kind,
-                    index,
-                    fraction: 1.0,
-                });
-                return None;
-            }
-            let model_value = model_value.flatten();
-            let r = &bulk;
-            let boot = sample_sd(r);
-            let floor = match kind {
-                ObservationKind::ArrivalTime => settings.arrival_floor_s,
-                ObservationKind::PeakForce => settings.force_floor_rel * value.abs(),
-                ObservationKind::PeakDisplacement => settings.displacement_floor_m,
-                ObservationKind::TimeToPeak => settings.time_floor_s,
-                ObservationKind::WaveSpeed => settings.speed_floor_rel * value.abs(),
-            };
-            let range = r
-                .iter()
-                .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], &x| {
-                    [lo.min(x), hi.max(x)]
-                });
-            kept.push((item, range, boot));
-            let value = match &model_base {
-                // The bias of the operator at the data's noise level, on the model.
-                Some(_) => value - (r.iter().sum::<f64>() / r.len() as f64 - model_value?),
-                None if settings.bias_correction && r.len() >= min_count => 2.0 * value - median(r),
-                None => value,
-            };
-            Some(Observation {
-                kind,
-                index,
-                value,
-                sigma: (boot * boot + floor * floor).sqrt().max(f64::MIN_POSITIVE),
-            })
-        })
-        .collect::<Vec<_>>();
-    if observations.is_empty() {
-        return Err(ReduceError::AllUnstable(unstable));
-    }
-    // The frames the observations come from: the model is predicted over the same ones
-    // (docs/model.md, "What a recording is").
-    let window = beadfit_core::dataset::RecordWindow {
-        first_time_s: t0,
-        frame_interval_s: dt,
-        frames: rows.len(),
-    };
-    let mut observations = Observations::new(observations, n)?
-        .with_windows([(beadfit_core::dataset::SINGLE_RECORDING.to_string(), window)].into())?;
-    if settings.correlations && count >= 3 {
-        let list = bootstrap_correlations(&items, &aligned, &kept, &observations, n);
-        observations = observations.with_correlations(list)?;
-    }
-    let incomplete = if rows != (0..traces.len()) {
-        let t = traces.time_s();
-        vec![IncompleteRecord {
-            recording: None,
-            len: traces.len(),
-            rows: rows.clone(),
-            time_s: (t[rows.start], t[rows.end - 1]),
-        }]
-    } else {
-        Vec::new()
-    };
-    let cut = base
-        .cut
-        .iter()
-        .filter(|(k, _)| {
-            settings
-                .contacts
-                .as_ref()
-                .is_none_or(|c| c.contains(&(k + 1)))
-        })
-        .map(|&(k, why)| CutPulse {
-            recording: None,
-            contact: k + 1,
-            why,
-        })
-        .collect();
-    let bead_correlations = (0..n.saturating_sub(1))
-        .filter(|&i| camera.sd[i] > 0.0 && camera.sd[i + 1] > 0.0)
-        .map(|i| BeadCorrelation {
-            recording: None,
-            beads: (i + 1, i + 2),
-            r: camera.next[i],
-        })
-        .collect();
-    let reference_frames = noise
-        .iter()
-        .map(|&(b, _)| (b, camera.reference[b - 1]))
-        .collect();
-    Ok(Reduced {
-        observations,
-        cut,
-        noise,
-        bead_correlations,
-        reference_frames,
-        merged,
-        rows,
-        incomplete,
-        unstable,
-        unmodelled: Vec::new(),
-    })
+    (items, merged)
 }
 
 /// The beads (an inclusive range) whose traces an observation is computed from: contact

@@ -732,46 +732,8 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
             (sol.y, Some(sol.outcome))
         }
         FitMode::Sequential => {
-            // Block coordinate descent over the stages, repeated until a whole sweep moves
-            // no parameter by more than `sequential_tolerance` of its stage standard
-            // deviation (or `max_sweeps` sweeps).
-            let mut y = y_start.clone();
-            let mut converged_sweeps = None;
-            for sweep in 0..fs.max_sweeps {
-                let mut moved = 0.0f64;
-                for stage in 0..3 {
-                    let free: Vec<usize> = (0..n)
-                        .filter(|&j| sequential_stage(&study.parameters[j].target) == stage)
-                        .collect();
-                    let kinds = stage_kinds(stage);
-                    let rows: Vec<usize> = obj
-                        .observations()
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, o)| kinds.contains(&o.kind))
-                        .map(|(i, _)| i)
-                        .collect();
-                    if free.is_empty() || rows.is_empty() {
-                        continue;
-                    }
-                    obj.restrict(free.clone(), rows, y.clone());
-                    let bounds = obj.bounds()?;
-                    let y0: Vec<f64> = free.iter().map(|&j| y[j]).collect();
-                    let sol = lm_with_fallback(&obj, &y0, &bounds, &fs)?;
-                    iterations += sol.iterations;
-                    let sd = sol.outcome.covariance.standard_errors();
-                    for (i, (&j, v)) in free.iter().zip(&sol.y).enumerate() {
-                        let scale = if sd[i] > 0.0 { sd[i] } else { 1e-12 };
-                        moved = moved.max((v - y[j]).abs() / scale);
-                        y[j] = *v;
-                    }
-                }
-                if moved <= fs.sequential_tolerance {
-                    converged_sweeps = Some(sweep + 1);
-                    break;
-                }
-            }
-            sequential_sweeps = Some(converged_sweeps.ok_or(fs.max_sweeps));
+            let (y, sweeps) = sequential_fit(&mut obj, study, &fs, &y_start, &mut iterations)?;
+            sequential_sweeps = Some(sweeps);
             (y, None)
         }
     };
@@ -874,74 +836,17 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
     // In per_recording mode: the log marginal's mode and curvature
     // (crate::calibrate::marginal), from the least-squares fit.
     let mut y_final = y_final;
-    let y_ls = y_final.clone();
-    let mut marginal = None;
-    if obj.per_recording().is_some() && fs.marginal_mode {
-        let ls_sd: Vec<f64> = {
-            let sd = cov.standard_errors();
-            obj.transforms()
-                .iter()
-                .zip(&y_final)
-                .zip(&sd)
-                .map(|((t, &v), s)| t.dx_dy(v).abs() * s)
-                .collect()
-        };
-        let least_squares = obj.external(&y_ls);
-        let summary = |steps, converged, stalled, moved_sds, error| MarginalSummary {
-            newton_steps: steps,
-            converged,
-            stalled,
-            least_squares: least_squares.clone(),
-            least_squares_sd: ls_sd.clone(),
-            moved_sds,
-            error,
-        };
-        marginal = Some(
-            match crate::calibrate::marginal::marginal_mode(
-                &obj,
-                &y_final,
-                &cov.matrix,
-                &at_bound,
-                &bounds,
-            ) {
-                Ok(Some(m)) if !m.converged => summary(
-                    m.steps,
-                    false,
-                    m.stalled,
-                    vec![0.0; n],
-                    Some(format!(
-                        "Newton's method on the log marginal did not converge in {} steps \
-                         (at most {}); the least-squares fit is reported",
-                        m.steps,
-                        crate::calibrate::marginal::MAX_ITERATIONS
-                    )),
-                ),
-                Ok(Some(m)) => {
-                    let moved = (0..n)
-                        .map(|j| {
-                            let sd = m.covariance[(j, j)].max(0.0).sqrt();
-                            if sd > 0.0 {
-                                (m.y[j] - y_final[j]) / sd
-                            } else {
-                                0.0
-                            }
-                        })
-                        .collect();
-                    y_final.clone_from(&m.y);
-                    cov.matrix = m.covariance;
-                    summary(m.steps, true, m.stalled, moved, None)
-                }
-                Ok(None) => summary(
-                    0,
-                    false,
-                    false,
-                    vec![0.0; n],
-                    Some("no free parameter".into()),
-                ),
-                Err(e) => summary(0, false, false, vec![0.0; n], Some(e.to_string())),
-            },
-        );
-    }
+    let marginal = if obj.per_recording().is_some() && fs.marginal_mode {
+        Some(marginal_fit(
+            &obj,
+            &mut y_final,
+            &mut cov,
+            &at_bound,
+            &bounds,
+        ))
+    } else {
+        None
+    };
     // A parameter at a bound: its own uncertainty is added back to the others'
     // (solver::with_bound_parameters), so that it does not shrink their intervals.
     let given_bounds = cov.matrix.clone();
@@ -984,6 +889,130 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
         };
     }
     Ok(out)
+}
+
+/// The sequential mode's fit: block coordinate descent over the stages, repeated until a
+/// whole sweep moves no parameter by more than `sequential_tolerance` of its stage
+/// standard deviation (or `max_sweeps` sweeps). Returns the internal point and the sweeps
+/// it took (`Err(max_sweeps)` if it did not converge); adds its iterations.
+fn sequential_fit(
+    obj: &mut Objective,
+    study: &Study,
+    fs: &FitSettings,
+    y_start: &[f64],
+    iterations: &mut u64,
+) -> Result<(Vec<f64>, Result<usize, usize>), FitError> {
+    let n = study.parameters.len();
+    // Block coordinate descent over the stages, repeated until a whole sweep moves
+    // no parameter by more than `sequential_tolerance` of its stage standard
+    // deviation (or `max_sweeps` sweeps).
+    let mut y = y_start.to_vec();
+    let mut converged_sweeps = None;
+    for sweep in 0..fs.max_sweeps {
+        let mut moved = 0.0f64;
+        for stage in 0..3 {
+            let free: Vec<usize> = (0..n)
+                .filter(|&j| sequential_stage(&study.parameters[j].target) == stage)
+                .collect();
+            let kinds = stage_kinds(stage);
+            let rows: Vec<usize> = obj
+                .observations()
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| kinds.contains(&o.kind))
+                .map(|(i, _)| i)
+                .collect();
+            if free.is_empty() || rows.is_empty() {
+                continue;
+            }
+            obj.restrict(free.clone(), rows, y.clone());
+            let bounds = obj.bounds()?;
+            let y0: Vec<f64> = free.iter().map(|&j| y[j]).collect();
+            let sol = lm_with_fallback(obj, &y0, &bounds, fs)?;
+            *iterations += sol.iterations;
+            let sd = sol.outcome.covariance.standard_errors();
+            for (i, (&j, v)) in free.iter().zip(&sol.y).enumerate() {
+                let scale = if sd[i] > 0.0 { sd[i] } else { 1e-12 };
+                moved = moved.max((v - y[j]).abs() / scale);
+                y[j] = *v;
+            }
+        }
+        if moved <= fs.sequential_tolerance {
+            converged_sweeps = Some(sweep + 1);
+            break;
+        }
+    }
+    Ok((y, converged_sweeps.ok_or(fs.max_sweeps)))
+}
+
+/// In `per_recording` mode, the log marginal's mode and curvature
+/// ([`crate::calibrate::marginal`]) from the least-squares fit at `y_final` with its
+/// covariance `cov`, which it replaces when Newton's method converges.
+fn marginal_fit(
+    obj: &Objective,
+    y_final: &mut Vec<f64>,
+    cov: &mut crate::calibrate::solver::Covariance,
+    at_bound: &[AtBound],
+    bounds: &Bounds,
+) -> MarginalSummary {
+    let n = y_final.len();
+    let y_ls = y_final.clone();
+    let ls_sd: Vec<f64> = {
+        let sd = cov.standard_errors();
+        obj.transforms()
+            .iter()
+            .zip(y_final.iter())
+            .zip(&sd)
+            .map(|((t, &v), s)| t.dx_dy(v).abs() * s)
+            .collect()
+    };
+    let least_squares = obj.external(&y_ls);
+    let summary = |steps, converged, stalled, moved_sds, error| MarginalSummary {
+        newton_steps: steps,
+        converged,
+        stalled,
+        least_squares: least_squares.clone(),
+        least_squares_sd: ls_sd.clone(),
+        moved_sds,
+        error,
+    };
+    match crate::calibrate::marginal::marginal_mode(obj, y_final, &cov.matrix, at_bound, bounds) {
+        Ok(Some(m)) if !m.converged => summary(
+            m.steps,
+            false,
+            m.stalled,
+            vec![0.0; n],
+            Some(format!(
+                "Newton's method on the log marginal did not converge in {} steps \
+                     (at most {}); the least-squares fit is reported",
+                m.steps,
+                crate::calibrate::marginal::MAX_ITERATIONS
+            )),
+        ),
+        Ok(Some(m)) => {
+            let moved = (0..n)
+                .map(|j| {
+                    let sd = m.covariance[(j, j)].max(0.0).sqrt();
+                    if sd > 0.0 {
+                        (m.y[j] - y_final[j]) / sd
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            y_final.clone_from(&m.y);
+            cov.matrix = m.covariance;
+            summary(m.steps, true, m.stalled, moved, None)
+        }
+        Ok(None) => summary(
+            0,
+            false,
+            false,
+            vec![0.0; n],
+            Some("no free parameter".into()),
+        ),
+        Err(e) => summary(0, false, false, vec![0.0; n], Some(e.to_string())),
+    }
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -419,6 +419,16 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
         source,
     })?;
     let mut out = Vec::new();
+    trace_figures(dir, ctx, &mut out)?;
+    observation_figures(dir, r, &mut out)?;
+    impurity_figures(dir, ctx, &mut out)?;
+    sampler_figures(dir, r, &mut out)?;
+    strike_speed_figure(dir, r, &mut out)?;
+    Ok(out)
+}
+
+/// The measured and modelled traces of every filmed bead (displacement, velocity, force).
+fn trace_figures(dir: &Path, ctx: &Context, out: &mut Vec<Fig>) -> Result<(), ReportError> {
     let time_axis = Axis::new("Time", Unit::Millisecond);
     let n = ctx.nominal.len();
     let t = ctx.time();
@@ -501,6 +511,15 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
             });
         }
     }
+    Ok(())
+}
+
+/// Every kind of observation with its posterior-predictive band and checks, and the residuals.
+fn observation_figures(
+    dir: &Path,
+    r: &StudyResults,
+    out: &mut Vec<Fig>,
+) -> Result<(), ReportError> {
     // Every kind of observation with its posterior-predictive band and checks.
     for (kind, label, unit, paper) in [
         ("arrival_time_s", "Arrival time", Unit::Millisecond, "6a/8a"),
@@ -657,6 +676,14 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
             ),
         });
     }
+    Ok(())
+}
+
+/// The impurity's neighbourhood (the paper's Figs. 9, 10).
+fn impurity_figures(dir: &Path, ctx: &Context, out: &mut Vec<Fig>) -> Result<(), ReportError> {
+    let time_axis = Axis::new("Time", Unit::Millisecond);
+    let n = ctx.nominal.len();
+    let t = ctx.time();
     // Impurity neighbourhood (Figs. 9, 10).
     if let (Some(i), Some(m)) = (ctx.impurity, ctx.model.as_ref()) {
         if i >= 3 && i < n {
@@ -732,6 +759,11 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
             });
         }
     }
+    Ok(())
+}
+
+/// The corner and trace plots of the draws.
+fn sampler_figures(dir: &Path, r: &StudyResults, out: &mut Vec<Fig>) -> Result<(), ReportError> {
     // Corner and trace plots.
     let axes: Vec<Axis> = r
         .corner_names
@@ -784,6 +816,15 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
                   looks like."
             .into(),
     });
+    Ok(())
+}
+
+/// Every strike's speed against its truth (per-recording studies).
+fn strike_speed_figure(
+    dir: &Path,
+    r: &StudyResults,
+    out: &mut Vec<Fig>,
+) -> Result<(), ReportError> {
     if let Some(speeds) = strike_speeds(r) {
         let file = "figures/strike_speeds.svg".to_string();
         let x: Vec<f64> = (1..=speeds.len()).map(|i| i as f64).collect();
@@ -833,7 +874,7 @@ fn figures(dir: &Path, r: &StudyResults, ctx: &Context) -> Result<Vec<Fig>, Repo
             ),
         });
     }
-    Ok(out)
+    Ok(())
 }
 
 /// A row of the "paper vs beadfit" table.
