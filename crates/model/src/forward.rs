@@ -461,17 +461,11 @@ pub fn setup_with(
     targets: &[String],
     values: &[f64],
 ) -> Result<Setup, ForwardError> {
-    if values.len() != targets.len() {
-        return Err(ForwardError::Dimension {
-            given: values.len(),
-            expected: targets.len(),
-        });
-    }
     let fields = targets
         .iter()
         .map(|t| setup.field(t))
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(setup.with_fields(&fields, values)?)
+    setup_with_fields(setup, &fields, values)
 }
 
 /// `setup` with each of `fields` (resolved from it, [`Setup::field`]) set to its value

@@ -1133,47 +1133,7 @@ fn report(
     let mut parameters = parameters;
     let mut recordings = Vec::new();
     if let (Some(pr), Some(Ok(eval))) = (obj.per_recording(), obj.recordings_at(&x)) {
-        let phase_window = pr.config().phase_window();
-        for (plan, f) in pr.model().plans().iter().zip(&eval.fits) {
-            let sd_v = f.covariance[0][0].max(0.0).sqrt();
-            let sd_p = f.covariance[1][1].max(0.0).sqrt();
-            recordings.push(RecordingEstimate {
-                name: plan.name.clone(),
-                striker_velocity: f.velocity,
-                striker_velocity_sd: sd_v,
-                frame_phase: f.phase,
-                frame_phase_sd: sd_p,
-                trigger_delay_s: f.trigger_delay,
-                chi_square: f.residuals.iter().map(|r| r * r).sum(),
-            });
-            parameters.push(ParameterEstimate {
-                target: format!("recording.{}.striker_velocity", plan.name),
-                estimate: f.velocity,
-                sd: sd_v,
-                ci95: [f.velocity - 1.96 * sd_v, f.velocity + 1.96 * sd_v],
-                at_bound: false,
-                bound: None,
-                bounds: [0.0, f64::INFINITY],
-                start: f.velocity,
-                sd_bounds_fixed: None,
-            });
-            if let Some([a, b]) = phase_window {
-                parameters.push(ParameterEstimate {
-                    target: format!("recording.{}.frame_phase", plan.name),
-                    estimate: f.phase,
-                    sd: sd_p,
-                    ci95: [
-                        (f.phase - 1.96 * sd_p).clamp(a, b),
-                        (f.phase + 1.96 * sd_p).clamp(a, b),
-                    ],
-                    at_bound: false,
-                    bound: None,
-                    bounds: [a, b],
-                    start: 0.5 * (a + b),
-                    sd_bounds_fixed: None,
-                });
-            }
-        }
+        recordings = recording_estimates(pr, &eval, &mut parameters);
         // Each recording's speed and (unknown, informed) phase are fitted too, each
         // taking the share of a degree of freedom its data, not its priors, determine.
         dof -= eval.fits.iter().map(|f| f.fitted_dof).sum::<f64>();
@@ -1246,6 +1206,58 @@ fn report(
         marginal: None,
         bound_covariance: BoundCovariance::NoneAtBound,
     }
+}
+
+/// Every recording's speed and phase at its conditional mode (per-recording studies), and
+/// each as a parameter row after the study's (`parameters`).
+fn recording_estimates(
+    pr: &crate::recordings::PerRecording,
+    eval: &crate::recordings::Evaluation,
+    parameters: &mut Vec<ParameterEstimate>,
+) -> Vec<RecordingEstimate> {
+    let mut recordings = Vec::new();
+    let phase_window = pr.config().phase_window();
+    for (plan, f) in pr.model().plans().iter().zip(&eval.fits) {
+        let sd_v = f.covariance[0][0].max(0.0).sqrt();
+        let sd_p = f.covariance[1][1].max(0.0).sqrt();
+        recordings.push(RecordingEstimate {
+            name: plan.name.clone(),
+            striker_velocity: f.velocity,
+            striker_velocity_sd: sd_v,
+            frame_phase: f.phase,
+            frame_phase_sd: sd_p,
+            trigger_delay_s: f.trigger_delay,
+            chi_square: f.residuals.iter().map(|r| r * r).sum(),
+        });
+        parameters.push(ParameterEstimate {
+            target: format!("recording.{}.striker_velocity", plan.name),
+            estimate: f.velocity,
+            sd: sd_v,
+            ci95: [f.velocity - 1.96 * sd_v, f.velocity + 1.96 * sd_v],
+            at_bound: false,
+            bound: None,
+            bounds: [0.0, f64::INFINITY],
+            start: f.velocity,
+            sd_bounds_fixed: None,
+        });
+        if let Some([a, b]) = phase_window {
+            parameters.push(ParameterEstimate {
+                target: format!("recording.{}.frame_phase", plan.name),
+                estimate: f.phase,
+                sd: sd_p,
+                ci95: [
+                    (f.phase - 1.96 * sd_p).clamp(a, b),
+                    (f.phase + 1.96 * sd_p).clamp(a, b),
+                ],
+                at_bound: false,
+                bound: None,
+                bounds: [a, b],
+                start: 0.5 * (a + b),
+                sd_bounds_fixed: None,
+            });
+        }
+    }
+    recordings
 }
 
 /// Writes DIR/fit.json and DIR/fit.csv (observed vs fitted), atomically.

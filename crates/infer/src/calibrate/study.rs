@@ -423,6 +423,182 @@ pub struct Study {
     data_model: DataModel,
 }
 
+/// The study's `[[parameter]]`s, checked: each target a numeric field of the setup named
+/// once, its bounds, prior, start and scaling.
+fn setup_parameters(
+    spec: &StudySpec,
+    path: &Path,
+    setup: &Setup,
+) -> Result<Vec<Parameter>, StudyError> {
+    let invalid = |key: String, value: String, reason: &str| {
+        StudyError::from(FileError::invalid(path, key, value, reason))
+    };
+    if spec.parameters.is_empty() {
+        return Err(invalid(
+            "parameter".into(),
+            "[]".into(),
+            "at least one [[parameter]] is required",
+        ));
+    }
+    let mut parameters = Vec::with_capacity(spec.parameters.len());
+    for (i, p) in spec.parameters.iter().enumerate() {
+        let key = |f: &str| format!("parameter[{}].{f}", i + 1);
+        if spec.parameters[..i].iter().any(|q| q.target == p.target) {
+            return Err(invalid(
+                key("target"),
+                format!("\"{}\"", p.target),
+                "calibrated twice",
+            ));
+        }
+        setup
+            .get(&p.target)
+            .map_err(|e| invalid(key("target"), format!("\"{}\"", p.target), &e.to_string()))?;
+        if let Some([lo, hi]) = p.bounds {
+            if lo.is_nan() || hi.is_nan() || lo >= hi {
+                return Err(invalid(
+                    key("bounds"),
+                    format!("[{lo}, {hi}]"),
+                    "need lower < upper",
+                ));
+            }
+        }
+        let prior = Prior::new(p.prior.clone(), p.bounds).map_err(|source| StudyError::Prior {
+            path: path.to_path_buf(),
+            index: i + 1,
+            target: p.target.clone(),
+            source,
+        })?;
+        let (lo, hi) = prior.support();
+        let start = p.start.unwrap_or_else(|| prior.median());
+        if !(start.is_finite() && start > lo && start < hi) {
+            return Err(invalid(
+                key("start"),
+                format!("{start}"),
+                &format!("the start must lie strictly inside the bounds ({lo}, {hi})"),
+            ));
+        }
+        let scaling = match p.scale {
+            Some(ScaleChoice::Log) => Scaling::Log,
+            Some(ScaleChoice::Linear) => Scaling::Linear,
+            None => {
+                // (A speed exponent of a modulus is a signed number.)
+                let positive_kind = !p.target.starts_with("speed_exponent.")
+                    && (p.target.ends_with("youngs_modulus") || p.target.ends_with("density"));
+                if positive_kind || matches!(p.prior, PriorSpec::LogNormal { .. }) {
+                    Scaling::Log
+                } else {
+                    Scaling::Linear
+                }
+            }
+        };
+        if scaling == Scaling::Log && lo < 0.0 {
+            return Err(invalid(
+                key("scale"),
+                "\"log\"".into(),
+                &format!("log scaling needs a support on x > 0 (lower bound {lo})"),
+            ));
+        }
+        parameters.push(Parameter {
+            target: p.target.clone(),
+            bounds: [lo, hi],
+            start,
+            prior,
+            scaling,
+            systematic: p.systematic,
+        });
+    }
+    Ok(parameters)
+}
+
+/// The study's observations: the file, its correlations' and windows' companion files
+/// when there are, and the rows `use` selects; and the correlations file read.
+fn load_observations(
+    spec: &StudySpec,
+    path: &Path,
+    base: &Path,
+    setup: &Setup,
+) -> Result<(Observations, Option<PathBuf>), StudyError> {
+    let invalid = |key: String, value: String, reason: &str| {
+        StudyError::from(FileError::invalid(path, key, value, reason))
+    };
+    let obs_path = resolve(base, &spec.observations);
+    let observations = read_observations(&obs_path, setup.n_beads()).map_err(|source| {
+        StudyError::Observations {
+            study: path.to_path_buf(),
+            source,
+        }
+    })?;
+    if observations.is_empty() {
+        return Err(invalid(
+            "observations".into(),
+            format!("\"{}\"", spec.observations.display()),
+            "the file holds no observation",
+        ));
+    }
+    let correlations_file = match &spec.correlations {
+        None | Some(CorrelationsChoice::Use(true)) => {
+            Some(correlations_path_for(&obs_path)).filter(|p| p.is_file())
+        }
+        Some(CorrelationsChoice::Use(false)) => None,
+        Some(CorrelationsChoice::File(p)) => Some(resolve(base, p)),
+    };
+    let observations = match &correlations_file {
+        Some(file) => read_correlations(file, observations, &obs_path).map_err(|source| {
+            StudyError::Observations {
+                study: path.to_path_buf(),
+                source,
+            }
+        })?,
+        None => observations,
+    };
+    // The frames each recording was filmed over, when `observe` wrote them: the model
+    // predicts every recording over its own frames.
+    let windows_file = windows_path_for(&obs_path);
+    let observations = if windows_file.is_file() {
+        read_windows(&windows_file, observations, &obs_path).map_err(|source| {
+            StudyError::Observations {
+                study: path.to_path_buf(),
+                source,
+            }
+        })?
+    } else {
+        observations
+    };
+    let observations = {
+        let entries = spec.use_observations.clone().unwrap_or_else(default_use);
+        {
+            let mut select = Vec::with_capacity(entries.len());
+            for (i, e) in entries.iter().enumerate() {
+                select.push(parse_use(e).map_err(|reason| {
+                    invalid(format!("use[{}]", i + 1), format!("\"{e}\""), &reason)
+                })?);
+            }
+            let keep = |o: &beadfit_core::dataset::Observation| {
+                select
+                    .iter()
+                    .any(|(k, [a, b])| *k == o.kind && (*a..=*b).contains(&o.index))
+            };
+            let rows: Vec<usize> = observations
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| keep(o))
+                .map(|(row, _)| row)
+                .collect();
+            // A subset keeps its recordings and the correlations among its rows.
+            let kept = observations.select(&rows);
+            if kept.is_empty() {
+                return Err(invalid(
+                    "use".into(),
+                    format!("{entries:?}"),
+                    "selects none of the file's observations",
+                ));
+            }
+            kept
+        }
+    };
+    Ok((observations, correlations_file))
+}
+
 impl Study {
     /// A warning for observations from several recordings (strikes): this version
     /// predicts every row from one simulation, i.e. as one strike with one striker
@@ -456,156 +632,8 @@ impl Study {
                 study: path.clone(),
                 source,
             })?;
-        let obs_path = resolve(&base, &spec.observations);
-        let observations = read_observations(&obs_path, setup.n_beads()).map_err(|source| {
-            StudyError::Observations {
-                study: path.clone(),
-                source,
-            }
-        })?;
-        if observations.is_empty() {
-            return Err(invalid(
-                "observations".into(),
-                format!("\"{}\"", spec.observations.display()),
-                "the file holds no observation",
-            ));
-        }
-        let correlations_file = match &spec.correlations {
-            None | Some(CorrelationsChoice::Use(true)) => {
-                Some(correlations_path_for(&obs_path)).filter(|p| p.is_file())
-            }
-            Some(CorrelationsChoice::Use(false)) => None,
-            Some(CorrelationsChoice::File(p)) => Some(resolve(&base, p)),
-        };
-        let observations = match &correlations_file {
-            Some(file) => read_correlations(file, observations, &obs_path).map_err(|source| {
-                StudyError::Observations {
-                    study: path.clone(),
-                    source,
-                }
-            })?,
-            None => observations,
-        };
-        // The frames each recording was filmed over, when `observe` wrote them: the model
-        // predicts every recording over its own frames.
-        let windows_file = windows_path_for(&obs_path);
-        let observations = if windows_file.is_file() {
-            read_windows(&windows_file, observations, &obs_path).map_err(|source| {
-                StudyError::Observations {
-                    study: path.clone(),
-                    source,
-                }
-            })?
-        } else {
-            observations
-        };
-        let observations = {
-            let entries = spec.use_observations.clone().unwrap_or_else(default_use);
-            {
-                let mut select = Vec::with_capacity(entries.len());
-                for (i, e) in entries.iter().enumerate() {
-                    select.push(parse_use(e).map_err(|reason| {
-                        invalid(format!("use[{}]", i + 1), format!("\"{e}\""), &reason)
-                    })?);
-                }
-                let keep = |o: &beadfit_core::dataset::Observation| {
-                    select
-                        .iter()
-                        .any(|(k, [a, b])| *k == o.kind && (*a..=*b).contains(&o.index))
-                };
-                let rows: Vec<usize> = observations
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, o)| keep(o))
-                    .map(|(row, _)| row)
-                    .collect();
-                // A subset keeps its recordings and the correlations among its rows.
-                let kept = observations.select(&rows);
-                if kept.is_empty() {
-                    return Err(invalid(
-                        "use".into(),
-                        format!("{entries:?}"),
-                        "selects none of the file's observations",
-                    ));
-                }
-                kept
-            }
-        };
-        if spec.parameters.is_empty() {
-            return Err(invalid(
-                "parameter".into(),
-                "[]".into(),
-                "at least one [[parameter]] is required",
-            ));
-        }
-        let mut parameters = Vec::with_capacity(spec.parameters.len());
-        for (i, p) in spec.parameters.iter().enumerate() {
-            let key = |f: &str| format!("parameter[{}].{f}", i + 1);
-            if spec.parameters[..i].iter().any(|q| q.target == p.target) {
-                return Err(invalid(
-                    key("target"),
-                    format!("\"{}\"", p.target),
-                    "calibrated twice",
-                ));
-            }
-            setup
-                .get(&p.target)
-                .map_err(|e| invalid(key("target"), format!("\"{}\"", p.target), &e.to_string()))?;
-            if let Some([lo, hi]) = p.bounds {
-                if lo.is_nan() || hi.is_nan() || lo >= hi {
-                    return Err(invalid(
-                        key("bounds"),
-                        format!("[{lo}, {hi}]"),
-                        "need lower < upper",
-                    ));
-                }
-            }
-            let prior =
-                Prior::new(p.prior.clone(), p.bounds).map_err(|source| StudyError::Prior {
-                    path: path.clone(),
-                    index: i + 1,
-                    target: p.target.clone(),
-                    source,
-                })?;
-            let (lo, hi) = prior.support();
-            let start = p.start.unwrap_or_else(|| prior.median());
-            if !(start.is_finite() && start > lo && start < hi) {
-                return Err(invalid(
-                    key("start"),
-                    format!("{start}"),
-                    &format!("the start must lie strictly inside the bounds ({lo}, {hi})"),
-                ));
-            }
-            let scaling = match p.scale {
-                Some(ScaleChoice::Log) => Scaling::Log,
-                Some(ScaleChoice::Linear) => Scaling::Linear,
-                None => {
-                    // (A speed exponent of a modulus is a signed number.)
-                    let positive_kind = !p.target.starts_with("speed_exponent.")
-                        && (p.target.ends_with("youngs_modulus") || p.target.ends_with("density"));
-                    if positive_kind || matches!(p.prior, PriorSpec::LogNormal { .. }) {
-                        Scaling::Log
-                    } else {
-                        Scaling::Linear
-                    }
-                }
-            };
-            if scaling == Scaling::Log && lo < 0.0 {
-                return Err(invalid(
-                    key("scale"),
-                    "\"log\"".into(),
-                    &format!("log scaling needs a support on x > 0 (lower bound {lo})"),
-                ));
-            }
-            parameters.push(Parameter {
-                target: p.target.clone(),
-                bounds: [lo, hi],
-                start,
-                prior,
-                scaling,
-                systematic: p.systematic,
-            });
-        }
+        let (observations, correlations_file) = load_observations(&spec, &path, &base, &setup)?;
+        let mut parameters = setup_parameters(&spec, &path, &setup)?;
         let recordings =
             RecordingsConfig::new(&spec.recordings, &observations, &spec.sampling, &base).map_err(
                 |source| StudyError::Recordings {
