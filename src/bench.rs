@@ -663,10 +663,9 @@ pub fn posterior_case(
     let err = |message: String| study_error(study_path, message);
     let mut study = load_study(study_path)?;
     if let Some((warmup, steps)) = length {
-        let to_int = |v: u64| toml::Value::Integer(i64::try_from(v).unwrap_or(i64::MAX));
-        study.spec.sample.insert("warmup".into(), to_int(warmup));
-        study.spec.sample.insert("steps".into(), to_int(steps));
-        study.spec.sample.insert("thin".into(), to_int(1));
+        study.spec.sample.warmup = Some(warmup);
+        study.spec.sample.steps = Some(steps);
+        study.spec.sample.thin = Some(1);
     }
     let dir = std::env::temp_dir().join(format!(
         "beadfit-bench-posterior-{}-{}",

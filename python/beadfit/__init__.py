@@ -226,7 +226,8 @@ def observe(
         **_rows(d["observations"]),
         correlations=[(int(a), int(b), float(r)) for a, b, r in d["correlations"]],
         unstable=d["unstable"],
-        noise={int(b): float(s) for b, s in d["noise"]},
+        # JSON writes a NaN (no estimate) as null.
+        noise={int(b): float("nan") if s is None else float(s) for b, s in d["noise"]},
         unmodelled=[(str(n), str(why)) for n, why in d["unmodelled"]],
         noise_summary=str(d["noise_summary"]),
         warnings=[str(w) for w in d["warnings"]],

@@ -116,12 +116,13 @@ def test_observe_gives_the_binarys_observations(tmp_path):
 
 
 def test_observe_warns_in_the_binarys_words(tmp_path):
-    # A record cut in its middle leaves pulses out: Python lists the warnings the binary
-    # prints on standard error, word for word.
+    # A record cut to its first tenth (90 us) ends inside its pulse's window, which is
+    # left out: Python lists the warnings the binary prints on standard error, word for
+    # word.
     files = sorted(PTFE_DATA.glob("interface_*.csv"))[:3]
     lines = files[1].read_text().splitlines()
     cut = tmp_path / files[1].name
-    cut.write_text("\n".join(lines[: len(lines) // 3]) + "\n")
+    cut.write_text("\n".join(lines[: len(lines) // 10]) + "\n")
     files[1] = cut
     obs = beadfit.observe(files, PTFE_DATA / "setup.toml")
     out = run("observe", *map(str, files), "--setup", str(PTFE_DATA / "setup.toml"), "--out",

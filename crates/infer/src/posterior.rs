@@ -35,12 +35,12 @@
 //! draws (`init = "prior"`).
 
 use rand::Rng;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::calibrate::fit::run_fit;
-use crate::calibrate::study::Study;
+use crate::calibrate::study::{SampleSpec, Study};
 use crate::data_model::DataModel;
 use crate::sample::diagnostics::{
     run_warnings, summarize, write_summary_file, DiagnosticThresholds, SummaryRow,
@@ -54,16 +54,7 @@ use beadfit_core::dataset::{Observation, ObservationKind};
 
 pub use crate::data_model::Likelihood;
 
-/// How the ensembles start.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum InitKind {
-    /// Draws of the Laplace approximation at the least-squares optimum (default).
-    #[default]
-    Fit,
-    /// Draws from the priors.
-    Prior,
-}
+pub use crate::calibrate::study::InitKind;
 
 /// A noise scale of one kind of observation, sampled with its prior.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -143,61 +134,59 @@ pub const STUDY_MOVES: [(&str, f64); 3] = [
 ///   from `target_ess` when given; `target_ess = 0` turns the rule off (all `steps` run).
 ///
 /// A table that names `steps` but not `target_ess` or `stop` keeps today's fixed length.
-fn study_defaults(
-    table: &mut toml::Table,
-    init: InitKind,
-    target_ess: Option<f64>,
-) -> Result<(), String> {
-    if !table.contains_key("moves") {
-        let moves = STUDY_MOVES
+fn study_run(spec: &SampleSpec) -> Result<RunConfig, String> {
+    let d = RunConfig::default();
+    let moves = match &spec.moves {
+        Some(m) => m.clone(),
+        None => STUDY_MOVES
             .iter()
             .map(|&(kind, weight)| {
                 let mut m = toml::Table::new();
                 m.insert("kind".into(), kind.into());
                 m.insert("weight".into(), weight.into());
                 toml::Value::Table(m)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| format!("moves: {e}"))
             })
-            .collect();
-        table.insert("moves".into(), toml::Value::Array(moves));
-    }
-    if !table.contains_key("warmup") {
-        let w = match init {
-            InitKind::Fit => STUDY_WARMUP_FIT,
-            InitKind::Prior => STUDY_WARMUP_PRIOR,
-        };
-        table.insert("warmup".into(), toml::Value::Integer(w as i64));
-    }
-    let fixed_length = table.contains_key("steps");
-    if !fixed_length {
-        table.insert("steps".into(), toml::Value::Integer(STUDY_MAX_STEPS as i64));
-    }
-    match target_ess {
+            .collect::<Result<Vec<_>, _>>()?,
+    };
+    let warmup = spec.warmup.unwrap_or(match spec.init {
+        InitKind::Fit => STUDY_WARMUP_FIT,
+        InitKind::Prior => STUDY_WARMUP_PRIOR,
+    });
+    let fixed_length = spec.steps.is_some();
+    let stop = match spec.target_ess {
         Some(t) if !(t.is_finite() && t >= 0.0) => {
             return Err(format!(
                 "target_ess = {t}: must be finite and >= 0 (0 runs all `steps`)"
             ))
         }
         Some(0.0) => {
-            if table.contains_key("stop") {
+            if spec.stop.is_some() {
                 return Err("target_ess = 0 and a `stop` table: give one of them".into());
             }
+            None
         }
-        Some(t) => {
-            let stop = table
-                .entry("stop")
-                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-            let toml::Value::Table(stop) = stop else {
-                return Err("stop: must be a table".into());
-            };
-            stop.insert("target_ess".into(), t.into());
-        }
-        None => {
-            if !fixed_length && !table.contains_key("stop") {
-                table.insert("stop".into(), toml::Value::Table(toml::Table::new()));
-            }
-        }
-    }
-    Ok(())
+        Some(t) => Some(crate::sample::StopRule {
+            target_ess: t,
+            ..spec.stop.clone().unwrap_or_default()
+        }),
+        None if !fixed_length && spec.stop.is_none() => Some(crate::sample::StopRule::default()),
+        None => spec.stop.clone(),
+    };
+    Ok(RunConfig {
+        chains: spec.chains.unwrap_or(d.chains),
+        walkers: spec.walkers.or(d.walkers),
+        warmup,
+        steps: spec.steps.unwrap_or(STUDY_MAX_STEPS),
+        thin: spec.thin.unwrap_or(d.thin),
+        seed: spec.seed.unwrap_or(d.seed),
+        moves,
+        checkpoint_every: spec.checkpoint_every.unwrap_or(d.checkpoint_every),
+        max_init_attempts: spec.max_init_attempts.unwrap_or(d.max_init_attempts),
+        max_failure_records: spec.max_failure_records.unwrap_or(d.max_failure_records),
+        stop,
+    })
 }
 
 /// A failed sampling run.
@@ -242,81 +231,45 @@ impl SampleSettings {
             path: study.path.clone(),
             message,
         };
-        let mut table = study.spec.sample.clone();
-        let likelihood = match table.remove("likelihood") {
-            Some(v) => v
-                .try_into()
-                .map_err(|e: toml::de::Error| err(format!("likelihood: {e}")))?,
-            None => Likelihood::default(),
-        };
-        let init = match table.remove("init") {
-            Some(v) => v
-                .try_into()
-                .map_err(|e: toml::de::Error| err(format!("init: {e}")))?,
-            None => InitKind::default(),
-        };
+        let spec = &study.spec.sample;
+        let (likelihood, init) = (spec.likelihood, spec.init);
         let mut noise_scale = Vec::new();
-        if let Some(v) = table.remove("noise_scale") {
-            let toml::Value::Table(t) = v else {
+        for (key, spec) in &spec.noise_scale {
+            let kind: ObservationKind = key.parse().map_err(|_| {
+                err(format!(
+                    "noise_scale.{key}: unknown observation kind (one of {})",
+                    ObservationKind::ALL.map(|k| k.as_str()).join(", ")
+                ))
+            })?;
+            let prior = crate::prior::Prior::new(spec.clone(), None)
+                .map_err(|e| err(format!("noise_scale.{key}: {e}")))?;
+            if prior.support().0 < 0.0 {
                 return Err(err(format!(
-                    "noise_scale = {v}: must be a table of observation kinds and priors"
+                    "noise_scale.{key}: the prior's support starts at {}; a noise scale \
+                     is positive (use lognormal or half_normal)",
+                    prior.support().0
                 )));
-            };
-            for (key, spec) in t {
-                let kind: ObservationKind = key.parse().map_err(|_| {
-                    err(format!(
-                        "noise_scale.{key}: unknown observation kind (one of {})",
-                        ObservationKind::ALL.map(|k| k.as_str()).join(", ")
-                    ))
-                })?;
-                let spec: crate::prior::PriorSpec = spec
-                    .try_into()
-                    .map_err(|e: toml::de::Error| err(format!("noise_scale.{key}: {e}")))?;
-                let prior = crate::prior::Prior::new(spec, None)
-                    .map_err(|e| err(format!("noise_scale.{key}: {e}")))?;
-                if prior.support().0 < 0.0 {
-                    return Err(err(format!(
-                        "noise_scale.{key}: the prior's support starts at {}; a noise scale \
-                         is positive (use lognormal or half_normal)",
-                        prior.support().0
-                    )));
-                }
-                noise_scale.push(NoiseScale { kind, prior });
             }
+            noise_scale.push(NoiseScale { kind, prior });
         }
-        let target_ess = match table.remove("target_ess") {
-            None => None,
-            Some(toml::Value::Integer(i)) => Some(i as f64),
-            Some(toml::Value::Float(x)) => Some(x),
-            Some(v) => {
-                return Err(err(format!(
-                    "target_ess = {v}: must be a number (0 runs all `steps`)"
-                )))
-            }
-        };
-        let loo_refit = match table.remove("loo_refit") {
+        let loo_refit = match spec.loo_refit {
             None => DEFAULT_LOO_REFIT,
-            Some(toml::Value::Integer(i)) if (0..=1_000_000).contains(&i) => i as usize,
+            Some(i) if i <= 1_000_000 => i as usize,
             Some(v) => {
                 return Err(err(format!(
                     "loo_refit = {v}: must be a whole number of recordings, 0 to 1000000 (0 never refits)"
                 )))
             }
         };
-        let loo_refit_k = match table.remove("loo_refit_k") {
-            None => None,
-            Some(toml::Value::Integer(i)) => Some(i as f64),
-            Some(toml::Value::Float(x)) if x.is_finite() => Some(x),
-            Some(v) => {
+        let loo_refit_k = match spec.loo_refit_k {
+            Some(x) if !x.is_finite() => {
                 return Err(err(format!(
-                    "loo_refit_k = {v}: must be a finite Pareto shape (default: the draws' good_k)"
+                    "loo_refit_k = {x}: must be a finite Pareto shape (default: the draws' good_k)"
                 )))
             }
+            k => k,
         };
-        study_defaults(&mut table, init, target_ess).map_err(err)?;
-        let run: RunConfig = toml::Value::Table(table)
-            .try_into()
-            .map_err(|e: toml::de::Error| err(e.to_string().trim_end().to_string()))?;
+        let run = study_run(spec).map_err(err)?;
         if let Likelihood::StudentT { nu } = likelihood {
             if !(nu.is_finite() && nu > 0.0) {
                 return Err(err(format!("likelihood.nu = {nu}: must be finite and > 0")));
@@ -1394,16 +1347,8 @@ mod tests {
     use rand::SeedableRng;
 
     fn run_of(text: &str, init: InitKind) -> Result<RunConfig, String> {
-        let mut table: toml::Table = toml::from_str(text).unwrap();
-        let target = table.remove("target_ess").map(|v| match v {
-            toml::Value::Integer(i) => i as f64,
-            toml::Value::Float(x) => x,
-            _ => f64::NAN,
-        });
-        study_defaults(&mut table, init, target)?;
-        toml::Value::Table(table)
-            .try_into()
-            .map_err(|e: toml::de::Error| e.to_string())
+        let spec: SampleSpec = toml::from_str(text).map_err(|e| e.to_string())?;
+        study_run(&SampleSpec { init, ..spec })
     }
 
     #[test]
@@ -1448,6 +1393,27 @@ mod tests {
         .unwrap();
         let stop = run.stop.unwrap();
         assert_eq!((stop.target_ess, stop.check_every), (500.0, 50));
+    }
+
+    #[test]
+    fn a_misspelt_or_mistyped_sample_key_is_refused_when_the_study_is_read() {
+        let err = toml::from_str::<SampleSpec>("chain = 4")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("chain") && err.contains("unknown field"),
+            "{err}"
+        );
+        let err = toml::from_str::<SampleSpec>("steps = \"many\"")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("steps") || err.contains("line 1"), "{err}");
+        // Integers where a number is asked for are numbers.
+        let spec: SampleSpec = toml::from_str("target_ess = 500\nloo_refit_k = 1").unwrap();
+        assert_eq!(
+            (spec.target_ess, spec.loo_refit_k),
+            (Some(500.0), Some(1.0))
+        );
     }
 
     #[test]

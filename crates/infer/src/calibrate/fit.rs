@@ -791,48 +791,8 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
             }
         }
     };
-    let mut cov = gauss_newton_covariance(&jac, &at_bound, fs.solver.covariance_rcond);
-    let mut cov_jacobian = jac;
-    if fs.covariance_step_sds > 0.0 {
-        // The curvature over the covariance's own width (FitSettings::covariance_step_sds);
-        // a parameter at a bound, whose conditional sd is 0, over the width of its own
-        // curvature there (all columns), which its uncertainty added back will use.
-        let mut widths = cov.standard_errors();
-        if at_bound.iter().any(|b| *b != AtBound::Free) {
-            let all = gauss_newton_covariance(
-                &cov_jacobian,
-                &vec![AtBound::Free; n],
-                fs.solver.covariance_rcond,
-            );
-            if all.status == crate::calibrate::solver::CovarianceStatus::FullRank {
-                let sd = all.standard_errors();
-                for (j, b) in at_bound.iter().enumerate() {
-                    if *b != AtBound::Free {
-                        widths[j] = sd[j];
-                    }
-                }
-            }
-        }
-        let steps = crate::calibrate::solver::curvature_steps(
-            &obj,
-            &yv,
-            &widths,
-            fs.covariance_step_sds,
-            fs.solver.effective_relative_step(),
-        );
-        let je = crate::calibrate::solver::jacobian_with_steps(
-            &obj,
-            &yv,
-            &r0,
-            &bounds,
-            crate::calibrate::solver::FiniteDifference::Central,
-            &steps,
-        );
-        if let Ok(j) = je.result {
-            cov = gauss_newton_covariance(&j, &at_bound, fs.solver.covariance_rcond);
-            cov_jacobian = j;
-        }
-    }
+    let (mut cov, cov_jacobian) =
+        curvature_covariance(&obj, &yv, &r0, &bounds, jac, &at_bound, &fs);
     // In per_recording mode: the log marginal's mode and curvature
     // (crate::calibrate::marginal), from the least-squares fit.
     let mut y_final = y_final;
@@ -889,6 +849,67 @@ pub fn run_fit(study: &Study) -> Result<FitReport, FitError> {
         };
     }
     Ok(out)
+}
+
+/// The Gauss-Newton covariance at the fit, its Jacobian taken over the covariance's own
+/// width ([`FitSettings::covariance_step_sds`]; a parameter at a bound, whose conditional
+/// sd is 0, over the width of its own curvature there, all columns, which its uncertainty
+/// added back will use) where that width is > 0; and the Jacobian it comes from.
+fn curvature_covariance(
+    obj: &Objective,
+    yv: &Vector,
+    r0: &Vector,
+    bounds: &Bounds,
+    jac: Matrix,
+    at_bound: &[AtBound],
+    fs: &FitSettings,
+) -> (crate::calibrate::solver::Covariance, Matrix) {
+    let n = at_bound.len();
+    let mut cov = gauss_newton_covariance(&jac, at_bound, fs.solver.covariance_rcond);
+    let mut cov_jacobian = jac;
+    // (Validated finite and >= 0 when the study is read.)
+    if fs.covariance_step_sds <= 0.0 {
+        return (cov, cov_jacobian);
+    }
+    // The curvature over the covariance's own width (FitSettings::covariance_step_sds);
+    // a parameter at a bound, whose conditional sd is 0, over the width of its own
+    // curvature there (all columns), which its uncertainty added back will use.
+    let mut widths = cov.standard_errors();
+    if at_bound.iter().any(|b| *b != AtBound::Free) {
+        let all = gauss_newton_covariance(
+            &cov_jacobian,
+            &vec![AtBound::Free; n],
+            fs.solver.covariance_rcond,
+        );
+        if all.status == crate::calibrate::solver::CovarianceStatus::FullRank {
+            let sd = all.standard_errors();
+            for (j, b) in at_bound.iter().enumerate() {
+                if *b != AtBound::Free {
+                    widths[j] = sd[j];
+                }
+            }
+        }
+    }
+    let steps = crate::calibrate::solver::curvature_steps(
+        obj,
+        yv,
+        &widths,
+        fs.covariance_step_sds,
+        fs.solver.effective_relative_step(),
+    );
+    let je = crate::calibrate::solver::jacobian_with_steps(
+        obj,
+        yv,
+        r0,
+        bounds,
+        crate::calibrate::solver::FiniteDifference::Central,
+        &steps,
+    );
+    if let Ok(j) = je.result {
+        cov = gauss_newton_covariance(&j, at_bound, fs.solver.covariance_rcond);
+        cov_jacobian = j;
+    }
+    (cov, cov_jacobian)
 }
 
 /// The sequential mode's fit: block coordinate descent over the stages, repeated until a

@@ -264,6 +264,62 @@ impl Default for FitSettings {
     }
 }
 
+/// How the ensembles start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum InitKind {
+    /// Draws of the Laplace approximation at the least-squares optimum (default).
+    #[default]
+    Fit,
+    /// Draws from the priors.
+    Prior,
+}
+
+/// `[sample]` as written: every key optional. A key left out takes the study's default
+/// ([`crate::posterior::SampleSettings::from_study`] fills them: the studies' move
+/// mixture, warmup from the start, a stop rule on a maximum of steps), the others the
+/// sampler's ([`crate::sample::config::RunConfig`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SampleSpec {
+    /// The likelihood (default Gaussian; `{ kind = "student_t", nu = 4 }`).
+    pub likelihood: crate::data_model::Likelihood,
+    /// The start (default `fit`).
+    pub init: InitKind,
+    /// Noise scales: observation kind to the scale's prior (default none).
+    pub noise_scale: std::collections::BTreeMap<String, PriorSpec>,
+    /// The stop rule's target bulk ESS (0: all `steps` run).
+    pub target_ess: Option<f64>,
+    /// Recordings refitted exactly for leave-one-out (default
+    /// [`crate::posterior::DEFAULT_LOO_REFIT`]).
+    pub loo_refit: Option<u64>,
+    /// The Pareto shape above which a recording is refitted (default: the draws'
+    /// `good_k`).
+    pub loo_refit_k: Option<f64>,
+    /// Independent ensembles.
+    pub chains: Option<usize>,
+    /// Walkers per ensemble.
+    pub walkers: Option<usize>,
+    /// Warmup iterations.
+    pub warmup: Option<u64>,
+    /// Sampling iterations (a maximum under the stop rule).
+    pub steps: Option<u64>,
+    /// Thinning of the stored draws.
+    pub thin: Option<u64>,
+    /// Seed of the run.
+    pub seed: Option<u64>,
+    /// The move mixture.
+    pub moves: Option<Vec<crate::sample::Move>>,
+    /// Iterations between checkpoints.
+    pub checkpoint_every: Option<u64>,
+    /// Attempts to place each walker at a finite density.
+    pub max_init_attempts: Option<u32>,
+    /// Failed evaluations recorded in full.
+    pub max_failure_records: Option<usize>,
+    /// The stop rule's settings.
+    pub stop: Option<crate::sample::StopRule>,
+}
+
 /// A study file as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -283,9 +339,9 @@ pub struct StudySpec {
     /// Fit settings.
     #[serde(default)]
     pub fit: FitSettings,
-    /// MCMC settings, read by the sampler.
+    /// MCMC settings (`[sample]`), read by the sampler; checked when the study is read.
     #[serde(default)]
-    pub sample: toml::Table,
+    pub sample: SampleSpec,
     /// What the report shows beside the posterior (`beadfit study`).
     #[serde(default)]
     pub report: ReportTable,

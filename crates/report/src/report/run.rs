@@ -113,10 +113,10 @@ pub fn run_study(
 /// The `[sample]` overrides of `--quick`.
 fn quicken(study: &mut Study) {
     let s = &mut study.spec.sample;
-    s.insert("chains".into(), toml::Value::Integer(2));
-    s.insert("warmup".into(), toml::Value::Integer(20));
-    s.insert("steps".into(), toml::Value::Integer(30));
-    s.insert("thin".into(), toml::Value::Integer(1));
+    s.chains = Some(2);
+    s.warmup = Some(20);
+    s.steps = Some(30);
+    s.thin = Some(1);
 }
 
 fn run_calibration(
