@@ -254,7 +254,7 @@ impl SampleSettings {
         }
         let loo_refit = match spec.loo_refit {
             None => DEFAULT_LOO_REFIT,
-            Some(i) if i <= 1_000_000 => i as usize,
+            Some(i) if (0..=1_000_000).contains(&i) => i as usize,
             Some(v) => {
                 return Err(err(format!(
                     "loo_refit = {v}: must be a whole number of recordings, 0 to 1000000 (0 never refits)"

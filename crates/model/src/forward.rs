@@ -461,9 +461,16 @@ pub fn setup_with(
     targets: &[String],
     values: &[f64],
 ) -> Result<Setup, ForwardError> {
+    if values.len() != targets.len() {
+        return Err(ForwardError::Dimension {
+            given: values.len(),
+            expected: targets.len(),
+        });
+    }
+    // As `Setup::set`: a target need not be set yet.
     let fields = targets
         .iter()
-        .map(|t| setup.field(t))
+        .map(|t| setup.field_to_set(t))
         .collect::<Result<Vec<_>, _>>()?;
     setup_with_fields(setup, &fields, values)
 }

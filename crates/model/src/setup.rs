@@ -1014,14 +1014,19 @@ impl Setup {
     /// [`Setup::with_fields`]; the field must be set in this setup, as for [`Setup::get`].
     pub fn field(&self, target: &str) -> Result<Field, SetupError> {
         self.get(target)?;
+        self.field_to_set(target)
+    }
+
+    /// Resolves a dotted path to its field, set or not (what [`Setup::set`] may write: an
+    /// optional field such as a damping `tau` need not be set yet).
+    pub fn field_to_set(&self, target: &str) -> Result<Field, SetupError> {
         let path = resolve(&self.spec, target).map_err(|r| self.unknown(target, &r))?;
         Ok(Field(path))
     }
 
     /// Sets a numeric field by dotted path and re-validates; on error the setup is unchanged.
     pub fn set(&mut self, target: &str, value: f64) -> Result<(), SetupError> {
-        let path = resolve(&self.spec, target).map_err(|r| self.unknown(target, &r))?;
-        *self = self.with_fields(&[Field(path)], &[value])?;
+        *self = self.with_fields(&[self.field_to_set(target)?], &[value])?;
         Ok(())
     }
 

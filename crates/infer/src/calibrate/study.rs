@@ -292,7 +292,7 @@ pub struct SampleSpec {
     pub target_ess: Option<f64>,
     /// Recordings refitted exactly for leave-one-out (default
     /// [`crate::posterior::DEFAULT_LOO_REFIT`]).
-    pub loo_refit: Option<u64>,
+    pub loo_refit: Option<i64>,
     /// The Pareto shape above which a recording is refitted (default: the draws'
     /// `good_k`).
     pub loo_refit_k: Option<f64>,
@@ -455,7 +455,9 @@ pub struct Parameter {
     pub systematic: bool,
 }
 
-/// A checked study.
+/// A checked study. Its likelihood is built from its setup and observations when it is
+/// read ([`Study::data_model`]): change a loaded study through [`Study::with_observations`]
+/// or [`Study::with_setup`], which rebuild it, not by writing those fields.
 #[derive(Debug, Clone)]
 pub struct Study {
     /// As written.
