@@ -53,6 +53,15 @@ fn cine_781_should_match_pims_and_give_frames_111_us_apart() {
     assert_eq!(f0.get(10, 10), Some(2928));
     assert_eq!(c.read_frame(5).expect("frame 5").get(100, 100), Some(694));
     assert_eq!(sum(&c.read_frame(3).expect("frame 3")), 176_673_855);
+    // The exposure: block 1003's 41,646 units of 2^-32 s (9.70 us; the SETUP's
+    // shutter setting says 10 us).
+    assert_eq!(
+        h.exposure,
+        Some((
+            41_646.0 / 4_294_967_296.0,
+            "tagged block 1003 (image exposures)"
+        ))
+    );
 }
 
 #[test]
@@ -76,6 +85,47 @@ fn cine_legacy_should_match_pims() {
     assert_eq!(*index.last().expect("last"), -7722 + 96);
     assert!((times[1] - times[0] - 1.0 / 35_087.0).abs() < 0.02e-6);
     assert_eq!(sum(&c.read_frame(3).expect("frame 3")), 3_908_743);
+    assert_eq!(
+        h.exposure,
+        Some((
+            4_295.0 / 4_294_967_296.0,
+            "tagged block 1003 (image exposures)"
+        ))
+    );
+}
+
+/// Byte offset of the first tagged block of type `kind` in a cine file's bytes.
+fn tagged_block_at(bytes: &[u8], kind: u16) -> usize {
+    let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().unwrap()) as usize;
+    let u16_at = |o: usize| u16::from_le_bytes(bytes[o..o + 2].try_into().unwrap());
+    let off_setup = u32_at(28);
+    let mut at = off_setup + usize::from(u16_at(off_setup + 142));
+    while u16_at(at + 4) != kind {
+        at += u32_at(at);
+    }
+    at
+}
+
+#[test]
+fn the_exposure_falls_back_from_the_images_own_to_the_shutter_settings() {
+    // Without block 1003 (its type changed to one the reader skips): SETUP.ShutterNs.
+    let (_tmp, path) = corrupt("cine_781.cine", |b| {
+        let at = tagged_block_at(b, 1003);
+        b[at + 4..at + 6].copy_from_slice(&1007u16.to_le_bytes());
+    });
+    let h = CineFile::open(&path).expect("open").header().clone();
+    assert_eq!(h.exposure, Some((10_000.0 * 1e-9, "SETUP.ShutterNs")));
+    // A block 1003 with another count than the images is refused, naming it.
+    let (_tmp, path) = corrupt("cine_781.cine", |b| {
+        let at = tagged_block_at(b, 1003);
+        b[at..at + 4].copy_from_slice(&64u32.to_le_bytes());
+        b[at + 64..at + 68].copy_from_slice(&[0; 4]);
+    });
+    let msg = open_err(&path).to_string();
+    assert!(
+        msg.contains("cine_781.cine") && msg.contains("1003") && msg.contains("14 exposures"),
+        "{msg}"
+    );
 }
 
 /// A copy of `name` in a temp dir with `edit` applied.

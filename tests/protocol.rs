@@ -75,6 +75,16 @@ fn design(n_beads: usize) -> Observations {
     Observations::with_recordings(items, n_beads).unwrap()
 }
 
+/// Frames at `origin + k dt`, instantaneous.
+fn grid(origin: f64, dt: f64, frames: usize) -> beadfit::scaling::FrameGrid {
+    beadfit::scaling::FrameGrid {
+        origin,
+        dt,
+        frames,
+        exposure: 0.0,
+    }
+}
+
 #[test]
 fn the_fast_frame_reader_equals_the_operator_on_the_general_interpolation() {
     use beadfit::observe::{incident_pulse, peak_parabolic, Series};
@@ -95,7 +105,7 @@ fn the_fast_frame_reader_equals_the_operator_on_the_general_interpolation() {
     let ratio = vec![1.0; 12];
     let obs_settings = setup.spec().observables;
     let fast = motion
-        .frame_observables(&beads, origin, dt, frames, &obs_settings, &ratio)
+        .frame_observables(&beads, grid(origin, dt, frames), &obs_settings, &ratio)
         .unwrap();
     // The same operator by hand on the general (every-bead) interpolation: displacements
     // from the first frame, the elastic Hertz force of their overlap (paper eq. 4).
@@ -145,10 +155,65 @@ fn the_fast_frame_reader_equals_the_operator_on_the_general_interpolation() {
     assert!((g.arrival_time - (f.arrival_time + origin - 1.0e-6)).abs() < 1e-15);
     // Bead 5 alone: no contact is seen, its peak still is.
     let one = motion
-        .frame_observables(&[5], origin, dt, frames, &obs_settings, &ratio)
+        .frame_observables(&[5], grid(origin, dt, frames), &obs_settings, &ratio)
         .unwrap();
     assert!(one.contacts.iter().all(Option::is_none));
     assert!(one.peaks[4].is_some());
+}
+
+#[test]
+fn a_frame_is_the_mean_displacement_over_its_exposure() {
+    // Known answer: the mean of the motion over each frame's exposure window, by a
+    // fine midpoint sum of the general interpolation (2,000 instants per window).
+    let setup = chain(1.3);
+    let c = beadfit::chain::Chain::from_setup(&setup).unwrap();
+    let settings = SimulationSettings {
+        duration: 2.0e-3,
+        output_interval: 1.0 / (8.0 * 111_111.0),
+        ..setup.spec().simulation
+    };
+    let reference = ReferenceMotion::simulate(&c, &settings).unwrap();
+    let motion = reference.at_speed(1.6).unwrap();
+    let (dt, origin, frames, exposure) = (1.0 / 111_111.0, 3.7e-6, 150, 4.5e-6);
+    let beads = [5usize, 6];
+    let averaged = motion
+        .frame_displacements(&beads, origin, dt, frames, exposure)
+        .unwrap();
+    let instant = motion
+        .frame_displacements(&beads, origin, dt, frames, 0.0)
+        .unwrap();
+    let m = 2000;
+    let mut largest_effect: f64 = 0.0;
+    for (j, &b) in beads.iter().enumerate() {
+        let times: Vec<f64> = (0..frames).map(|k| origin + k as f64 * dt).collect();
+        let at = motion.displacement_series(b, &times).unwrap();
+        let scale = at.iter().fold(0.0_f64, |a, x| a.max(x.abs()));
+        // An instantaneous exposure is the instant itself (to rounding: the fast
+        // reader locates frames on its own).
+        for (x, y) in instant[j].iter().zip(&at) {
+            assert!((x - y).abs() <= 1e-12 * scale, "{x} vs {y}");
+        }
+        for (k, &t) in times.iter().enumerate() {
+            let window: Vec<f64> = (0..m)
+                .map(|i| t - 0.5 * exposure + (i as f64 + 0.5) * exposure / m as f64)
+                .collect();
+            let mean = motion
+                .displacement_series(b, &window)
+                .unwrap()
+                .iter()
+                .sum::<f64>()
+                / m as f64;
+            assert!(
+                (averaged[j][k] - mean).abs() <= 1e-6 * scale,
+                "bead {b} frame {k}: {} vs {mean}",
+                averaged[j][k]
+            );
+            largest_effect = largest_effect.max((at[k] - mean).abs() / scale);
+        }
+    }
+    // The exposure's effect is ten times the check's tolerance: the check above would
+    // tell an exposure ignored from one averaged.
+    assert!(largest_effect > 10.0 * 1e-6, "{largest_effect}");
 }
 
 #[test]

@@ -196,15 +196,15 @@ fn real_cine_frames_exported_as_png_should_read_back_identical_with_their_number
     let dir = tmp.path().join("png");
     write_numbered_pngs(&dir, &exported);
     assert!(dir.join("frame_-5417.png").is_file());
-    let (back, rate, trigger) = read_indexed_frames(
+    let (back, timing) = read_indexed_frames(
         &dir,
         TimingOptions {
             frame_rate: Some(9000.0),
-            trigger_frame: None,
+            ..TimingOptions::default()
         },
     )
     .unwrap();
-    assert_eq!((rate, trigger), (9000.0, 0));
+    assert_eq!((timing.frame_rate, timing.trigger_frame), (9000.0, 0));
     assert_eq!(back.len(), 15);
     for ((i, _, f), (j, g)) in back.iter().zip(&exported) {
         assert_eq!(i, j);

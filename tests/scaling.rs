@@ -239,7 +239,7 @@ fn rescaled_traces_carry_the_recording_clock() {
     let m = reference.at_speed(1.2).unwrap();
     let origin = 3.5e-6;
     let times: Vec<f64> = (0..10).map(|k| origin + k as f64 * 9e-6).collect();
-    let traces = m.traces(&[2, 3], &times, origin).unwrap();
+    let traces = m.traces(&[2, 3], &times, origin, 0.0).unwrap();
     assert_eq!(traces.time_s()[0], 0.0);
     let u2 = m.displacement_series(2, &times).unwrap();
     assert_eq!(traces.bead(2).unwrap()[4], Some(u2[4]));

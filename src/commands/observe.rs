@@ -93,6 +93,18 @@ pub fn warnings(reduced: &Reduced) -> Vec<String> {
             .unwrap_or_default()
     };
     let mut w = Vec::new();
+    if let Some(e) = reduced
+        .observations
+        .window(crate::dataset::SINGLE_RECORDING)
+        .map(|w| w.exposure_s)
+        .filter(|&e| e > 0.0)
+    {
+        w.push(format!(
+            "the traces state an exposure of {e:e} s: a same-strike study predicts each \
+             frame at its instant and does not average over the exposure (the paper's \
+             per-recording protocol does)"
+        ));
+    }
     for (name, why) in &reduced.unmodelled {
         w.push(format!("left out recording {name}: {why}"));
     }

@@ -70,8 +70,9 @@ Output
 A folder with `frame_<index>.png` per frame (index = the frame's integer number,
 negative before the trigger: frame_-0012.png, frame_0000.png, frame_0123.png;
 the zero padding to 4 digits is cosmetic), `recording.toml` with exactly
-`frame_rate = <float>` and `trigger_frame = <int>` (frame i is at time
-(i - trigger_frame) / frame_rate from the trigger), and `render.json` with every
+`frame_rate = <float>`, `trigger_frame = <int>` (frame i is at time
+(i - trigger_frame) / frame_rate from the trigger) and `exposure_s = <float>` (the
+exposure window, centred on the frame time, as a camera states it), and `render.json` with every
 camera parameter, the seed, the resolved draws and the per-frame flicker factors.
 The folder is written to a temporary directory next to it, then renamed.
 
@@ -509,7 +510,8 @@ def render_recording(out_dir, frame_indices, trigger_frame, frame_rate, displace
                 with open(os.path.join(tmp, frame_name(idx[i])), "wb") as fh:
                     fh.write(png_bytes(img.astype(np.int64), bits))
         with open(os.path.join(tmp, "recording.toml"), "w") as fh:
-            fh.write(f"frame_rate = {float(frame_rate)!r}\ntrigger_frame = {int(trigger_frame)}\n")
+            fh.write(f"frame_rate = {float(frame_rate)!r}\ntrigger_frame = {int(trigger_frame)}\n"
+                     f"exposure_s = {float(cam['exposure_s'])!r}\n")
         info = {
             "generator": "studies/independent/render_frames.py",
             "camera": {k: v for k, v in cam.items() if k != "drawn"},

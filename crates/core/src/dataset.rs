@@ -77,6 +77,11 @@
 //!   another spelling (`# Trigger_time_s: …`, `# trigger time = …`) is refused, so that
 //!   a misspelt one does not silently leave the times unshifted; so is a shift that
 //!   leaves the times not finite or not increasing.
+//! * Another may state the camera's exposure: `# exposure_s = 4.5e-6`, how long each
+//!   frame's exposure lasts (s, at least 0), centred on the frame's time. A frame then
+//!   records each bead's mean position over its exposure, and the model predicts that
+//!   mean (docs/model.md, "What a recording is"); without the comment the exposure is
+//!   taken as instantaneous. Misspellings are refused as for the trigger's.
 //! * Each bead cell is that bead's displacement in metres (positive toward the wall),
 //!   or empty where the bead was not recorded at that sample: read as `None`.
 //! * Every row has exactly as many cells as the header.
@@ -589,6 +594,20 @@ pub enum TracesError {
     /// No bead series at all.
     #[error("traces need at least one bead")]
     NoBeads,
+    /// A camera exposure that is not finite or is negative.
+    #[error("the exposure {value} s must be finite and at least 0")]
+    BadExposure {
+        /// The exposure given, s.
+        value: f64,
+    },
+    /// Traces of one strike that state different camera exposures.
+    #[error("traces of one strike state different exposures: {first:?} s and {other:?} s")]
+    DifferentExposures {
+        /// The first traces' exposure, s.
+        first: Option<f64>,
+        /// Another's, s.
+        other: Option<f64>,
+    },
     /// A bead index outside `1..=n_beads`.
     #[error("bead {bead} is out of range 1..={n_beads}")]
     BeadOutOfRange {
@@ -1561,6 +1580,7 @@ pub fn format_observations(observations: &Observations) -> String {
 pub struct Traces {
     time_s: Vec<f64>,
     beads: Vec<(usize, Vec<Option<f64>>)>,
+    exposure_s: Option<f64>,
     origin: Option<Origin>,
 }
 
@@ -1573,7 +1593,9 @@ struct Origin {
 
 impl PartialEq for Traces {
     fn eq(&self, other: &Self) -> bool {
-        self.time_s == other.time_s && self.beads == other.beads
+        self.time_s == other.time_s
+            && self.beads == other.beads
+            && self.exposure_s == other.exposure_s
     }
 }
 
@@ -1636,8 +1658,27 @@ impl Traces {
         Ok(Traces {
             time_s,
             beads,
+            exposure_s: None,
             origin: None,
         })
+    }
+
+    /// These traces with the camera's exposure stated (module docs): each frame the
+    /// beads' mean position over `exposure_s` seconds centred on its time.
+    ///
+    /// # Errors
+    /// [`TracesError::BadExposure`] for an exposure that is not finite or negative.
+    pub fn with_exposure(mut self, exposure_s: f64) -> Result<Traces, TracesError> {
+        if !(exposure_s.is_finite() && exposure_s >= 0.0) {
+            return Err(TracesError::BadExposure { value: exposure_s });
+        }
+        self.exposure_s = Some(exposure_s);
+        Ok(self)
+    }
+
+    /// The camera's exposure, s, when the traces state it.
+    pub fn exposure_s(&self) -> Option<f64> {
+        self.exposure_s
     }
 
     /// Sample times, s.
@@ -1742,9 +1783,10 @@ pub fn read_traces(path: &Path, n_beads: usize) -> Result<Traces, DatasetError> 
 /// previous one; a bead cell that is neither empty nor a finite number; text that is
 /// not UTF-8.
 pub fn parse_traces(bytes: &[u8], path: &Path, n_beads: usize) -> Result<Traces, DatasetError> {
-    let (bytes, trigger) = trace_preamble(bytes, path)?;
+    let (bytes, stated) = trace_preamble(bytes, path)?;
     let mut traces = parse_trace_rows(&bytes, path, n_beads)?;
-    if let Some((t0, line, text)) = trigger {
+    traces.exposure_s = stated.exposure_s;
+    if let Some((t0, line, text)) = stated.trigger {
         for t in &mut traces.time_s {
             *t -= t0;
         }
@@ -1768,12 +1810,19 @@ pub fn parse_traces(bytes: &[u8], path: &Path, n_beads: usize) -> Result<Traces,
 /// The stated trigger time comes with its line and text, for an error about the shift.
 type StatedTrigger = (f64, u64, String);
 
+/// What a traces preamble states: the trigger's time and the camera's exposure.
+#[derive(Default)]
+struct Preamble {
+    trigger: Option<StatedTrigger>,
+    exposure_s: Option<f64>,
+}
+
 fn trace_preamble<'a>(
     bytes: &'a [u8],
     path: &Path,
-) -> Result<(std::borrow::Cow<'a, [u8]>, Option<StatedTrigger>), DatasetError> {
+) -> Result<(std::borrow::Cow<'a, [u8]>, Preamble), DatasetError> {
     let mut end = 0;
-    let mut trigger = None;
+    let mut stated = Preamble::default();
     let mut line = 0_u64;
     while end < bytes.len() {
         let stop = bytes[end..]
@@ -1814,12 +1863,27 @@ fn trace_preamble<'a>(
             if !v.is_finite() {
                 return Err(bad("trigger_time_s must be finite".to_string()));
             }
-            trigger = Some((v, line, text.to_string()));
+            stated.trigger = Some((v, line, text.to_string()));
+        } else if lower.starts_with("exposure") {
+            let value = body
+                .split_once('=')
+                .filter(|(key, _)| key.trim() == "exposure_s")
+                .map(|(_, v)| v.trim())
+                .ok_or_else(|| {
+                    bad("the camera's exposure is written `# exposure_s = <seconds>`".to_string())
+                })?;
+            let v: f64 = value
+                .parse()
+                .map_err(|_| bad("exposure_s must be a number of seconds".to_string()))?;
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad("exposure_s must be finite and at least 0".to_string()));
+            }
+            stated.exposure_s = Some(v);
         }
         end = stop;
     }
     if end == 0 {
-        return Ok((std::borrow::Cow::Borrowed(bytes), None));
+        return Ok((std::borrow::Cow::Borrowed(bytes), stated));
     }
     let mut owned = bytes.to_vec();
     for b in &mut owned[..end] {
@@ -1827,7 +1891,7 @@ fn trace_preamble<'a>(
             *b = b' ';
         }
     }
-    Ok((std::borrow::Cow::Owned(owned), trigger))
+    Ok((std::borrow::Cow::Owned(owned), stated))
 }
 
 /// [`parse_traces`] after the preamble.
@@ -1940,6 +2004,7 @@ fn parse_trace_rows(bytes: &[u8], path: &Path, n_beads: usize) -> Result<Traces,
     Ok(Traces {
         time_s,
         beads,
+        exposure_s: None,
         origin: Some(Origin {
             path: path.to_path_buf(),
             lines,
@@ -1972,7 +2037,11 @@ pub fn write_traces(path: &Path, traces: &Traces) -> Result<(), DatasetError> {
 
 /// The text [`write_traces`] writes.
 pub fn format_traces(traces: &Traces) -> String {
-    let mut out = String::from("time_s");
+    let mut out = String::new();
+    if let Some(e) = traces.exposure_s {
+        out.push_str(&format!("# exposure_s = {}\n", fmt_f64(e)));
+    }
+    out.push_str("time_s");
     for (bead, _) in &traces.beads {
         out.push_str(&format!(",bead_{bead}"));
     }

@@ -21,14 +21,17 @@
 //! - `SETUP` (at `OffSetup`), of the fields used: `FrameRate16` u16 (0), `Length` u16
 //!   (142, the SETUP's size: the tagged blocks follow it), `FrameRate` u32 (768),
 //!   `SoftwareVersion` u32 (800), `CFA` u32 (808, colour filter array: 0 = grey
-//!   sensor), `RealBPP` u32 (896, bits the sensor delivers), `Decimation` u32 (1556).
+//!   sensor), `RealBPP` u32 (896, bits the sensor delivers), `Decimation` u32 (1556),
+//!   and the exposure: `Shutter16` u16 (2, us), `Shutter` u32 (772, us), `ShutterNs`
+//!   u32 (1568, ns).
 //!   A field is read only when `Length` covers it (older software writes shorter
 //!   SETUPs).
 //! - Tagged blocks (from `OffSetup + Length` to `OffImageOffsets`): `BlockSize` u32,
 //!   `Type` u16, `Reserved` u16 (PIMS: "more blocks follow" when non-zero), data.
 //!   Type 1002: one TIME64 per saved image (time only); 1001: one TIME64 per recorded
 //!   image (`TotalImageCount`, the saved images from `FirstImageNo -
-//!   FirstMovieImage`); 1004 (range data) ends the walk, as in PIMS.
+//!   FirstMovieImage`); 1003: one u32 per saved image, its exposure in 2^-32 s;
+//!   1004 (range data) ends the walk, as in PIMS.
 //! - At `OffImageOffsets`: `ImageCount` u64 offsets, one per saved image; at each, a
 //!   u32 annotation size `a`, the annotation, whose last 4 bytes are the image's size
 //!   in bytes, then the pixels. The stored bits per pixel are `8 size / (w h)`: 8 or
@@ -51,6 +54,13 @@
 //! and 3 in a file whose stamps agree with its header rate), so it is reported, not
 //! used; the saved period comes from the stamps ([`CineFile::saved_every`]).
 //! Without stamps, image `i` is at `i / FrameRate` from the trigger.
+//!
+//! # Exposure
+//! [`CineHeader::exposure_s`]: the median of block 1003's per-image exposures where
+//! the file has that block (PIMS's `cine_781.cine`: 41,646 units, 9.70 us, with a
+//! shutter set to 10 us: the camera's own exposure, not the setting), else `ShutterNs`,
+//! else `Shutter`, else `Shutter16`, the first that is non-zero; none when all are 0.
+//! Each frame is taken as exposed over that time centred on its stamp.
 //!
 //! Every failure is a [`CineError`] naming the file and the field concerned; nothing
 //! panics on a bad file. Frames are read one at a time, so a file larger than memory
@@ -82,6 +92,11 @@ const OFF_SETUP_SOFTWARE_VERSION: usize = 800;
 const OFF_SETUP_CFA: usize = 808;
 const OFF_SETUP_REAL_BPP: usize = 896;
 const OFF_SETUP_DECIMATION: usize = 1556;
+const OFF_SETUP_SHUTTER_16: usize = 2;
+const OFF_SETUP_SHUTTER: usize = 772;
+const OFF_SETUP_SHUTTER_NS: usize = 1568;
+/// Tagged block type: each saved image's exposure (u32, 2^-32 s units).
+pub const TAG_EXPOSURE_ONLY: u16 = 1003;
 
 /// Why a `.cine` file could not be read. Every variant names the file and the field.
 #[derive(Debug, Error)]
@@ -166,6 +181,9 @@ pub struct CineHeader {
     pub decimation: Option<u32>,
     /// `TriggerTime` as Unix seconds (integer part) and 2^-32 s fraction.
     pub trigger_time: (u32, u32),
+    /// Each frame's exposure, s, and the field it was read from (module docs,
+    /// "Exposure"); `None` when the file states none.
+    pub exposure: Option<(f64, &'static str)>,
 }
 
 /// An open `.cine` file: its header, its per-frame stamps and the image offsets;
@@ -350,6 +368,17 @@ impl CineFile {
         let software_version = field(OFF_SETUP_SOFTWARE_VERSION);
         let real_bpp = field(OFF_SETUP_REAL_BPP);
         let decimation = field(OFF_SETUP_DECIMATION);
+        let shutter = [
+            (field(OFF_SETUP_SHUTTER_NS), 1e-9, "SETUP.ShutterNs"),
+            (field(OFF_SETUP_SHUTTER), 1e-6, "SETUP.Shutter"),
+            (
+                Some(u32::from(s.u16(OFF_SETUP_SHUTTER_16))),
+                1e-6,
+                "SETUP.Shutter16",
+            ),
+        ]
+        .into_iter()
+        .find_map(|(v, unit, name)| v.filter(|&v| v > 0).map(|v| (f64::from(v) * unit, name)));
         if let Some(cfa) = field(OFF_SETUP_CFA) {
             if cfa != 0 {
                 return Err(unsupported(
@@ -374,22 +403,28 @@ impl CineFile {
         };
 
         let tags_start = off_setup + setup_len as u64;
-        let stamps = if tags_start < off_image_offsets {
+        let (stamps, exposures) = if tags_start < off_image_offsets {
             let tags = reader.read(
                 tags_start,
                 (off_image_offsets - tags_start) as usize,
                 "tagged blocks",
             )?;
-            read_stamps(
-                path,
-                &tags,
-                image_count,
-                i64::from(first_image_no) - i64::from(first_movie_image),
-                total_image_count,
-            )?
+            (
+                read_stamps(
+                    path,
+                    &tags,
+                    image_count,
+                    i64::from(first_image_no) - i64::from(first_movie_image),
+                    total_image_count,
+                )?,
+                read_exposures(path, &tags, image_count)?,
+            )
         } else {
-            None
+            (None, None)
         };
+        let exposure = exposures
+            .map(|e| (e, "tagged block 1003 (image exposures)"))
+            .or(shutter);
         if stamps.as_ref().is_none_or(|s| s.len() < 2) && frame_rate == 0 {
             return Err(unsupported(
                 "SETUP.FrameRate",
@@ -416,6 +451,7 @@ impl CineFile {
                 real_bpp,
                 decimation,
                 trigger_time: ((trigger >> 32) as u32, trigger as u32),
+                exposure,
             },
             stamps,
             image_offsets,
@@ -677,6 +713,53 @@ fn read_stamps(
             Ok(Some(all[from..from + n].to_vec()))
         }
     }
+}
+
+/// The data of the first tagged block of type `kind` (the walk of [`read_stamps`]).
+fn tagged_block(tags: &[u8], kind: u16) -> Option<&[u8]> {
+    let mut at = 0usize;
+    while at + 8 <= tags.len() {
+        let b = Block { bytes: &tags[at..] };
+        let size = b.u32(0) as usize;
+        let this = b.u16(4);
+        if size < 8 || at + size > tags.len() || this == TAG_RANGE_DATA {
+            return None;
+        }
+        if this == kind {
+            return Some(&tags[at + 8..at + size]);
+        }
+        if b.u16(6) == 0 {
+            return None;
+        }
+        at += size;
+    }
+    None
+}
+
+/// The median of block 1003's per-image exposures, s (module docs, "Exposure"); a
+/// block with another count than `ImageCount` is refused, and all-zero exposures read
+/// as none.
+fn read_exposures(path: &Path, tags: &[u8], image_count: u32) -> Result<Option<f64>, CineError> {
+    let Some(data) = tagged_block(tags, TAG_EXPOSURE_ONLY) else {
+        return Ok(None);
+    };
+    let mut units: Vec<u32> = data
+        .chunks_exact(4)
+        .map(|c| Block { bytes: c }.u32(0))
+        .collect();
+    if units.len() != image_count as usize {
+        return Err(CineError::Unsupported {
+            path: path.to_path_buf(),
+            field: "tagged block 1003 (image exposures)",
+            value: format!("{} exposures", units.len()),
+            reason: "expected one per saved image (ImageCount)",
+        });
+    }
+    units.sort_unstable();
+    Ok(units
+        .get(units.len() / 2)
+        .filter(|&&u| u > 0)
+        .map(|&u| f64::from(u) / 4_294_967_296.0))
 }
 
 /// 10-bit packed samples (4 in 5 bytes, most significant bits first) to u16,

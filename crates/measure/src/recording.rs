@@ -47,6 +47,7 @@ pub const RECORDING_TOML: &str = "recording.toml";
 /// ```toml
 /// frame_rate = 111111.0   # frames/s
 /// trigger_frame = 0       # index (in the file names) of the trigger frame
+/// exposure_s = 4.5e-6     # each frame's exposure, s, centred on its time
 /// ```
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -55,6 +56,9 @@ pub struct RecordingToml {
     pub frame_rate: Option<f64>,
     /// File-name index of the trigger frame (time 0).
     pub trigger_frame: Option<i64>,
+    /// Each frame's exposure, s, centred on its time: at least 0 and at most the frame
+    /// period. Default: none stated (the model takes the exposure as instantaneous).
+    pub exposure_s: Option<f64>,
 }
 
 /// Timing given on the command line (`None`: from `recording.toml`, else the
@@ -65,6 +69,20 @@ pub struct TimingOptions {
     pub frame_rate: Option<f64>,
     /// File-name index of the trigger frame.
     pub trigger_frame: Option<i64>,
+    /// Each frame's exposure, s ([`RecordingToml::exposure_s`]).
+    pub exposure_s: Option<f64>,
+}
+
+/// A folder's timing ([`folder_timing`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FolderTiming {
+    /// Frame rate, frames/s.
+    pub frame_rate: f64,
+    /// File-name index of the trigger frame.
+    pub trigger_frame: i64,
+    /// Each frame's exposure, s, when stated, and where (the command line or the
+    /// `recording.toml`'s path).
+    pub exposure: Option<(f64, String)>,
 }
 
 /// Which frames form the reference `x(t0)` of eq. 1 (`beadfit measure --reference-frames`).
@@ -266,6 +284,12 @@ pub struct RecordingMetadata {
     /// interface 1 the striker rebounds out of the frame), where the traces end
     /// ([`extract_until_lost`]); `None` when every frame was measured.
     pub edges_lost: Option<Gap>,
+    /// Each frame's exposure, s, centred on its time, when the recording states it
+    /// (written into the traces as `# exposure_s`).
+    pub exposure_s: Option<f64>,
+    /// Where the exposure was read: `recording.toml`, the command line, or the cine
+    /// field ([`crate::cine::CineHeader::exposure`]).
+    pub exposure_source: Option<String>,
 }
 
 /// The displacements of `frames` up to the first frame in which an edge is not found
@@ -342,7 +366,8 @@ pub struct Measured {
 
 impl Measured {
     /// traces.csv content: `time_s,bead_n,bead_n+1`, one row per index from the
-    /// first to the last frame, empty cells at gaps.
+    /// first to the last frame, empty cells at gaps, and the exposure when the
+    /// recording states it.
     pub fn to_traces(
         &self,
         interface: usize,
@@ -369,11 +394,15 @@ impl Measured {
                 right.push(None);
             }
         }
-        beadfit_core::dataset::Traces::new(
+        let traces = beadfit_core::dataset::Traces::new(
             time,
             vec![(interface, left), (interface + 1, right)],
             n_beads,
-        )
+        )?;
+        match self.metadata.exposure_s {
+            Some(e) => traces.with_exposure(e),
+            None => Ok(traces),
+        }
     }
 }
 
@@ -434,21 +463,20 @@ pub fn measure_recording(
     settings: &ExtractionSettings,
 ) -> Result<Measured, RecordingError> {
     if is_cine(path) {
-        if timing.frame_rate.is_some() || timing.trigger_frame.is_some() {
+        let given = [
+            ("frame_rate", timing.frame_rate.map(|r| r.to_string())),
+            ("trigger_frame", timing.trigger_frame.map(|t| t.to_string())),
+            ("exposure_s", timing.exposure_s.map(|e| e.to_string())),
+        ]
+        .into_iter()
+        .find_map(|(key, v)| v.map(|v| (key, v)));
+        if let Some((key, value)) = given {
             return Err(RecordingError::BadTiming {
                 source_name: "the command line".into(),
-                key: if timing.frame_rate.is_some() {
-                    "frame_rate"
-                } else {
-                    "trigger_frame"
-                },
-                value: match (timing.frame_rate, timing.trigger_frame) {
-                    (Some(r), _) => r.to_string(),
-                    (None, Some(t)) => t.to_string(),
-                    (None, None) => String::new(),
-                },
+                key,
+                value,
                 reason: format!(
-                    "{} gives its own frame rate, trigger and times",
+                    "{} gives its own frame rate, trigger, times and exposure",
                     path.display()
                 ),
             });
@@ -481,7 +509,7 @@ pub fn indexed_frame_files(dir: &Path) -> Result<Vec<(i64, PathBuf)>, RecordingE
 
 /// Frame rate and trigger frame of a folder: the command line, `recording.toml`
 /// (which must agree where both give a value), else the defaults.
-pub fn folder_timing(dir: &Path, cli: TimingOptions) -> Result<(f64, i64), RecordingError> {
+pub fn folder_timing(dir: &Path, cli: TimingOptions) -> Result<FolderTiming, RecordingError> {
     let toml_path = dir.join(RECORDING_TOML);
     let file = if toml_path.is_file() {
         let text =
@@ -531,24 +559,50 @@ pub fn folder_timing(dir: &Path, cli: TimingOptions) -> Result<(f64, i64), Recor
             return Err(disagree("trigger_frame", c.to_string(), f.to_string()));
         }
     }
-    Ok((
-        cli.frame_rate
-            .or(file.frame_rate)
-            .unwrap_or(DEFAULT_FRAME_RATE),
-        cli.trigger_frame.or(file.trigger_frame).unwrap_or(0),
-    ))
+    if let (Some(c), Some(f)) = (cli.exposure_s, file.exposure_s) {
+        if c != f {
+            return Err(disagree("exposure_s", c.to_string(), f.to_string()));
+        }
+    }
+    let frame_rate = cli
+        .frame_rate
+        .or(file.frame_rate)
+        .unwrap_or(DEFAULT_FRAME_RATE);
+    let exposure_s = match (cli.exposure_s, file.exposure_s) {
+        (Some(c), _) => Some(("the command line".to_string(), c)),
+        (None, Some(f)) => Some((file_name.clone(), f)),
+        (None, None) => None,
+    };
+    if let Some((source_name, e)) = &exposure_s {
+        if !(e.is_finite() && *e >= 0.0 && *e <= (1.0 + 1e-9) / frame_rate) {
+            return Err(RecordingError::BadTiming {
+                source_name: source_name.clone(),
+                key: "exposure_s",
+                value: e.to_string(),
+                reason: format!(
+                    "must be at least 0 and at most the frame period {} s",
+                    1.0 / frame_rate
+                ),
+            });
+        }
+    }
+    Ok(FolderTiming {
+        frame_rate,
+        trigger_frame: cli.trigger_frame.or(file.trigger_frame).unwrap_or(0),
+        exposure: exposure_s.map(|(source, e)| (e, source)),
+    })
 }
 
 /// Frames with their index and file, sorted by index.
 pub type IndexedFrames = Vec<(i64, PathBuf, Frame)>;
 
 /// Reads a folder's frames with their indices and times (see the module docs):
-/// `(index, path, frame)` sorted by index, the frame rate and the trigger frame.
+/// `(index, path, frame)` sorted by index, and the folder's timing.
 pub fn read_indexed_frames(
     dir: &Path,
     timing: TimingOptions,
-) -> Result<(IndexedFrames, f64, i64), RecordingError> {
-    let (rate, trigger) = folder_timing(dir, timing)?;
+) -> Result<(IndexedFrames, FolderTiming), RecordingError> {
+    let timing = folder_timing(dir, timing)?;
     let files = indexed_frame_files(dir)?;
     let mut out: Vec<(i64, PathBuf, Frame)> = Vec::with_capacity(files.len());
     for (index, path) in files {
@@ -575,7 +629,7 @@ pub fn read_indexed_frames(
         }
         out.push((index, path, frame));
     }
-    Ok((out, rate, trigger))
+    Ok((out, timing))
 }
 
 fn gaps_of(index: &[i64], time_at: (f64, f64)) -> Vec<Gap> {
@@ -594,7 +648,8 @@ fn measure_folder(
     timing: TimingOptions,
     settings: &ExtractionSettings,
 ) -> Result<Measured, RecordingError> {
-    let (frames, rate, trigger) = read_indexed_frames(dir, timing)?;
+    let (frames, timing) = read_indexed_frames(dir, timing)?;
+    let (rate, trigger) = (timing.frame_rate, timing.trigger_frame);
     let paths: Vec<PathBuf> = frames.iter().map(|(_, p, _)| p.clone()).collect();
     let index: Vec<i64> = frames.iter().map(|(i, _, _)| *i).collect();
     let frames: Vec<Frame> = frames.into_iter().map(|(_, _, f)| f).collect();
@@ -633,6 +688,8 @@ fn measure_folder(
         edge_fit,
         reference_frames: settings.reference_frames,
         edges_lost,
+        exposure_s: timing.exposure.as_ref().map(|(e, _)| *e),
+        exposure_source: timing.exposure.map(|(_, source)| source),
     };
     Ok(Measured {
         index,
@@ -772,6 +829,8 @@ fn measure_cine(path: &Path, settings: &ExtractionSettings) -> Result<Measured, 
         edge_fit,
         reference_frames: settings.reference_frames,
         edges_lost,
+        exposure_s: h.exposure.map(|(e, _)| e),
+        exposure_source: h.exposure.map(|(_, f)| f.to_string()),
     };
     Ok(Measured {
         index,
@@ -853,18 +912,55 @@ mod tests {
         let write = |text: &str| std::fs::write(dir.join(RECORDING_TOML), text).expect("write");
         assert_eq!(
             folder_timing(dir, TimingOptions::default()).expect("defaults"),
-            (DEFAULT_FRAME_RATE, 0)
+            FolderTiming {
+                frame_rate: DEFAULT_FRAME_RATE,
+                trigger_frame: 0,
+                exposure: None
+            }
         );
-        write("frame_rate = 50000.0\ntrigger_frame = -20\n");
+        write("frame_rate = 50000.0\ntrigger_frame = -20\nexposure_s = 4.5e-6\n");
         assert_eq!(
             folder_timing(dir, TimingOptions::default()).expect("file"),
-            (50_000.0, -20)
+            FolderTiming {
+                frame_rate: 50_000.0,
+                trigger_frame: -20,
+                exposure: Some((4.5e-6, dir.join(RECORDING_TOML).display().to_string()))
+            }
         );
+        for (cli, key) in [
+            (
+                TimingOptions {
+                    exposure_s: Some(2e-6),
+                    ..TimingOptions::default()
+                },
+                "exposure_s",
+            ),
+            (
+                TimingOptions {
+                    trigger_frame: Some(3),
+                    ..TimingOptions::default()
+                },
+                "trigger_frame",
+            ),
+        ] {
+            let msg = folder_timing(dir, cli).expect_err(key).to_string();
+            assert!(msg.contains("recording.toml") && msg.contains(key), "{msg}");
+        }
+        // An exposure longer than the frame period (20 us at 50,000 frames/s).
+        write("frame_rate = 50000.0\nexposure_s = 2.5e-5\n");
+        let msg = folder_timing(dir, TimingOptions::default())
+            .expect_err("too long")
+            .to_string();
+        assert!(
+            msg.contains("recording.toml") && msg.contains("exposure_s = 0.000025"),
+            "{msg}"
+        );
+        write("frame_rate = 50000.0\ntrigger_frame = -20\n");
         let err = folder_timing(
             dir,
             TimingOptions {
                 frame_rate: Some(40_000.0),
-                trigger_frame: None,
+                ..TimingOptions::default()
             },
         )
         .expect_err("contradiction");
@@ -914,15 +1010,16 @@ mod tests {
         let files = indexed_frame_files(&dir).expect("indexed");
         let idx: Vec<i64> = files.iter().map(|(i, _)| *i).collect();
         assert_eq!(idx, vec![-2, -1, 10], "by number, not by name");
-        let (frames, rate, trigger) = read_indexed_frames(
+        let (frames, timing) = read_indexed_frames(
             &dir,
             TimingOptions {
                 frame_rate: Some(1000.0),
                 trigger_frame: Some(-1),
+                exposure_s: None,
             },
         )
         .expect("read");
-        assert_eq!((rate, trigger), (1000.0, -1));
+        assert_eq!((timing.frame_rate, timing.trigger_frame), (1000.0, -1));
         assert_eq!(frames[0].2, frame(1));
         assert_eq!(gaps_of(&idx, (0.0, 1e-3)).len(), 10);
         assert_eq!(gaps_of(&idx, (0.0, 1e-3))[0].index, 0);
@@ -954,7 +1051,7 @@ mod tests {
             &path,
             TimingOptions {
                 frame_rate: Some(5.0),
-                trigger_frame: None,
+                ..TimingOptions::default()
             },
             &ExtractionSettings::default(),
         )

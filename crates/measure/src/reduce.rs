@@ -630,7 +630,8 @@ pub const MODEL_STEPS_PER_SAMPLE: usize = 8;
 /// parameters and striker speed; a fitted setup for [`reduce_at_model`]): the displacement
 /// at `time_origin + t` since impact for each sample time `t` (0 when the recording's
 /// clock starts at impact), measured from the first sample as a camera measures from its
-/// first frame (eq. 1). Simulated with the setup's integrator at its forward-model
+/// first frame (eq. 1), each sample the mean over `like`'s stated exposure (none: the
+/// instant). Simulated with the setup's integrator at its forward-model
 /// tolerance, stored at [`MODEL_STEPS_PER_SAMPLE`] steps per sample and interpolated.
 ///
 /// # Errors
@@ -657,7 +658,12 @@ pub fn model_traces(setup: &Setup, like: &Traces, time_origin: f64) -> Result<Tr
         .map_err(|e| model(&e))?;
     let beads: Vec<usize> = like.bead_indices().collect();
     let raw = motion
-        .traces(&beads, &times, time_origin)
+        .traces(
+            &beads,
+            &times,
+            time_origin,
+            like.exposure_s().unwrap_or(0.0),
+        )
         .map_err(|e| model(&e))?;
     // Measured from the first sample (eq. 1), with the data's empty cells kept empty,
     // and scaled as the camera measures them (`observables.displacement_scale`).
@@ -835,6 +841,7 @@ fn reduce_with_model(
         first_time_s: t0,
         frame_interval_s: dt,
         frames: rows.len(),
+        exposure_s: traces.exposure_s().unwrap_or(0.0),
     };
     let mut observations = Observations::new(observations, n)?
         .with_windows([(beadfit_core::dataset::SINGLE_RECORDING.to_string(), window)].into())?;

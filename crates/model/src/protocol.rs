@@ -150,6 +150,12 @@ impl RecordingPlan {
     /// # Errors
     /// [`ForwardError::Strike`] for a window whose frame interval is not the model's or
     /// whose first frame is off the clock's frame grid.
+    /// Length of each frame's exposure, centred on its time, s: its window's, 0 without
+    /// one (an instantaneous exposure).
+    pub fn exposure(&self) -> f64 {
+        self.window.map_or(0.0, |w| w.exposure_s)
+    }
+
     fn frames_of_window(&self, frame: f64) -> Result<Option<(i64, usize)>, ForwardError> {
         self.window
             .map(|w| w.on_grid(frame))
@@ -590,7 +596,7 @@ impl SharedSolve {
         if let Some((k0, frames)) = plan.frames_of_window(dt)? {
             let first = k0 as f64 * dt;
             let last = origin + (k0 + frames as i64 - 1) as f64 * dt;
-            if last > covered * (1.0 + 1e-12) {
+            if last + 0.5 * plan.exposure() > covered * (1.0 + 1e-12) {
                 return Err(ForwardError::Strike(format!(
                     "recording {}: its last frame is exposed {last} s after impact, the solve covers {covered} s",
                     plan.name
@@ -637,7 +643,13 @@ impl SharedSolve {
                     let (start, first, frames) = self.frames(plan, motion.duration(), origin)?;
                     clock_first = first;
                     let series = motion
-                        .frame_displacements(&plan.beads, start, self.frame_interval, frames)
+                        .frame_displacements(
+                            &plan.beads,
+                            start,
+                            self.frame_interval,
+                            frames,
+                            plan.exposure(),
+                        )
                         .map_err(scaling_error)?;
                     if blended.is_empty() {
                         blended = series.iter().map(|x| vec![0.0; x.len()]).collect();
@@ -697,9 +709,12 @@ impl SharedSolve {
         let mut sim = motion
             .frame_observables(
                 &plan.beads,
-                start,
-                self.frame_interval,
-                frames,
+                crate::scaling::FrameGrid {
+                    origin: start,
+                    dt: self.frame_interval,
+                    frames,
+                    exposure: plan.exposure(),
+                },
                 &self.observables,
                 &node.hertz_ratio,
             )

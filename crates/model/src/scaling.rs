@@ -1052,7 +1052,9 @@ impl StrikeMotion<'_> {
 
     /// The recorded displacements of `beads` (1-based) at `times` (s since impact) as
     /// [`Traces`] whose time column is `times - time_origin` (a recording's clock starts
-    /// at its trigger plus frame phase: docs/model.md, "The experiment's protocol").
+    /// at its trigger plus frame phase: docs/model.md, "The experiment's protocol"), each
+    /// the mean over an exposure of `exposure` s centred on its time ([`exposure_nodes`];
+    /// 0: the displacement at that instant).
     ///
     /// # Errors
     /// As [`StrikeMotion::displacement_series`]; [`ScalingError::Traces`] if the times
@@ -1062,17 +1064,19 @@ impl StrikeMotion<'_> {
         beads: &[usize],
         times: &[f64],
         time_origin: f64,
+        exposure: f64,
     ) -> Result<Traces, ScalingError> {
         let series = beads
             .iter()
             .map(|&b| {
-                Ok((
-                    b,
-                    self.displacement_series(b, times)?
-                        .into_iter()
-                        .map(Some)
-                        .collect(),
-                ))
+                let mut mean = vec![0.0; times.len()];
+                for (offset, w) in exposure_nodes(exposure) {
+                    let shifted: Vec<f64> = times.iter().map(|t| t + offset).collect();
+                    for (m, x) in mean.iter_mut().zip(self.displacement_series(b, &shifted)?) {
+                        *m += w * x;
+                    }
+                }
+                Ok((b, mean.into_iter().map(Some).collect()))
             })
             .collect::<Result<Vec<_>, ScalingError>>()?;
         let clock = times.iter().map(|t| t - time_origin).collect();
@@ -1113,22 +1117,57 @@ impl StrikeMotion<'_> {
             )));
         }
         let (first, dt) = (times[0], times[1] - times[0]);
-        let mut sim =
-            self.frame_observables(beads, first, dt, times.len(), settings, hertz_ratio)?;
+        let grid = FrameGrid {
+            origin: first,
+            dt,
+            frames: times.len(),
+            exposure: 0.0,
+        };
+        let mut sim = self.frame_observables(beads, grid, settings, hertz_ratio)?;
         // frame_observables' clock starts at the first frame; this one at `time_origin`.
         sim.shift_times(first - time_origin);
         Ok(sim)
     }
 
-    /// Displacements (m) of `beads` (1-based) at the exposure times `origin + k dt`
-    /// (s since impact), `k = 0..frames`, one series per bead: what
-    /// [`StrikeMotion::displacement_series`] gives at those times, interpolating only the
-    /// beads asked for (the hot path of per-recording predictions).
+    /// Displacements (m) of `beads` (1-based) in the frames exposed at `origin + k dt`
+    /// (s since impact), `k = 0..frames`, one series per bead: each frame the mean
+    /// displacement over an exposure of `exposure` s centred on its time
+    /// ([`exposure_nodes`]), and with `exposure` 0 exactly what
+    /// [`StrikeMotion::displacement_series`] gives at those instants, interpolating only
+    /// the beads asked for (the hot path of per-recording predictions).
     ///
     /// # Errors
     /// [`ScalingError::Index`] for a bead outside the chain; [`ScalingError::OutOfRange`]
     /// for a frame beyond [`StrikeMotion::duration`] or non-finite times.
     pub fn frame_displacements(
+        &self,
+        beads: &[usize],
+        origin: f64,
+        dt: f64,
+        frames: usize,
+        exposure: f64,
+    ) -> Result<Vec<Vec<f64>>, ScalingError> {
+        if exposure == 0.0 {
+            return self.instant_displacements(beads, origin, dt, frames);
+        }
+        let mut mean: Vec<Vec<f64>> = Vec::new();
+        for (offset, w) in exposure_nodes(exposure) {
+            let series = self.instant_displacements(beads, origin + offset, dt, frames)?;
+            if mean.is_empty() {
+                mean = vec![vec![0.0; frames]; series.len()];
+            }
+            for (m, x) in mean.iter_mut().zip(&series) {
+                for (mi, xi) in m.iter_mut().zip(x) {
+                    *mi += w * xi;
+                }
+            }
+        }
+        Ok(mean)
+    }
+
+    /// [`StrikeMotion::frame_displacements`] of an instantaneous exposure: the
+    /// displacements at the instants `origin + k dt`.
+    fn instant_displacements(
         &self,
         beads: &[usize],
         origin: f64,
@@ -1178,8 +1217,9 @@ impl StrikeMotion<'_> {
         Ok(out)
     }
 
-    /// The observables of a recording of `beads` (1-based, increasing) whose frames are
-    /// exposed at `origin + k dt` (s since impact), `k = 0..frames`, on the recording's
+    /// The observables of a recording of `beads` (1-based, increasing) filmed on `grid`
+    /// (frames exposed at `origin + k dt` s since impact, `k = 0..frames`, for `exposure`
+    /// s each: [`StrikeMotion::frame_displacements`]), on the recording's
     /// clock `k dt`: the same operator as [`StrikeMotion::observables`] (the incident pulse
     /// of the elastic force `hertz_ratio[k - 1] A_k delta_k^(3/2)` of every contact whose
     /// beads are both filmed, the displacement peak of every filmed bead, the wave speed
@@ -1194,12 +1234,16 @@ impl StrikeMotion<'_> {
     pub fn frame_observables(
         &self,
         beads: &[usize],
-        origin: f64,
-        dt: f64,
-        frames: usize,
+        grid: FrameGrid,
         settings: &beadfit_core::observe::ObservableSettings,
         hertz_ratio: &[f64],
     ) -> Result<crate::forward::SimulatedObservables, ScalingError> {
+        let FrameGrid {
+            origin,
+            dt,
+            frames,
+            exposure,
+        } = grid;
         let r = self.reference;
         let n = r.n;
         if frames < 2 || hertz_ratio.len() != n {
@@ -1208,7 +1252,7 @@ impl StrikeMotion<'_> {
                 hertz_ratio.len()
             )));
         }
-        let series = self.frame_displacements(beads, origin, dt, frames)?;
+        let series = self.frame_displacements(beads, origin, dt, frames, exposure)?;
         let hertz: Vec<f64> = hertz_ratio
             .iter()
             .zip(&r.chain.hertz)
@@ -1345,6 +1389,38 @@ impl StrikeMotion<'_> {
         }
         Ok(Some(hi_t * self.scale.time))
     }
+}
+
+/// The frames of a record: exposed at `origin + k dt` (s since impact), `k =
+/// 0..frames`, each for `exposure` s centred on its time ([`exposure_nodes`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameGrid {
+    /// The first frame's time since impact, s.
+    pub origin: f64,
+    /// The frame interval, s.
+    pub dt: f64,
+    /// The number of frames.
+    pub frames: usize,
+    /// Each frame's exposure, s (0: instantaneous).
+    pub exposure: f64,
+}
+
+/// The instants and weights whose weighted sum is a frame's mean over an exposure of
+/// `exposure` s centred on the frame's time: 3-point Gauss-Legendre on
+/// `[-exposure/2, exposure/2]` (offsets `0, ±sqrt(3/5) exposure/2`, weights `4/9, 5/18,
+/// 5/18`), exact for a motion polynomial of degree 5 within the exposure; the error of the
+/// mean is `exposure^6 u^(6) / 2,016,000` (the Gauss-Legendre remainder, Abramowitz and
+/// Stegun section 25.4, on a window of half-width `exposure/2`), below 1e-6 of the displacement for an exposure a tenth of
+/// the pulse's width. With `exposure` 0: the frame's instant alone, weight 1, so that an
+/// instantaneous exposure is computed exactly as before exposures existed. A frame records
+/// the mean position of an edge over its exposure to first order in the motion blur
+/// (docs/model.md, "What a recording is").
+pub fn exposure_nodes(exposure: f64) -> Vec<(f64, f64)> {
+    if exposure == 0.0 {
+        return vec![(0.0, 1.0)];
+    }
+    let h = 0.6_f64.sqrt() * 0.5 * exposure;
+    vec![(-h, 5.0 / 18.0), (0.0, 4.0 / 9.0), (h, 5.0 / 18.0)]
 }
 
 /// A recording's frame clock (docs/model.md, "The experiment's protocol"): frame `k` is

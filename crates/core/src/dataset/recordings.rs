@@ -215,6 +215,7 @@ impl RecordingSet {
 /// traces that has it, on the shortest time grid (the files must share the grid).
 ///
 /// # Errors
+/// [`TracesError::DifferentExposures`] if they state different camera exposures;
 /// [`TracesError::DifferentTimeGrids`] if a traces' first sample is more than 1 % of a
 /// period from the first traces' or its mean period differs by more than 0.1 % (rows would
 /// pair samples of different times); [`TracesError`] if the merged traces do not validate
@@ -235,7 +236,18 @@ pub fn merge_same_strike(list: &[Traces], n_beads: usize) -> Result<Traces, Trac
         }
     }
     beads.sort_by_key(|(b, _)| *b);
-    Traces::new(time, beads, n_beads)
+    let merged = Traces::new(time, beads, n_beads)?;
+    let exposure = list.first().and_then(Traces::exposure_s);
+    if let Some(other) = list.iter().find(|t| t.exposure_s() != exposure) {
+        return Err(TracesError::DifferentExposures {
+            first: exposure,
+            other: other.exposure_s(),
+        });
+    }
+    match exposure {
+        Some(e) => merged.with_exposure(e),
+        None => Ok(merged),
+    }
 }
 
 /// [`merge_same_strike`]'s check: every traces on the first one's time grid.

@@ -578,6 +578,85 @@ fn a_misspelt_or_bad_trigger_comment_is_refused_with_its_line() {
 }
 
 #[test]
+fn a_stated_exposure_is_read_written_and_refused_when_bad() {
+    let text = "# exposure_s = 4.5e-6\ntime_s,bead_2\n0.0,0.0\n9e-6,1e-6\n";
+    let t = parse_tr(text).unwrap();
+    assert_eq!(t.exposure_s(), Some(4.5e-6));
+    // Written back as stated, and read back equal (equality includes the exposure).
+    let back = parse_tr(&format_traces(&t)).unwrap();
+    assert_eq!(back, t);
+    assert_ne!(
+        back,
+        parse_tr("time_s,bead_2\n0.0,0.0\n9e-6,1e-6\n").unwrap()
+    );
+    assert_eq!(
+        parse_tr("time_s,bead_2\n0.0,0.0\n").unwrap().exposure_s(),
+        None
+    );
+    for (text, value) in [
+        (
+            "# exposure = 4.5e-6\ntime_s,bead_2\n0.0,0.0\n",
+            "exposure = 4.5e-6",
+        ),
+        (
+            "# Exposure_s: 4.5e-6\ntime_s,bead_2\n0.0,0.0\n",
+            "Exposure_s: 4.5e-6",
+        ),
+        ("# exposure_s = -1e-6\ntime_s,bead_2\n0.0,0.0\n", "-1e-6"),
+        ("# exposure_s = short\ntime_s,bead_2\n0.0,0.0\n", "short"),
+    ] {
+        let e = parse_tr(text).unwrap_err();
+        assert!(matches!(e, DatasetError::BadTraceComment { .. }), "{e}");
+        assert_mentions(&e, traces_path(), 1, value);
+    }
+    assert!(matches!(
+        t.clone().with_exposure(f64::NAN),
+        Err(TracesError::BadExposure { .. })
+    ));
+}
+
+#[test]
+fn windows_read_the_exposure_column_when_there_is_one() {
+    let obs = Observations::with_recordings(
+        vec![(
+            "r1".to_string(),
+            Observation {
+                kind: ObservationKind::ArrivalTime,
+                index: 2,
+                value: 1e-4,
+                sigma: 1e-6,
+            },
+        )],
+        5,
+    )
+    .unwrap();
+    let path = Path::new("obs.windows.csv");
+    let obs_path = Path::new("obs.csv");
+    let old = "recording,first_time_s,frame_interval_s,frames\nr1,-1e-5,1e-5,40\n";
+    let read = parse_windows(old.as_bytes(), path, obs.clone(), obs_path).unwrap();
+    assert_eq!(read.window("r1").unwrap().exposure_s, 0.0);
+    // Without exposures the file is written in the old form, byte for byte.
+    assert_eq!(format_windows(&read), old);
+    let new =
+        "recording,first_time_s,frame_interval_s,frames,exposure_s\nr1,-1e-5,1e-5,40,4.5e-6\n";
+    let read = parse_windows(new.as_bytes(), path, obs.clone(), obs_path).unwrap();
+    assert_eq!(read.window("r1").unwrap().exposure_s, 4.5e-6);
+    assert_eq!(format_windows(&read), new);
+    // An exposure longer than a frame, or a row without the column, is refused by line.
+    let long = new.replace("4.5e-6", "2e-5");
+    let e = parse_windows(long.as_bytes(), path, obs.clone(), obs_path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("obs.windows.csv:2") && e.contains("2e-5") && e.contains("exposure_s"),
+        "{e}"
+    );
+    let short = new.replace(",4.5e-6", "");
+    let e = parse_windows(short.as_bytes(), path, obs, obs_path).unwrap_err();
+    assert!(e.to_string().contains("obs.windows.csv"), "{e}");
+}
+
+#[test]
 fn header_only_traces_have_no_samples() {
     let t = parse_tr("time_s,bead_1\n").unwrap();
     assert!(t.is_empty());

@@ -8,11 +8,23 @@
 //! all,0,9.000009000009e-6,778
 //! ```
 //!
+//! or, when a recording states its camera's exposure (the traces' `# exposure_s`
+//! comment), with a fifth column `exposure_s`:
+//!
+//! ```text
+//! recording,first_time_s,frame_interval_s,frames,exposure_s
+//! rec_01_interface_03,-8.1e-5,9.000009000009e-6,320,4.5e-6
+//! ```
+//!
 //! * One row per recording: its name (`all` for observations without a recording
 //!   column), the time of its first frame on its own clock (s; since impact for one
 //!   strike filmed everywhere, since the trigger's frame for a recording of the paper's
 //!   protocol, so pre-trigger frames make it negative), the frame interval (s, > 0) and
 //!   the number of frames (at least 2) of the contiguous run the observations come from.
+//! * `exposure_s` (optional column, 0 when absent): how long each frame's exposure
+//!   lasts, s, centred on the frame's time; at least 0 and at most the frame interval.
+//!   A frame records the beads' mean position over its exposure (motion blur), and the
+//!   model predicts the same mean (docs/model.md, "What a recording is").
 //! * Every name must be a recording of the observations; a recording without a row is
 //!   predicted over the setup's `duration`, as before windows existed.
 
@@ -23,6 +35,8 @@ use super::{excerpt, read, rows, At, DatasetError, Observations};
 
 /// Header of `windows.csv`.
 pub const WINDOWS_HEADER: [&str; 4] = ["recording", "first_time_s", "frame_interval_s", "frames"];
+/// The optional fifth column of `windows.csv` (module docs).
+pub const EXPOSURE_COLUMN: &str = "exposure_s";
 
 /// The frames of one recording: `first_time_s + j frame_interval_s`, `j = 0..frames`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,6 +47,8 @@ pub struct RecordWindow {
     pub frame_interval_s: f64,
     /// Number of frames.
     pub frames: usize,
+    /// Length of each frame's exposure, centred on its time, s (0: instantaneous).
+    pub exposure_s: f64,
 }
 
 impl RecordWindow {
@@ -86,6 +102,15 @@ impl RecordWindow {
         if self.frames < 2 {
             return Some(format!("{} frames: at least 2 are needed", self.frames));
         }
+        if !(self.exposure_s.is_finite()
+            && self.exposure_s >= 0.0
+            && self.exposure_s <= self.frame_interval_s * (1.0 + 1e-9))
+        {
+            return Some(format!(
+                "exposure_s {} must be finite, at least 0 and at most the frame interval {} s",
+                self.exposure_s, self.frame_interval_s
+            ));
+        }
         None
     }
 }
@@ -97,15 +122,25 @@ pub fn windows_path_for(observations: &Path) -> PathBuf {
 }
 
 /// The windows file of `obs` (module docs), rows in name order; numbers in Rust's
-/// shortest round-trip form.
+/// shortest round-trip form. The `exposure_s` column is written when a window has a
+/// non-zero exposure (so that files without exposures read as they always did).
 pub fn format_windows(obs: &Observations) -> String {
+    let exposed = obs.windows().values().any(|w| w.exposure_s != 0.0);
     let mut out = WINDOWS_HEADER.join(",");
+    if exposed {
+        out.push(',');
+        out.push_str(EXPOSURE_COLUMN);
+    }
     out.push('\n');
     for (name, w) in obs.windows() {
         out.push_str(&format!(
-            "{name},{:?},{:?},{}\n",
+            "{name},{:?},{:?},{}",
             w.first_time_s, w.frame_interval_s, w.frames
         ));
+        if exposed {
+            out.push_str(&format!(",{:?}", w.exposure_s));
+        }
+        out.push('\n');
     }
     out
 }
@@ -144,23 +179,29 @@ pub fn parse_windows(
             expected,
         });
     };
-    if header.cells.join(",") != expected {
+    let exposed = header.cells.len() == WINDOWS_HEADER.len() + 1
+        && header.cells.last().is_some_and(|c| c == EXPOSURE_COLUMN);
+    let given = header.cells[..header.cells.len() - usize::from(exposed)].join(",");
+    if given != expected {
         return Err(DatasetError::WrongHeader {
             path: path.to_path_buf(),
             line: header.line,
             found: excerpt(&header.cells.join(",")),
-            expected,
+            expected: format!("{expected} (and optionally ,{EXPOSURE_COLUMN})"),
         });
     }
+    let columns = WINDOWS_HEADER.len() + usize::from(exposed);
     let mut windows = BTreeMap::new();
     for row in lines {
         let at = At {
             path,
             line: row.line,
         };
-        let [name, first, interval, frames] = row.cells.as_slice() else {
-            return Err(at.column_count(WINDOWS_HEADER.len(), &row.cells));
-        };
+        if row.cells.len() != columns {
+            return Err(at.column_count(columns, &row.cells));
+        }
+        let (name, first, interval, frames) =
+            (&row.cells[0], &row.cells[1], &row.cells[2], &row.cells[3]);
         let invalid = |value: &str, reason: String| DatasetError::InvalidWindow {
             path: path.to_path_buf(),
             line: row.line,
@@ -179,6 +220,10 @@ pub fn parse_windows(
             frames: frames
                 .parse()
                 .map_err(|_| invalid(frames, "frames must be a whole number".into()))?,
+            exposure_s: match row.cells.get(4) {
+                Some(cell) => at.number(EXPOSURE_COLUMN, cell)?,
+                None => 0.0,
+            },
         };
         if let Some(reason) = window.problem() {
             return Err(invalid(&row.cells.join(","), reason));
