@@ -84,6 +84,33 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Run a campaign from the camera files to the report: measure every recording,
+    /// observe, fit, the second pass, then fit, sample and report. Each stage's outputs
+    /// land in DIR under a stable name; a stage whose inputs and outputs are unchanged is
+    /// not run again, and an interrupted run resumes where it stopped.
+    Calibrate {
+        /// The campaign file (TOML).
+        campaign: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// List what would run and why; change nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Write a campaign file for the recordings in FOLDER (.cine files, frame folders,
+    /// traces files): interfaces from their names, headers as comments, the setup's bead
+    /// material's E and alpha as parameters. Read and complete it before `calibrate`.
+    Init {
+        /// The folder of recordings.
+        folder: PathBuf,
+        /// The setup file of the chain filmed.
+        #[arg(long)]
+        setup: PathBuf,
+        /// The campaign file to write (not replaced if it exists).
+        #[arg(long, default_value = "campaign.toml")]
+        out: PathBuf,
+    },
     /// Fit the study's parameters (bounded least squares); writes DIR/fit.json and DIR/fit.csv.
     Fit {
         /// The study file (TOML).
@@ -278,6 +305,12 @@ pub struct MeasureArgs {
     /// (default: recording.toml, else 0).
     #[arg(long, allow_negative_numbers = true)]
     pub trigger_frame: Option<i64>,
+    /// Each frame's exposure of a folder's frames, s, centred on its time (default:
+    /// recording.toml, else none stated: taken as instantaneous). A .cine file gives
+    /// its own. A frame records the beads' mean position over its exposure, and the
+    /// model predicts that mean.
+    #[arg(long)]
+    pub exposure: Option<f64>,
     /// Pixel size, m.
     #[arg(long, default_value_t = beadfit::measure::edge::DEFAULT_PIXEL_SIZE_M)]
     pub pixel_size: f64,
@@ -407,6 +440,7 @@ impl MeasureArgs {
             timing: beadfit::measure::recording::TimingOptions {
                 frame_rate: self.frame_rate,
                 trigger_frame: self.trigger_frame,
+                exposure_s: self.exposure,
             },
             pixel_size: self.pixel_size,
             reference: self.reference_frames,

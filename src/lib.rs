@@ -58,8 +58,8 @@
 //!   - [`sweep`]: the impurity-size sweep (the paper's Fig. 11);
 //!   - [`planning`]: `beadfit design`, planning which recordings to make;
 //! - this crate: [`commands`], one function per command of the binary (which the Python
-//!   bindings call too), and [`bench`](mod@bench), the forward-model and posterior
-//!   benchmarks.
+//!   bindings call too), [`campaign`], the campaign file of `beadfit calibrate`, and
+//!   [`bench`](mod@bench), the forward-model and posterior benchmarks.
 //!
 //! ```
 //! use beadfit::setup::Setup;
@@ -89,7 +89,7 @@
 //! assert!(traj.max_relative_balance_error() < 1e-8);
 //! ```
 
-pub use beadfit_core::{dataset, observe, output, VERSION};
+pub use beadfit_core::{dataset, file, observe, output, VERSION};
 pub use beadfit_infer::{
     calibrate, design, loo, posterior, ppc, prior, recordings, sample, sbc, transform,
 };
@@ -102,6 +102,7 @@ pub use beadfit_model::{
 pub use beadfit_report::{figure, planning, report, sweep};
 
 pub mod bench;
+pub mod campaign;
 pub mod commands;
 pub mod progress;
 

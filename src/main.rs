@@ -61,6 +61,23 @@ fn sample(study: &std::path::Path, out: &std::path::Path, resume: bool) -> Resul
 /// 10,000-bead run). A 32 MiB mmap threshold (glibc's maximum on 64-bit) and a 1 GiB trim
 /// threshold make the allocator reuse the blocks; memory use stays what the largest run
 /// needs. Results do not change.
+fn calibrate(campaign: &std::path::Path, out: &std::path::Path, dry_run: bool) -> Result<()> {
+    let mut reporter = beadfit::progress::SampleProgress::new();
+    let mut progress = |p: &beadfit::sample::Progress| {
+        reporter.update(p);
+        std::ops::ControlFlow::Continue(())
+    };
+    let outcome = commands::calibrate::run(
+        campaign,
+        out,
+        &commands::calibrate::CalibrateOptions { dry_run },
+        &mut |line| eprintln!("{line}"),
+        &mut progress,
+    );
+    reporter.finish();
+    emit(outcome)
+}
+
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
@@ -93,6 +110,12 @@ fn main() -> ExitCode {
             commands::bench::run(&args.request(), &mut |line| println!("{line}"))
         }
         Command::Design { design, out } => emit(commands::design::run(&design, &out)),
+        Command::Calibrate {
+            campaign,
+            out,
+            dry_run,
+        } => calibrate(&campaign, &out, dry_run),
+        Command::Init { folder, setup, out } => emit(commands::init::run(&folder, &setup, &out)),
         Command::Fit { study, out } => emit(commands::fit::run(&study, &out)),
         Command::Sample { study, out, resume } => sample(&study, &out, resume),
         Command::Study {

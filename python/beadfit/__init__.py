@@ -48,6 +48,7 @@ __all__ = [
     "observe",
     "fit",
     "sample",
+    "calibrate",
     "restitution",
     "read_draws",
     "__version__",
@@ -417,6 +418,49 @@ def sample(
     else:
         idata.attrs["out"] = out
     return idata
+
+
+def calibrate(
+    campaign: PathLike,
+    *,
+    out: Optional[PathLike] = None,
+    dry_run: bool = False,
+    progress: Union[bool, Callable[[int, int, float, int], None]] = True,
+) -> Dict[str, Any]:
+    """Runs a campaign from the lab's files to the report, as ``beadfit calibrate``, into
+    ``out`` (a new temporary folder by default); stages whose inputs and outputs are
+    unchanged are kept, an interrupted run resumes.
+
+    Returns a dict: ``out``; ``stages``, one dict per stage (``stage``, ``status``:
+    ``"up_to_date"``, ``{"ran": why}`` or ``{"would_run": why}``, ``seconds``); ``warnings``;
+    and when the report exists, ``report_dir``, ``headline``, ``results`` (the report's
+    numbers: results.json's content) and ``idata``, the posterior as ``sample`` returns it.
+    ``progress`` as ``sample``'s; the stage lines go to sys.stderr unless it is False.
+    """
+    out = tempfile.mkdtemp(prefix="beadfit-calibrate-") if out is None else os.fspath(out)
+    callback = _print_progress() if progress is True else (progress or None)
+
+    def log(line: str) -> None:
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    result = json.loads(
+        _native.calibrate(
+            os.fspath(campaign),
+            out,
+            dry_run=dry_run,
+            progress=callback,
+            log=log if progress is not False else None,
+        )
+    )
+    result["out"] = out
+    if "posterior_dir" in result:
+        idata = _inference_data(
+            read_draws(result["posterior_dir"]),
+            {"report": result.pop("posterior"), "observations": result.pop("observations")},
+        )
+        result["idata"] = idata
+    return result
 
 
 def restitution(

@@ -20,6 +20,13 @@ def sample(
     resume: bool = False,
     progress: Optional[Callable[[int, int, float, int], None]] = None,
 ) -> str: ...
+def calibrate(
+    campaign: str,
+    out: str,
+    dry_run: bool = False,
+    progress: Optional[Callable[[int, int, float, int], None]] = None,
+    log: Optional[Callable[[str], None]] = None,
+) -> str: ...
 def restitution(
     alpha: Optional[float] = None, e: Optional[float] = None, clip_tensile: bool = False
 ) -> Tuple[float, float]: ...

@@ -212,30 +212,7 @@ fn sample(
     let mut stopped: Option<PyErr> = None;
     let result = py.detach(|| -> anyhow::Result<String> {
         let study = Study::from_path(&study)?;
-        let mut last = (0u64, 0u64);
-        let mut on_progress = |p: &beadfit::sample::Progress| {
-            let hundredth = p.iteration * 100 / p.total_iterations.max(1);
-            let report =
-                p.iteration < last.0 || hundredth > last.1 || p.iteration == p.total_iterations;
-            let outcome = Python::attach(|py| -> PyResult<()> {
-                py.check_signals()?;
-                if let (true, Some(f)) = (report, progress.as_ref()) {
-                    f.call1(
-                        py,
-                        (p.iteration, p.total_iterations, p.acceptance, p.failures),
-                    )?;
-                }
-                Ok(())
-            });
-            last = (p.iteration, hundredth);
-            match outcome {
-                Ok(()) => std::ops::ControlFlow::Continue(()),
-                Err(e) => {
-                    stopped = Some(e);
-                    std::ops::ControlFlow::Break(())
-                }
-            }
-        };
+        let mut on_progress = progress_reporter(progress.as_ref(), &mut stopped);
         let report = beadfit::posterior::run_sample(&study, &out, resume, &mut on_progress)
             .with_context(|| format!("sampling {}", study.path.display()))?;
         let report = serde_json::to_value(report)?;
@@ -249,6 +226,105 @@ fn sample(
         if e.is_instance_of::<PyKeyboardInterrupt>(py) {
             return Err(PyKeyboardInterrupt::new_err(
                 "sampling interrupted; its checkpoint is kept: call sample(..., resume=True) to continue",
+            ));
+        }
+        return Err(e);
+    }
+    result.map_err(value_error)
+}
+
+/// The sampler's progress handed to the interpreter (`sample`'s docs): `progress`
+/// called at every hundredth of the run, Ctrl-C and an exception in `progress` stop the
+/// run, kept in `stopped`.
+fn progress_reporter<'a>(
+    progress: Option<&'a Py<PyAny>>,
+    stopped: &'a mut Option<PyErr>,
+) -> impl FnMut(&beadfit::sample::Progress) -> std::ops::ControlFlow<()> + 'a {
+    let mut last = (0u64, 0u64);
+    move |p: &beadfit::sample::Progress| {
+        let hundredth = p.iteration * 100 / p.total_iterations.max(1);
+        let report =
+            p.iteration < last.0 || hundredth > last.1 || p.iteration == p.total_iterations;
+        let outcome = Python::attach(|py| -> PyResult<()> {
+            py.check_signals()?;
+            if let (true, Some(f)) = (report, progress) {
+                f.call1(
+                    py,
+                    (p.iteration, p.total_iterations, p.acceptance, p.failures),
+                )?;
+            }
+            Ok(())
+        });
+        last = (p.iteration, hundredth);
+        match outcome {
+            Ok(()) => std::ops::ControlFlow::Continue(()),
+            Err(e) => {
+                *stopped = Some(e);
+                std::ops::ControlFlow::Break(())
+            }
+        }
+    }
+}
+
+/// Runs a campaign (`beadfit calibrate`) into `out`: JSON text with every stage's line
+/// (`stages`: stage, status, seconds), the warnings, and, when the report exists, its
+/// folder, headline and results.json's content (`report_dir`, `headline`, `results`),
+/// posterior.json's content (`posterior`, with `posterior_dir` holding the draws) and the
+/// observations of the second pass (`observations`). Stage lines go to `log(line)` if
+/// given; `progress` as `sample`'s. Ctrl-C stops the run (the next run resumes it) and
+/// raises KeyboardInterrupt.
+#[pyfunction]
+#[pyo3(signature = (campaign, out, dry_run=false, progress=None, log=None))]
+fn calibrate(
+    py: Python<'_>,
+    campaign: PathBuf,
+    out: PathBuf,
+    dry_run: bool,
+    progress: Option<Py<PyAny>>,
+    log: Option<Py<PyAny>>,
+) -> PyResult<String> {
+    let mut stopped: Option<PyErr> = None;
+    let result = py.detach(|| -> anyhow::Result<String> {
+        let mut on_progress = progress_reporter(progress.as_ref(), &mut stopped);
+        let mut on_log = |line: &str| {
+            if let Some(f) = log.as_ref() {
+                let _ = Python::attach(|py| f.call1(py, (line,)));
+            }
+        };
+        let c = beadfit::commands::calibrate::run(
+            &campaign,
+            &out,
+            &beadfit::commands::calibrate::CalibrateOptions { dry_run },
+            &mut on_log,
+            &mut on_progress,
+        )?;
+        let mut value = serde_json::json!({
+            "stages": c.stages,
+            "warnings": beadfit::commands::Outcome::warnings(&c),
+        });
+        if let Some((dir, headline)) = &c.report {
+            let results: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(
+                dir.join(beadfit::report::RESULTS_FILE),
+            )?)?;
+            let study = Study::from_path(out.join("study.toml"))?;
+            let posterior_dir = out.join("runs").join(study.name()).join("posterior");
+            let posterior: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(posterior_dir.join("posterior.json"))
+                    .with_context(|| format!("reading {}", posterior_dir.display()))?,
+            )?;
+            value["report_dir"] = dir.display().to_string().into();
+            value["headline"] = headline.clone().into();
+            value["results"] = results;
+            value["posterior"] = posterior;
+            value["posterior_dir"] = posterior_dir.display().to_string().into();
+            value["observations"] = observation_rows(&study.observations).into();
+        }
+        Ok(value.to_string())
+    });
+    if let Some(e) = stopped {
+        if e.is_instance_of::<PyKeyboardInterrupt>(py) {
+            return Err(PyKeyboardInterrupt::new_err(
+                "calibrate interrupted; the next calibrate on the same folder resumes it",
             ));
         }
         return Err(e);
@@ -282,6 +358,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(observe, m)?)?;
     m.add_function(wrap_pyfunction!(fit, m)?)?;
     m.add_function(wrap_pyfunction!(sample, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(restitution, m)?)?;
     m.add_function(wrap_pyfunction!(version, m)?)?;
     Ok(())

@@ -5,9 +5,11 @@
 //! disagree with the command line.
 
 pub mod bench;
+pub mod calibrate;
 pub mod compare;
 pub mod design;
 pub mod fit;
+pub mod init;
 pub mod measure;
 pub mod observe;
 pub mod restitution;

@@ -298,3 +298,63 @@ def test_observe_at_a_fit_gives_the_binarys_second_pass(tmp_path):
     # Calibrated on the model, not the same as the first pass.
     first = beadfit.observe(files, PTFE_DATA / "setup.toml")
     assert not np.array_equal(first.sigma, obs.sigma)
+
+
+def _small_campaign(d):
+    """A 12-bead steel chain filmed by beadfit's camera at interfaces 2, 4 and 6 (one
+    strike each), and its campaign file."""
+    setup = STEEL.read_text().replace("beads = 47", "beads = 12").replace(
+        "duration = 2.0e-3", "duration = 4.0e-4"
+    )
+    (d / "setup.toml").write_text(setup)
+    run("synth", "setup.toml", "--out", "ds", "--protocol", "per-interface",
+        "--interfaces", "2,4,6", "--frames", "--seed", "3", "--trigger-force", "5", cwd=d)
+    recordings = "".join(
+        f'[[recording]]\npath = "ds/frames/interface_{i:02d}"\ninterface = {i}\n\n' for i in (2, 4, 6)
+    )
+    (d / "campaign.toml").write_text(
+        'name = "steel_small"\nsetup = "setup.toml"\n\n' + recordings + """
+[[parameter]]
+target = "material.chrome_steel.youngs_modulus"
+bounds = [5.0e10, 5.0e11]
+prior = { distribution = "lognormal", median = 2.1e11, sigma = 1.0 }
+
+[[parameter]]
+target = "damping.chrome_steel.chrome_steel.alpha"
+bounds = [0.0, 1.0]
+prior = { distribution = "uniform" }
+
+[recordings]
+velocity = { distribution = "normal", mean = 1.49, sd = 0.102 }
+trigger_force = 5.0
+
+[sample]
+chains = 2
+walkers = 8
+warmup = 20
+steps = 40
+seed = 7
+""")
+    return d / "campaign.toml"
+
+
+def test_calibrate_gives_the_binarys_report_and_inference_data(tmp_path):
+    campaign = _small_campaign(tmp_path)
+    run("calibrate", "campaign.toml", "--out", "cli", cwd=tmp_path)
+    r = beadfit.calibrate(campaign, out=tmp_path / "py", progress=False)
+    assert [s["stage"] for s in r["stages"]] == [
+        "measure/interface_02", "measure/interface_04", "measure/interface_06",
+        "observe1", "fit1", "observe2", "study"]
+    assert all("ran" in s["status"] for s in r["stages"]), r["stages"]
+    cli = json.loads((tmp_path / "cli" / "report" / "steel_small" / "results.json").read_text())
+    ours = r["results"]
+    # The same numbers as the binary's run (everything but the wall times).
+    for key in ("fit", "fit_chi_square", "summary", "posterior_median"):
+        assert json.dumps(ours[key], sort_keys=True) == json.dumps(cli[key], sort_keys=True), key
+    post = r["idata"].posterior
+    assert post.sizes["chain"] == 2
+    assert "material.chrome_steel.youngs_modulus" in post.data_vars
+    # Run again: every stage kept.
+    again = beadfit.calibrate(campaign, out=tmp_path / "py", progress=False)
+    assert all(s["status"] == "up_to_date" for s in again["stages"]), again["stages"]
+    assert again["headline"] == r["headline"]

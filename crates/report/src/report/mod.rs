@@ -22,7 +22,7 @@ mod results;
 mod run;
 
 pub use paper::{published_rows, PublishedRow};
-pub use render::render;
+pub use render::{headline, render};
 pub use results::{PredictiveRow, StudyResults, RESULTS_FILE};
 pub use run::{
     merge_reproduce_shards, render_dir, reproduce, reproduce_shard, run_study, ReproduceShard,

@@ -14,6 +14,13 @@ use beadfit_infer::sample::read_cmdstan_csv;
 
 use super::ReportError;
 
+/// Reads numbers written by `serde_json`, which writes a NaN as `null`, back with
+/// `null` as NaN.
+fn numbers_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
+    let v: [Option<f64>; 3] = Deserialize::deserialize(d)?;
+    Ok(v.map(|x| x.unwrap_or(f64::NAN)))
+}
+
 /// The resolved inputs of a report (paths relative to the current folder).
 #[derive(Debug, Clone, Default)]
 pub struct ReportSpec {
@@ -133,7 +140,9 @@ pub struct StudyResults {
     pub sample_settings: serde_json::Value,
     /// The fit's estimates.
     pub fit: Vec<FitRow>,
-    /// The fit's chi-square, degrees of freedom and reduced chi-square.
+    /// The fit's chi-square, degrees of freedom and reduced chi-square (`null` in the
+    /// file when not a number: a reduced chi-square without degrees of freedom).
+    #[serde(deserialize_with = "numbers_or_null")]
     pub fit_chi_square: [f64; 3],
     /// The fit's restitution coefficients (target, e).
     pub fit_restitution: Vec<(String, f64)>,

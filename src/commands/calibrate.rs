@@ -1,0 +1,676 @@
+//! `beadfit calibrate CAMPAIGN.toml --out DIR`: a lab's campaign from its camera files
+//! to the report, every stage in order, none redone without cause (docs/guide.md, "A
+//! campaign").
+//!
+//! # Stages and their folders in `DIR`
+//! 1. `measure/<name>/<name>.csv` (and `.recording.json`): each recording's traces
+//!    (`beadfit measure`; a recording given as a traces file is read, checked and
+//!    copied);
+//! 2. `observe1/observations.csv` (and its windows and correlations): the first reduction
+//!    (`beadfit observe`) of the recordings `exclude` does not name;
+//! 3. `fit1/`: the first fit, of `study_first.toml` (`beadfit fit`);
+//! 4. `observe2/observations.csv`: the second pass, the noise calibrated on the first
+//!    fit's model (`beadfit observe --at`);
+//! 5. `runs/<name>/` and `report/<name>/`: the fit, the posterior and the report of
+//!    `study.toml` on the second pass (`beadfit study`).
+//!
+//! `DIR/setup.toml` is a copy of the campaign's setup and `DIR/strikes.csv` the measured
+//! speeds; both study files name them, so `DIR` holds everything a run read.
+//!
+//! # What is not redone
+//! Each stage has a key: the SHA-256 of its settings, the beadfit version and the
+//! content of everything it reads (a recording's file or every file of its folder, the
+//! setup's bytes, the outputs of the stages it follows). `DIR/stages.json` records, per
+//! stage, the key it ran with and the SHA-256 of every file it wrote. A stage runs again
+//! when its key changed, when it has no record (it never ran, or it was interrupted: the
+//! record is removed before a stage starts and written when it ends), or when one of its
+//! files is missing or no longer has its recorded hash (a corrupt output); otherwise it
+//! is kept. So a changed prior re-runs the fits, the second pass and the sampling (the
+//! second pass reads the first fit), a new recording is measured alone, and a run that
+//! was killed or failed (a full disk) resumes at the stage it stopped in, with every
+//! earlier stage's files intact. A stage's folder is emptied before it runs, so no file
+//! of an earlier attempt survives into its outputs.
+//!
+//! `--dry-run` lists each stage with what would happen and why, and changes nothing.
+//!
+//! # One run at a time
+//! `DIR/calibrate.lock` holds the running process's id; a second `calibrate` on the same
+//! `DIR` is refused naming it. A lock whose process no longer exists (a killed run) is
+//! taken over.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::campaign::{Campaign, CampaignRecording, RecordingKind};
+
+/// The ledger of stages in `DIR` (module docs).
+pub const LEDGER: &str = "stages.json";
+/// The lock file in `DIR`.
+pub const LOCK: &str = "calibrate.lock";
+/// Version of the ledger's layout and of the stages' keys.
+const LEDGER_VERSION: u32 = 1;
+
+/// What a stage did.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageStatus {
+    /// Its record and files matched: kept.
+    UpToDate,
+    /// It ran, for the reason given.
+    Ran(String),
+    /// `--dry-run`: it would run, for the reason given.
+    WouldRun(String),
+}
+
+/// One stage's line of the outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageLine {
+    /// The stage (`measure/<name>`, `observe1`, `fit1`, `observe2`, `study`).
+    pub stage: String,
+    /// What happened.
+    pub status: StageStatus,
+    /// Wall time, s (0 when kept).
+    pub seconds: f64,
+}
+
+/// A stage's record in the ledger.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct StageRecord {
+    /// The key it ran with.
+    key: String,
+    /// SHA-256 of each file it wrote, by path relative to `DIR`.
+    outputs: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct Ledger {
+    version: u32,
+    stages: BTreeMap<String, StageRecord>,
+}
+
+/// The options of a run.
+#[derive(Debug, Clone, Default)]
+pub struct CalibrateOptions {
+    /// List what would run, change nothing.
+    pub dry_run: bool,
+}
+
+/// A campaign run.
+#[derive(Debug)]
+pub struct Calibrated {
+    /// The output folder.
+    pub dir: PathBuf,
+    /// Every stage, in order.
+    pub stages: Vec<StageLine>,
+    /// The report's folder and headline, when the last stage ran or was kept.
+    pub report: Option<(PathBuf, String)>,
+    /// Warnings of the stages that ran.
+    pub warnings: Vec<String>,
+}
+
+impl super::Outcome for Calibrated {
+    fn warnings(&self) -> Vec<String> {
+        self.warnings.clone()
+    }
+}
+
+impl fmt::Display for Calibrated {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for s in &self.stages {
+            let what = match &s.status {
+                StageStatus::UpToDate => "up to date".to_string(),
+                StageStatus::Ran(why) => format!("ran in {:.1} s ({why})", s.seconds),
+                StageStatus::WouldRun(why) => format!("would run ({why})"),
+            };
+            writeln!(f, "{:<28} {what}", s.stage)?;
+        }
+        if let Some((dir, headline)) = &self.report {
+            writeln!(f, "report: {}", dir.display())?;
+            writeln!(f, "{headline}")?;
+        }
+        Ok(())
+    }
+}
+
+/// SHA-256 of a file's bytes, hex.
+fn file_hash(path: &Path) -> Result<String> {
+    let mut file =
+        std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = file
+            .read(&mut buf)
+            .with_context(|| format!("reading {}", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex(&h.finalize()))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// SHA-256 of `parts`, each length-prefixed (so that no two lists collide by joining).
+fn key_of(parts: &[String]) -> String {
+    let mut h = Sha256::new();
+    for p in parts {
+        h.update((p.len() as u64).to_le_bytes());
+        h.update(p.as_bytes());
+    }
+    hex(&h.finalize())
+}
+
+/// Every file under `path` (itself when a file), sorted, skipping nothing.
+fn files_under(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let mut out = Vec::new();
+    if !path.is_dir() {
+        return Ok(out);
+    }
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(path)
+        .with_context(|| format!("listing {}", path.display()))?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<std::io::Result<_>>()
+        .with_context(|| format!("listing {}", path.display()))?;
+    entries.sort();
+    for e in entries {
+        out.extend(files_under(&e)?);
+    }
+    Ok(out)
+}
+
+/// The content hash of a recording: its `.cine` file's bytes, or every file of its
+/// folder with its name.
+fn recording_hash(path: &Path) -> Result<String> {
+    let mut parts = Vec::new();
+    for f in files_under(path)? {
+        let rel = f.strip_prefix(path).unwrap_or(&f).display().to_string();
+        parts.push(rel);
+        parts.push(file_hash(&f)?);
+    }
+    Ok(key_of(&parts))
+}
+
+/// The lock of `DIR` (module docs); removed when dropped.
+struct Lock {
+    path: PathBuf,
+}
+
+impl Lock {
+    fn acquire(dir: &Path) -> Result<Lock> {
+        let path = dir.join(LOCK);
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    writeln!(f, "{}", std::process::id())
+                        .with_context(|| format!("writing {}", path.display()))?;
+                    return Ok(Lock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let text = std::fs::read_to_string(&path).unwrap_or_default();
+                    let pid: Option<i32> = text.trim().parse().ok();
+                    if let Some(pid) = pid.filter(|&p| process_alive(p)) {
+                        bail!(
+                            "{} is in use: process {pid} is running `beadfit calibrate` on it \
+                             ({}); wait for it, or remove the lock if that process is not beadfit",
+                            dir.display(),
+                            path.display()
+                        );
+                    }
+                    // A killed run's lock: taken over.
+                    std::fs::remove_file(&path)
+                        .with_context(|| format!("removing the stale {}", path.display()))?;
+                }
+                Err(e) => {
+                    return Err(e).with_context(|| format!("creating {}", path.display()));
+                }
+            }
+        }
+        bail!("{}: could not take the lock", path.display())
+    }
+}
+
+impl Drop for Lock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Whether a process with id `pid` exists.
+fn process_alive(pid: i32) -> bool {
+    if pid <= 0 {
+        return false;
+    }
+    // SAFETY: kill with signal 0 sends nothing; it only checks that the process exists
+    // (EPERM: it exists, owned by another user).
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
+/// The runner of the stages: the ledger, the log, the outcome's lines.
+struct Runner<'a> {
+    dir: PathBuf,
+    ledger: Ledger,
+    dry_run: bool,
+    lines: Vec<StageLine>,
+    warnings: Vec<String>,
+    /// Stages that ran (or would) in this run: their outputs' digests are new.
+    pending: Vec<String>,
+    log: &'a mut dyn FnMut(&str),
+}
+
+impl Runner<'_> {
+    fn ledger_path(&self) -> PathBuf {
+        self.dir.join(LEDGER)
+    }
+
+    fn save(&self) -> Result<()> {
+        let path = self.ledger_path();
+        crate::output::write_json_atomic(&path, &self.ledger)
+            .with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// The digest of `stage`'s outputs (for the keys of the stages that read them), or
+    /// `None` in a dry run when it would run first.
+    fn digest(&self, stage: &str) -> Option<String> {
+        if self.pending.iter().any(|s| s == stage) && self.dry_run {
+            return None;
+        }
+        self.ledger.stages.get(stage).map(|r| {
+            key_of(
+                &r.outputs
+                    .iter()
+                    .flat_map(|(k, v)| [k.clone(), v.clone()])
+                    .collect::<Vec<_>>(),
+            )
+        })
+    }
+
+    /// Why `stage` with `key` must run, or `None` when its record and files hold.
+    fn reason(&self, stage: &str, key: Option<&str>) -> Result<Option<String>> {
+        let Some(key) = key else {
+            return Ok(Some("an earlier stage runs first".into()));
+        };
+        let Some(record) = self.ledger.stages.get(stage) else {
+            return Ok(Some("not run yet, or interrupted".into()));
+        };
+        if record.key != key {
+            return Ok(Some("its inputs or settings changed".into()));
+        }
+        for (rel, hash) in &record.outputs {
+            let path = self.dir.join(rel);
+            if !path.is_file() {
+                return Ok(Some(format!("{rel} is missing")));
+            }
+            if &file_hash(&path)? != hash {
+                return Ok(Some(format!("{rel} changed since it was written")));
+            }
+        }
+        Ok(None)
+    }
+
+    /// Runs `stage` (key from `parts`, `None` parts: an input is pending in a dry run)
+    /// unless it is up to date; `owns` are the folders it writes (emptied first).
+    fn stage(
+        &mut self,
+        stage: &str,
+        parts: Option<Vec<String>>,
+        owns: &[PathBuf],
+        run: impl FnOnce(&mut Vec<String>) -> Result<()>,
+    ) -> Result<()> {
+        let key = parts.map(|mut p| {
+            p.insert(
+                0,
+                format!("stage {stage} v{LEDGER_VERSION} beadfit {}", crate::VERSION),
+            );
+            key_of(&p)
+        });
+        let Some(why) = self.reason(stage, key.as_deref())? else {
+            (self.log)(&format!("{stage}: up to date"));
+            self.lines.push(StageLine {
+                stage: stage.to_string(),
+                status: StageStatus::UpToDate,
+                seconds: 0.0,
+            });
+            return Ok(());
+        };
+        self.pending.push(stage.to_string());
+        if self.dry_run {
+            self.lines.push(StageLine {
+                stage: stage.to_string(),
+                status: StageStatus::WouldRun(why),
+                seconds: 0.0,
+            });
+            return Ok(());
+        }
+        let key = key.unwrap_or_default();
+        (self.log)(&format!("{stage}: running ({why})"));
+        let t0 = Instant::now();
+        if self.ledger.stages.remove(stage).is_some() {
+            self.save()?;
+        }
+        for d in owns {
+            if d.is_dir() {
+                std::fs::remove_dir_all(d).with_context(|| format!("emptying {}", d.display()))?;
+            } else if d.is_file() {
+                std::fs::remove_file(d).with_context(|| format!("removing {}", d.display()))?;
+            }
+        }
+        let mut warnings = Vec::new();
+        run(&mut warnings).with_context(|| format!("stage {stage}"))?;
+        let mut outputs = BTreeMap::new();
+        for d in owns {
+            for f in files_under(d)? {
+                let rel = f
+                    .strip_prefix(&self.dir)
+                    .unwrap_or(&f)
+                    .display()
+                    .to_string();
+                outputs.insert(rel, file_hash(&f)?);
+            }
+        }
+        self.ledger
+            .stages
+            .insert(stage.to_string(), StageRecord { key, outputs });
+        self.save()?;
+        let seconds = t0.elapsed().as_secs_f64();
+        (self.log)(&format!("{stage}: done in {seconds:.1} s"));
+        self.warnings
+            .extend(warnings.into_iter().map(|w| format!("{stage}: {w}")));
+        self.lines.push(StageLine {
+            stage: stage.to_string(),
+            status: StageStatus::Ran(why),
+            seconds,
+        });
+        Ok(())
+    }
+}
+
+/// The key parts of a recording's measurement.
+fn measure_parts(c: &Campaign, r: &CampaignRecording) -> Result<Vec<String>> {
+    let m = &c.spec.measure;
+    Ok(vec![
+        format!("interface {}", r.interface),
+        format!(
+            "timing {:?} {:?} {:?}",
+            r.timing.frame_rate, r.timing.trigger_frame, r.timing.exposure_s
+        ),
+        format!(
+            "method {:?} pixel {:?} reference {:?}",
+            m.method, m.pixel_size, c.reference
+        ),
+        format!("kind {:?}", r.kind),
+        recording_hash(&r.path)?,
+    ])
+}
+
+/// Writes `text` to `path` atomically unless it already holds exactly that.
+fn write_if_changed(path: &Path, text: &str) -> Result<()> {
+    if std::fs::read(path).ok().as_deref() == Some(text.as_bytes()) {
+        return Ok(());
+    }
+    crate::output::write_file_atomic(path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reduces the included recordings' traces in `dir/measure` into `out` (at the fit in
+/// `at` for the second pass).
+fn observe_stage(
+    c: &Campaign,
+    dir: &Path,
+    out: &Path,
+    at: Option<&Path>,
+    warnings: &mut Vec<String>,
+) -> Result<()> {
+    let traces: Vec<PathBuf> = c
+        .included()
+        .iter()
+        .map(|r| traces_path(dir, &r.name))
+        .collect();
+    let all = super::observe::read_traces(&traces, c.setup.n_beads())?;
+    let reduced = super::observe::reduce(&c.setup, all, false, &c.spec.reduce, at)?;
+    std::fs::create_dir_all(out.parent().unwrap_or(dir))?;
+    let observed = super::observe::write(out, reduced)?;
+    warnings.extend(super::observe::warnings(&observed.reduced));
+    Ok(())
+}
+
+fn traces_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join("measure").join(name).join(format!("{name}.csv"))
+}
+
+/// Runs the campaign at `campaign` into `dir` (module docs); stage lines go to `log`,
+/// the sampler's progress to `progress`.
+///
+/// # Errors
+/// The campaign file refused (before any stage runs), the lock held by another run, or
+/// the first stage that fails (its record is not written, so the next run redoes it).
+pub fn run(
+    campaign: &Path,
+    dir: &Path,
+    options: &CalibrateOptions,
+    log: &mut dyn FnMut(&str),
+    progress: &mut dyn FnMut(&crate::sample::Progress) -> std::ops::ControlFlow<()>,
+) -> Result<Calibrated> {
+    let c = Campaign::read(campaign)?;
+    if !options.dry_run {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let _lock = if options.dry_run {
+        None
+    } else {
+        Some(Lock::acquire(dir)?)
+    };
+    let ledger_path = dir.join(LEDGER);
+    let ledger = if ledger_path.is_file() {
+        let text = std::fs::read_to_string(&ledger_path)
+            .with_context(|| format!("reading {}", ledger_path.display()))?;
+        match serde_json::from_str::<Ledger>(&text) {
+            Ok(l) if l.version == LEDGER_VERSION => l,
+            // Another layout or a damaged ledger: every stage runs again.
+            _ => Ledger {
+                version: LEDGER_VERSION,
+                ..Ledger::default()
+            },
+        }
+    } else {
+        Ledger {
+            version: LEDGER_VERSION,
+            ..Ledger::default()
+        }
+    };
+    let mut runner = Runner {
+        dir: dir.to_path_buf(),
+        ledger,
+        dry_run: options.dry_run,
+        lines: Vec::new(),
+        warnings: Vec::new(),
+        pending: Vec::new(),
+        log,
+    };
+
+    // The setup and the measured speeds, copied into DIR.
+    let setup_text = std::fs::read_to_string(&c.setup_path)
+        .with_context(|| format!("reading {}", c.setup_path.display()))?;
+    let strikes = c.strikes_csv();
+    let study_first = c.study_toml(
+        Path::new("setup.toml"),
+        Path::new("observe1/observations.csv"),
+        strikes.as_ref().map(|_| Path::new("strikes.csv")),
+    )?;
+    let study = c.study_toml(
+        Path::new("setup.toml"),
+        Path::new("observe2/observations.csv"),
+        strikes.as_ref().map(|_| Path::new("strikes.csv")),
+    )?;
+    if !options.dry_run {
+        write_if_changed(&dir.join("setup.toml"), &setup_text)?;
+        write_if_changed(&dir.join("study_first.toml"), &study_first)?;
+        write_if_changed(&dir.join("study.toml"), &study)?;
+        match &strikes {
+            Some(s) => write_if_changed(&dir.join("strikes.csv"), s)?,
+            None => {
+                let _ = std::fs::remove_file(dir.join("strikes.csv"));
+            }
+        }
+    }
+    let reduce_json = serde_json::to_string(&c.spec.reduce)?;
+    let mut common = vec![
+        format!("setup {setup_text}"),
+        format!("strikes {}", strikes.clone().unwrap_or_default()),
+    ];
+    // The report's files, copied beside the study files (their content in the keys).
+    for (from, name) in c.report_files() {
+        let bytes = std::fs::read(&from).with_context(|| format!("reading {}", from.display()))?;
+        common.push(format!("{name} {}", hex(&Sha256::digest(&bytes))));
+        if !options.dry_run && std::fs::read(dir.join(name)).ok() != Some(bytes.clone()) {
+            crate::output::write_file_atomic(&dir.join(name), &bytes)
+                .with_context(|| format!("writing {}", dir.join(name).display()))?;
+        }
+    }
+
+    // 1. Measure every recording (excluded ones too: the report shows their checks).
+    let mut measured: Vec<String> = Vec::new();
+    for r in &c.recordings {
+        let stage = format!("measure/{}", r.name);
+        let parts = measure_parts(&c, r)?;
+        let folder = dir.join("measure").join(&r.name);
+        let request = super::measure::MeasureRequest {
+            frames: r.path.clone(),
+            interface: r.interface,
+            out: traces_path(dir, &r.name),
+            method: c.spec.measure.method,
+            timing: r.timing,
+            pixel_size: c.spec.measure.pixel_size,
+            reference: c.reference,
+        };
+        let n = c.setup.n_beads();
+        runner.stage(&stage, Some(parts), std::slice::from_ref(&folder), |w| {
+            std::fs::create_dir_all(&folder)?;
+            match r.kind {
+                RecordingKind::Traces => {
+                    // Measured already: the two filmed beads' columns, as read.
+                    let t = crate::dataset::read_traces(&r.path, n)?;
+                    crate::dataset::write_traces(&request.out, &t)?;
+                }
+                RecordingKind::Cine | RecordingKind::Frames => {
+                    let m = super::measure::run(&request)?;
+                    w.extend(super::Outcome::warnings(&m));
+                }
+            }
+            Ok(())
+        })?;
+        if !r.excluded {
+            measured.push(stage);
+        }
+    }
+    let with = |runner: &Runner, stages: &[&str], mut parts: Vec<String>| -> Option<Vec<String>> {
+        for s in stages {
+            parts.push(format!("{s} {}", runner.digest(s)?));
+        }
+        Some(parts)
+    };
+
+    // 2. The first reduction.
+    let mut parts = common.clone();
+    parts.push(format!("reduce {reduce_json}"));
+    let measured_refs: Vec<&str> = measured.iter().map(String::as_str).collect();
+    let observe1_parts = with(&runner, &measured_refs, parts.clone());
+    let observe1 = dir.join("observe1");
+    runner.stage(
+        "observe1",
+        observe1_parts,
+        std::slice::from_ref(&observe1),
+        |w| observe_stage(&c, dir, &observe1.join("observations.csv"), None, w),
+    )?;
+
+    // 3. The first fit.
+    let fit1 = dir.join("fit1");
+    let mut fit_parts = common.clone();
+    fit_parts.push(format!("study {study_first}"));
+    let fit1_parts = with(&runner, &["observe1"], fit_parts);
+    runner.stage("fit1", fit1_parts, std::slice::from_ref(&fit1), |w| {
+        let fitted = super::fit::run(&dir.join("study_first.toml"), &fit1)?;
+        w.extend(super::Outcome::warnings(&fitted));
+        Ok(())
+    })?;
+
+    // 4. The second pass, on the first fit's model.
+    let observe2 = dir.join("observe2");
+    let mut stages2 = measured_refs.clone();
+    stages2.push("fit1");
+    let observe2_parts = with(&runner, &stages2, parts);
+    runner.stage(
+        "observe2",
+        observe2_parts,
+        std::slice::from_ref(&observe2),
+        |w| observe_stage(&c, dir, &observe2.join("observations.csv"), Some(&fit1), w),
+    )?;
+
+    // 5. Fit, posterior and report.
+    let runs = dir.join("runs");
+    let reports = dir.join("report");
+    let mut study_parts = common;
+    study_parts.push(format!("study {study}"));
+    let study_parts = with(&runner, &["observe2"], study_parts);
+    let mut headline = None;
+    runner.stage(
+        "study",
+        study_parts,
+        &[runs.clone(), reports.clone()],
+        |_| {
+            let o = crate::report::run_study(
+                &dir.join("study.toml"),
+                &crate::report::StudyOptions {
+                    reports: reports.clone(),
+                    runs: runs.clone(),
+                    quick: false,
+                },
+                progress,
+            )?;
+            headline = Some(o.headline);
+            Ok(())
+        },
+    )?;
+    let report_dir = reports.join(&c.spec.name);
+    let report = match headline {
+        Some(h) => Some((report_dir, h)),
+        None if options.dry_run => None,
+        None => {
+            // Kept: its headline from the results it wrote (nothing is rendered again).
+            let results = report_dir.join(crate::report::RESULTS_FILE);
+            match std::fs::read_to_string(&results) {
+                Ok(text) => {
+                    let r: crate::report::StudyResults = serde_json::from_str(&text)
+                        .with_context(|| format!("reading {}", results.display()))?;
+                    Some((report_dir, crate::report::headline(&r)))
+                }
+                Err(_) => None,
+            }
+        }
+    };
+    Ok(Calibrated {
+        dir: dir.to_path_buf(),
+        stages: runner.lines,
+        report,
+        warnings: runner.warnings,
+    })
+}
