@@ -144,7 +144,7 @@ fn calibrate_runs_a_campaign_and_redoes_only_what_changed() {
     std::fs::write(dir.join("campaign.toml"), campaign(&[2, 4, 6], 2.1e11, 40)).unwrap();
     let first = ok(dir, &["calibrate", "campaign.toml", "--out", "run"]);
     let s = statuses(&first);
-    assert_eq!(s.len(), 3 + 4, "{first}");
+    assert_eq!(s.len(), 3 + 5, "{first}");
     assert!(s.iter().all(|(_, w)| w == "ran"), "{first}");
     assert!(first.contains("chrome_steel E = "), "{first}");
     let report = dir.join("run/report/steel_small/report.md");
@@ -205,6 +205,65 @@ fn calibrate_runs_a_campaign_and_redoes_only_what_changed() {
     );
     assert_eq!(status(&r, "fit1"), "up", "{repaired}");
     assert_eq!(std::fs::read(&obs).unwrap(), bytes);
+}
+
+#[test]
+fn the_checks_draw_the_edges_and_flag_a_spoiled_recording_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    film(dir, "2,4,6");
+    // Glare in one frame of interface 4: the backlit gap of its top rows at full scale.
+    let frame = dir.join("ds/frames/interface_04/frame_00010.png");
+    let mut img = image::open(&frame).unwrap().to_luma16();
+    let (full, bright) = (u16::MAX, u16::MAX / 2);
+    for y in 0..6 {
+        for x in 0..img.width() {
+            if img.get_pixel(x, y).0[0] > bright {
+                img.put_pixel(x, y, image::Luma([full]));
+            }
+        }
+    }
+    let depth8 = image::open(&frame).unwrap().color() == image::ColorType::L8;
+    if depth8 {
+        image::DynamicImage::ImageLuma16(img)
+            .to_luma8()
+            .save(&frame)
+            .unwrap();
+    } else {
+        img.save(&frame).unwrap();
+    }
+    std::fs::write(dir.join("campaign.toml"), campaign(&[2, 4, 6], 2.1e11, 40)).unwrap();
+    let out = beadfit(dir, &["calibrate", "campaign.toml", "--out", "run"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("check recording interface_04: saturated frames: 1 of"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("check recording interface_02: saturated"),
+        "{err}"
+    );
+    let report = dir.join("run/report/steel_small");
+    let checks = std::fs::read_to_string(report.join("checks.md")).unwrap();
+    assert!(
+        checks.contains("| interface_04 | 4 | saturated frames |"),
+        "{checks}"
+    );
+    assert!(checks.contains("frames 10"), "{checks}");
+    // The overlays: at rest and at peak compression, the edges marked in colour.
+    for name in ["interface_02_rest", "interface_06_peak"] {
+        let png = image::open(report.join(format!("checks/{name}.png")))
+            .unwrap()
+            .to_rgb8();
+        let red = png.pixels().filter(|p| p.0 == [230, 30, 30]).count();
+        let blue = png.pixels().filter(|p| p.0 == [40, 90, 240]).count();
+        assert!(red > 0 && blue > 0, "{name}: {red} red, {blue} blue");
+    }
 }
 
 #[test]
@@ -456,7 +515,7 @@ fn init_writes_a_campaign_that_calibrate_reads_once_its_placeholders_are_set() {
     .unwrap();
     let plan = ok(dir, &["calibrate", "c.toml", "--out", "run", "--dry-run"]);
     let s = statuses(&plan);
-    assert_eq!(s.len(), 3 + 4, "{plan}");
+    assert_eq!(s.len(), 3 + 5, "{plan}");
     assert!(s.iter().all(|(_, w)| w == "would"), "{plan}");
     assert!(!dir.join("run").exists(), "a dry run writes nothing");
     // An existing campaign file is not replaced.

@@ -12,7 +12,10 @@
 //! 4. `observe2/observations.csv`: the second pass, the noise calibrated on the first
 //!    fit's model (`beadfit observe --at`);
 //! 5. `runs/<name>/` and `report/<name>/`: the fit, the posterior and the report of
-//!    `study.toml` on the second pass (`beadfit study`).
+//!    `study.toml` on the second pass (`beadfit study`);
+//! 6. `report/<name>/checks.md`, `checks.csv`, `checks/`: the checks a lab looks at (the
+//!    located edges on a frame at rest and at peak compression, and the flag table:
+//!    [`super::checks`]).
 //!
 //! `DIR/setup.toml` is a copy of the campaign's setup and `DIR/strikes.csv` the measured
 //! speeds; both study files name them, so `DIR` holds everything a run read.
@@ -54,6 +57,9 @@ use crate::campaign::{Campaign, CampaignRecording, RecordingKind};
 pub const LEDGER: &str = "stages.json";
 /// The lock file in `DIR`.
 pub const LOCK: &str = "calibrate.lock";
+/// What a reduction left out, per recording (beside its observations; the checks read
+/// the second pass's).
+pub const LEFT_OUT: &str = "left_out.json";
 /// Version of the ledger's layout and of the stages' keys.
 const LEDGER_VERSION: u32 = 1;
 
@@ -111,6 +117,8 @@ pub struct Calibrated {
     pub stages: Vec<StageLine>,
     /// The report's folder and headline, when the last stage ran or was kept.
     pub report: Option<(PathBuf, String)>,
+    /// Flags of the checks (each also a warning line).
+    pub flags: usize,
     /// Warnings of the stages that ran.
     pub warnings: Vec<String>,
 }
@@ -134,6 +142,12 @@ impl fmt::Display for Calibrated {
         if let Some((dir, headline)) = &self.report {
             writeln!(f, "report: {}", dir.display())?;
             writeln!(f, "{headline}")?;
+            writeln!(
+                f,
+                "checks: {} flag(s), {}",
+                self.flags,
+                dir.join("checks.md").display()
+            )?;
         }
         Ok(())
     }
@@ -447,9 +461,12 @@ fn observe_stage(
         .collect();
     let all = super::observe::read_traces(&traces, c.setup.n_beads())?;
     let reduced = super::observe::reduce(&c.setup, all, false, &c.spec.reduce, at)?;
-    std::fs::create_dir_all(out.parent().unwrap_or(dir))?;
+    let folder = out.parent().unwrap_or(dir);
+    std::fs::create_dir_all(folder)?;
+    let left_out = super::checks::left_out(&reduced);
     let observed = super::observe::write(out, reduced)?;
     warnings.extend(super::observe::warnings(&observed.reduced));
+    crate::output::write_json_atomic(&folder.join(LEFT_OUT), &left_out)?;
     Ok(())
 }
 
@@ -549,6 +566,7 @@ pub fn run(
 
     // 1. Measure every recording (excluded ones too: the report shows their checks).
     let mut measured: Vec<String> = Vec::new();
+    let mut measured_all: Vec<String> = Vec::new();
     for r in &c.recordings {
         let stage = format!("measure/{}", r.name);
         let parts = measure_parts(&c, r)?;
@@ -579,8 +597,9 @@ pub fn run(
             Ok(())
         })?;
         if !r.excluded {
-            measured.push(stage);
+            measured.push(stage.clone());
         }
+        measured_all.push(stage);
     }
     let with = |runner: &Runner, stages: &[&str], mut parts: Vec<String>| -> Option<Vec<String>> {
         for s in stages {
@@ -651,6 +670,33 @@ pub fn run(
         },
     )?;
     let report_dir = reports.join(&c.spec.name);
+
+    // 6. The checks a lab looks at: overlays and the flag table, beside the report.
+    let mut parts = vec![format!(
+        "notes {:?}",
+        c.recordings
+            .iter()
+            .map(|r| (&r.name, &r.note, r.excluded))
+            .collect::<Vec<_>>()
+    )];
+    parts.extend(measure_parts_all(&c)?);
+    let mut stages6 = measured_all.iter().map(String::as_str).collect::<Vec<_>>();
+    stages6.extend(["observe2", "study"]);
+    let checks_parts = with(&runner, &stages6, parts);
+    let owned = [
+        report_dir.join("checks.md"),
+        report_dir.join("checks.csv"),
+        report_dir.join("checks"),
+    ];
+    let mut flags = Vec::new();
+    runner.stage("checks", checks_parts, &owned, |_| {
+        flags = super::checks::write(&c, dir, &report_dir, &c.spec.name)?;
+        Ok(())
+    })?;
+    if !options.dry_run && flags.is_empty() {
+        // Kept: the flags as written.
+        flags = read_flags(&report_dir.join("checks.csv"));
+    }
     let report = match headline {
         Some(h) => Some((report_dir, h)),
         None if options.dry_run => None,
@@ -667,10 +713,43 @@ pub fn run(
             }
         }
     };
+    let mut warnings = runner.warnings;
+    warnings.extend(
+        flags
+            .iter()
+            .map(|f| format!("check recording {}: {}: {}", f.recording, f.flag, f.detail)),
+    );
     Ok(Calibrated {
         dir: dir.to_path_buf(),
         stages: runner.lines,
         report,
-        warnings: runner.warnings,
+        flags: flags.len(),
+        warnings,
     })
+}
+
+/// The flags of a checks.csv (empty when it does not read).
+fn read_flags(path: &Path) -> Vec<super::checks::Flag> {
+    let Ok(mut rd) = csv::Reader::from_path(path) else {
+        return Vec::new();
+    };
+    rd.records()
+        .filter_map(Result::ok)
+        .filter_map(|r| {
+            Some(super::checks::Flag {
+                recording: r.get(0)?.to_string(),
+                flag: r.get(1)?.to_string(),
+                detail: r.get(2)?.to_string(),
+            })
+        })
+        .collect()
+}
+
+/// The measurement keys of every recording (the checks read their frames).
+fn measure_parts_all(c: &Campaign) -> Result<Vec<String>> {
+    let mut out = Vec::new();
+    for r in &c.recordings {
+        out.extend(measure_parts(c, r)?);
+    }
+    Ok(out)
 }

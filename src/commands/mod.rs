@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod checks;
 pub mod compare;
 pub mod design;
 pub mod fit;
