@@ -113,25 +113,17 @@ fn status<'a>(s: &'a [(String, String)], stage: &str) -> &'a str {
 /// The files whose bytes a run determines (everything but wall times): the traces, the
 /// observations, the draws.
 fn determined(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut visit = vec![dir.to_path_buf()];
-    while let Some(d) = visit.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                visit.push(p);
-                continue;
-            }
+    let mut out: Vec<(String, Vec<u8>)> = walk(dir)
+        .into_iter()
+        .filter_map(|p| {
             let rel = p.strip_prefix(dir).unwrap().display().to_string();
             let keep = rel.starts_with("measure/") && rel.ends_with(".csv")
                 || rel.starts_with("observe")
                 || rel.contains("draws_chain_")
                 || rel.ends_with("study.toml");
-            if keep {
-                out.push((rel, std::fs::read(&p).unwrap()));
-            }
-        }
-    }
+            keep.then(|| (rel, std::fs::read(&p).unwrap()))
+        })
+        .collect();
     out.sort();
     out
 }

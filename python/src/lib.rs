@@ -222,11 +222,25 @@ fn sample(
         })
         .to_string())
     });
+    finish(
+        py,
+        result,
+        stopped,
+        "sampling interrupted; its checkpoint is kept: call sample(..., resume=True) to continue",
+    )
+}
+
+/// A run's result, or what stopped it: Ctrl-C as KeyboardInterrupt with `interrupted`,
+/// an exception of the progress callback as itself.
+fn finish(
+    py: Python<'_>,
+    result: anyhow::Result<String>,
+    stopped: Option<PyErr>,
+    interrupted: &'static str,
+) -> PyResult<String> {
     if let Some(e) = stopped {
         if e.is_instance_of::<PyKeyboardInterrupt>(py) {
-            return Err(PyKeyboardInterrupt::new_err(
-                "sampling interrupted; its checkpoint is kept: call sample(..., resume=True) to continue",
-            ));
+            return Err(PyKeyboardInterrupt::new_err(interrupted));
         }
         return Err(e);
     }
@@ -321,15 +335,12 @@ fn calibrate(
         }
         Ok(value.to_string())
     });
-    if let Some(e) = stopped {
-        if e.is_instance_of::<PyKeyboardInterrupt>(py) {
-            return Err(PyKeyboardInterrupt::new_err(
-                "calibrate interrupted; the next calibrate on the same folder resumes it",
-            ));
-        }
-        return Err(e);
-    }
-    result.map_err(value_error)
+    finish(
+        py,
+        result,
+        stopped,
+        "calibrate interrupted; the next calibrate on the same folder resumes it",
+    )
 }
 
 /// Tsuji's alpha and the coefficient of restitution e, one from the other (`beadfit

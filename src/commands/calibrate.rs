@@ -567,9 +567,12 @@ pub fn run(
     // 1. Measure every recording (excluded ones too: the report shows their checks).
     let mut measured: Vec<String> = Vec::new();
     let mut measured_all: Vec<String> = Vec::new();
+    // The recordings' keys (their content): the checks read the frames themselves.
+    let mut frame_keys: Vec<String> = Vec::new();
     for r in &c.recordings {
         let stage = format!("measure/{}", r.name);
         let parts = measure_parts(&c, r)?;
+        frame_keys.extend(parts.iter().cloned());
         let folder = dir.join("measure").join(&r.name);
         let request = super::measure::MeasureRequest {
             frames: r.path.clone(),
@@ -679,7 +682,7 @@ pub fn run(
             .map(|r| (&r.name, &r.note, r.excluded))
             .collect::<Vec<_>>()
     )];
-    parts.extend(measure_parts_all(&c)?);
+    parts.extend(frame_keys);
     let mut stages6 = measured_all.iter().map(String::as_str).collect::<Vec<_>>();
     stages6.extend(["observe2", "study"]);
     let checks_parts = with(&runner, &stages6, parts);
@@ -743,13 +746,4 @@ fn read_flags(path: &Path) -> Vec<super::checks::Flag> {
             })
         })
         .collect()
-}
-
-/// The measurement keys of every recording (the checks read their frames).
-fn measure_parts_all(c: &Campaign) -> Result<Vec<String>> {
-    let mut out = Vec::new();
-    for r in &c.recordings {
-        out.extend(measure_parts(c, r)?);
-    }
-    Ok(out)
 }

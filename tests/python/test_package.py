@@ -344,7 +344,7 @@ def test_calibrate_gives_the_binarys_report_and_inference_data(tmp_path):
     r = beadfit.calibrate(campaign, out=tmp_path / "py", progress=False)
     assert [s["stage"] for s in r["stages"]] == [
         "measure/interface_02", "measure/interface_04", "measure/interface_06",
-        "observe1", "fit1", "observe2", "study"]
+        "observe1", "fit1", "observe2", "study", "checks"]
     assert all("ran" in s["status"] for s in r["stages"]), r["stages"]
     cli = json.loads((tmp_path / "cli" / "report" / "steel_small" / "results.json").read_text())
     ours = r["results"]
