@@ -27,8 +27,20 @@
 //! ```
 //!
 //! Optional tables: `[measure]` (`method`, `pixel_size`, `reference_frames`, as `beadfit
-//! measure`'s flags), `[reduce]` (as `beadfit observe --settings`), and the study tables
-//! `[fit]`, `[sample]`, `[report]`, `use`. `[recordings] mode` is the paper's protocol
+//! measure`'s flags), `[reduce]` (as `beadfit observe --settings`), the study tables
+//! `[fit]`, `[sample]`, `[report]`, `use`, and `[[compare]]`: other models of the chain
+//! (`name`, `setup` with another contact law, its `[[compare.parameter]]`s), each sampled
+//! on the same observations and compared with the campaign's own (`main`) by PSIS
+//! leave-one-recording-out:
+//!
+//! ```toml
+//! [[compare]]
+//! name = "kuwabara_kono"
+//! setup = "setup_kk.toml"
+//! [[compare.parameter]]
+//! target = "damping.nylon.nylon.gamma"
+//! prior = { distribution = "lognormal", median = 3e-5, sigma = 1.0 }
+//! ``` `[recordings] mode` is the paper's protocol
 //! (`per_recording`) and `[recordings] measured` is written by the campaign from the
 //! recordings' `speed` keys; neither may be given. `[sample] loo_refit` defaults to 0 here
 //! (a study's default refits up to 5 recordings exactly, a sampler run each): the
@@ -166,7 +178,37 @@ pub struct CampaignSpec {
     /// `use` of the study.
     #[serde(default, rename = "use", skip_serializing_if = "Option::is_none")]
     pub use_observations: Option<Vec<String>>,
+    /// Other contact laws to compare with the setup's by leave-one-recording-out.
+    #[serde(default, rename = "compare")]
+    pub laws: Vec<LawEntry>,
 }
+
+/// `[[compare]]`: another model of the same chain (a setup with another contact law, and
+/// its parameters), sampled on the same observations and compared with the campaign's
+/// own by PSIS leave-one-recording-out.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LawEntry {
+    /// Its name in the comparison (letters, digits, `_`, `-`).
+    pub name: String,
+    /// Its setup file, relative to the campaign file: the same chain.
+    pub setup: PathBuf,
+    /// Its calibrated parameters (its damping's own, e.g. Kuwabara-Kono's gamma).
+    #[serde(rename = "parameter")]
+    pub parameters: Vec<ParameterSpec>,
+}
+
+/// A `[[compare]]` model, checked.
+#[derive(Debug, Clone)]
+pub struct CampaignLaw {
+    /// As written.
+    pub spec: LawEntry,
+    /// Its setup file, resolved.
+    pub setup_path: PathBuf,
+}
+
+/// The campaign's own model's name in the comparison of `[[compare]]` models.
+pub const MAIN_MODEL: &str = "main";
 
 /// The copy of `[report] traces` beside a campaign's study files.
 pub const REPORT_TRACES: &str = "report_traces.csv";
@@ -223,6 +265,8 @@ pub struct Campaign {
     pub recordings: Vec<CampaignRecording>,
     /// The reference of eq. 1.
     pub reference: Reference,
+    /// The other models to compare.
+    pub laws: Vec<CampaignLaw>,
 }
 
 impl Campaign {
@@ -485,6 +529,59 @@ impl Campaign {
                 "must be positive, m",
             ));
         }
+        let mut laws = Vec::new();
+        for (i, l) in spec.laws.iter().enumerate() {
+            let key = |k: &str| format!("compare[{}].{k}", i + 1);
+            let plain = !l.name.is_empty()
+                && l.name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-'));
+            if !plain || l.name == MAIN_MODEL || spec.laws[..i].iter().any(|o| o.name == l.name) {
+                return Err(bad(
+                    key("name"),
+                    format!("{:?}", l.name),
+                    &format!(
+                        "a model's name is letters, digits, `_` and `-`, not `{MAIN_MODEL}`, each once"
+                    ),
+                ));
+            }
+            let law_setup = base.join(&l.setup);
+            let other = Setup::from_path(&law_setup).map_err(|source| CampaignError::Setup {
+                campaign: path.to_path_buf(),
+                setup: law_setup.clone(),
+                source: Box::new(source),
+            })?;
+            if other.n_beads() != n {
+                return Err(bad(
+                    key("setup"),
+                    l.setup.display().to_string(),
+                    &format!(
+                        "{} beads, the campaign's setup {n}: the same chain is compared",
+                        other.n_beads()
+                    ),
+                ));
+            }
+            if l.parameters.is_empty() {
+                return Err(bad(
+                    key("parameter"),
+                    "[]".into(),
+                    "a model needs at least one [[compare.parameter]]",
+                ));
+            }
+            for (j, p) in l.parameters.iter().enumerate() {
+                if let Err(e) = other.field(&p.target) {
+                    return Err(bad(
+                        format!("compare[{}].parameter[{}].target", i + 1, j + 1),
+                        p.target.clone(),
+                        &e.to_string(),
+                    ));
+                }
+            }
+            laws.push(CampaignLaw {
+                spec: l.clone(),
+                setup_path: law_setup,
+            });
+        }
         let reference: Reference = m.reference_frames.parse().map_err(|e: String| {
             bad(
                 "measure.reference_frames".into(),
@@ -498,6 +595,7 @@ impl Campaign {
             setup,
             recordings,
             reference,
+            laws,
             spec,
         })
     }
@@ -533,6 +631,16 @@ impl Campaign {
         observations: &Path,
         strikes: Option<&Path>,
     ) -> Result<String, toml::ser::Error> {
+        toml::to_string(&self.study_table(setup, observations, strikes)?)
+    }
+
+    /// The tables of [`Campaign::study_toml`].
+    fn study_table(
+        &self,
+        setup: &Path,
+        observations: &Path,
+        strikes: Option<&Path>,
+    ) -> Result<toml::Table, toml::ser::Error> {
         let s = &self.spec;
         let mut protocol = s.protocol.clone();
         protocol.mode = RecordingsMode::PerRecording;
@@ -565,6 +673,32 @@ impl Campaign {
             }
         }
         t.insert("report".into(), toml::Value::try_from(&report)?);
+        Ok(t)
+    }
+
+    /// The study file (TOML) of the `[[compare]]` model `law` on `observations`, its
+    /// setup at `setup` (paths as the study file reads them): the campaign's study with
+    /// the model's setup and parameters, no report.
+    ///
+    /// # Errors
+    /// As [`Campaign::study_toml`].
+    pub fn law_study_toml(
+        &self,
+        law: &CampaignLaw,
+        setup: &Path,
+        observations: &Path,
+        strikes: Option<&Path>,
+    ) -> Result<String, toml::ser::Error> {
+        let mut t = self.study_table(setup, observations, strikes)?;
+        t.insert(
+            "name".into(),
+            format!("{}_{}", self.spec.name, law.spec.name).into(),
+        );
+        t.insert(
+            "parameter".into(),
+            toml::Value::try_from(&law.spec.parameters)?,
+        );
+        t.remove("report");
         toml::to_string(&t)
     }
 

@@ -524,3 +524,60 @@ fn init_writes_a_campaign_that_calibrate_reads_once_its_placeholders_are_set() {
     );
     assert!(!again.status.success());
 }
+
+#[test]
+fn another_contact_law_is_sampled_and_compared_and_redone_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    film(dir, "2,4,6");
+    let kk = std::fs::read_to_string(dir.join("setup.toml"))
+        .unwrap()
+        .replace(
+            "[[damping]]\npair = [\"chrome_steel\", \"chrome_steel\"]\nalpha = 0.01",
+            "[contact]\nlaw = \"kuwabara_kono\"\n\n[[damping]]\npair = [\"chrome_steel\", \"chrome_steel\"]\ngamma = 1.0e-6\n# alpha = 0.01",
+        );
+    assert!(
+        kk.contains("kuwabara_kono"),
+        "the setup's damping line moved"
+    );
+    std::fs::write(dir.join("setup_kk.toml"), kk).unwrap();
+    let law = |median: f64| {
+        format!(
+            "{}\n[[compare]]\nname = \"kuwabara_kono\"\nsetup = \"setup_kk.toml\"\n\n\
+             [[compare.parameter]]\ntarget = \"material.chrome_steel.youngs_modulus\"\n\
+             bounds = [5.0e10, 5.0e11]\n\
+             prior = {{ distribution = \"lognormal\", median = 2.1e11, sigma = 1.0 }}\n\n\
+             [[compare.parameter]]\ntarget = \"damping.chrome_steel.chrome_steel.gamma\"\n\
+             bounds = [1.0e-9, 1.0e-4]\n\
+             prior = {{ distribution = \"lognormal\", median = {median:e}, sigma = 2.0 }}\n",
+            campaign(&[2, 4, 6], 2.1e11, 40)
+        )
+    };
+    std::fs::write(dir.join("campaign.toml"), law(1e-6)).unwrap();
+    let first = ok(dir, &["calibrate", "campaign.toml", "--out", "run"]);
+    assert_eq!(
+        status(&statuses(&first), "law/kuwabara_kono"),
+        "ran",
+        "{first}"
+    );
+    let csv = std::fs::read_to_string(dir.join("run/report/steel_small/laws.csv")).unwrap();
+    let models: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next())
+        .collect();
+    assert_eq!(models.len(), 2, "{csv}");
+    assert!(
+        models.contains(&"main") && models.contains(&"kuwabara_kono"),
+        "{csv}"
+    );
+    assert!(first.contains("Contact laws compared"), "{first}");
+    // The other model's prior changed: it and the comparison run again, nothing else.
+    std::fs::write(dir.join("campaign.toml"), law(2e-6)).unwrap();
+    let again = ok(dir, &["calibrate", "campaign.toml", "--out", "run"]);
+    let s = statuses(&again);
+    assert_eq!(status(&s, "study"), "up", "{again}");
+    assert_eq!(status(&s, "law/kuwabara_kono"), "ran", "{again}");
+    assert_eq!(status(&s, "compare"), "ran", "{again}");
+    assert_eq!(status(&s, "checks"), "up", "{again}");
+}

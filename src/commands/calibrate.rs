@@ -13,7 +13,11 @@
 //!    fit's model (`beadfit observe --at`);
 //! 5. `runs/<name>/` and `report/<name>/`: the fit, the posterior and the report of
 //!    `study.toml` on the second pass (`beadfit study`);
-//! 6. `report/<name>/checks.md`, `checks.csv`, `checks/`: the checks a lab looks at (the
+//! 6. with `[[compare]]` models: `runs/<name>_<model>/posterior/` each (`beadfit
+//!    sample` of `study_<model>.toml`, on the second pass's observations), and
+//!    `report/<name>/laws.csv` and `laws.md`, their comparison with the campaign's own
+//!    model by PSIS leave-one-recording-out (`beadfit compare`);
+//! 7. `report/<name>/checks.md`, `checks.csv`, `checks/`: the checks a lab looks at (the
 //!    located edges on a frame at rest and at peak compression, and the flag table:
 //!    [`super::checks`]).
 //!
@@ -60,6 +64,10 @@ pub const LOCK: &str = "calibrate.lock";
 /// What a reduction left out, per recording (beside its observations; the checks read
 /// the second pass's).
 pub const LEFT_OUT: &str = "left_out.json";
+/// The comparison of `[[compare]]` models, beside the report.
+pub const LAWS_CSV: &str = "laws.csv";
+/// Its table, as `beadfit compare` prints it.
+pub const LAWS_MD: &str = "laws.md";
 /// Version of the ledger's layout and of the stages' keys.
 const LEDGER_VERSION: u32 = 1;
 
@@ -119,6 +127,8 @@ pub struct Calibrated {
     pub report: Option<(PathBuf, String)>,
     /// Flags of the checks (each also a warning line).
     pub flags: usize,
+    /// The comparison of the `[[compare]]` models (laws.md), when there are any.
+    pub laws: Option<String>,
     /// Warnings of the stages that ran.
     pub warnings: Vec<String>,
 }
@@ -148,6 +158,9 @@ impl fmt::Display for Calibrated {
                 self.flags,
                 dir.join("checks.md").display()
             )?;
+        }
+        if let Some(t) = &self.laws {
+            write!(f, "{t}")?;
         }
         Ok(())
     }
@@ -650,7 +663,7 @@ pub fn run(
     // 5. Fit, posterior and report.
     let runs = dir.join("runs");
     let reports = dir.join("report");
-    let mut study_parts = common;
+    let mut study_parts = common.clone();
     study_parts.push(format!("study {study}"));
     let study_parts = with(&runner, &["observe2"], study_parts);
     let mut headline = None;
@@ -674,7 +687,66 @@ pub fn run(
     )?;
     let report_dir = reports.join(&c.spec.name);
 
-    // 6. The checks a lab looks at: overlays and the flag table, beside the report.
+    // 6. The other models, each sampled on the second pass's observations, and their
+    // comparison with the campaign's own by PSIS leave-one-recording-out.
+    let mut compared = vec![format!(
+        "{}={}",
+        crate::campaign::MAIN_MODEL,
+        runs.join(&c.spec.name).join("posterior").display()
+    )];
+    let mut law_stages = vec!["study".to_string()];
+    for law in &c.laws {
+        let name = &law.spec.name;
+        let setup_name = format!("setup_{name}.toml");
+        let law_setup = std::fs::read_to_string(&law.setup_path)
+            .with_context(|| format!("reading {}", law.setup_path.display()))?;
+        let law_study = c.law_study_toml(
+            law,
+            Path::new(&setup_name),
+            Path::new("observe2/observations.csv"),
+            strikes.as_ref().map(|_| Path::new("strikes.csv")),
+        )?;
+        let study_name = format!("study_{name}.toml");
+        if !options.dry_run {
+            write_if_changed(&dir.join(&setup_name), &law_setup)?;
+            write_if_changed(&dir.join(&study_name), &law_study)?;
+        }
+        let mut parts = common.clone();
+        parts.push(format!("law setup {law_setup}"));
+        parts.push(format!("law study {law_study}"));
+        let stage = format!("law/{name}");
+        let out = runs
+            .join(format!("{}_{name}", c.spec.name))
+            .join("posterior");
+        let parts = with(&runner, &["observe2"], parts);
+        runner.stage(&stage, parts, std::slice::from_ref(&out), |w| {
+            let sampled = super::sample::run(&dir.join(&study_name), &out, false, progress)?;
+            w.extend(super::Outcome::warnings(&sampled));
+            Ok(())
+        })?;
+        compared.push(format!("{name}={}", out.display()));
+        law_stages.push(stage);
+    }
+    let mut laws_table = None;
+    if !c.laws.is_empty() {
+        let refs: Vec<&str> = law_stages.iter().map(String::as_str).collect();
+        let parts = with(&runner, &refs, vec![format!("models {compared:?}")]);
+        let csv = report_dir.join(LAWS_CSV);
+        let md = report_dir.join(LAWS_MD);
+        runner.stage("compare", parts, &[csv.clone(), md.clone()], |_| {
+            let table = super::compare::run(&compared, Some(&csv))?;
+            let text = format!(
+                "# Contact laws compared\n\nBy PSIS leave-one-recording-out on the second \
+                 pass's observations (`{}` is the campaign's own model), best first:\n\n```\n{table}```\n",
+                crate::campaign::MAIN_MODEL
+            );
+            crate::output::write_file_atomic(&md, text.as_bytes())?;
+            Ok(())
+        })?;
+        laws_table = std::fs::read_to_string(&md).ok();
+    }
+
+    // 7. The checks a lab looks at: overlays and the flag table, beside the report.
     let mut parts = vec![format!(
         "notes {:?}",
         c.recordings
@@ -727,6 +799,7 @@ pub fn run(
         stages: runner.lines,
         report,
         flags: flags.len(),
+        laws: laws_table,
         warnings,
     })
 }
