@@ -334,14 +334,7 @@ impl Campaign {
         let mut paths: Vec<(PathBuf, usize)> = Vec::new();
         for (i, r) in spec.recordings.iter().enumerate() {
             let key = |k: &str| format!("recording[{}].{k}", i + 1);
-            let resolved = base.join(&r.path);
-            let canonical = resolved.canonicalize().map_err(|e| {
-                bad(
-                    key("path"),
-                    r.path.display().to_string(),
-                    &format!("cannot be opened ({e})"),
-                )
-            })?;
+            let (canonical, checked) = check_recording(path, i, r, n)?;
             if let Some((_, j)) = paths.iter().find(|(p, _)| *p == canonical) {
                 return Err(bad(
                     key("path"),
@@ -350,125 +343,14 @@ impl Campaign {
                 ));
             }
             paths.push((canonical, i + 1));
-            if r.interface == 0 || r.interface >= n {
-                return Err(bad(
-                    key("interface"),
-                    r.interface.to_string(),
-                    &format!("the chain of {n} beads has interfaces 1..{}", n - 1),
-                ));
-            }
-            let name = match &r.name {
-                Some(name) => name.clone(),
-                None => r
-                    .path
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-            };
-            let plain = !name.is_empty()
-                && name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
-                && !name.starts_with('.');
-            if !plain {
+            if !names.insert(checked.name.clone()) {
                 return Err(bad(
                     key("name"),
-                    format!("{name:?}"),
-                    "a recording's name is made of letters, digits, `_`, `-` and `.`",
+                    checked.name,
+                    "another recording has this name",
                 ));
             }
-            if !names.insert(name.clone()) {
-                return Err(bad(key("name"), name, "another recording has this name"));
-            }
-            let speed = match (r.speed, r.speed_sd) {
-                (None, None) => None,
-                (Some(v), Some(sd)) => {
-                    if !(v.is_finite() && v > 0.0) {
-                        return Err(bad(key("speed"), v.to_string(), "must be positive, m/s"));
-                    }
-                    if !(sd.is_finite() && sd > 0.0) {
-                        return Err(bad(
-                            key("speed_sd"),
-                            sd.to_string(),
-                            "must be positive, m/s",
-                        ));
-                    }
-                    Some((v, sd))
-                }
-                (Some(v), None) => {
-                    return Err(bad(
-                        key("speed"),
-                        v.to_string(),
-                        "a measured speed needs its speed_sd",
-                    ))
-                }
-                (None, Some(sd)) => {
-                    return Err(bad(
-                        key("speed_sd"),
-                        sd.to_string(),
-                        "speed_sd without a speed",
-                    ))
-                }
-            };
-            let kind = if crate::measure::recording::is_cine(&resolved) {
-                RecordingKind::Cine
-            } else if resolved.is_dir() {
-                RecordingKind::Frames
-            } else if resolved
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
-            {
-                RecordingKind::Traces
-            } else {
-                return Err(bad(
-                    key("path"),
-                    r.path.display().to_string(),
-                    "is neither a .cine file, a folder of frames nor a traces file (.csv)",
-                ));
-            };
-            if kind == RecordingKind::Traces {
-                let traces = crate::dataset::read_traces(&resolved, n)
-                    .map_err(|e| bad(key("path"), r.path.display().to_string(), &e.to_string()))?;
-                let beads: Vec<usize> = traces.bead_indices().collect();
-                if !(beads.contains(&r.interface) && beads.contains(&(r.interface + 1))) {
-                    return Err(bad(
-                        key("interface"),
-                        r.interface.to_string(),
-                        &format!(
-                            "the traces file {} holds beads {beads:?}, not beads {} and {}",
-                            r.path.display(),
-                            r.interface,
-                            r.interface + 1
-                        ),
-                    ));
-                }
-                let timing = [
-                    r.frame_rate.is_some(),
-                    r.trigger_frame.is_some(),
-                    r.exposure_s.is_some(),
-                ];
-                if timing.iter().any(|&t| t) {
-                    return Err(bad(
-                        key("path"),
-                        r.path.display().to_string(),
-                        "a traces file carries its own times (and its exposure as a `# exposure_s` comment): frame_rate, trigger_frame and exposure_s are for frames",
-                    ));
-                }
-            }
-            recordings.push(CampaignRecording {
-                name,
-                kind,
-                path: resolved,
-                interface: r.interface,
-                speed,
-                timing: TimingOptions {
-                    frame_rate: r.frame_rate,
-                    trigger_frame: r.trigger_frame,
-                    exposure_s: r.exposure_s,
-                },
-                note: r.note.clone(),
-                excluded: false,
-            });
+            recordings.push(checked);
         }
         for (i, x) in spec.exclude.iter().enumerate() {
             match recordings.iter_mut().find(|r| &r.name == x) {
@@ -529,59 +411,7 @@ impl Campaign {
                 "must be positive, m",
             ));
         }
-        let mut laws = Vec::new();
-        for (i, l) in spec.laws.iter().enumerate() {
-            let key = |k: &str| format!("compare[{}].{k}", i + 1);
-            let plain = !l.name.is_empty()
-                && l.name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-'));
-            if !plain || l.name == MAIN_MODEL || spec.laws[..i].iter().any(|o| o.name == l.name) {
-                return Err(bad(
-                    key("name"),
-                    format!("{:?}", l.name),
-                    &format!(
-                        "a model's name is letters, digits, `_` and `-`, not `{MAIN_MODEL}`, each once"
-                    ),
-                ));
-            }
-            let law_setup = base.join(&l.setup);
-            let other = Setup::from_path(&law_setup).map_err(|source| CampaignError::Setup {
-                campaign: path.to_path_buf(),
-                setup: law_setup.clone(),
-                source: Box::new(source),
-            })?;
-            if other.n_beads() != n {
-                return Err(bad(
-                    key("setup"),
-                    l.setup.display().to_string(),
-                    &format!(
-                        "{} beads, the campaign's setup {n}: the same chain is compared",
-                        other.n_beads()
-                    ),
-                ));
-            }
-            if l.parameters.is_empty() {
-                return Err(bad(
-                    key("parameter"),
-                    "[]".into(),
-                    "a model needs at least one [[compare.parameter]]",
-                ));
-            }
-            for (j, p) in l.parameters.iter().enumerate() {
-                if let Err(e) = other.field(&p.target) {
-                    return Err(bad(
-                        format!("compare[{}].parameter[{}].target", i + 1, j + 1),
-                        p.target.clone(),
-                        &e.to_string(),
-                    ));
-                }
-            }
-            laws.push(CampaignLaw {
-                spec: l.clone(),
-                setup_path: law_setup,
-            });
-        }
+        let laws = check_laws(path, &spec, n)?;
         let reference: Reference = m.reference_frames.parse().map_err(|e: String| {
             bad(
                 "measure.reference_frames".into(),
@@ -716,4 +546,214 @@ impl Campaign {
         .filter_map(|(p, name)| p.as_ref().map(|p| (base.join(p), name)))
         .collect()
     }
+}
+
+/// One `[[recording]]` (number `i`, 0-based) of the campaign file at `path` checked
+/// against a chain of `n` beads: its path resolved (and canonical, to find a recording
+/// given twice), kind, interface, name and measured speed.
+fn check_recording(
+    path: &Path,
+    i: usize,
+    r: &RecordingEntry,
+    n: usize,
+) -> Result<(PathBuf, CampaignRecording), CampaignError> {
+    let base = path.parent().unwrap_or(Path::new(""));
+    let bad = |key: String, value: String, reason: &str| {
+        CampaignError::File(FileError::invalid(path, key, value, reason))
+    };
+    let key = |k: &str| format!("recording[{}].{k}", i + 1);
+    let resolved = base.join(&r.path);
+    let canonical = resolved.canonicalize().map_err(|e| {
+        bad(
+            key("path"),
+            r.path.display().to_string(),
+            &format!("cannot be opened ({e})"),
+        )
+    })?;
+    if r.interface == 0 || r.interface >= n {
+        return Err(bad(
+            key("interface"),
+            r.interface.to_string(),
+            &format!("the chain of {n} beads has interfaces 1..{}", n - 1),
+        ));
+    }
+    let name = match &r.name {
+        Some(name) => name.clone(),
+        None => r
+            .path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+    };
+    let plain = !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+        && !name.starts_with('.');
+    if !plain {
+        return Err(bad(
+            key("name"),
+            format!("{name:?}"),
+            "a recording's name is made of letters, digits, `_`, `-` and `.`",
+        ));
+    }
+    let speed = match (r.speed, r.speed_sd) {
+        (None, None) => None,
+        (Some(v), Some(sd)) => {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(key("speed"), v.to_string(), "must be positive, m/s"));
+            }
+            if !(sd.is_finite() && sd > 0.0) {
+                return Err(bad(
+                    key("speed_sd"),
+                    sd.to_string(),
+                    "must be positive, m/s",
+                ));
+            }
+            Some((v, sd))
+        }
+        (Some(v), None) => {
+            return Err(bad(
+                key("speed"),
+                v.to_string(),
+                "a measured speed needs its speed_sd",
+            ))
+        }
+        (None, Some(sd)) => {
+            return Err(bad(
+                key("speed_sd"),
+                sd.to_string(),
+                "speed_sd without a speed",
+            ))
+        }
+    };
+    let kind = if crate::measure::recording::is_cine(&resolved) {
+        RecordingKind::Cine
+    } else if resolved.is_dir() {
+        RecordingKind::Frames
+    } else if resolved
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+    {
+        RecordingKind::Traces
+    } else {
+        return Err(bad(
+            key("path"),
+            r.path.display().to_string(),
+            "is neither a .cine file, a folder of frames nor a traces file (.csv)",
+        ));
+    };
+    if kind == RecordingKind::Traces {
+        let traces = crate::dataset::read_traces(&resolved, n)
+            .map_err(|e| bad(key("path"), r.path.display().to_string(), &e.to_string()))?;
+        let beads: Vec<usize> = traces.bead_indices().collect();
+        if !(beads.contains(&r.interface) && beads.contains(&(r.interface + 1))) {
+            return Err(bad(
+                key("interface"),
+                r.interface.to_string(),
+                &format!(
+                    "the traces file {} holds beads {beads:?}, not beads {} and {}",
+                    r.path.display(),
+                    r.interface,
+                    r.interface + 1
+                ),
+            ));
+        }
+        let timing = [
+            r.frame_rate.is_some(),
+            r.trigger_frame.is_some(),
+            r.exposure_s.is_some(),
+        ];
+        if timing.iter().any(|&t| t) {
+            return Err(bad(
+                    key("path"),
+                    r.path.display().to_string(),
+                    "a traces file carries its own times (and its exposure as a `# exposure_s` comment): frame_rate, trigger_frame and exposure_s are for frames",
+                ));
+        }
+    }
+    Ok((
+        canonical,
+        CampaignRecording {
+            name,
+            kind,
+            path: resolved,
+            interface: r.interface,
+            speed,
+            timing: TimingOptions {
+                frame_rate: r.frame_rate,
+                trigger_frame: r.trigger_frame,
+                exposure_s: r.exposure_s,
+            },
+            note: r.note.clone(),
+            excluded: false,
+        },
+    ))
+}
+
+/// The `[[compare]]` models of the campaign file at `path`, each checked against a chain
+/// of `n` beads.
+fn check_laws(
+    path: &Path,
+    spec: &CampaignSpec,
+    n: usize,
+) -> Result<Vec<CampaignLaw>, CampaignError> {
+    let base = path.parent().unwrap_or(Path::new(""));
+    let bad = |key: String, value: String, reason: &str| {
+        CampaignError::File(FileError::invalid(path, key, value, reason))
+    };
+    let mut laws = Vec::new();
+    for (i, l) in spec.laws.iter().enumerate() {
+        let key = |k: &str| format!("compare[{}].{k}", i + 1);
+        let plain = !l.name.is_empty()
+            && l.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-'));
+        if !plain || l.name == MAIN_MODEL || spec.laws[..i].iter().any(|o| o.name == l.name) {
+            return Err(bad(
+                key("name"),
+                format!("{:?}", l.name),
+                &format!(
+                    "a model's name is letters, digits, `_` and `-`, not `{MAIN_MODEL}`, each once"
+                ),
+            ));
+        }
+        let law_setup = base.join(&l.setup);
+        let other = Setup::from_path(&law_setup).map_err(|source| CampaignError::Setup {
+            campaign: path.to_path_buf(),
+            setup: law_setup.clone(),
+            source: Box::new(source),
+        })?;
+        if other.n_beads() != n {
+            return Err(bad(
+                key("setup"),
+                l.setup.display().to_string(),
+                &format!(
+                    "{} beads, the campaign's setup {n}: the same chain is compared",
+                    other.n_beads()
+                ),
+            ));
+        }
+        if l.parameters.is_empty() {
+            return Err(bad(
+                key("parameter"),
+                "[]".into(),
+                "a model needs at least one [[compare.parameter]]",
+            ));
+        }
+        for (j, p) in l.parameters.iter().enumerate() {
+            if let Err(e) = other.field(&p.target) {
+                return Err(bad(
+                    format!("compare[{}].parameter[{}].target", i + 1, j + 1),
+                    p.target.clone(),
+                    &e.to_string(),
+                ));
+            }
+        }
+        laws.push(CampaignLaw {
+            spec: l.clone(),
+            setup_path: law_setup,
+        });
+    }
+    Ok(laws)
 }

@@ -449,15 +449,6 @@ fn measure_parts(c: &Campaign, r: &CampaignRecording) -> Result<Vec<String>> {
     ])
 }
 
-/// Writes `text` to `path` atomically unless it already holds exactly that.
-fn write_if_changed(path: &Path, text: &str) -> Result<()> {
-    if std::fs::read(path).ok().as_deref() == Some(text.as_bytes()) {
-        return Ok(());
-    }
-    crate::output::write_file_atomic(path, text.as_bytes())
-        .with_context(|| format!("writing {}", path.display()))
-}
-
 /// Reduces the included recordings' traces in `dir/measure` into `out` (at the fit in
 /// `at` for the second pass).
 fn observe_stage(
@@ -487,6 +478,353 @@ fn traces_path(dir: &Path, name: &str) -> PathBuf {
     dir.join("measure").join(name).join(format!("{name}.csv"))
 }
 
+/// The state of one run: the campaign, `DIR`, the stages' runner and the keys the
+/// stages share.
+struct Pipeline<'a, 'l> {
+    c: &'a Campaign,
+    dir: &'a Path,
+    dry_run: bool,
+    runner: Runner<'l>,
+    /// Key parts every inference stage shares: the setup, the measured speeds, the
+    /// report's files.
+    common: Vec<String>,
+    strikes: Option<String>,
+    /// The measure stages of the recordings inference uses, and of all.
+    measured: Vec<String>,
+    measured_all: Vec<String>,
+    /// The recordings' keys (their content): the checks read the frames themselves.
+    frame_keys: Vec<String>,
+}
+
+impl<'a, 'l> Pipeline<'a, 'l> {
+    /// Reads the ledger of `dir` (a ledger of another layout, or damaged, is dropped:
+    /// every stage runs again) and writes the files both study files name.
+    fn open(
+        c: &'a Campaign,
+        dir: &'a Path,
+        dry_run: bool,
+        log: &'l mut dyn FnMut(&str),
+    ) -> Result<Pipeline<'a, 'l>> {
+        let ledger_path = dir.join(LEDGER);
+        let fresh = Ledger {
+            version: LEDGER_VERSION,
+            ..Ledger::default()
+        };
+        let ledger = if ledger_path.is_file() {
+            let text = std::fs::read_to_string(&ledger_path)
+                .with_context(|| format!("reading {}", ledger_path.display()))?;
+            match serde_json::from_str::<Ledger>(&text) {
+                Ok(l) if l.version == LEDGER_VERSION => l,
+                _ => fresh,
+            }
+        } else {
+            fresh
+        };
+        let runner = Runner {
+            dir: dir.to_path_buf(),
+            ledger,
+            dry_run,
+            lines: Vec::new(),
+            warnings: Vec::new(),
+            pending: Vec::new(),
+            log,
+        };
+        let setup_text = std::fs::read_to_string(&c.setup_path)
+            .with_context(|| format!("reading {}", c.setup_path.display()))?;
+        let strikes = c.strikes_csv();
+        let mut p = Pipeline {
+            c,
+            dir,
+            dry_run,
+            runner,
+            common: vec![
+                format!("setup {setup_text}"),
+                format!("strikes {}", strikes.clone().unwrap_or_default()),
+            ],
+            strikes,
+            measured: Vec::new(),
+            measured_all: Vec::new(),
+            frame_keys: Vec::new(),
+        };
+        p.write("setup.toml", setup_text.as_bytes())?;
+        match p.strikes.clone() {
+            Some(s) => p.write("strikes.csv", s.as_bytes())?,
+            None if !dry_run => {
+                let _ = std::fs::remove_file(dir.join("strikes.csv"));
+            }
+            None => {}
+        }
+        // The report's files, copied beside the study files (their content in the keys).
+        for (from, name) in c.report_files() {
+            let bytes =
+                std::fs::read(&from).with_context(|| format!("reading {}", from.display()))?;
+            p.common
+                .push(format!("{name} {}", hex(&Sha256::digest(&bytes))));
+            p.write(name, &bytes)?;
+        }
+        Ok(p)
+    }
+
+    /// Writes `bytes` to `DIR/name` atomically unless it holds them already (nothing in a
+    /// dry run).
+    fn write(&self, name: &str, bytes: &[u8]) -> Result<()> {
+        let path = self.dir.join(name);
+        if self.dry_run || std::fs::read(&path).ok().as_deref() == Some(bytes) {
+            return Ok(());
+        }
+        crate::output::write_file_atomic(&path, bytes)
+            .with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// The study file on the observations of `pass` (`observe1` or `observe2`).
+    fn study_text(&self, pass: &str) -> Result<String> {
+        Ok(self.c.study_toml(
+            Path::new("setup.toml"),
+            &Path::new(pass).join("observations.csv"),
+            self.strikes.as_ref().map(|_| Path::new("strikes.csv")),
+        )?)
+    }
+
+    /// `parts` with the output digests of `stages`; `None` in a dry run when one of them
+    /// would run first.
+    fn with(&self, stages: &[&str], mut parts: Vec<String>) -> Option<Vec<String>> {
+        for s in stages {
+            parts.push(format!("{s} {}", self.runner.digest(s)?));
+        }
+        Some(parts)
+    }
+
+    /// Stage 1: every recording measured (excluded ones too: the checks show them).
+    fn measure(&mut self) -> Result<()> {
+        let (c, dir) = (self.c, self.dir);
+        for r in &c.recordings {
+            let stage = format!("measure/{}", r.name);
+            let parts = measure_parts(c, r)?;
+            self.frame_keys.extend(parts.iter().cloned());
+            let folder = dir.join("measure").join(&r.name);
+            let request = super::measure::MeasureRequest {
+                frames: r.path.clone(),
+                interface: r.interface,
+                out: traces_path(dir, &r.name),
+                method: c.spec.measure.method,
+                timing: r.timing,
+                pixel_size: c.spec.measure.pixel_size,
+                reference: c.reference,
+            };
+            let n = c.setup.n_beads();
+            self.runner
+                .stage(&stage, Some(parts), std::slice::from_ref(&folder), |w| {
+                    std::fs::create_dir_all(&folder)?;
+                    match r.kind {
+                        RecordingKind::Traces => {
+                            // Measured already: the filmed beads' columns, as read.
+                            let t = crate::dataset::read_traces(&r.path, n)?;
+                            crate::dataset::write_traces(&request.out, &t)?;
+                        }
+                        RecordingKind::Cine | RecordingKind::Frames => {
+                            let m = super::measure::run(&request)?;
+                            w.extend(super::Outcome::warnings(&m));
+                        }
+                    }
+                    Ok(())
+                })?;
+            if !r.excluded {
+                self.measured.push(stage.clone());
+            }
+            self.measured_all.push(stage);
+        }
+        Ok(())
+    }
+
+    /// Stages 2-4: the first reduction, the first fit, and the second pass on its model.
+    fn reductions(&mut self) -> Result<()> {
+        let (c, dir) = (self.c, self.dir);
+        let study_first = self.study_text("observe1")?;
+        self.write("study_first.toml", study_first.as_bytes())?;
+        let mut parts = self.common.clone();
+        parts.push(format!("reduce {}", serde_json::to_string(&c.spec.reduce)?));
+        let measured: Vec<String> = self.measured.clone();
+        let mut refs: Vec<&str> = measured.iter().map(String::as_str).collect();
+        let observe1 = dir.join("observe1");
+        let keys = self.with(&refs, parts.clone());
+        self.runner
+            .stage("observe1", keys, std::slice::from_ref(&observe1), |w| {
+                observe_stage(c, dir, &observe1.join("observations.csv"), None, w)
+            })?;
+        let fit1 = dir.join("fit1");
+        let mut fit_parts = self.common.clone();
+        fit_parts.push(format!("study {study_first}"));
+        let keys = self.with(&["observe1"], fit_parts);
+        self.runner
+            .stage("fit1", keys, std::slice::from_ref(&fit1), |w| {
+                let fitted = super::fit::run(&dir.join("study_first.toml"), &fit1)?;
+                w.extend(super::Outcome::warnings(&fitted));
+                Ok(())
+            })?;
+        let observe2 = dir.join("observe2");
+        refs.push("fit1");
+        let keys = self.with(&refs, parts);
+        self.runner
+            .stage("observe2", keys, std::slice::from_ref(&observe2), |w| {
+                observe_stage(c, dir, &observe2.join("observations.csv"), Some(&fit1), w)
+            })?;
+        Ok(())
+    }
+
+    /// Stage 5: fit, posterior and report of the second pass; the report's headline when
+    /// it ran.
+    fn study(
+        &mut self,
+        progress: &mut dyn FnMut(&crate::sample::Progress) -> std::ops::ControlFlow<()>,
+    ) -> Result<Option<String>> {
+        let dir = self.dir;
+        let study = self.study_text("observe2")?;
+        self.write("study.toml", study.as_bytes())?;
+        let (runs, reports) = (dir.join("runs"), dir.join("report"));
+        let mut parts = self.common.clone();
+        parts.push(format!("study {study}"));
+        let keys = self.with(&["observe2"], parts);
+        let mut headline = None;
+        self.runner
+            .stage("study", keys, &[runs.clone(), reports.clone()], |_| {
+                let o = crate::report::run_study(
+                    &dir.join("study.toml"),
+                    &crate::report::StudyOptions {
+                        reports: reports.clone(),
+                        runs: runs.clone(),
+                        quick: false,
+                    },
+                    progress,
+                )?;
+                headline = Some(o.headline);
+                Ok(())
+            })?;
+        Ok(headline)
+    }
+
+    /// Stage 6: the `[[compare]]` models, each sampled on the second pass's
+    /// observations, and their comparison with the campaign's own; laws.md's text when
+    /// there are any.
+    fn laws(
+        &mut self,
+        report_dir: &Path,
+        progress: &mut dyn FnMut(&crate::sample::Progress) -> std::ops::ControlFlow<()>,
+    ) -> Result<Option<String>> {
+        let (c, dir) = (self.c, self.dir);
+        if c.laws.is_empty() {
+            return Ok(None);
+        }
+        let runs = dir.join("runs");
+        let mut compared = vec![format!(
+            "{}={}",
+            crate::campaign::MAIN_MODEL,
+            runs.join(&c.spec.name).join("posterior").display()
+        )];
+        let mut stages = vec!["study".to_string()];
+        for law in &c.laws {
+            let name = &law.spec.name;
+            let setup_name = format!("setup_{name}.toml");
+            let law_setup = std::fs::read_to_string(&law.setup_path)
+                .with_context(|| format!("reading {}", law.setup_path.display()))?;
+            let law_study = c.law_study_toml(
+                law,
+                Path::new(&setup_name),
+                Path::new("observe2/observations.csv"),
+                self.strikes.as_ref().map(|_| Path::new("strikes.csv")),
+            )?;
+            let study_name = format!("study_{name}.toml");
+            self.write(&setup_name, law_setup.as_bytes())?;
+            self.write(&study_name, law_study.as_bytes())?;
+            let mut parts = self.common.clone();
+            parts.push(format!("law setup {law_setup}"));
+            parts.push(format!("law study {law_study}"));
+            let stage = format!("law/{name}");
+            let out = runs
+                .join(format!("{}_{name}", c.spec.name))
+                .join("posterior");
+            let keys = self.with(&["observe2"], parts);
+            self.runner
+                .stage(&stage, keys, std::slice::from_ref(&out), |w| {
+                    let sampled =
+                        super::sample::run(&dir.join(&study_name), &out, false, progress)?;
+                    w.extend(super::Outcome::warnings(&sampled));
+                    Ok(())
+                })?;
+            compared.push(format!("{name}={}", out.display()));
+            stages.push(stage);
+        }
+        let refs: Vec<&str> = stages.iter().map(String::as_str).collect();
+        let keys = self.with(&refs, vec![format!("models {compared:?}")]);
+        let csv = report_dir.join(LAWS_CSV);
+        let md = report_dir.join(LAWS_MD);
+        self.runner
+            .stage("compare", keys, &[csv.clone(), md.clone()], |_| {
+                let table = super::compare::run(&compared, Some(&csv))?;
+                let text = format!(
+                    "# Contact laws compared\n\nBy PSIS leave-one-recording-out on the second \
+                     pass's observations (`{}` is the campaign's own model), best first:\n\n```\n{table}```\n",
+                    crate::campaign::MAIN_MODEL
+                );
+                crate::output::write_file_atomic(&md, text.as_bytes())?;
+                Ok(())
+            })?;
+        Ok(std::fs::read_to_string(&md).ok())
+    }
+
+    /// Stage 7: the checks a lab looks at, beside the report; their flags (as written,
+    /// when the stage is kept).
+    fn checks(&mut self, report_dir: &Path) -> Result<Vec<super::checks::Flag>> {
+        let (c, dir) = (self.c, self.dir);
+        let mut parts = vec![format!(
+            "notes {:?}",
+            c.recordings
+                .iter()
+                .map(|r| (&r.name, &r.note, r.excluded))
+                .collect::<Vec<_>>()
+        )];
+        parts.extend(self.frame_keys.iter().cloned());
+        let all = self.measured_all.clone();
+        let mut refs: Vec<&str> = all.iter().map(String::as_str).collect();
+        refs.extend(["observe2", "study"]);
+        let keys = self.with(&refs, parts);
+        let owned = [
+            report_dir.join("checks.md"),
+            report_dir.join("checks.csv"),
+            report_dir.join("checks"),
+        ];
+        let mut flags = None;
+        self.runner.stage("checks", keys, &owned, |_| {
+            flags = Some(super::checks::write(c, dir, report_dir, &c.spec.name)?);
+            Ok(())
+        })?;
+        Ok(match flags {
+            Some(f) => f,
+            None if self.dry_run => Vec::new(),
+            None => read_flags(&report_dir.join("checks.csv")),
+        })
+    }
+}
+
+/// The report's folder and headline: the study stage's when it ran, else read from the
+/// results it wrote (nothing is rendered again); none in a dry run or without a report.
+fn report_of(
+    report_dir: PathBuf,
+    headline: Option<String>,
+    dry_run: bool,
+) -> Result<Option<(PathBuf, String)>> {
+    if let Some(h) = headline {
+        return Ok(Some((report_dir, h)));
+    }
+    let results = report_dir.join(crate::report::RESULTS_FILE);
+    let text = match std::fs::read_to_string(&results) {
+        Ok(text) if !dry_run => text,
+        _ => return Ok(None),
+    };
+    let r: crate::report::StudyResults =
+        serde_json::from_str(&text).with_context(|| format!("reading {}", results.display()))?;
+    Ok(Some((report_dir, crate::report::headline(&r))))
+}
+
 /// Runs the campaign at `campaign` into `dir` (module docs); stage lines go to `log`,
 /// the sampler's progress to `progress`.
 ///
@@ -509,286 +847,15 @@ pub fn run(
     } else {
         Some(Lock::acquire(dir)?)
     };
-    let ledger_path = dir.join(LEDGER);
-    let ledger = if ledger_path.is_file() {
-        let text = std::fs::read_to_string(&ledger_path)
-            .with_context(|| format!("reading {}", ledger_path.display()))?;
-        match serde_json::from_str::<Ledger>(&text) {
-            Ok(l) if l.version == LEDGER_VERSION => l,
-            // Another layout or a damaged ledger: every stage runs again.
-            _ => Ledger {
-                version: LEDGER_VERSION,
-                ..Ledger::default()
-            },
-        }
-    } else {
-        Ledger {
-            version: LEDGER_VERSION,
-            ..Ledger::default()
-        }
-    };
-    let mut runner = Runner {
-        dir: dir.to_path_buf(),
-        ledger,
-        dry_run: options.dry_run,
-        lines: Vec::new(),
-        warnings: Vec::new(),
-        pending: Vec::new(),
-        log,
-    };
-
-    // The setup and the measured speeds, copied into DIR.
-    let setup_text = std::fs::read_to_string(&c.setup_path)
-        .with_context(|| format!("reading {}", c.setup_path.display()))?;
-    let strikes = c.strikes_csv();
-    let study_first = c.study_toml(
-        Path::new("setup.toml"),
-        Path::new("observe1/observations.csv"),
-        strikes.as_ref().map(|_| Path::new("strikes.csv")),
-    )?;
-    let study = c.study_toml(
-        Path::new("setup.toml"),
-        Path::new("observe2/observations.csv"),
-        strikes.as_ref().map(|_| Path::new("strikes.csv")),
-    )?;
-    if !options.dry_run {
-        write_if_changed(&dir.join("setup.toml"), &setup_text)?;
-        write_if_changed(&dir.join("study_first.toml"), &study_first)?;
-        write_if_changed(&dir.join("study.toml"), &study)?;
-        match &strikes {
-            Some(s) => write_if_changed(&dir.join("strikes.csv"), s)?,
-            None => {
-                let _ = std::fs::remove_file(dir.join("strikes.csv"));
-            }
-        }
-    }
-    let reduce_json = serde_json::to_string(&c.spec.reduce)?;
-    let mut common = vec![
-        format!("setup {setup_text}"),
-        format!("strikes {}", strikes.clone().unwrap_or_default()),
-    ];
-    // The report's files, copied beside the study files (their content in the keys).
-    for (from, name) in c.report_files() {
-        let bytes = std::fs::read(&from).with_context(|| format!("reading {}", from.display()))?;
-        common.push(format!("{name} {}", hex(&Sha256::digest(&bytes))));
-        if !options.dry_run && std::fs::read(dir.join(name)).ok() != Some(bytes.clone()) {
-            crate::output::write_file_atomic(&dir.join(name), &bytes)
-                .with_context(|| format!("writing {}", dir.join(name).display()))?;
-        }
-    }
-
-    // 1. Measure every recording (excluded ones too: the report shows their checks).
-    let mut measured: Vec<String> = Vec::new();
-    let mut measured_all: Vec<String> = Vec::new();
-    // The recordings' keys (their content): the checks read the frames themselves.
-    let mut frame_keys: Vec<String> = Vec::new();
-    for r in &c.recordings {
-        let stage = format!("measure/{}", r.name);
-        let parts = measure_parts(&c, r)?;
-        frame_keys.extend(parts.iter().cloned());
-        let folder = dir.join("measure").join(&r.name);
-        let request = super::measure::MeasureRequest {
-            frames: r.path.clone(),
-            interface: r.interface,
-            out: traces_path(dir, &r.name),
-            method: c.spec.measure.method,
-            timing: r.timing,
-            pixel_size: c.spec.measure.pixel_size,
-            reference: c.reference,
-        };
-        let n = c.setup.n_beads();
-        runner.stage(&stage, Some(parts), std::slice::from_ref(&folder), |w| {
-            std::fs::create_dir_all(&folder)?;
-            match r.kind {
-                RecordingKind::Traces => {
-                    // Measured already: the two filmed beads' columns, as read.
-                    let t = crate::dataset::read_traces(&r.path, n)?;
-                    crate::dataset::write_traces(&request.out, &t)?;
-                }
-                RecordingKind::Cine | RecordingKind::Frames => {
-                    let m = super::measure::run(&request)?;
-                    w.extend(super::Outcome::warnings(&m));
-                }
-            }
-            Ok(())
-        })?;
-        if !r.excluded {
-            measured.push(stage.clone());
-        }
-        measured_all.push(stage);
-    }
-    let with = |runner: &Runner, stages: &[&str], mut parts: Vec<String>| -> Option<Vec<String>> {
-        for s in stages {
-            parts.push(format!("{s} {}", runner.digest(s)?));
-        }
-        Some(parts)
-    };
-
-    // 2. The first reduction.
-    let mut parts = common.clone();
-    parts.push(format!("reduce {reduce_json}"));
-    let measured_refs: Vec<&str> = measured.iter().map(String::as_str).collect();
-    let observe1_parts = with(&runner, &measured_refs, parts.clone());
-    let observe1 = dir.join("observe1");
-    runner.stage(
-        "observe1",
-        observe1_parts,
-        std::slice::from_ref(&observe1),
-        |w| observe_stage(&c, dir, &observe1.join("observations.csv"), None, w),
-    )?;
-
-    // 3. The first fit.
-    let fit1 = dir.join("fit1");
-    let mut fit_parts = common.clone();
-    fit_parts.push(format!("study {study_first}"));
-    let fit1_parts = with(&runner, &["observe1"], fit_parts);
-    runner.stage("fit1", fit1_parts, std::slice::from_ref(&fit1), |w| {
-        let fitted = super::fit::run(&dir.join("study_first.toml"), &fit1)?;
-        w.extend(super::Outcome::warnings(&fitted));
-        Ok(())
-    })?;
-
-    // 4. The second pass, on the first fit's model.
-    let observe2 = dir.join("observe2");
-    let mut stages2 = measured_refs.clone();
-    stages2.push("fit1");
-    let observe2_parts = with(&runner, &stages2, parts);
-    runner.stage(
-        "observe2",
-        observe2_parts,
-        std::slice::from_ref(&observe2),
-        |w| observe_stage(&c, dir, &observe2.join("observations.csv"), Some(&fit1), w),
-    )?;
-
-    // 5. Fit, posterior and report.
-    let runs = dir.join("runs");
-    let reports = dir.join("report");
-    let mut study_parts = common.clone();
-    study_parts.push(format!("study {study}"));
-    let study_parts = with(&runner, &["observe2"], study_parts);
-    let mut headline = None;
-    runner.stage(
-        "study",
-        study_parts,
-        &[runs.clone(), reports.clone()],
-        |_| {
-            let o = crate::report::run_study(
-                &dir.join("study.toml"),
-                &crate::report::StudyOptions {
-                    reports: reports.clone(),
-                    runs: runs.clone(),
-                    quick: false,
-                },
-                progress,
-            )?;
-            headline = Some(o.headline);
-            Ok(())
-        },
-    )?;
-    let report_dir = reports.join(&c.spec.name);
-
-    // 6. The other models, each sampled on the second pass's observations, and their
-    // comparison with the campaign's own by PSIS leave-one-recording-out.
-    let mut compared = vec![format!(
-        "{}={}",
-        crate::campaign::MAIN_MODEL,
-        runs.join(&c.spec.name).join("posterior").display()
-    )];
-    let mut law_stages = vec!["study".to_string()];
-    for law in &c.laws {
-        let name = &law.spec.name;
-        let setup_name = format!("setup_{name}.toml");
-        let law_setup = std::fs::read_to_string(&law.setup_path)
-            .with_context(|| format!("reading {}", law.setup_path.display()))?;
-        let law_study = c.law_study_toml(
-            law,
-            Path::new(&setup_name),
-            Path::new("observe2/observations.csv"),
-            strikes.as_ref().map(|_| Path::new("strikes.csv")),
-        )?;
-        let study_name = format!("study_{name}.toml");
-        if !options.dry_run {
-            write_if_changed(&dir.join(&setup_name), &law_setup)?;
-            write_if_changed(&dir.join(&study_name), &law_study)?;
-        }
-        let mut parts = common.clone();
-        parts.push(format!("law setup {law_setup}"));
-        parts.push(format!("law study {law_study}"));
-        let stage = format!("law/{name}");
-        let out = runs
-            .join(format!("{}_{name}", c.spec.name))
-            .join("posterior");
-        let parts = with(&runner, &["observe2"], parts);
-        runner.stage(&stage, parts, std::slice::from_ref(&out), |w| {
-            let sampled = super::sample::run(&dir.join(&study_name), &out, false, progress)?;
-            w.extend(super::Outcome::warnings(&sampled));
-            Ok(())
-        })?;
-        compared.push(format!("{name}={}", out.display()));
-        law_stages.push(stage);
-    }
-    let mut laws_table = None;
-    if !c.laws.is_empty() {
-        let refs: Vec<&str> = law_stages.iter().map(String::as_str).collect();
-        let parts = with(&runner, &refs, vec![format!("models {compared:?}")]);
-        let csv = report_dir.join(LAWS_CSV);
-        let md = report_dir.join(LAWS_MD);
-        runner.stage("compare", parts, &[csv.clone(), md.clone()], |_| {
-            let table = super::compare::run(&compared, Some(&csv))?;
-            let text = format!(
-                "# Contact laws compared\n\nBy PSIS leave-one-recording-out on the second \
-                 pass's observations (`{}` is the campaign's own model), best first:\n\n```\n{table}```\n",
-                crate::campaign::MAIN_MODEL
-            );
-            crate::output::write_file_atomic(&md, text.as_bytes())?;
-            Ok(())
-        })?;
-        laws_table = std::fs::read_to_string(&md).ok();
-    }
-
-    // 7. The checks a lab looks at: overlays and the flag table, beside the report.
-    let mut parts = vec![format!(
-        "notes {:?}",
-        c.recordings
-            .iter()
-            .map(|r| (&r.name, &r.note, r.excluded))
-            .collect::<Vec<_>>()
-    )];
-    parts.extend(frame_keys);
-    let mut stages6 = measured_all.iter().map(String::as_str).collect::<Vec<_>>();
-    stages6.extend(["observe2", "study"]);
-    let checks_parts = with(&runner, &stages6, parts);
-    let owned = [
-        report_dir.join("checks.md"),
-        report_dir.join("checks.csv"),
-        report_dir.join("checks"),
-    ];
-    let mut flags = Vec::new();
-    runner.stage("checks", checks_parts, &owned, |_| {
-        flags = super::checks::write(&c, dir, &report_dir, &c.spec.name)?;
-        Ok(())
-    })?;
-    if !options.dry_run && flags.is_empty() {
-        // Kept: the flags as written.
-        flags = read_flags(&report_dir.join("checks.csv"));
-    }
-    let report = match headline {
-        Some(h) => Some((report_dir, h)),
-        None if options.dry_run => None,
-        None => {
-            // Kept: its headline from the results it wrote (nothing is rendered again).
-            let results = report_dir.join(crate::report::RESULTS_FILE);
-            match std::fs::read_to_string(&results) {
-                Ok(text) => {
-                    let r: crate::report::StudyResults = serde_json::from_str(&text)
-                        .with_context(|| format!("reading {}", results.display()))?;
-                    Some((report_dir, crate::report::headline(&r)))
-                }
-                Err(_) => None,
-            }
-        }
-    };
-    let mut warnings = runner.warnings;
+    let mut p = Pipeline::open(&c, dir, options.dry_run, log)?;
+    p.measure()?;
+    p.reductions()?;
+    let headline = p.study(progress)?;
+    let report_dir = dir.join("report").join(&c.spec.name);
+    let laws = p.laws(&report_dir, progress)?;
+    let flags = p.checks(&report_dir)?;
+    let report = report_of(report_dir, headline, options.dry_run)?;
+    let mut warnings = p.runner.warnings;
     warnings.extend(
         flags
             .iter()
@@ -796,10 +863,10 @@ pub fn run(
     );
     Ok(Calibrated {
         dir: dir.to_path_buf(),
-        stages: runner.lines,
+        stages: p.runner.lines,
         report,
         flags: flags.len(),
-        laws: laws_table,
+        laws,
         warnings,
     })
 }

@@ -368,17 +368,7 @@ impl CineFile {
         let software_version = field(OFF_SETUP_SOFTWARE_VERSION);
         let real_bpp = field(OFF_SETUP_REAL_BPP);
         let decimation = field(OFF_SETUP_DECIMATION);
-        let shutter = [
-            (field(OFF_SETUP_SHUTTER_NS), 1e-9, "SETUP.ShutterNs"),
-            (field(OFF_SETUP_SHUTTER), 1e-6, "SETUP.Shutter"),
-            (
-                Some(u32::from(s.u16(OFF_SETUP_SHUTTER_16))),
-                1e-6,
-                "SETUP.Shutter16",
-            ),
-        ]
-        .into_iter()
-        .find_map(|(v, unit, name)| v.filter(|&v| v > 0).map(|v| (f64::from(v) * unit, name)));
+        let shutter = shutter_setting(&field, s.u16(OFF_SETUP_SHUTTER_16));
         if let Some(cfa) = field(OFF_SETUP_CFA) {
             if cfa != 0 {
                 return Err(unsupported(
@@ -713,6 +703,22 @@ fn read_stamps(
             Ok(Some(all[from..from + n].to_vec()))
         }
     }
+}
+
+/// The SETUP's shutter setting, s, and its field (module docs, "Exposure"): `ShutterNs`,
+/// else `Shutter`, else `Shutter16` (`shutter_16`), the first that the SETUP holds and is
+/// non-zero; `field` reads a u32 field where the SETUP covers it.
+fn shutter_setting(
+    field: &dyn Fn(usize) -> Option<u32>,
+    shutter_16: u16,
+) -> Option<(f64, &'static str)> {
+    [
+        (field(OFF_SETUP_SHUTTER_NS), 1e-9, "SETUP.ShutterNs"),
+        (field(OFF_SETUP_SHUTTER), 1e-6, "SETUP.Shutter"),
+        (Some(u32::from(shutter_16)), 1e-6, "SETUP.Shutter16"),
+    ]
+    .into_iter()
+    .find_map(|(v, unit, name)| v.filter(|&v| v > 0).map(|v| (f64::from(v) * unit, name)))
 }
 
 /// The data of the first tagged block of type `kind` (the walk of [`read_stamps`]).
