@@ -581,3 +581,70 @@ fn another_contact_law_is_sampled_and_compared_and_redone_alone() {
     assert_eq!(status(&s, "compare"), "ran", "{again}");
     assert_eq!(status(&s, "checks"), "up", "{again}");
 }
+
+#[test]
+fn a_strike_far_faster_than_the_others_is_flagged_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    film(dir, "2");
+    // Five strikes, one of them at 2.4 m/s where the others are struck at 1.49.
+    std::fs::write(
+        dir.join("plan.csv"),
+        "interface,speed\n2,1.49\n3,1.49\n4,2.4\n5,1.49\n6,1.49\n",
+    )
+    .unwrap();
+    ok(
+        dir,
+        &[
+            "synth",
+            "setup.toml",
+            "--out",
+            "fast",
+            "--protocol",
+            "per-interface",
+            "--plan",
+            "plan.csv",
+            "--velocity-sd",
+            "0.005",
+            "--frames",
+            "--seed",
+            "3",
+            "--trigger-force",
+            "5",
+        ],
+    );
+    let mut text = campaign(&[], 2.1e11, 40);
+    for name in [
+        "v1_interface_02",
+        "v1_interface_03",
+        "v2_interface_04",
+        "v1_interface_05",
+        "v1_interface_06",
+    ] {
+        let i: usize = name[name.len() - 2..].parse().unwrap();
+        text = text.replacen(
+            "[[parameter]]",
+            &format!(
+                "[[recording]]\npath = \"fast/frames/{name}\"\ninterface = {i}\n\n[[parameter]]"
+            ),
+            1,
+        );
+    }
+    let text = text.replace("sd = 0.102", "sd = 0.5");
+    std::fs::write(dir.join("campaign.toml"), text).unwrap();
+    let out = beadfit(dir, &["calibrate", "campaign.toml", "--out", "run"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("check recording v2_interface_04: speed: striker speed 2.4"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("check recording v1_interface_03: speed"),
+        "{err}"
+    );
+}

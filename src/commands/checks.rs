@@ -389,45 +389,13 @@ pub fn write(c: &Campaign, dir: &Path, report: &Path, study_name: &str) -> Resul
             detail: format!("{bad} of {all} observations outside the posterior predictive's band"),
         });
     }
-    // Speeds far from the campaign's others.
     let fit = read_json(
         &dir.join("runs")
             .join(study_name)
             .join("fit")
             .join("fit.json"),
     )?;
-    let speeds: Vec<(String, f64)> = fit["parameters"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter_map(|p| {
-            let name = p["name"].as_str()?;
-            let rec = name
-                .strip_prefix("recording.")?
-                .strip_suffix(".striker_velocity")?;
-            Some((rec.to_string(), p["estimate"].as_f64()?))
-        })
-        .collect();
-    if speeds.len() >= 4 {
-        let median = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        let m = median(speeds.iter().map(|s| s.1).collect());
-        let mad = 1.4826 * median(speeds.iter().map(|s| (s.1 - m).abs()).collect());
-        for (rec, v) in &speeds {
-            if mad > 0.0 && (v - m).abs() > SPEED_SIGMAS * mad {
-                flags.push(Flag {
-                    recording: rec.clone(),
-                    flag: "speed".into(),
-                    detail: format!(
-                        "striker speed {v:.4} m/s, {:.1} robust sds from the campaign's median {m:.4} m/s",
-                        (v - m).abs() / mad
-                    ),
-                });
-            }
-        }
-    }
+    flags.extend(speed_flags(&fit));
     write_files(c, report, &flags, &overlays)?;
     Ok(flags)
 }
@@ -510,4 +478,41 @@ fn write_files(
             .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
+}
+
+/// The strikes whose fitted speed (fit.json's `recordings`) lies more than
+/// [`SPEED_SIGMAS`] robust sds from the campaign's median (at least 4 strikes).
+fn speed_flags(fit: &serde_json::Value) -> Vec<Flag> {
+    let speeds: Vec<(String, f64)> = fit["recordings"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|r| {
+            Some((
+                r["name"].as_str()?.to_string(),
+                r["striker_velocity"].as_f64()?,
+            ))
+        })
+        .collect();
+    if speeds.len() < 4 {
+        return Vec::new();
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let m = median(speeds.iter().map(|s| s.1).collect());
+    let mad = 1.4826 * median(speeds.iter().map(|s| (s.1 - m).abs()).collect());
+    speeds
+        .iter()
+        .filter(|(_, v)| mad > 0.0 && (v - m).abs() > SPEED_SIGMAS * mad)
+        .map(|(rec, v)| Flag {
+            recording: rec.clone(),
+            flag: "speed".into(),
+            detail: format!(
+                "striker speed {v:.4} m/s, {:.1} robust sds from the campaign's median {m:.4} m/s",
+                (v - m).abs() / mad
+            ),
+        })
+        .collect()
 }
