@@ -240,13 +240,7 @@ impl CineFile {
             file: &mut file,
             len,
         };
-        let unsupported =
-            |field: &'static str, value: String, reason: &'static str| CineError::Unsupported {
-                path: path.to_path_buf(),
-                field,
-                value,
-                reason,
-            };
+        let unsupported = |field, value, reason| unsupported(path, field, value, reason);
 
         let h = reader.read(0, CINE_HEADER_SIZE, "CINEFILEHEADER")?;
         let h = Block { bytes: &h };
@@ -297,87 +291,15 @@ impl CineFile {
             ));
         }
 
-        let b = reader.read(off_image_header, BITMAP_INFO_SIZE, "BITMAPINFOHEADER")?;
-        let b = Block { bytes: &b };
-        let bi_size = b.u32(0);
-        if bi_size as usize != BITMAP_INFO_SIZE {
-            return Err(unsupported(
-                "BITMAPINFOHEADER.biSize",
-                bi_size.to_string(),
-                "expected 40",
-            ));
-        }
-        let (width, height) = (b.i32(4), b.i32(8));
-        if width <= 0 || width > 1 << 16 {
-            return Err(unsupported(
-                "BITMAPINFOHEADER.biWidth",
-                width.to_string(),
-                "must be 1..=65536 px",
-            ));
-        }
-        if height <= 0 || height > 1 << 16 {
-            return Err(unsupported(
-                "BITMAPINFOHEADER.biHeight",
-                height.to_string(),
-                "must be 1..=65536 px (bottom-up images)",
-            ));
-        }
-        let bit_count = b.u16(14);
-        match bit_count {
-            8 | 16 => {}
-            24 | 48 => {
-                return Err(unsupported(
-                    "BITMAPINFOHEADER.biBitCount",
-                    bit_count.to_string(),
-                    "colour images are not read (grey 8 or 16 bits only)",
-                ))
-            }
-            _ => {
-                return Err(unsupported(
-                    "BITMAPINFOHEADER.biBitCount",
-                    bit_count.to_string(),
-                    "expected 8 or 16 (grey)",
-                ))
-            }
-        }
-
-        // SETUP: its Length first, then every field it covers.
-        let length_bytes = reader.read(off_setup, OFF_SETUP_LENGTH + 2, "SETUP")?;
-        let setup_len = usize::from(
-            Block {
-                bytes: &length_bytes,
-            }
-            .u16(OFF_SETUP_LENGTH),
-        );
-        if setup_len < OFF_SETUP_LENGTH + 2 {
-            return Err(unsupported(
-                "SETUP.Length",
-                setup_len.to_string(),
-                "shorter than the SETUP's own Length field",
-            ));
-        }
-        let s = reader.read(off_setup, setup_len, "SETUP")?;
-        let s = Block { bytes: &s };
-        let has = |at: usize| at + 4 <= setup_len;
-        let frame_rate = if has(OFF_SETUP_FRAME_RATE) {
-            s.u32(OFF_SETUP_FRAME_RATE)
-        } else {
-            u32::from(s.u16(OFF_SETUP_FRAME_RATE_16))
-        };
-        let field = |at: usize| has(at).then(|| s.u32(at));
-        let software_version = field(OFF_SETUP_SOFTWARE_VERSION);
-        let real_bpp = field(OFF_SETUP_REAL_BPP);
-        let decimation = field(OFF_SETUP_DECIMATION);
-        let shutter = shutter_setting(&field, s.u16(OFF_SETUP_SHUTTER_16));
-        if let Some(cfa) = field(OFF_SETUP_CFA) {
-            if cfa != 0 {
-                return Err(unsupported(
-                    "SETUP.CFA",
-                    cfa.to_string(),
-                    "a colour sensor (colour filter array); only grey images (CFA 0) are read",
-                ));
-            }
-        }
+        let (width, height, bit_count) = read_bitmap_header(&mut reader, off_image_header)?;
+        let SetupFields {
+            len: setup_len,
+            frame_rate,
+            software_version,
+            real_bpp,
+            decimation,
+            shutter,
+        } = read_setup(&mut reader, off_setup)?;
 
         let image_offsets = {
             let n = image_count as usize;
@@ -433,8 +355,8 @@ impl CineFile {
                 total_image_count,
                 first_image_no,
                 image_count,
-                width: width as usize,
-                height: height as usize,
+                width,
+                height,
                 bit_count,
                 frame_rate_hz: f64::from(frame_rate),
                 software_version,
@@ -605,6 +527,132 @@ impl CineFile {
     /// Reads every frame, in order.
     pub fn read_frames(&mut self) -> Result<Vec<Frame>, CineError> {
         (0..self.len()).map(|k| self.read_frame(k)).collect()
+    }
+}
+
+/// `BITMAPINFOHEADER` at `at` (module docs): the image width and height, px, and
+/// `biBitCount`, checked (grey 8 or 16 bits, 1..=65536 px).
+fn read_bitmap_header(reader: &mut Reader<'_>, at: u64) -> Result<(usize, usize, u16), CineError> {
+    let path = reader.path;
+    let unsupported = |field, value, reason| unsupported(path, field, value, reason);
+    let b = reader.read(at, BITMAP_INFO_SIZE, "BITMAPINFOHEADER")?;
+    let b = Block { bytes: &b };
+    let bi_size = b.u32(0);
+    if bi_size as usize != BITMAP_INFO_SIZE {
+        return Err(unsupported(
+            "BITMAPINFOHEADER.biSize",
+            bi_size.to_string(),
+            "expected 40",
+        ));
+    }
+    let (width, height) = (b.i32(4), b.i32(8));
+    if width <= 0 || width > 1 << 16 {
+        return Err(unsupported(
+            "BITMAPINFOHEADER.biWidth",
+            width.to_string(),
+            "must be 1..=65536 px",
+        ));
+    }
+    if height <= 0 || height > 1 << 16 {
+        return Err(unsupported(
+            "BITMAPINFOHEADER.biHeight",
+            height.to_string(),
+            "must be 1..=65536 px (bottom-up images)",
+        ));
+    }
+    let bit_count = b.u16(14);
+    match bit_count {
+        8 | 16 => {}
+        24 | 48 => {
+            return Err(unsupported(
+                "BITMAPINFOHEADER.biBitCount",
+                bit_count.to_string(),
+                "colour images are not read (grey 8 or 16 bits only)",
+            ))
+        }
+        _ => {
+            return Err(unsupported(
+                "BITMAPINFOHEADER.biBitCount",
+                bit_count.to_string(),
+                "expected 8 or 16 (grey)",
+            ))
+        }
+    }
+    Ok((width as usize, height as usize, bit_count))
+}
+
+/// The SETUP fields read (module docs).
+struct SetupFields {
+    /// `Length`: the SETUP's size, bytes.
+    len: usize,
+    /// `FrameRate`, else `FrameRate16`.
+    frame_rate: u32,
+    software_version: Option<u32>,
+    real_bpp: Option<u32>,
+    decimation: Option<u32>,
+    /// The shutter setting, s, and its field ([`shutter_setting`]).
+    shutter: Option<(f64, &'static str)>,
+}
+
+/// The SETUP at `at`: its `Length` first, then every field it covers; a colour sensor
+/// (CFA not 0) is refused.
+fn read_setup(reader: &mut Reader<'_>, at: u64) -> Result<SetupFields, CineError> {
+    let path = reader.path;
+    let unsupported = |field, value, reason| unsupported(path, field, value, reason);
+    // SETUP: its Length first, then every field it covers.
+    let length_bytes = reader.read(at, OFF_SETUP_LENGTH + 2, "SETUP")?;
+    let setup_len = usize::from(
+        Block {
+            bytes: &length_bytes,
+        }
+        .u16(OFF_SETUP_LENGTH),
+    );
+    if setup_len < OFF_SETUP_LENGTH + 2 {
+        return Err(unsupported(
+            "SETUP.Length",
+            setup_len.to_string(),
+            "shorter than the SETUP's own Length field",
+        ));
+    }
+    let s = reader.read(at, setup_len, "SETUP")?;
+    let s = Block { bytes: &s };
+    let has = |at: usize| at + 4 <= setup_len;
+    let frame_rate = if has(OFF_SETUP_FRAME_RATE) {
+        s.u32(OFF_SETUP_FRAME_RATE)
+    } else {
+        u32::from(s.u16(OFF_SETUP_FRAME_RATE_16))
+    };
+    let field = |at: usize| has(at).then(|| s.u32(at));
+    let software_version = field(OFF_SETUP_SOFTWARE_VERSION);
+    let real_bpp = field(OFF_SETUP_REAL_BPP);
+    let decimation = field(OFF_SETUP_DECIMATION);
+    let shutter = shutter_setting(&field, s.u16(OFF_SETUP_SHUTTER_16));
+    if let Some(cfa) = field(OFF_SETUP_CFA) {
+        if cfa != 0 {
+            return Err(unsupported(
+                "SETUP.CFA",
+                cfa.to_string(),
+                "a colour sensor (colour filter array); only grey images (CFA 0) are read",
+            ));
+        }
+    }
+    Ok(SetupFields {
+        len: setup_len,
+        frame_rate,
+        software_version,
+        real_bpp,
+        decimation,
+        shutter,
+    })
+}
+
+/// A field holding a value this reader does not accept.
+fn unsupported(path: &Path, field: &'static str, value: String, reason: &'static str) -> CineError {
+    CineError::Unsupported {
+        path: path.to_path_buf(),
+        field,
+        value,
+        reason,
     }
 }
 
