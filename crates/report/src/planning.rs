@@ -367,82 +367,9 @@ impl Design {
                 "a design needs at least one [[parameter]]",
             ));
         }
-        let mut targets = Vec::new();
-        let (mut nominal, mut priors, mut design_priors) = (Vec::new(), Vec::new(), Vec::new());
-        for (i, p) in spec.parameters.iter().enumerate() {
-            let key = |k: &str| format!("parameter[{}].{k}", i + 1);
-            let x = setup
-                .get(&p.target)
-                .map_err(|e| invalid(&key("target"), format!("{:?}", p.target), &e.to_string()))?;
-            if targets.contains(&p.target) {
-                return Err(invalid(
-                    &key("target"),
-                    format!("{:?}", p.target),
-                    "named twice",
-                ));
-            }
-            let prior = Prior::new(p.prior.clone(), p.bounds)
-                .map_err(|e| invalid(&key("prior"), format!("{:?}", p.prior), &e.to_string()))?;
-            let dp_spec = p.design_prior.clone().unwrap_or_else(|| p.prior.clone());
-            let design_prior = Prior::new(dp_spec.clone(), p.bounds).map_err(|e| {
-                invalid(&key("design_prior"), format!("{dp_spec:?}"), &e.to_string())
-            })?;
-            let (lo, hi) = prior.support();
-            if !(lo <= x && x <= hi) {
-                return Err(invalid(
-                    &key("target"),
-                    format!("{:?} (the setup's value {x})", p.target),
-                    &format!("the setup's value lies outside the bounds [{lo}, {hi}]"),
-                ));
-            }
-            targets.push(p.target.clone());
-            nominal.push(x);
-            priors.push(prior);
-            design_priors.push(design_prior);
-        }
+        let (targets, nominal, priors, design_priors) = design_parameters(&spec, &setup, &invalid)?;
+        let (interfaces, speeds) = candidates(&spec, &setup, &invalid)?;
         let n = setup.n_beads();
-        let interfaces = match &spec.candidates.interfaces {
-            None => (1..n).collect::<Vec<_>>(),
-            Some(v) => {
-                if v.is_empty() {
-                    return Err(invalid(
-                        "candidates.interfaces",
-                        "[]".into(),
-                        "no interface to film",
-                    ));
-                }
-                if let Some(bad) = v.iter().find(|&&i| i == 0 || i >= n) {
-                    return Err(invalid(
-                        "candidates.interfaces",
-                        format!("{v:?}"),
-                        &format!(
-                            "{bad} is not an interface of the {n}-bead chain (1..{})",
-                            n - 1
-                        ),
-                    ));
-                }
-                let mut v = v.clone();
-                v.sort_unstable();
-                v.dedup();
-                v
-            }
-        };
-        let speeds = match &spec.candidates.speeds {
-            None => vec![setup.spec().striker.velocity],
-            Some(v) => {
-                if v.is_empty() || v.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-                    return Err(invalid(
-                        "candidates.speeds",
-                        format!("{v:?}"),
-                        "speeds must be a non-empty list of values > 0 (m/s)",
-                    ));
-                }
-                let mut v = v.clone();
-                v.sort_by(f64::total_cmp);
-                v.dedup();
-                v
-            }
-        };
         let s = &spec.strikes;
         if !(s.scatter.is_finite() && s.scatter > 0.0) {
             return Err(invalid(
@@ -1346,4 +1273,105 @@ fn write_outputs(out: &Path, result: &DesignResult, obs: &Observations) -> Resul
     render::write_report(&dir, result)?;
     dir.commit()?;
     Ok(())
+}
+
+/// The refusal of a key of a design file: (key, value as written, why).
+type Invalid<'a> = dyn Fn(&str, String, &str) -> DesignError + 'a;
+
+/// The design's parameters: targets, the setup's values, priors, design priors.
+type DesignParameters = (Vec<String>, Vec<f64>, Vec<Prior>, Vec<Prior>);
+
+/// The design's parameters checked against its setup: their targets, the setup's
+/// values, their priors and their design priors (the prior where none is given).
+fn design_parameters(
+    spec: &DesignSpec,
+    setup: &Setup,
+    invalid: &Invalid<'_>,
+) -> Result<DesignParameters, DesignError> {
+    let mut targets = Vec::new();
+    let (mut nominal, mut priors, mut design_priors) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, p) in spec.parameters.iter().enumerate() {
+        let key = |k: &str| format!("parameter[{}].{k}", i + 1);
+        let x = setup
+            .get(&p.target)
+            .map_err(|e| invalid(&key("target"), format!("{:?}", p.target), &e.to_string()))?;
+        if targets.contains(&p.target) {
+            return Err(invalid(
+                &key("target"),
+                format!("{:?}", p.target),
+                "named twice",
+            ));
+        }
+        let prior = Prior::new(p.prior.clone(), p.bounds)
+            .map_err(|e| invalid(&key("prior"), format!("{:?}", p.prior), &e.to_string()))?;
+        let dp_spec = p.design_prior.clone().unwrap_or_else(|| p.prior.clone());
+        let design_prior = Prior::new(dp_spec.clone(), p.bounds)
+            .map_err(|e| invalid(&key("design_prior"), format!("{dp_spec:?}"), &e.to_string()))?;
+        let (lo, hi) = prior.support();
+        if !(lo <= x && x <= hi) {
+            return Err(invalid(
+                &key("target"),
+                format!("{:?} (the setup's value {x})", p.target),
+                &format!("the setup's value lies outside the bounds [{lo}, {hi}]"),
+            ));
+        }
+        targets.push(p.target.clone());
+        nominal.push(x);
+        priors.push(prior);
+        design_priors.push(design_prior);
+    }
+    Ok((targets, nominal, priors, design_priors))
+}
+
+/// The candidate interfaces (every one by default) and speeds (the setup's by default),
+/// checked, sorted and without repeats.
+fn candidates(
+    spec: &DesignSpec,
+    setup: &Setup,
+    invalid: &Invalid<'_>,
+) -> Result<(Vec<usize>, Vec<f64>), DesignError> {
+    let n = setup.n_beads();
+    let interfaces = match &spec.candidates.interfaces {
+        None => (1..n).collect::<Vec<_>>(),
+        Some(v) => {
+            if v.is_empty() {
+                return Err(invalid(
+                    "candidates.interfaces",
+                    "[]".into(),
+                    "no interface to film",
+                ));
+            }
+            if let Some(bad) = v.iter().find(|&&i| i == 0 || i >= n) {
+                return Err(invalid(
+                    "candidates.interfaces",
+                    format!("{v:?}"),
+                    &format!(
+                        "{bad} is not an interface of the {n}-bead chain (1..{})",
+                        n - 1
+                    ),
+                ));
+            }
+            let mut v = v.clone();
+            v.sort_unstable();
+            v.dedup();
+            v
+        }
+    };
+    let speeds = match &spec.candidates.speeds {
+        None => vec![setup.spec().striker.velocity],
+        Some(v) => {
+            if v.is_empty() || v.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+                return Err(invalid(
+                    "candidates.speeds",
+                    format!("{v:?}"),
+                    "speeds must be a non-empty list of values > 0 (m/s)",
+                ));
+            }
+            let mut v = v.clone();
+            v.sort_by(f64::total_cmp);
+            v.dedup();
+            v
+        }
+    };
+    Ok((interfaces, speeds))
 }
