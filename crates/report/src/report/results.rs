@@ -290,38 +290,7 @@ impl StudyResults {
         // scale * sigma, beadfit_infer::ppc), with the virtual experiment's truth.
         let truth_file = report_spec.truth.as_deref().map(read_truth).transpose()?;
         let mut checks = post.ppc.clone();
-        let predictive: Vec<PredictiveRow> = checks
-            .as_ref()
-            .map(|c| c.observations.as_slice())
-            .unwrap_or_default()
-            .iter()
-            .map(|c| {
-                let o = &study.observations.as_slice()[c.row];
-                // A per-interface truth lists each recording's own noise-free
-                // observations.
-                let truth = truth_file.as_ref().and_then(|t| {
-                    let recording = study.observations.recording_of(c.row);
-                    let own = t.recordings.iter().find(|r| r.name == recording);
-                    own.map_or(&t.noise_free_observations, |r| &r.noise_free_observations)
-                        .iter()
-                        .find(|x| x.kind == o.kind && x.index == o.index)
-                        .map(|x| x.value)
-                });
-                PredictiveRow {
-                    kind: c.kind.clone(),
-                    index: c.index,
-                    value: c.value,
-                    sigma: c.sigma,
-                    model_median: c.model_median,
-                    predictive_q5: c.predictive_q5,
-                    predictive_q95: c.predictive_q95,
-                    truth,
-                    recording: c.recording.clone(),
-                    p_value: c.p_value,
-                    flagged: c.flagged,
-                }
-            })
-            .collect();
+        let predictive = predictive_rows(study, checks.as_ref(), truth_file.as_ref());
         if let Some(c) = checks.as_mut() {
             c.observations.clear();
         }
@@ -369,30 +338,7 @@ impl StudyResults {
                 })
                 .collect()
         });
-        let per_recording = names
-            .iter()
-            .any(|n| n.starts_with("recording.") && n.ends_with(".striker_velocity"));
-        let recordings = if per_recording {
-            study
-                .observations
-                .recordings()
-                .iter()
-                .map(|rec| {
-                    let name = rec.name();
-                    let t = truth_file
-                        .as_ref()
-                        .and_then(|t| t.recordings.iter().find(|r| r.name == name));
-                    RecordingTruth {
-                        name: name.to_string(),
-                        striker_velocity: t.map(|t| t.striker_velocity),
-                        trigger_delay_s: t.map(|t| t.trigger_delay_s),
-                        frame_phase_s: t.map(|t| t.frame_phase_s),
-                    }
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
+        let recordings = recording_truths(study, &names, truth_file.as_ref());
         let summary: Vec<SummaryRow> = post
             .summary
             .iter()
@@ -458,4 +404,80 @@ impl StudyResults {
     pub fn row(&self, name: &str) -> Option<&SummaryRow> {
         self.summary.iter().find(|r| r.name == name)
     }
+}
+
+/// The sampler's posterior predictive checks as the report's rows (the model draw plus
+/// noise of sd scale * sigma, `beadfit_infer::ppc`), with the virtual experiment's
+/// truth where there is one: a per-interface truth lists each recording's own noise-free
+/// observations.
+fn predictive_rows(
+    study: &Study,
+    checks: Option<&PredictiveChecks>,
+    truth_file: Option<&TruthFile>,
+) -> Vec<PredictiveRow> {
+    checks
+        .map(|c| c.observations.as_slice())
+        .unwrap_or_default()
+        .iter()
+        .map(|c| {
+            let o = &study.observations.as_slice()[c.row];
+            // A per-interface truth lists each recording's own noise-free
+            // observations.
+            let truth = truth_file.and_then(|t| {
+                let recording = study.observations.recording_of(c.row);
+                let own = t.recordings.iter().find(|r| r.name == recording);
+                own.map_or(&t.noise_free_observations, |r| &r.noise_free_observations)
+                    .iter()
+                    .find(|x| x.kind == o.kind && x.index == o.index)
+                    .map(|x| x.value)
+            });
+            PredictiveRow {
+                kind: c.kind.clone(),
+                index: c.index,
+                value: c.value,
+                sigma: c.sigma,
+                model_median: c.model_median,
+                predictive_q5: c.predictive_q5,
+                predictive_q95: c.predictive_q95,
+                truth,
+                recording: c.recording.clone(),
+                p_value: c.p_value,
+                flagged: c.flagged,
+            }
+        })
+        .collect()
+}
+
+/// Each recording's truth (speed, trigger delay, phase) for a per-recording study's
+/// report, `None` fields without a truth file; empty for a same-strike study.
+fn recording_truths(
+    study: &Study,
+    names: &[String],
+    truth_file: Option<&TruthFile>,
+) -> Vec<RecordingTruth> {
+    let per_recording = names
+        .iter()
+        .any(|n| n.starts_with("recording.") && n.ends_with(".striker_velocity"));
+    let recordings = if per_recording {
+        study
+            .observations
+            .recordings()
+            .iter()
+            .map(|rec| {
+                let name = rec.name();
+                let t = truth_file
+                    .as_ref()
+                    .and_then(|t| t.recordings.iter().find(|r| r.name == name));
+                RecordingTruth {
+                    name: name.to_string(),
+                    striker_velocity: t.map(|t| t.striker_velocity),
+                    trigger_delay_s: t.map(|t| t.trigger_delay_s),
+                    frame_phase_s: t.map(|t| t.frame_phase_s),
+                }
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    recordings
 }
