@@ -1158,34 +1158,11 @@ pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignErr
         let m = prep.problem.candidates.len();
         let randoms: Vec<Vec<f64>> = (0..spec.plan.random_plans)
             .map(|r| {
-                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.plan.seed);
-                rng.set_stream(RANDOM_PLAN_STREAM + ((n as u64) << 20) + r as u64);
-                let mut counts = vec![0usize; m];
-                let mut placed = 0;
-                while placed < n {
-                    let c = rand::Rng::random_range(&mut rng, 0..m);
-                    if counts[c] < design.constraints.max_repeats {
-                        counts[c] += 1;
-                        placed += 1;
-                    }
-                }
+                let counts = random_plan(design, n, r, m);
                 sds(&simulate(&prep, &counts, curve_experiments, spec.plan.seed))
             })
             .collect();
-        let random = (0..np)
-            .map(|j| {
-                let mut v: Vec<f64> = randoms.iter().map(|r| r[j]).collect();
-                v.sort_by(f64::total_cmp);
-                let q = |p: f64| {
-                    if v.is_empty() {
-                        f64::NAN
-                    } else {
-                        v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)]
-                    }
-                };
-                [q(0.5), q(0.1), q(0.9)]
-            })
-            .collect();
+        let random = (0..np).map(|j| median_and_deciles(&randoms, j)).collect();
         curve.push(CurvePoint {
             strikes: n,
             chosen: chosen_sd,
@@ -1234,6 +1211,38 @@ pub fn run_design(design: &Design, out: &Path) -> Result<DesignResult, DesignErr
     };
     write_outputs(out, &result, &obs)?;
     Ok(result)
+}
+
+/// The `r`-th random plan of `n` strikes among `m` candidates (each at most
+/// `max_repeats` times), on its own stream of the plan's seed.
+fn random_plan(design: &Design, n: usize, r: usize, m: usize) -> Vec<usize> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(design.spec.plan.seed);
+    rng.set_stream(RANDOM_PLAN_STREAM + ((n as u64) << 20) + r as u64);
+    let mut counts = vec![0usize; m];
+    let mut placed = 0;
+    while placed < n {
+        let c = rand::Rng::random_range(&mut rng, 0..m);
+        if counts[c] < design.constraints.max_repeats {
+            counts[c] += 1;
+            placed += 1;
+        }
+    }
+    counts
+}
+
+/// The median, 10 % and 90 % quantiles (nearest rank) of entry `j` of `rows`; NaN
+/// without rows.
+fn median_and_deciles(rows: &[Vec<f64>], j: usize) -> [f64; 3] {
+    let mut v: Vec<f64> = rows.iter().map(|r| r[j]).collect();
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)]
+        }
+    };
+    [q(0.5), q(0.1), q(0.9)]
 }
 
 /// plan.csv of a plan: one row per strike, `recording,interface,speed` (the names
