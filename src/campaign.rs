@@ -40,7 +40,9 @@
 //! [[compare.parameter]]
 //! target = "damping.nylon.nylon.gamma"
 //! prior = { distribution = "lognormal", median = 3e-5, sigma = 1.0 }
-//! ``` `[recordings] mode` is the paper's protocol
+//! ```
+//!
+//! `[recordings] mode` is the paper's protocol
 //! (`per_recording`) and `[recordings] measured` is written by the campaign from the
 //! recordings' `speed` keys; neither may be given. `[sample] loo_refit` defaults to 0 here
 //! (a study's default refits up to 5 recordings exactly, a sampler run each): the
@@ -50,9 +52,11 @@
 //! Everything is checked when the file is read, before any stage runs: unknown keys, a
 //! recording path that does not exist, an interface outside the chain (`1..N-1`: both
 //! filmed beads must be in it), a recording (path or name) given twice, a `speed` without
-//! its `speed_sd` or the other way round, an `exclude` naming no recording, and a
-//! parameter target the setup does not have. Each refusal names the file, the key and the
-//! value.
+//! its `speed_sd` or the other way round, an `exclude` naming no recording, a parameter
+//! target the setup does not have or names twice, a prior not valid within its bounds, a
+//! `[sample]` table the sampler refuses, a folder's timing `measure` would refuse, timing
+//! keys on a `.cine` file, and `[[compare]]` models of another chain. Each refusal names
+//! the file, the key and the value.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -343,7 +347,8 @@ impl Campaign {
                 ));
             }
             paths.push((canonical, i + 1));
-            if !names.insert(checked.name.clone()) {
+            // Case-insensitive: names are folder names, and some file systems fold case.
+            if !names.insert(checked.name.to_lowercase()) {
                 return Err(bad(
                     key("name"),
                     checked.name,
@@ -385,15 +390,11 @@ impl Campaign {
                 "a campaign needs at least one [[parameter]]",
             ));
         }
-        for (i, p) in spec.parameters.iter().enumerate() {
-            if let Err(e) = setup.field(&p.target) {
-                return Err(bad(
-                    format!("parameter[{}].target", i + 1),
-                    p.target.clone(),
-                    &e.to_string(),
-                ));
-            }
-        }
+        check_parameters(path, "parameter", &spec.parameters, &setup)?;
+        let mut sample = spec.sample.clone();
+        sample.loo_refit.get_or_insert(0);
+        crate::posterior::check_sample_spec(&sample, spec.parameters.len())
+            .map_err(|e| bad("sample".into(), "{..}".into(), &e))?;
         for (key, p) in [
             ("report.traces", &spec.report.traces),
             ("report.truth", &spec.report.truth),
@@ -643,6 +644,31 @@ fn check_recording(
             "is neither a .cine file, a folder of frames nor a traces file (.csv)",
         ));
     };
+    let timing = TimingOptions {
+        frame_rate: r.frame_rate,
+        trigger_frame: r.trigger_frame,
+        exposure_s: r.exposure_s,
+    };
+    match kind {
+        RecordingKind::Frames => {
+            // The folder's timing as measure will read it: recording.toml and these keys.
+            if let Err(e) = crate::measure::recording::folder_timing(&resolved, timing) {
+                return Err(bad(
+                    key("path"),
+                    r.path.display().to_string(),
+                    &e.to_string(),
+                ));
+            }
+        }
+        RecordingKind::Cine if timing != TimingOptions::default() => {
+            return Err(bad(
+                key("path"),
+                r.path.display().to_string(),
+                "a .cine file gives its own rate, trigger and exposure: frame_rate, trigger_frame and exposure_s are for frame folders",
+            ));
+        }
+        _ => {}
+    }
     if kind == RecordingKind::Traces {
         let traces = crate::dataset::read_traces(&resolved, n)
             .map_err(|e| bad(key("path"), r.path.display().to_string(), &e.to_string()))?;
@@ -680,11 +706,7 @@ fn check_recording(
             path: resolved,
             interface: r.interface,
             speed,
-            timing: TimingOptions {
-                frame_rate: r.frame_rate,
-                trigger_frame: r.trigger_frame,
-                exposure_s: r.exposure_s,
-            },
+            timing,
             note: r.note.clone(),
             excluded: false,
         },
@@ -741,19 +763,42 @@ fn check_laws(
                 "a model needs at least one [[compare.parameter]]",
             ));
         }
-        for (j, p) in l.parameters.iter().enumerate() {
-            if let Err(e) = other.field(&p.target) {
-                return Err(bad(
-                    format!("compare[{}].parameter[{}].target", i + 1, j + 1),
-                    p.target.clone(),
-                    &e.to_string(),
-                ));
-            }
-        }
+        check_parameters(
+            path,
+            &format!("compare[{}].parameter", i + 1),
+            &l.parameters,
+            &other,
+        )?;
         laws.push(CampaignLaw {
             spec: l.clone(),
             setup_path: law_setup,
         });
     }
     Ok(laws)
+}
+
+/// The `[[parameter]]`s under `key` of the campaign file at `path`, against `setup`: each
+/// target a field of the setup, named once, and each prior valid within its bounds.
+fn check_parameters(
+    path: &Path,
+    key: &str,
+    parameters: &[ParameterSpec],
+    setup: &Setup,
+) -> Result<(), CampaignError> {
+    let bad = |k: String, value: String, reason: &str| {
+        CampaignError::File(FileError::invalid(path, k, value, reason))
+    };
+    for (j, p) in parameters.iter().enumerate() {
+        let at = |k: &str| format!("{key}[{}].{k}", j + 1);
+        if let Err(e) = setup.field(&p.target) {
+            return Err(bad(at("target"), p.target.clone(), &e.to_string()));
+        }
+        if parameters[..j].iter().any(|q| q.target == p.target) {
+            return Err(bad(at("target"), p.target.clone(), "named twice"));
+        }
+        if let Err(e) = crate::prior::Prior::new(p.prior.clone(), p.bounds) {
+            return Err(bad(at("prior"), format!("{:?}", p.prior), &e.to_string()));
+        }
+    }
+    Ok(())
 }

@@ -52,15 +52,7 @@ fn sample(study: &std::path::Path, out: &std::path::Path, resume: bool) -> Resul
     emit(outcome)
 }
 
-/// Keeps freed memory in the process's heap instead of returning it to the kernel.
-///
-/// A fit or a posterior runs the forward model 10^4-10^5 times, each run allocating the
-/// same state and workspace vectors (2.4 MB for a 10,000-bead chain). glibc serves blocks
-/// above its mmap threshold (128 KiB at start) with fresh mappings and trims the heap top
-/// when they are freed, so every run paid page faults and zeroing again (12 % of a
-/// 10,000-bead run). A 32 MiB mmap threshold (glibc's maximum on 64-bit) and a 1 GiB trim
-/// threshold make the allocator reuse the blocks; memory use stays what the largest run
-/// needs. Results do not change.
+/// `beadfit calibrate`: stage lines and the sampler's progress on standard error.
 fn calibrate(campaign: &std::path::Path, out: &std::path::Path, dry_run: bool) -> Result<()> {
     let mut reporter = beadfit::progress::SampleProgress::new();
     let mut progress = |p: &beadfit::sample::Progress| {
@@ -78,6 +70,15 @@ fn calibrate(campaign: &std::path::Path, out: &std::path::Path, dry_run: bool) -
     emit(outcome)
 }
 
+/// Keeps freed memory in the process's heap instead of returning it to the kernel.
+///
+/// A fit or a posterior runs the forward model 10^4-10^5 times, each run allocating the
+/// same state and workspace vectors (2.4 MB for a 10,000-bead chain). glibc serves blocks
+/// above its mmap threshold (128 KiB at start) with fresh mappings and trims the heap top
+/// when they are freed, so every run paid page faults and zeroing again (12 % of a
+/// 10,000-bead run). A 32 MiB mmap threshold (glibc's maximum on 64-bit) and a 1 GiB trim
+/// threshold make the allocator reuse the blocks; memory use stays what the largest run
+/// needs. Results do not change.
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {

@@ -197,6 +197,31 @@ fn calibrate_runs_a_campaign_and_redoes_only_what_changed() {
     );
     assert_eq!(status(&r, "fit1"), "up", "{repaired}");
     assert_eq!(std::fs::read(&obs).unwrap(), bytes);
+
+    // A lab's own file beside the report survives the report being made again.
+    std::fs::write(dir.join("run/report/notes.md"), "ours").unwrap();
+    std::fs::write(
+        dir.join("campaign.toml"),
+        campaign(&[2, 4, 6, 8], 2.2e11, 40),
+    )
+    .unwrap();
+    let again = ok(dir, &["calibrate", "campaign.toml", "--out", "run"]);
+    assert_eq!(status(&statuses(&again), "study"), "ran", "{again}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("run/report/notes.md")).unwrap(),
+        "ours"
+    );
+    // A folder that is not empty and that no calibrate wrote is refused, untouched.
+    std::fs::create_dir_all(dir.join("lab")).unwrap();
+    std::fs::write(dir.join("lab/setup.toml"), "the lab's").unwrap();
+    let out = beadfit(dir, &["calibrate", "campaign.toml", "--out", "lab"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("lab") && err.contains("not empty"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("lab/setup.toml")).unwrap(),
+        "the lab's"
+    );
 }
 
 #[test]
@@ -305,6 +330,20 @@ fn a_bad_campaign_is_refused_naming_file_key_and_value_before_any_stage() {
             good.replace("[recordings]\n", "[recordings]\nmode = \"same_strike\"\n"),
             "recordings.mode",
             "same_strike",
+        ),
+        (
+            good.replace(
+                "median = 2.1e11, sigma = 1.0",
+                "median = 2.1e11, sigma = -1.0",
+            ),
+            "parameter[1].prior",
+            "-1",
+        ),
+        (good.replace("chains = 2", "chains = 0"), "sample", "chains"),
+        (
+            good.replace("interface = 4\n", "interface = 4\nframe_rate = -5.0\n"),
+            "recording[2].path",
+            "frame_rate = -5",
         ),
     ];
     for (text, key, value) in cases {
@@ -491,7 +530,22 @@ fn init_writes_a_campaign_that_calibrate_reads_once_its_placeholders_are_set() {
         text.contains("material.chrome_steel.youngs_modulus"),
         "{text}"
     );
-    // The placeholder is refused, naming the recording's key ...
+    // The trigger threshold's placeholder is refused, naming its key ...
+    let refused = beadfit(dir, &["calibrate", "c.toml", "--out", "run", "--dry-run"]);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("c.toml") && err.contains("trigger_force"),
+        "{err}"
+    );
+    let threshold = text
+        .lines()
+        .find(|l| l.starts_with("trigger_force = "))
+        .unwrap()
+        .to_string();
+    let text = text.replace(&threshold, "trigger_force = 5.0");
+    std::fs::write(dir.join("c.toml"), &text).unwrap();
+    // ... so is the interface's, naming the recording's key ...
     let refused = beadfit(dir, &["calibrate", "c.toml", "--out", "run", "--dry-run"]);
     assert!(!refused.status.success());
     let err = String::from_utf8_lossy(&refused.stderr);
@@ -499,7 +553,7 @@ fn init_writes_a_campaign_that_calibrate_reads_once_its_placeholders_are_set() {
         err.contains("recording[3].interface") && err.contains("= 0"),
         "{err}"
     );
-    // ... and once set, calibrate reads the file and plans every stage.
+    // ... and once both are set, calibrate reads the file and plans every stage.
     std::fs::write(
         dir.join("c.toml"),
         text.replacen("interface = 0", "interface = 4", 1),
@@ -580,6 +634,12 @@ fn another_contact_law_is_sampled_and_compared_and_redone_alone() {
     assert_eq!(status(&s, "law/kuwabara_kono"), "ran", "{again}");
     assert_eq!(status(&s, "compare"), "ran", "{again}");
     assert_eq!(status(&s, "checks"), "up", "{again}");
+    // Without the other model, its comparison does not stay beside the report.
+    std::fs::write(dir.join("campaign.toml"), campaign(&[2, 4, 6], 2.1e11, 40)).unwrap();
+    let without = ok(dir, &["calibrate", "campaign.toml", "--out", "run"]);
+    assert!(!without.contains("Contact laws compared"), "{without}");
+    assert!(!dir.join("run/report/steel_small/laws.csv").exists());
+    assert!(!dir.join("run/report/steel_small/laws.md").exists());
 }
 
 #[test]

@@ -11,10 +11,11 @@
 //! 3. `fit1/`: the first fit, of `study_first.toml` (`beadfit fit`);
 //! 4. `observe2/observations.csv`: the second pass, the noise calibrated on the first
 //!    fit's model (`beadfit observe --at`);
-//! 5. `runs/<name>/` and `report/<name>/`: the fit, the posterior and the report of
-//!    `study.toml` on the second pass (`beadfit study`);
+//! 5. `runs/<name>/` and `report/<name>/` (the stage owns those two folders): the fit,
+//!    the posterior and the report of `study.toml` on the second pass (`beadfit study`);
 //! 6. with `[[compare]]` models: `runs/<name>_<model>/posterior/` each (`beadfit
-//!    sample` of `study_<model>.toml`, on the second pass's observations), and
+//!    sample` of `study_compare_<model>.toml` with `setup_compare_<model>.toml`, on the
+//!    second pass's observations), and
 //!    `report/<name>/laws.csv` and `laws.md`, their comparison with the campaign's own
 //!    model by PSIS leave-one-recording-out (`beadfit compare`);
 //! 7. `report/<name>/checks.md`, `checks.csv`, `checks/`: the checks a lab looks at (the
@@ -41,9 +42,16 @@
 //! `--dry-run` lists each stage with what would happen and why, and changes nothing.
 //!
 //! # One run at a time
-//! `DIR/calibrate.lock` holds the running process's id; a second `calibrate` on the same
-//! `DIR` is refused naming it. A lock whose process no longer exists (a killed run) is
-//! taken over.
+//! A run holds an exclusive lock on `DIR/calibrate.lock` (`flock`, which the kernel
+//! releases when the process ends, however it ends), and the file names the running
+//! process; a second `calibrate` on the same `DIR` is refused naming it.
+//!
+//! # What DIR may be
+//! A new or empty folder, or one an earlier `calibrate` of the same campaign wrote
+//! (`stages.json` names the campaign); another folder is refused, so that no file of the
+//! lab's is replaced, and so is a `DIR` that holds the setup or a recording. A stage this
+//! campaign no longer has (a recording taken out, `[[compare]]` models removed) loses its
+//! record and its files.
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -106,6 +114,9 @@ struct StageRecord {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 struct Ledger {
     version: u32,
+    /// The campaign's name (a DIR holds one campaign).
+    #[serde(default)]
+    campaign: String,
     stages: BTreeMap<String, StageRecord>,
 }
 
@@ -219,11 +230,23 @@ fn files_under(path: &Path) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-/// The content hash of a recording: its `.cine` file's bytes, or every file of its
-/// folder with its name.
+/// The content hash of a recording: its file's bytes, or a folder's frame files and
+/// `recording.toml` with their names.
 fn recording_hash(path: &Path) -> Result<String> {
     let mut parts = Vec::new();
-    for f in files_under(path)? {
+    let files = if path.is_dir() {
+        // What measure reads: the frame files and recording.toml (not a stray file).
+        let mut f = crate::measure::frames::list_frame_files(path)?;
+        let toml = path.join(crate::measure::recording::RECORDING_TOML);
+        if toml.is_file() {
+            f.push(toml);
+        }
+        f.sort();
+        f
+    } else {
+        vec![path.to_path_buf()]
+    };
+    for f in files {
         let rel = f.strip_prefix(path).unwrap_or(&f).display().to_string();
         parts.push(rel);
         parts.push(file_hash(&f)?);
@@ -231,65 +254,52 @@ fn recording_hash(path: &Path) -> Result<String> {
     Ok(key_of(&parts))
 }
 
-/// The lock of `DIR` (module docs); removed when dropped.
+/// The lock of `DIR` (module docs): an exclusive `flock` on `DIR/calibrate.lock`, held
+/// for the run and released by the kernel when the process ends however it ends (so a
+/// killed run's lock is free, and two runs cannot both take a stale one); the file holds
+/// the holder's process id for the message, and is removed when the run ends.
 struct Lock {
     path: PathBuf,
+    _file: std::fs::File,
 }
 
 impl Lock {
     fn acquire(dir: &Path) -> Result<Lock> {
+        use std::io::{Seek, Write};
+        use std::os::unix::io::AsRawFd;
         let path = dir.join(LOCK);
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(&path)
-            {
-                Ok(mut f) => {
-                    use std::io::Write;
-                    writeln!(f, "{}", std::process::id())
-                        .with_context(|| format!("writing {}", path.display()))?;
-                    return Ok(Lock { path });
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let text = std::fs::read_to_string(&path).unwrap_or_default();
-                    let pid: Option<i32> = text.trim().parse().ok();
-                    if let Some(pid) = pid.filter(|&p| process_alive(p)) {
-                        bail!(
-                            "{} is in use: process {pid} is running `beadfit calibrate` on it \
-                             ({}); wait for it, or remove the lock if that process is not beadfit",
-                            dir.display(),
-                            path.display()
-                        );
-                    }
-                    // A killed run's lock: taken over.
-                    std::fs::remove_file(&path)
-                        .with_context(|| format!("removing the stale {}", path.display()))?;
-                }
-                Err(e) => {
-                    return Err(e).with_context(|| format!("creating {}", path.display()));
-                }
-            }
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        // SAFETY: flock on a descriptor this process owns; LOCK_NB returns at once.
+        let r = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+        if r != 0 {
+            let holder = std::fs::read_to_string(&path).unwrap_or_default();
+            bail!(
+                "{} is in use: process {} is running `beadfit calibrate` on it ({}); wait for it",
+                dir.display(),
+                holder.trim(),
+                path.display()
+            );
         }
-        bail!("{}: could not take the lock", path.display())
+        file.set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| writeln!(file, "{}", std::process::id()))
+            .and_then(|()| file.flush())
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(Lock { path, _file: file })
     }
 }
 
 impl Drop for Lock {
     fn drop(&mut self) {
+        // Removed while still held, so no other run can have taken it meanwhile.
         let _ = std::fs::remove_file(&self.path);
     }
-}
-
-/// Whether a process with id `pid` exists.
-fn process_alive(pid: i32) -> bool {
-    if pid <= 0 {
-        return false;
-    }
-    // SAFETY: kill with signal 0 sends nothing; it only checks that the process exists
-    // (EPERM: it exists, owned by another user).
-    let r = unsafe { libc::kill(pid, 0) };
-    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
 /// The runner of the stages: the ledger, the log, the outcome's lines.
@@ -305,6 +315,33 @@ struct Runner<'a> {
 }
 
 impl Runner<'_> {
+    /// Drops the records of stages this run did not meet (the campaign no longer has
+    /// them), and removes the files they wrote.
+    fn drop_stages_not_run(&mut self) -> Result<()> {
+        let met: Vec<&str> = self.lines.iter().map(|l| l.stage.as_str()).collect();
+        let gone: Vec<String> = self
+            .ledger
+            .stages
+            .keys()
+            .filter(|k| !met.contains(&k.as_str()))
+            .cloned()
+            .collect();
+        if gone.is_empty() {
+            return Ok(());
+        }
+        for stage in &gone {
+            if let Some(record) = self.ledger.stages.remove(stage) {
+                for rel in record.outputs.keys() {
+                    let _ = std::fs::remove_file(self.dir.join(rel));
+                }
+            }
+            (self.log)(&format!(
+                "{stage}: no longer in the campaign, its files removed"
+            ));
+        }
+        self.save()
+    }
+
     fn ledger_path(&self) -> PathBuf {
         self.dir.join(LEDGER)
     }
@@ -489,6 +526,8 @@ struct Pipeline<'a, 'l> {
     /// report's files.
     common: Vec<String>,
     strikes: Option<String>,
+    /// The report's files' hashes (the study stage's key).
+    report_keys: Vec<String>,
     /// The measure stages of the recordings inference uses, and of all.
     measured: Vec<String>,
     measured_all: Vec<String>,
@@ -508,13 +547,24 @@ impl<'a, 'l> Pipeline<'a, 'l> {
         let ledger_path = dir.join(LEDGER);
         let fresh = Ledger {
             version: LEDGER_VERSION,
+            campaign: c.spec.name.clone(),
             ..Ledger::default()
         };
         let ledger = if ledger_path.is_file() {
             let text = std::fs::read_to_string(&ledger_path)
                 .with_context(|| format!("reading {}", ledger_path.display()))?;
             match serde_json::from_str::<Ledger>(&text) {
-                Ok(l) if l.version == LEDGER_VERSION => l,
+                Ok(l) if l.version == LEDGER_VERSION => {
+                    if !l.campaign.is_empty() && l.campaign != c.spec.name {
+                        bail!(
+                            "{} holds the campaign {:?}, not {:?}: give each campaign its own folder",
+                            dir.display(),
+                            l.campaign,
+                            c.spec.name
+                        );
+                    }
+                    l
+                }
                 _ => fresh,
             }
         } else {
@@ -542,6 +592,7 @@ impl<'a, 'l> Pipeline<'a, 'l> {
                 format!("strikes {}", strikes.clone().unwrap_or_default()),
             ],
             strikes,
+            report_keys: Vec::new(),
             measured: Vec::new(),
             measured_all: Vec::new(),
             frame_keys: Vec::new(),
@@ -554,11 +605,12 @@ impl<'a, 'l> Pipeline<'a, 'l> {
             }
             None => {}
         }
-        // The report's files, copied beside the study files (their content in the keys).
+        // The report's files, copied beside the study files (their content in the study
+        // stage's key: nothing else reads them).
         for (from, name) in c.report_files() {
             let bytes =
                 std::fs::read(&from).with_context(|| format!("reading {}", from.display()))?;
-            p.common
+            p.report_keys
                 .push(format!("{name} {}", hex(&Sha256::digest(&bytes))));
             p.write(name, &bytes)?;
         }
@@ -576,13 +628,22 @@ impl<'a, 'l> Pipeline<'a, 'l> {
             .with_context(|| format!("writing {}", path.display()))
     }
 
-    /// The study file on the observations of `pass` (`observe1` or `observe2`).
+    /// The study file on the observations of `pass` (`observe1` or `observe2`); the first
+    /// pass's is only fitted, so it has no `[sample]` or `[report]` (which would re-run
+    /// the fit when they change).
     fn study_text(&self, pass: &str) -> Result<String> {
-        Ok(self.c.study_toml(
+        let text = self.c.study_toml(
             Path::new("setup.toml"),
             &Path::new(pass).join("observations.csv"),
             self.strikes.as_ref().map(|_| Path::new("strikes.csv")),
-        )?)
+        )?;
+        if pass != "observe1" {
+            return Ok(text);
+        }
+        let mut t: toml::Table = toml::from_str(&text)?;
+        t.remove("sample");
+        t.remove("report");
+        Ok(toml::to_string(&t)?)
     }
 
     /// `parts` with the output digests of `stages`; `None` in a dry run when one of them
@@ -617,9 +678,21 @@ impl<'a, 'l> Pipeline<'a, 'l> {
                     std::fs::create_dir_all(&folder)?;
                     match r.kind {
                         RecordingKind::Traces => {
-                            // Measured already: the filmed beads' columns, as read.
+                            // Measured already: the two filmed beads' columns, as read.
                             let t = crate::dataset::read_traces(&r.path, n)?;
-                            crate::dataset::write_traces(&request.out, &t)?;
+                            let pair = crate::dataset::Traces::new(
+                                t.time_s().to_vec(),
+                                [r.interface, r.interface + 1]
+                                    .iter()
+                                    .filter_map(|&b| t.bead(b).map(|s| (b, s.to_vec())))
+                                    .collect(),
+                                n,
+                            )?;
+                            let pair = match t.exposure_s() {
+                                Some(e) => pair.with_exposure(e)?,
+                                None => pair,
+                            };
+                            crate::dataset::write_traces(&request.out, &pair)?;
                         }
                         RecordingKind::Cine | RecordingKind::Frames => {
                             let m = super::measure::run(&request)?;
@@ -682,23 +755,25 @@ impl<'a, 'l> Pipeline<'a, 'l> {
         self.write("study.toml", study.as_bytes())?;
         let (runs, reports) = (dir.join("runs"), dir.join("report"));
         let mut parts = self.common.clone();
+        parts.extend(self.report_keys.iter().cloned());
         parts.push(format!("study {study}"));
         let keys = self.with(&["observe2"], parts);
         let mut headline = None;
-        self.runner
-            .stage("study", keys, &[runs.clone(), reports.clone()], |_| {
-                let o = crate::report::run_study(
-                    &dir.join("study.toml"),
-                    &crate::report::StudyOptions {
-                        reports: reports.clone(),
-                        runs: runs.clone(),
-                        quick: false,
-                    },
-                    progress,
-                )?;
-                headline = Some(o.headline);
-                Ok(())
-            })?;
+        let name = &self.c.spec.name;
+        let owned = [runs.join(name), reports.join(name)];
+        self.runner.stage("study", keys, &owned, |_| {
+            let o = crate::report::run_study(
+                &dir.join("study.toml"),
+                &crate::report::StudyOptions {
+                    reports: reports.clone(),
+                    runs: runs.clone(),
+                    quick: false,
+                },
+                progress,
+            )?;
+            headline = Some(o.headline);
+            Ok(())
+        })?;
         Ok(headline)
     }
 
@@ -723,7 +798,7 @@ impl<'a, 'l> Pipeline<'a, 'l> {
         let mut stages = vec!["study".to_string()];
         for law in &c.laws {
             let name = &law.spec.name;
-            let setup_name = format!("setup_{name}.toml");
+            let setup_name = format!("setup_compare_{name}.toml");
             let law_setup = std::fs::read_to_string(&law.setup_path)
                 .with_context(|| format!("reading {}", law.setup_path.display()))?;
             let law_study = c.law_study_toml(
@@ -732,7 +807,7 @@ impl<'a, 'l> Pipeline<'a, 'l> {
                 Path::new("observe2/observations.csv"),
                 self.strikes.as_ref().map(|_| Path::new("strikes.csv")),
             )?;
-            let study_name = format!("study_{name}.toml");
+            let study_name = format!("study_compare_{name}.toml");
             self.write(&setup_name, law_setup.as_bytes())?;
             self.write(&study_name, law_study.as_bytes())?;
             let mut parts = self.common.clone();
@@ -768,7 +843,11 @@ impl<'a, 'l> Pipeline<'a, 'l> {
                 crate::output::write_file_atomic(&md, text.as_bytes())?;
                 Ok(())
             })?;
-        Ok(std::fs::read_to_string(&md).ok())
+        Ok(if self.dry_run {
+            None
+        } else {
+            std::fs::read_to_string(&md).ok()
+        })
     }
 
     /// Stage 7: the checks a lab looks at, beside the report; their flags (as written,
@@ -805,6 +884,37 @@ impl<'a, 'l> Pipeline<'a, 'l> {
     }
 }
 
+/// Refuses a `DIR` that is neither new, empty, nor an earlier run's (it holds
+/// `stages.json`), and one that holds the campaign's setup or a recording (module docs).
+fn check_dir(c: &Campaign, dir: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    let empty = std::fs::read_dir(dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .next()
+        .is_none();
+    if !empty && !dir.join(LEDGER).is_file() {
+        bail!(
+            "{} is not empty and no earlier `calibrate` wrote it (no {LEDGER}): give a new or \
+             empty folder, so that none of its files is replaced",
+            dir.display()
+        );
+    }
+    let root = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let inputs = std::iter::once(&c.setup_path).chain(c.recordings.iter().map(|r| &r.path));
+    for p in inputs {
+        if p.canonicalize().is_ok_and(|p| p.starts_with(&root)) {
+            bail!(
+                "{} holds {}, an input of the campaign: give an output folder apart from the inputs",
+                dir.display(),
+                p.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 /// The report's folder and headline: the study stage's when it ran, else read from the
 /// results it wrote (nothing is rendered again); none in a dry run or without a report.
 fn report_of(
@@ -839,6 +949,7 @@ pub fn run(
     progress: &mut dyn FnMut(&crate::sample::Progress) -> std::ops::ControlFlow<()>,
 ) -> Result<Calibrated> {
     let c = Campaign::read(campaign)?;
+    check_dir(&c, dir)?;
     if !options.dry_run {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -855,6 +966,9 @@ pub fn run(
     let laws = p.laws(&report_dir, progress)?;
     let flags = p.checks(&report_dir)?;
     let report = report_of(report_dir, headline, options.dry_run)?;
+    if !options.dry_run {
+        p.runner.drop_stages_not_run()?;
+    }
     let mut warnings = p.runner.warnings;
     warnings.extend(
         flags

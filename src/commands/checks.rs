@@ -8,7 +8,9 @@
 //!   to the half-intensity crossing (the profile did not fit an edge: blur, a bead out of
 //!   focus, glare);
 //! - **saturated / dark frames**: frames with more than [`SATURATED_FRACTION`] of their
-//!   pixels at the sensor's full scale, or whose mean brightness departs from the first
+//!   pixels at the sensor's full scale (a `.cine` file's `RealBPP` bits; for frame files
+//!   their bit depth, so a 12-bit camera's frames exported as 16-bit images are not
+//!   checked for saturation), or whose mean brightness departs from the first
 //!   frame's by more than [`BRIGHTNESS_CHANGE`] (a lamp's flicker, a shadow, a frame
 //!   lost to the camera);
 //! - **dropped frames**: gaps in its frame numbers; **traces end early**: an edge lost
@@ -16,7 +18,10 @@
 //! - **pulses left out**: what the second reduction left out of this recording, and why;
 //! - **Pareto k**: its PSIS leave-one-out shape above [`PARETO_K`] (its estimate is
 //!   unreliable: the recording pulls the posterior on its own);
-//! - **predictive checks**: observations outside the posterior predictive's 90 % band;
+//! - **predictive checks**: the recording's posterior predictive check fails (its
+//!   discrepancy's p-value below the level divided by the number of recordings, as
+//!   posterior.json's `ppc.recordings` flags it), with its observations whose own p-value
+//!   is below the level;
 //! - **speed**: its fitted striker speed more than [`SPEED_SIGMAS`] robust sds (1.4826
 //!   times the median absolute deviation) from the campaign's median.
 //!
@@ -84,7 +89,7 @@ pub fn left_out(reduced: &crate::reduce::Reduced) -> LeftOut {
         }
     }
     for (r, why) in &reduced.unmodelled {
-        out.push((r.clone(), format!("left out: {why}")));
+        out.push((r.clone(), format!("the whole recording: {why}")));
     }
     for i in &reduced.incomplete {
         if let Some(r) = &i.recording {
@@ -100,31 +105,45 @@ pub fn left_out(reduced: &crate::reduce::Reduced) -> LeftOut {
     out
 }
 
-/// A recording's frames with their indices (file-name numbers or cine image numbers).
-fn frames_of(r: &CampaignRecording) -> Result<Vec<(i64, Frame)>> {
+/// A recording's frames with their indices (file-name numbers or cine image numbers), and
+/// the sensor's full scale: a cine file's `RealBPP` bits where it states them (a 12-bit
+/// Phantom's frames are stored in 16-bit words), else the frames' bit depth.
+fn frames_of(r: &CampaignRecording) -> Result<(Vec<(i64, Frame)>, u16)> {
+    let full_of = |f: &[(i64, Frame)]| {
+        f.first()
+            .map_or(u16::MAX, |(_, f)| f.bit_depth().max_value())
+    };
     match r.kind {
         RecordingKind::Frames => {
             let (frames, _) = crate::measure::recording::read_indexed_frames(&r.path, r.timing)?;
-            Ok(frames.into_iter().map(|(i, _, f)| (i, f)).collect())
+            let frames: Vec<(i64, Frame)> = frames.into_iter().map(|(i, _, f)| (i, f)).collect();
+            let full = full_of(&frames);
+            Ok((frames, full))
         }
         RecordingKind::Cine => {
             let mut c = crate::measure::cine::CineFile::open(&r.path)?;
             let frames = c.read_frames()?;
             let times = crate::measure::recording::cine_frame_times(&c)?;
-            Ok(times.index.into_iter().zip(frames).collect())
+            let frames: Vec<(i64, Frame)> = times.index.into_iter().zip(frames).collect();
+            let full = match c.header().real_bpp {
+                Some(b @ 1..=15) => (1u16 << b) - 1,
+                _ => full_of(&frames),
+            };
+            Ok((frames, full))
         }
-        RecordingKind::Traces => Ok(Vec::new()),
+        RecordingKind::Traces => Ok((Vec::new(), u16::MAX)),
     }
 }
 
-/// The frame drawn 4x with `edges` (rising red, falling blue) at each of `rows`.
+/// The frame drawn 4x, its grey scaled to its own brightest pixel, with `edges` (rising
+/// red, falling blue) at each of `rows`.
 fn overlay(
     frame: &Frame,
     rows: &[usize],
     edges: &[crate::measure::edge::RowEdges],
 ) -> image::RgbImage {
     let (w, h) = (frame.width() as u32, frame.height() as u32);
-    let full = f64::from(frame.bit_depth().max_value());
+    let full = f64::from(frame.data().iter().copied().max().unwrap_or(1).max(1));
     let mut img = image::RgbImage::new(w * SCALE, h * SCALE);
     for y in 0..h {
         for x in 0..w {
@@ -175,11 +194,10 @@ fn frame_checks(
     report: &Path,
     flags: &mut Vec<Flag>,
 ) -> Result<Vec<String>> {
-    let frames = frames_of(r)?;
+    let (frames, full) = frames_of(r)?;
     let Some((_, first)) = frames.first() else {
         return Ok(Vec::new());
     };
-    let full = first.bit_depth().max_value();
     let mean = |f: &Frame| {
         f.data().iter().map(|&v| f64::from(v)).sum::<f64>() / f.data().len().max(1) as f64
     };
@@ -364,29 +382,55 @@ pub fn write(c: &Campaign, dir: &Path, report: &Path, study_name: &str) -> Resul
             .get("pareto_k")
             .and_then(|k| k.parse().ok())
             .unwrap_or(f64::NAN);
-        if k > PARETO_K {
+        // An exact refit replaced the recording's PSIS estimate: it is reliable.
+        let refitted = row.get("refit").is_some_and(|r| r == "1");
+        if k > PARETO_K && !refitted {
             flags.push(Flag {
                 recording: row.get("recording").cloned().unwrap_or_default(),
                 flag: "Pareto k".into(),
-                detail: format!("{k:.2} > {PARETO_K}: its leave-one-out estimate is unreliable (it pulls the posterior on its own)"),
+                detail: format!("{k:.3} > {PARETO_K}: its leave-one-out estimate is unreliable (it pulls the posterior on its own)"),
             });
         }
     }
-    let mut failing: std::collections::BTreeMap<String, (usize, usize)> = Default::default();
-    for row in csv_rows(&posterior.join("ppc.csv"))? {
-        let e = failing
-            .entry(row.get("recording").cloned().unwrap_or_default())
-            .or_default();
-        e.1 += 1;
-        if row.get("flagged").is_some_and(|f| f == "true") {
-            e.0 += 1;
+    // The recording's own predictive check (posterior.json), with its observations
+    // whose p-value is below the level (ppc.csv's `flagged`).
+    let post_json = posterior.join("posterior.json");
+    let ppc = if post_json.is_file() {
+        read_json(&post_json)?["ppc"].clone()
+    } else {
+        serde_json::Value::Null
+    };
+    let rows = csv_rows(&posterior.join("ppc.csv"))?;
+    for rec in ppc["recordings"].as_array().into_iter().flatten() {
+        if rec["flagged"].as_bool() != Some(true) {
+            continue;
         }
-    }
-    for (rec, (bad, all)) in failing.into_iter().filter(|(_, (b, _))| *b > 0) {
+        let name = rec["name"].as_str().unwrap_or_default().to_string();
+        let low: Vec<String> = rows
+            .iter()
+            .filter(|r| {
+                r.get("recording") == Some(&name) && r.get("flagged").is_some_and(|f| f == "true")
+            })
+            .map(|r| {
+                format!(
+                    "{} {}",
+                    r.get("kind").cloned().unwrap_or_default(),
+                    r.get("index").cloned().unwrap_or_default()
+                )
+            })
+            .collect();
         flags.push(Flag {
-            recording: rec,
+            recording: name,
             flag: "predictive checks".into(),
-            detail: format!("{bad} of {all} observations outside the posterior predictive's band"),
+            detail: format!(
+                "the recording's check fails (p = {:.2e}){}",
+                rec["p_value"].as_f64().unwrap_or(f64::NAN),
+                if low.is_empty() {
+                    String::new()
+                } else {
+                    format!("; observations with p below the level: {}", low.join(", "))
+                }
+            ),
         });
     }
     let fit = read_json(

@@ -10,8 +10,9 @@
 //! measured); a folder's `recording.toml` likewise. The parameters are the chain's bead
 //! material's modulus (a lognormal prior about the setup's value, sigma 1) and its Tsuji
 //! alpha (uniform), and the protocol's priors a normal speed about the setup's striker
-//! speed (sd 10 %) and the trigger threshold as a placeholder the lab replaces by its own
-//! number. Every path is written relative to the campaign file.
+//! speed (sd 10 %) and the trigger threshold as a placeholder (a string, which `calibrate`
+//! refuses) the lab replaces by its own number. Every path is written relative to the
+//! campaign file, as a TOML string.
 
 use std::fmt;
 use std::fmt::Write as _;
@@ -110,6 +111,11 @@ fn found_in(folder: &Path) -> Result<Vec<Found>> {
     Ok(out)
 }
 
+/// `text` as a TOML string (quotes and backslashes escaped).
+fn quoted(text: &str) -> String {
+    toml::Value::String(text.to_string()).to_string()
+}
+
 /// `path` relative to `base` where it lies under it (else as given).
 fn relative(path: &Path, base: &Path) -> String {
     let abs = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
@@ -190,8 +196,8 @@ pub fn run(folder: &Path, setup: &Path, out: &Path) -> Result<Initialized> {
         "# Written by `beadfit init {}`: read every line before calibrating.",
         folder.display()
     );
-    let _ = writeln!(t, "name = \"{name}\"");
-    let _ = writeln!(t, "setup = \"{}\"", relative(setup, base));
+    let _ = writeln!(t, "name = {}", quoted(&name));
+    let _ = writeln!(t, "setup = {}", quoted(&relative(setup, base)));
     let _ = writeln!(
         t,
         "# exclude = [\"a recording's name\"]   # left out of inference\n"
@@ -208,7 +214,7 @@ pub fn run(folder: &Path, setup: &Path, out: &Path) -> Result<Initialized> {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         let _ = writeln!(t, "[[recording]]");
-        let _ = writeln!(t, "path = \"{}\"", relative(path, base));
+        let _ = writeln!(t, "path = {}", quoted(&relative(path, base)));
         match interface_of(&stem) {
             Some(i) => {
                 let _ = writeln!(t, "interface = {i}");
@@ -274,7 +280,7 @@ pub fn run(folder: &Path, setup: &Path, out: &Path) -> Result<Initialized> {
     );
     let _ = writeln!(
         t,
-        "[recordings]\n# Each strike's speed, m/s: the spread of your strikes.\nvelocity = {{ distribution = \"normal\", mean = {v:?}, sd = {:?} }}\n# The rig's trigger threshold on the sensor's reading, N, as the lab knows it\n# (docs/model.md, \"The experiment's protocol\"): replace by your number and its sd.\ntrigger_force = {{ distribution = \"truncated_normal\", mean = 5.0, sd = 0.5, lower = 0.0 }}",
+        "[recordings]\n# Each strike's speed, m/s: the spread of your strikes.\nvelocity = {{ distribution = \"normal\", mean = {v:?}, sd = {:?} }}\n# The rig's trigger threshold on the sensor's reading, N, as the lab knows it\n# (docs/model.md, \"The experiment's protocol\"), with its sd: calibrate refuses the\n# placeholder until it is replaced, e.g. by\n# trigger_force = {{ distribution = \"truncated_normal\", mean = 5.0, sd = 0.5, lower = 0.0 }}\ntrigger_force = \"SET: the lab's threshold, N\"",
         0.1 * v
     );
     crate::output::write_file_atomic(out, t.as_bytes())

@@ -134,6 +134,17 @@ pub const STUDY_MOVES: [(&str, f64); 3] = [
 ///   from `target_ess` when given; `target_ess = 0` turns the rule off (all `steps` run).
 ///
 /// A table that names `steps` but not `target_ess` or `stop` keeps today's fixed length.
+/// Checks a `[sample]` spec for a study of `n_params` sampled parameters without the
+/// study (a campaign file checks its own before any stage runs): the sampler's run it
+/// builds and that run's rules.
+///
+/// # Errors
+/// The first rule broken, as the study's reading of it says.
+pub fn check_sample_spec(spec: &SampleSpec, n_params: usize) -> Result<(), String> {
+    let run = study_run(spec)?;
+    run.validate(n_params).map_err(|e| e.to_string())
+}
+
 fn study_run(spec: &SampleSpec) -> Result<RunConfig, String> {
     let d = RunConfig::default();
     let moves = match &spec.moves {
