@@ -25,6 +25,14 @@ fn ok(dir: &Path, args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// The standard error of a run that must succeed.
+fn warnings_of(dir: &Path, args: &[&str]) -> String {
+    let out = beadfit(dir, args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{args:?}: {err}");
+    err
+}
+
 /// A 12-bead steel chain filmed at `interfaces` (one strike each), frames in
 /// `dir/ds/frames/interface_NN/`.
 fn film(dir: &Path, interfaces: &str) {
@@ -250,13 +258,7 @@ fn the_checks_draw_the_edges_and_flag_a_spoiled_recording_by_name() {
         img.save(&frame).unwrap();
     }
     std::fs::write(dir.join("campaign.toml"), campaign(&[2, 4, 6], 2.1e11, 40)).unwrap();
-    let out = beadfit(dir, &["calibrate", "campaign.toml", "--out", "run"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = warnings_of(dir, &["calibrate", "campaign.toml", "--out", "run"]);
     assert!(
         err.contains("check recording interface_04: saturated frames: 1 of"),
         "{err}"
@@ -692,13 +694,7 @@ fn a_strike_far_faster_than_the_others_is_flagged_by_name() {
     }
     let text = text.replace("sd = 0.102", "sd = 0.5");
     std::fs::write(dir.join("campaign.toml"), text).unwrap();
-    let out = beadfit(dir, &["calibrate", "campaign.toml", "--out", "run"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = warnings_of(dir, &["calibrate", "campaign.toml", "--out", "run"]);
     assert!(
         err.contains("check recording v2_interface_04: speed: striker speed 2.4"),
         "{err}"
