@@ -219,6 +219,14 @@ fn calibrate_runs_a_campaign_and_redoes_only_what_changed() {
         std::fs::read_to_string(dir.join("run/report/notes.md")).unwrap(),
         "ours"
     );
+    // The study file is the study stage's own: removed, the stage runs again.
+    std::fs::remove_file(dir.join("run/study.toml")).unwrap();
+    let dry = ok(
+        dir,
+        &["calibrate", "campaign.toml", "--out", "run", "--dry-run"],
+    );
+    assert!(dry.contains("study.toml is missing"), "{dry}");
+    assert_eq!(status(&statuses(&dry), "fit1"), "up", "{dry}");
     // A folder that is not empty and that no calibrate wrote is refused, untouched.
     std::fs::create_dir_all(dir.join("lab")).unwrap();
     std::fs::write(dir.join("lab/setup.toml"), "the lab's").unwrap();

@@ -23,7 +23,9 @@
 //!    [`super::checks`]).
 //!
 //! `DIR/setup.toml` is a copy of the campaign's setup and `DIR/strikes.csv` the measured
-//! speeds; both study files name them, so `DIR` holds everything a run read.
+//! speeds; both study files name them, so `DIR` holds everything a run read. The study
+//! files (`study_first.toml`, `study.toml`, a compared model's) are written by the stage
+//! that runs them and recorded with its outputs.
 //!
 //! # What is not redone
 //! Each stage has a key: the SHA-256 of its settings, the beadfit version and the
@@ -713,7 +715,6 @@ impl<'a, 'l> Pipeline<'a, 'l> {
     fn reductions(&mut self) -> Result<()> {
         let (c, dir) = (self.c, self.dir);
         let study_first = self.study_text("observe1")?;
-        self.write("study_first.toml", study_first.as_bytes())?;
         let mut parts = self.common.clone();
         parts.push(format!("reduce {}", serde_json::to_string(&c.spec.reduce)?));
         let measured: Vec<String> = self.measured.clone();
@@ -728,12 +729,17 @@ impl<'a, 'l> Pipeline<'a, 'l> {
         let mut fit_parts = self.common.clone();
         fit_parts.push(format!("study {study_first}"));
         let keys = self.with(&["observe1"], fit_parts);
-        self.runner
-            .stage("fit1", keys, std::slice::from_ref(&fit1), |w| {
+        self.runner.stage(
+            "fit1",
+            keys,
+            &[fit1.clone(), dir.join("study_first.toml")],
+            |w| {
+                write_new(&dir.join("study_first.toml"), study_first.as_bytes())?;
                 let fitted = super::fit::run(&dir.join("study_first.toml"), &fit1)?;
                 w.extend(super::Outcome::warnings(&fitted));
                 Ok(())
-            })?;
+            },
+        )?;
         let observe2 = dir.join("observe2");
         refs.push("fit1");
         let keys = self.with(&refs, parts);
@@ -752,7 +758,6 @@ impl<'a, 'l> Pipeline<'a, 'l> {
     ) -> Result<Option<String>> {
         let dir = self.dir;
         let study = self.study_text("observe2")?;
-        self.write("study.toml", study.as_bytes())?;
         let (runs, reports) = (dir.join("runs"), dir.join("report"));
         let mut parts = self.common.clone();
         parts.extend(self.report_keys.iter().cloned());
@@ -760,8 +765,9 @@ impl<'a, 'l> Pipeline<'a, 'l> {
         let keys = self.with(&["observe2"], parts);
         let mut headline = None;
         let name = &self.c.spec.name;
-        let owned = [runs.join(name), reports.join(name)];
+        let owned = [runs.join(name), reports.join(name), dir.join("study.toml")];
         self.runner.stage("study", keys, &owned, |_| {
+            write_new(&dir.join("study.toml"), study.as_bytes())?;
             let o = crate::report::run_study(
                 &dir.join("study.toml"),
                 &crate::report::StudyOptions {
@@ -808,8 +814,6 @@ impl<'a, 'l> Pipeline<'a, 'l> {
                 self.strikes.as_ref().map(|_| Path::new("strikes.csv")),
             )?;
             let study_name = format!("study_compare_{name}.toml");
-            self.write(&setup_name, law_setup.as_bytes())?;
-            self.write(&study_name, law_study.as_bytes())?;
             let mut parts = self.common.clone();
             parts.push(format!("law setup {law_setup}"));
             parts.push(format!("law study {law_study}"));
@@ -818,13 +822,19 @@ impl<'a, 'l> Pipeline<'a, 'l> {
                 .join(format!("{}_{name}", c.spec.name))
                 .join("posterior");
             let keys = self.with(&["observe2"], parts);
-            self.runner
-                .stage(&stage, keys, std::slice::from_ref(&out), |w| {
+            self.runner.stage(
+                &stage,
+                keys,
+                &[out.clone(), dir.join(&setup_name), dir.join(&study_name)],
+                |w| {
+                    write_new(&dir.join(&setup_name), law_setup.as_bytes())?;
+                    write_new(&dir.join(&study_name), law_study.as_bytes())?;
                     let sampled =
                         super::sample::run(&dir.join(&study_name), &out, false, progress)?;
                     w.extend(super::Outcome::warnings(&sampled));
                     Ok(())
-                })?;
+                },
+            )?;
             compared.push(format!("{name}={}", out.display()));
             stages.push(stage);
         }
@@ -882,6 +892,14 @@ impl<'a, 'l> Pipeline<'a, 'l> {
             None => read_flags(&report_dir.join("checks.csv")),
         })
     }
+}
+
+/// Writes a stage's own input file (a study file it runs), atomically: written by the
+/// stage that reads it, so that DIR never holds a study file its results did not come
+/// from, and recorded with its outputs.
+fn write_new(path: &Path, bytes: &[u8]) -> Result<()> {
+    crate::output::write_file_atomic(path, bytes)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// Refuses a `DIR` that is neither new, empty, nor an earlier run's (it holds
